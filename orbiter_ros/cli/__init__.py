@@ -1,0 +1,81 @@
+"""The ``orbiter`` command: one entry point, one subcommand per job.
+
+Each subcommand lives in its own module ``orbiter_ros.cli.<name>`` exposing
+``register(subparsers) -> None``; the module adds its parser and sets ``func`` to a callable
+``(args) -> int``. Errors a user can cause (:class:`orbiter_ros.errors.OrbiterError`) are
+printed as one line on stderr with exit code 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from orbiter_ros import __version__
+from orbiter_ros.errors import OrbiterError
+
+# Order here is the order in `orbiter --help`.
+SUBCOMMANDS = (
+    "modes",
+    "geometry",
+    "loads",
+    "simulate",
+    "rig_sim",
+    "bag_info",
+    "replay",
+    "suite",
+)
+
+EPILOG = """\
+typical session:
+  orbiter modes                       natural frequencies of the bundled reference design
+  orbiter replay                      replay a bundled rig bag through the model -> out/replay/
+  orbiter replay BAG --spawn          ... your own bag, watched live in a Rerun viewer
+
+Units are SI throughout (m, rad, N, N m, Pa, s). Frames and sign conventions: docs/model.md.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every available subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="orbiter",
+        description="Scroll-compressor orbiter axial dynamics: replay rig data through the model "
+        "of the orbiting scroll's axial motion (z_o, theta_x, theta_y) with its contact constraints.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"orbiter_ros {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        try:
+            mod = importlib.import_module(f"orbiter_ros.cli.{name}")
+        except ModuleNotFoundError as e:
+            if e.name == f"orbiter_ros.cli.{name}":
+                continue  # not built yet
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``orbiter`` command; returns the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 1
+    try:
+        return int(args.func(args) or 0)
+    except OrbiterError as e:
+        print(f"orbiter {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"orbiter {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

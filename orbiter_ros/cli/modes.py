@@ -1,0 +1,69 @@
+"""``orbiter modes``: natural frequencies and mode shapes of an orbiter design (paper §4.1)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from orbiter_ros.cli._common import add_config_arg
+from orbiter_ros.model.design import Design, load_design
+from orbiter_ros.model.eom import COORDINATES, Modes, modes
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "modes", help="natural frequencies (Hz) and mass-normalised mode shapes of a design",
+        description="Undamped natural frequencies of the orbiter on its backchamber seals, from "
+        "K phi = omega^2 M phi (paper eq. 7, corrected), with mass-normalised mode shapes in the "
+        "coordinates (z_o [m], theta_x [rad], theta_y [rad]) and modal damping ratios.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n  orbiter modes\n  orbiter modes --config my_design.yaml --json | jq .frequencies_hz",
+    )
+    add_config_arg(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object (SI units) instead of a table")
+    p.set_defaults(func=run)
+
+
+def modes_report(d: Design, md: Modes) -> dict[str, Any]:
+    """The JSON-able report of ``orbiter modes --json``."""
+    mp = d.mass
+    return {
+        "design": d.name,
+        "coordinates": list(COORDINATES),
+        "frequencies_hz": md.frequencies_hz.tolist(),
+        "mode_shapes": md.mode_shapes.tolist(),
+        "damping_ratios": md.damping_ratios.tolist(),
+        "mass_matrix": md.M.tolist(),
+        "damping_matrix": md.C.tolist(),
+        "stiffness_matrix": md.K.tolist(),
+        "parameters": {
+            "m_kg": mp.m_kg, "e_cx_m": mp.e_cx_m, "e_cy_m": mp.e_cy_m, "e_cz_m": mp.e_cz_m,
+            "I_xx_kgm2": mp.I_xx_kgm2, "I_yy_kgm2": mp.I_yy_kgm2, "I_xy_kgm2": mp.I_xy_kgm2,
+            "mass_properties_source": mp.source,
+            "seals": [{"r_m": s.r_m, "k_N_per_m2": s.k_N_per_m2, "c_Ns_per_m2": s.c_Ns_per_m2} for s in d.seals],
+        },
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    d = load_design(args.config)
+    md = modes(d)
+    if args.json:
+        print(json.dumps(modes_report(d, md), indent=2))
+        return 0
+    mp = d.mass
+    print(f"design: {d.name}  ({d.source})")
+    print(f"orbiter: m = {mp.m_kg:.4f} kg, CG = ({mp.e_cx_m * 1e3:.3f}, {mp.e_cy_m * 1e3:.3f}, "
+          f"{mp.e_cz_m * 1e3:.3f}) mm, I_xx = {mp.I_xx_kgm2:.4e}, I_yy = {mp.I_yy_kgm2:.4e}, "
+          f"I_xy = {mp.I_xy_kgm2:.4e} kg m^2 (about O_o; {mp.source})")
+    print()
+    print(f"{'mode':>4}  {'f [Hz]':>9}  {'zeta':>7}   {'z_o [m]':>11} {'theta_x [rad]':>14} {'theta_y [rad]':>14}")
+    for j in range(3):
+        ph = md.mode_shapes[:, j]
+        print(f"{j + 1:>4}  {md.frequencies_hz[j]:9.2f}  {md.damping_ratios[j]:7.4f}   "
+              f"{ph[0]:11.4e} {ph[1]:14.4e} {ph[2]:14.4e}")
+    print()
+    print("mode shapes are mass-normalised (phi^T M phi = 1, SI units); "
+          "paper's case study: 192.02, 201.04, 265.68 Hz")
+    return 0

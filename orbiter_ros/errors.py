@@ -1,0 +1,26 @@
+"""Error types shown to users as one clear line (the CLI never prints a traceback for these)."""
+
+from __future__ import annotations
+
+
+class OrbiterError(Exception):
+    """Base class of every error a user can cause with bad input (exit code 2 in the CLI)."""
+
+
+class DesignError(OrbiterError):
+    """An invalid design file: names the file, the field and the reason."""
+
+    def __init__(self, field: str, reason: str, source: str | None = None) -> None:
+        self.field = field
+        self.reason = reason
+        self.source = source
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}invalid design field '{field}': {reason}")
+
+
+class InputDataError(OrbiterError):
+    """Bad input data (a CSV column, a bag topic, a sample): names where and why."""
+
+
+class SolverError(OrbiterError):
+    """The solver cannot continue (divergence, penetration, non-finite loads): names time and crank angle."""

@@ -1,0 +1,1 @@
+"""Thin rclpy node shells: parameters, topics and QoS; the physics lives in orbiter_ros.model."""
