@@ -598,7 +598,7 @@ def config_path(name: str) -> Path:
         from ament_index_python.packages import get_package_share_directory
 
         candidates.append(Path(get_package_share_directory("orbiter_ros")) / "config" / name)
-    except Exception:  # noqa: BLE001 - ament index not available or package not registered
+    except Exception:  # ament index not available or package not registered
         pass
     for c in candidates:
         if c.is_file():
