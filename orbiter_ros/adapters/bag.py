@@ -1,0 +1,700 @@
+"""rosbag2 I/O with ``rosbags`` (0.11): a deterministic rig-bag writer and a fast streaming reader.
+
+Writer — :class:`BagWriter`::
+
+    with BagWriter(path, storage="mcap", custom_data={"synthetic": "true"}) as w:
+        h = w.add_joint_state_topic("/rig/pressures", "fixed_scroll", ("t1", "t2", ...))
+        w.write_joint_states(h, stamp_ns, position, velocity=None)   # arrays, one row per sample
+
+MCAP (default, zstd chunk compression) or sqlite3 (``storage="sqlite3"``), rosbag2 format version
+9 with metadata.yaml written by rosbags. Messages are CDR-serialised through a per-topic byte
+template (identical bytes to ``typestore.serialize_cdr``; checked in ``test/test_contract_bags.py``).
+Nothing in the output depends on the wall clock or a random id: the same inputs give the same bytes.
+
+Reader — :func:`iter_samples` (the replay's fast path; memory bounded by ``chunk_samples``)::
+
+    for chunk in iter_samples(path, topics=("/rig/crank", "/rig/pressures", "/rig/probes")):
+        chunk.stamp_ns                      # int64 (n,)  acquisition time (header.stamp, ns)
+        chunk.position["/rig/pressures"]    # float64 (n, k), columns = chunk.names["/rig/pressures"]
+        chunk.velocity["/rig/crank"]        # float64 (n, k) (empty (n, 0) when the topic has none)
+        chunk.column("/rig/pressures", "t1")  # one channel (n,)
+        chunk.index0                        # sample index (in the bag) of row 0
+
+Messages of the requested topics are grouped by ``header.stamp``: one row per stamp of the first
+topic (the driver, normally ``/rig/crank``); every other requested topic must carry a message with
+the same stamp (``missing="error"``, the contract) or its last value is held (``missing="hold"``).
+Stamps must increase strictly on every topic. JointState payloads are decoded in bulk with numpy
+from the byte layout of the topic's first message (falling back to ``typestore.deserialize_cdr``
+for any message whose layout differs), ~10x faster than deserialising message by message.
+``channels`` reorders/selects columns by name (a missing name is an error naming the topic).
+
+Errors (unreadable/truncated bag, missing topic, out-of-order or repeated stamps, non-finite
+values with ``validate=True``) raise :class:`orbiter_ros.errors.InputDataError` naming the bag,
+topic and sample.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections import deque
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from orbiter_ros.contract import CRANK_TOPIC, JOINT_STATE
+from orbiter_ros.errors import InputDataError
+from orbiter_ros.records import RigChunk
+
+STORAGE_FORMATS = ("mcap", "sqlite3")
+
+_typestore: Any = None
+
+
+def typestore() -> Any:
+    """The ROS 2 Jazzy typestore of ``rosbags`` (cached)."""
+    global _typestore
+    if _typestore is None:
+        from rosbags.typesys import Stores, get_typestore
+
+        _typestore = get_typestore(Stores.ROS2_JAZZY)
+    return _typestore
+
+
+# --------------------------------------------------------------------------------------------
+# JointState CDR layout (little-endian CDR: 4-byte encapsulation header, alignment relative to byte 4)
+# --------------------------------------------------------------------------------------------
+def _align(off: int, n: int) -> int:
+    rel = off - 4
+    return 4 + ((rel + n - 1) // n) * n
+
+
+@dataclass(frozen=True)
+class _JsLayout:
+    """Byte layout of one serialised JointState: fixed frame_id/names, n positions/velocities."""
+
+    size: int
+    prefix_end: int  # bytes [12, prefix_end) hold frame_id, names and the position count
+    frame_id: str
+    names: tuple[str, ...]
+    pos_off: int
+    n_pos: int
+    vel_off: int
+    n_vel: int
+    eff_off: int
+    n_eff: int
+
+
+def _js_build(frame_id: str, names: Sequence[str], n_vel: int, n_eff: int = 0) -> tuple[bytes, _JsLayout]:
+    """A zero-stamp, zero-valued JointState CDR template and its layout."""
+    b = bytearray(b"\x00\x01\x00\x00")  # CDR_LE encapsulation
+    b += b"\x00" * 8  # stamp sec, nanosec
+    fid = frame_id.encode() + b"\x00"
+    b += struct.pack("<I", len(fid)) + fid
+
+    def pad(n: int) -> None:
+        b.extend(b"\x00" * (_align(len(b), n) - len(b)))
+
+    pad(4)
+    b += struct.pack("<I", len(names))
+    for nm in names:
+        pad(4)
+        e = nm.encode() + b"\x00"
+        b += struct.pack("<I", len(e)) + e
+    n_pos = len(names)
+    offs = []
+    for n in (n_pos, n_vel, n_eff):
+        pad(4)
+        b += struct.pack("<I", n)
+        if n:
+            pad(8)
+        offs.append(len(b))
+        b += b"\x00" * (8 * n)
+    prefix_end = offs[0]
+    lay = _JsLayout(len(b), prefix_end, frame_id, tuple(names), offs[0], n_pos, offs[1], n_vel, offs[2], n_eff)
+    return bytes(b), lay
+
+
+def _js_parse_layout(raw: bytes | memoryview) -> _JsLayout | None:
+    """The layout of a serialised little-endian JointState, or None if it is not plain CDR_LE."""
+    mv = memoryview(raw)
+    if len(mv) < 16 or mv[1] != 1:
+        return None
+    try:
+        (flen,) = struct.unpack_from("<I", mv, 12)
+        frame_id = bytes(mv[16:16 + flen - 1]).decode()
+        off = _align(16 + flen, 4)
+        (nn,) = struct.unpack_from("<I", mv, off)
+        off += 4
+        names = []
+        for _ in range(nn):
+            off = _align(off, 4)
+            (ln,) = struct.unpack_from("<I", mv, off)
+            names.append(bytes(mv[off + 4:off + 4 + ln - 1]).decode())
+            off += 4 + ln
+        counts, offs = [], []
+        for _ in range(3):
+            off = _align(off, 4)
+            (n,) = struct.unpack_from("<I", mv, off)
+            off += 4
+            if n:
+                off = _align(off, 8)
+            counts.append(n)
+            offs.append(off)
+            off += 8 * n
+        if off > len(mv):
+            return None
+    except (struct.error, UnicodeDecodeError):
+        return None
+    tmpl, lay = _js_build(frame_id, names, counts[1], counts[2])
+    if counts[0] != len(names) or lay.size != len(mv) or tmpl[12:lay.prefix_end] != bytes(mv[12:lay.prefix_end]):
+        return None  # e.g. position count != name count: take the slow, generic path
+    return lay
+
+
+# --------------------------------------------------------------------------------------------
+# Writer
+# --------------------------------------------------------------------------------------------
+@dataclass
+class TopicHandle:
+    """A JointState topic added to a :class:`BagWriter` (its connection and byte template)."""
+
+    topic: str
+    connection: Any
+    template: bytes
+    layout: _JsLayout
+
+
+class BagWriter:
+    """Write a rosbag2 bag (MCAP default, or sqlite3) deterministically; use as a context manager.
+
+    ``custom_data``: string key/values stored in metadata.yaml (e.g. scenario, seed, synthetic).
+    ``compress``: zstd chunk compression (MCAP only; ignored for sqlite3). Raises InputDataError
+    if the target exists or the storage format is unknown.
+    """
+
+    def __init__(self, path: str | Path, storage: str = "mcap", *, compress: bool = True,
+                 custom_data: Mapping[str, str] | None = None) -> None:
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+        if storage not in STORAGE_FORMATS:
+            raise InputDataError(f"unknown bag storage format {storage!r}; choose one of {', '.join(STORAGE_FORMATS)}")
+        self.path = Path(path)
+        if self.path.exists():
+            raise InputDataError(f"{self.path}: exists already; not overwriting (remove it or choose --out)")
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        self._w = Writer(self.path, version=9, storage_plugin=plugin)
+        if compress and storage == "mcap":
+            self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        for k, v in sorted((custom_data or {}).items()):
+            self._w.set_custom_data(str(k), str(v))
+        self._open = False
+
+    def __enter__(self) -> BagWriter:
+        self._w.open()
+        self._open = True
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None) -> None:
+        self._w.__exit__(et, ev, tb)
+        self._open = False
+
+    def add_joint_state_topic(self, topic: str, frame_id: str, names: Sequence[str], *,
+                              with_velocity: bool = False) -> TopicHandle:
+        """Register a JointState topic with fixed channel ``names`` (and velocity if asked)."""
+        conn = self._w.add_connection(topic, JOINT_STATE, typestore=typestore())
+        tmpl, lay = _js_build(frame_id, names, len(names) if with_velocity else 0)
+        return TopicHandle(topic, conn, tmpl, lay)
+
+    def add_topic(self, topic: str, msgtype: str) -> Any:
+        """Register a topic of any type in the typestore; write with :meth:`write_message`."""
+        return self._w.add_connection(topic, msgtype, typestore=typestore())
+
+    def write_message(self, connection: Any, stamp_ns: int, msg: Any) -> None:
+        """Serialise one message object with the typestore and write it at log time ``stamp_ns``."""
+        self._w.write(connection, int(stamp_ns), typestore().serialize_cdr(msg, connection.msgtype))
+
+    def write_joint_states(self, h: TopicHandle, stamp_ns: ArrayLike, position: ArrayLike,
+                           velocity: ArrayLike | None = None) -> None:
+        """Write ``n`` JointState samples: stamps (ns, int), ``position`` (n, k) and optional velocity.
+
+        ``header.stamp`` and the bag's log time are both ``stamp_ns`` (acquisition time).
+        """
+        st = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
+        buf = _serialize_block(h, st, position, velocity)
+        w, conn = self._w, h.connection
+        for i in range(len(st)):
+            w.write(conn, int(st[i]), buf[i].tobytes())
+
+    def write_interleaved(self, handles: Sequence[TopicHandle], stamp_ns: ArrayLike,
+                          positions: Sequence[ArrayLike], velocities: Sequence[ArrayLike | None],
+                          block: int = 4096) -> None:
+        """Write several JointState topics sample by sample (sample-major order in the file)."""
+        st = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
+        w = self._w
+        for a in range(0, len(st), block):
+            b = min(a + block, len(st))
+            bufs = [_serialize_block(h, st[a:b], np.asarray(p)[a:b], None if v is None else np.asarray(v)[a:b])
+                    for h, p, v in zip(handles, positions, velocities, strict=True)]
+            conns = [h.connection for h in handles]
+            for i in range(b - a):
+                t = int(st[a + i])
+                for c, buf in zip(conns, bufs, strict=True):
+                    w.write(c, t, buf[i].tobytes())
+
+
+def _serialize_block(h: TopicHandle, st: NDArray[np.int64], position: ArrayLike,
+                     velocity: ArrayLike | None) -> NDArray[np.uint8]:
+    """CDR bytes (n, size) of n JointState samples of topic ``h`` (template + stamps + values)."""
+    lay = h.layout
+    n = len(st)
+    pos = np.asarray(position, dtype="<f8").reshape(n, -1)
+    if pos.shape[1] != lay.n_pos:
+        raise InputDataError(f"{h.topic}: {pos.shape[1]} position columns for {lay.n_pos} channels")
+    if n and (st.min() < 0 or st.max() >= 2**31 * 1_000_000_000):
+        raise InputDataError(f"{h.topic}: stamps must lie in [0, 2^31) s")
+    buf = np.frombuffer(h.template * n, dtype=np.uint8).reshape(n, lay.size).copy()
+    sec = st // 1_000_000_000
+    buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(-1, 4)
+    buf[:, 8:12] = (st - sec * 1_000_000_000).astype("<u4").view(np.uint8).reshape(-1, 4)
+    buf[:, lay.pos_off:lay.pos_off + 8 * lay.n_pos] = np.ascontiguousarray(pos).view(np.uint8).reshape(n, -1)
+    if lay.n_vel:
+        if velocity is None:
+            raise InputDataError(f"{h.topic}: the topic was registered with velocity; give velocity")
+        vel = np.ascontiguousarray(np.asarray(velocity, dtype="<f8").reshape(n, lay.n_vel))
+        buf[:, lay.vel_off:lay.vel_off + 8 * lay.n_vel] = vel.view(np.uint8).reshape(n, -1)
+    return buf
+
+
+# --------------------------------------------------------------------------------------------
+# Reader
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TopicSummary:
+    """A topic in a bag: type and message count from the bag's index."""
+
+    name: str
+    msgtype: str
+    count: int
+
+
+@dataclass(frozen=True)
+class BagSummary:
+    """A bag's storage, topics, start/end (ns) and custom metadata."""
+
+    path: Path
+    storage: str
+    topics: dict[str, TopicSummary]
+    start_ns: int
+    end_ns: int
+    message_count: int
+    custom_data: dict[str, str]
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first to the last message (s)."""
+        return max(0, self.end_ns - self.start_ns) / 1e9
+
+
+def _bag_error(path: Path, e: BaseException) -> InputDataError:
+    msg = str(e).strip() or type(e).__name__
+    return InputDataError(f"{path}: cannot read bag ({type(e).__name__}: {msg.splitlines()[0]}); "
+                          "is it a complete rosbag2 directory (metadata.yaml + .mcap/.db3)?")
+
+
+def _open_reader(path: str | Path) -> Any:
+    from rosbags.rosbag2 import Reader
+
+    p = Path(path)
+    if not p.exists():
+        raise InputDataError(f"{p}: no such bag")
+    try:
+        r = Reader(p)
+        r.open()
+    except Exception as e:
+        raise _bag_error(p, e) from None
+    return r
+
+
+def bag_summary(path: str | Path) -> BagSummary:
+    """Topics, types, counts, start/end and custom_data of a bag (from its metadata/index)."""
+    p = Path(path)
+    r = _open_reader(p)
+    try:
+        topics = {name: TopicSummary(name, ti.msgtype or "?", int(ti.msgcount)) for name, ti in r.topics.items()}
+        custom: dict[str, str] = {}
+        md = getattr(r.storage, "metadata", None)
+        cd = getattr(md, "custom", None) if md is not None else None
+        if isinstance(cd, Mapping):
+            custom = {str(k): str(v) for k, v in cd.items()}
+        storage = "mcap" if any(x.suffix == ".mcap" for x in (p.iterdir() if p.is_dir() else [p])) else "sqlite3"
+        n = int(r.message_count)
+        start = int(r.start_time) if n else 0
+        end = int(r.end_time) - 1 if n else 0  # rosbags: end_time is one ns after the last message
+        return BagSummary(p, storage, topics, start, end, n, custom)
+    except Exception as e:
+        raise _bag_error(p, e) from None
+    finally:
+        r.close()
+
+
+@dataclass
+class SampleChunk:
+    """A block of consecutive samples, one row per stamp (see the module docstring)."""
+
+    stamp_ns: NDArray[np.int64]
+    names: dict[str, tuple[str, ...]]
+    position: dict[str, NDArray[np.float64]]
+    velocity: dict[str, NDArray[np.float64]]
+    index0: int
+
+    def __len__(self) -> int:
+        return len(self.stamp_ns)
+
+    def column(self, topic: str, channel: str) -> NDArray[np.float64]:
+        """``position`` of one channel of one topic (n,), SI units."""
+        try:
+            j = self.names[topic].index(channel)
+        except (KeyError, ValueError):
+            raise InputDataError(f"{topic}: no channel {channel!r} (has {', '.join(self.names.get(topic, ()))})") \
+                from None
+        return self.position[topic][:, j]
+
+    @property
+    def crank_rad(self) -> NDArray[np.float64]:
+        """Crank angle θ (rad, [0, 2π)) of ``/rig/crank``."""
+        return self.position[CRANK_TOPIC][:, 0]
+
+    @property
+    def omega_rad_s(self) -> NDArray[np.float64]:
+        """Shaft speed Ω (rad/s) of ``/rig/crank``."""
+        return self.velocity[CRANK_TOPIC][:, 0]
+
+
+class _TopicDecoder:
+    """Bulk decoder of one JointState topic's raw messages (fast path + generic fallback)."""
+
+    def __init__(self, bag: Path, topic: str, want: Sequence[str] | None) -> None:
+        self.bag, self.topic, self.want = bag, topic, want
+        self.layout: _JsLayout | None = None
+        self.names: tuple[str, ...] | None = None
+        self.cols: list[int] | None = None
+        self.n_vel = 0
+
+    def _set_names(self, names: tuple[str, ...], n_vel: int, idx: int) -> None:
+        if self.names is None:
+            self.names = names
+            self.n_vel = n_vel
+            if self.want is not None:
+                miss = [c for c in self.want if c not in names]
+                if miss:
+                    raise InputDataError(f"{self.bag}: {self.topic}: missing channel(s) {', '.join(miss)} "
+                                         f"(has {', '.join(names)})")
+                self.cols = [names.index(c) for c in self.want]
+        elif names != self.names:
+            raise InputDataError(f"{self.bag}: {self.topic}: sample {idx}: channel names changed from "
+                                 f"{list(self.names)} to {list(names)}")
+
+    def decode(self, raws: Sequence[bytes], idx0: int) -> tuple[NDArray[np.int64], NDArray[np.float64],
+                                                                 NDArray[np.float64]]:
+        """Stamps (ns), positions (n, k) and velocities (n, kv) of ``raws``."""
+        n = len(raws)
+        if self.layout is None and n:
+            self.layout = _js_parse_layout(raws[0])
+            if self.layout is not None:
+                self._set_names(self.layout.names, self.layout.n_vel, idx0)
+        lay = self.layout
+        fast = lay is not None and all(len(r) == lay.size for r in raws)
+        if fast and lay is not None:
+            arr = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, lay.size)
+            pre = arr[:, 12:lay.prefix_end]
+            if n and not (pre == np.frombuffer(raws[0], dtype=np.uint8)[12:lay.prefix_end]).all():
+                fast = False
+        if fast and lay is not None:
+            sec = np.ascontiguousarray(arr[:, 4:8]).view("<i4").reshape(n).astype(np.int64)
+            nsec = np.ascontiguousarray(arr[:, 8:12]).view("<u4").reshape(n).astype(np.int64)
+            pos = np.ascontiguousarray(arr[:, lay.pos_off:lay.pos_off + 8 * lay.n_pos]).view("<f8")
+            pos = pos.reshape(n, lay.n_pos).astype(np.float64)
+            if lay.n_vel:
+                vel = np.ascontiguousarray(arr[:, lay.vel_off:lay.vel_off + 8 * lay.n_vel]).view("<f8")
+                vel = vel.reshape(n, lay.n_vel).astype(np.float64)
+            else:
+                vel = np.zeros((n, 0))
+            stamps = sec * 1_000_000_000 + nsec
+        else:
+            stamps, pos, vel = self._slow(raws, idx0)
+        if self.cols is not None:
+            pos = pos[:, self.cols]
+            vel = vel[:, self.cols] if vel.shape[1] == len(self.names or ()) else vel
+        return stamps, pos, vel
+
+    def _slow(self, raws: Sequence[bytes], idx0: int) -> tuple[NDArray[np.int64], NDArray[np.float64],
+                                                               NDArray[np.float64]]:
+        ts = typestore()
+        n = len(raws)
+        stamps = np.empty(n, dtype=np.int64)
+        rows_p: list[NDArray[np.float64]] = []
+        rows_v: list[NDArray[np.float64]] = []
+        for i, raw in enumerate(raws):
+            try:
+                m = ts.deserialize_cdr(raw, JOINT_STATE)
+            except Exception as e:
+                raise InputDataError(f"{self.bag}: {self.topic}: sample {idx0 + i}: cannot decode JointState "
+                                     f"({type(e).__name__})") from None
+            names = tuple(m.name)
+            if len(m.position) != len(names):
+                raise InputDataError(f"{self.bag}: {self.topic}: sample {idx0 + i}: {len(m.position)} positions for "
+                                     f"{len(names)} channel names")
+            self._set_names(names, len(m.velocity), idx0 + i)
+            if len(m.velocity) != self.n_vel:
+                raise InputDataError(f"{self.bag}: {self.topic}: sample {idx0 + i}: velocity has {len(m.velocity)} "
+                                     f"entries, expected {self.n_vel}")
+            stamps[i] = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+            rows_p.append(np.asarray(m.position, dtype=np.float64))
+            rows_v.append(np.asarray(m.velocity, dtype=np.float64))
+        k = len(self.names or ())
+        pos = np.array(rows_p).reshape(n, k) if n else np.zeros((0, k))
+        vel = np.array(rows_v).reshape(n, self.n_vel) if n else np.zeros((0, self.n_vel))
+        return stamps, pos, vel
+
+
+def iter_raw(path: str | Path, topics: Sequence[str]) -> Iterator[tuple[str, int, bytes]]:
+    """Raw messages ``(topic, log_time_ns, cdr_bytes)`` of ``topics`` in log-time order (streaming)."""
+    p = Path(path)
+    r = _open_reader(p)
+    try:
+        conns = [c for c in r.connections if c.topic in topics]
+        it = r.messages(connections=conns) if conns else iter(())
+        while True:
+            try:
+                con, t, raw = next(it)
+            except StopIteration:
+                return
+            except InputDataError:
+                raise
+            except Exception as e:
+                raise _bag_error(p, e) from None
+            yield con.topic, t, raw
+    finally:
+        r.close()
+
+
+def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk_samples: int = 4096,
+                 missing: str = "error", channels: Mapping[str, Sequence[str]] | None = None,
+                 validate: bool = True) -> Iterator[SampleChunk]:
+    """Stream a rig bag as :class:`SampleChunk` s of at most ``chunk_samples`` rows (module docstring).
+
+    ``topics``: JointState topics to read, the first one drives the rows (default: ``/rig/crank``
+    plus every other ``/rig/*`` JointState topic in the bag). ``missing``: ``"error"`` or ``"hold"``.
+    ``channels``: per topic, the channel names wanted and their column order. ``validate``: raise
+    on non-finite values and on non-increasing stamps (naming the topic, channel and sample).
+    """
+    p = Path(path)
+    if missing not in ("error", "hold"):
+        raise InputDataError(f"missing must be 'error' or 'hold', got {missing!r}")
+    summ = bag_summary(p)
+    if topics is None:
+        rig = sorted(t for t, s in summ.topics.items() if s.msgtype == JOINT_STATE and t.startswith("/rig/")
+                     and t != CRANK_TOPIC)
+        topics = [CRANK_TOPIC, *rig]
+    topics = list(topics)
+    for t in topics:
+        if t not in summ.topics:
+            raise InputDataError(f"{p}: missing topic {t} (the bag has {', '.join(sorted(summ.topics)) or 'none'})")
+        if summ.topics[t].msgtype != JOINT_STATE:
+            raise InputDataError(f"{p}: {t}: type {summ.topics[t].msgtype}, expected {JOINT_STATE}")
+    chans = channels or {}
+    dec = {t: _TopicDecoder(p, t, chans.get(t)) for t in topics}
+    pend: dict[str, list[bytes]] = {t: [] for t in topics}
+    # decoded but not yet emitted: per topic, deque of (stamps, pos, vel) blocks
+    queues: dict[str, deque[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]] = \
+        {t: deque() for t in topics}
+    count = dict.fromkeys(topics, 0)
+    last_stamp = dict.fromkeys(topics, -(2**62))
+    hold: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]] | None] = dict.fromkeys(topics)
+    driver = topics[0]
+    emitted = 0
+    block = max(64, chunk_samples)
+
+    def flush_topic(t: str) -> None:
+        raws = pend[t]
+        if not raws:
+            return
+        st, po, ve = dec[t].decode(raws, count[t])
+        if validate:
+            d = np.diff(np.concatenate([[last_stamp[t]], st]))
+            bad = np.flatnonzero(d <= 0)
+            if bad.size:
+                i = int(bad[0])
+                kind = "repeated" if d[i] == 0 else "out-of-order (decreasing)"
+                raise InputDataError(f"{p}: {t}: sample {count[t] + i}: {kind} header stamp {int(st[i])} ns")
+            fin = np.isfinite(po)
+            if not fin.all():
+                i, j = np.argwhere(~fin)[0]
+                nm = (chans.get(t) or dec[t].names or ())[j]
+                raise InputDataError(f"{p}: {t}: sample {count[t] + int(i)}: non-finite value {po[i, j]} "
+                                     f"in channel {nm!r}")
+            if ve.size and not np.isfinite(ve).all():
+                i = int(np.argwhere(~np.isfinite(ve))[0][0])
+                raise InputDataError(f"{p}: {t}: sample {count[t] + i}: non-finite velocity")
+        if len(st):
+            last_stamp[t] = int(st[-1])
+        count[t] += len(raws)
+        pend[t] = []
+        queues[t].append((st, po, ve))
+
+    def take(t: str, upto: int | None) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        """Pop everything of topic t with stamp <= upto (all if None) from its queue."""
+        q = queues[t]
+        parts = []
+        while q:
+            st, po, ve = q[0]
+            if upto is None or st[-1] <= upto:
+                parts.append(q.popleft())
+                continue
+            k = int(np.searchsorted(st, upto, side="right"))
+            if k:
+                parts.append((st[:k], po[:k], ve[:k]))
+                q[0] = (st[k:], po[k:], ve[k:])
+            break
+        if not parts:
+            cols = dec[t].cols
+            kp = len(cols) if cols is not None else len(dec[t].names or ())
+            return np.zeros(0, np.int64), np.zeros((0, kp)), np.zeros((0, dec[t].n_vel))
+        return (np.concatenate([x[0] for x in parts]), np.concatenate([x[1] for x in parts]),
+                np.concatenate([x[2] for x in parts]))
+
+    def emit(final: bool) -> Iterator[SampleChunk]:
+        nonlocal emitted
+        for t in topics:
+            flush_topic(t)
+        # rows are complete up to the smallest "latest stamp" over all topics
+        upto = None if final else min(last_stamp.values())
+        st, po, ve = take(driver, upto)
+        if not len(st):
+            return
+        pos = {driver: po}
+        vel = {driver: ve}
+        for t in topics[1:]:
+            s2, p2, v2 = take(t, int(st[-1]))
+            idx = np.searchsorted(s2, st)
+            idxc = np.minimum(idx, max(len(s2) - 1, 0))
+            ok = (idx < len(s2)) & (s2[idxc] == st) if len(s2) else np.zeros(len(st), bool)
+            extra = np.setdiff1d(s2, st, assume_unique=True)
+            if missing == "error" and (not ok.all() or extra.size):
+                if not ok.all():
+                    i = int(np.flatnonzero(~ok)[0])
+                    raise InputDataError(f"{p}: {t}: no message with the stamp of {driver} sample "
+                                         f"{emitted + i} ({int(st[i])} ns): every channel of a sample must "
+                                         "share its header stamp (or replay with missing='hold')")
+                raise InputDataError(f"{p}: {t}: message with stamp {int(extra[0])} ns has no {driver} sample")
+            if missing == "error":
+                pos[t], vel[t] = p2[idxc], v2[idxc]
+                continue
+            # hold: last value at or before each driver stamp
+            k = np.searchsorted(s2, st, side="right") - 1
+            prev = hold[t]
+            cols = p2.shape[1]
+            pp = np.empty((len(st), cols))
+            vv = np.empty((len(st), v2.shape[1]))
+            have = k >= 0
+            if have.any():
+                pp[have], vv[have] = p2[k[have]], v2[k[have]]
+            if (~have).any():
+                if prev is None:
+                    i = int(np.flatnonzero(~have)[0])
+                    raise InputDataError(f"{p}: {t}: no message at or before {driver} sample {emitted + i} "
+                                         f"({int(st[i])} ns) to hold")
+                pp[~have], vv[~have] = prev
+            if len(s2):
+                hold[t] = (p2[-1], v2[-1])
+            elif prev is not None:
+                hold[t] = prev
+            pos[t], vel[t] = pp, vv
+        names = {t: tuple(chans[t]) if t in chans else (dec[t].names or ()) for t in topics}
+        for a in range(0, len(st), chunk_samples):
+            b = min(a + chunk_samples, len(st))
+            yield SampleChunk(st[a:b], names, {t: v[a:b] for t, v in pos.items()},
+                              {t: v[a:b] for t, v in vel.items()}, emitted + a)
+        emitted += len(st)
+
+    n_since = 0
+    for topic, _t, raw in iter_raw(p, topics):
+        pend[topic].append(raw)
+        n_since += 1
+        if n_since >= block * len(topics):
+            n_since = 0
+            yield from emit(final=False)
+    yield from emit(final=True)
+    for t in topics[1:]:
+        if queues[t] and missing == "error":
+            st = queues[t][0][0]
+            if len(st):
+                raise InputDataError(f"{p}: {t}: message with stamp {int(st[0])} ns after the last {driver} sample")
+
+
+def read_all(path: str | Path, topics: Sequence[str] | None = None, **kw: Any) -> SampleChunk:
+    """Read a whole (small) bag into one :class:`SampleChunk` (tests, reports; not the replay path)."""
+    chunks = list(iter_samples(path, topics, **kw))
+    if not chunks:
+        raise InputDataError(f"{path}: no samples")
+    c0 = chunks[0]
+    return SampleChunk(np.concatenate([c.stamp_ns for c in chunks]), c0.names,
+                       {t: np.concatenate([c.position[t] for c in chunks]) for t in c0.position},
+                       {t: np.concatenate([c.velocity[t] for c in chunks]) for t in c0.velocity}, 0)
+
+
+class RigBagStream:
+    """The replay's view of a rig bag: an iterable of :class:`orbiter_ros.records.RigChunk`.
+
+    ``RigChunk.t_s`` is the time (s) since :attr:`t0_ns`, the header stamp (ns) of the bag's first
+    sample (float64 seconds of an epoch stamp would lose sub-µs resolution). Pressures come from
+    ``/rig/pressures`` (``source="transducers"``: transducers + backchamber, suction, discharge, in the
+    contract's order) or ``/rig/chamber_pressures`` (``source="chambers"``); probes from
+    ``/rig/probes`` when the bag has them (``probes=False`` skips them). ``chunk_samples`` bounds memory.
+    Validation as :func:`iter_samples` (plus: pressures must be > 0 Pa, shaft speed finite).
+    """
+
+    def __init__(self, path: str | Path, *, source: str = "transducers", probes: bool = True,
+                 chunk_samples: int = 4096, missing: str = "error",
+                 pressure_channels: Sequence[str] | None = None,
+                 probe_channels: Sequence[str] | None = None) -> None:
+        from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
+
+        if source not in ("transducers", "chambers"):
+            raise InputDataError(f"pressure source must be 'transducers' or 'chambers', got {source!r}")
+        self.path = Path(path)
+        self.summary = bag_summary(self.path)
+        self.pressure_topic = PRESSURES_TOPIC if source == "transducers" else CHAMBER_PRESSURES_TOPIC
+        self.probe_topic = PROBES_TOPIC if probes and PROBES_TOPIC in self.summary.topics else None
+        self.topics = [CRANK_TOPIC, self.pressure_topic] + ([self.probe_topic] if self.probe_topic else [])
+        self.channels: dict[str, Sequence[str]] = {}
+        if pressure_channels is not None:
+            self.channels[self.pressure_topic] = pressure_channels
+        if probe_channels is not None and self.probe_topic:
+            self.channels[self.probe_topic] = probe_channels
+        self.chunk_samples, self.missing = chunk_samples, missing
+        self.t0_ns: int | None = None
+
+    def __iter__(self) -> Iterator[RigChunk]:
+        for c in iter_samples(self.path, self.topics, chunk_samples=self.chunk_samples, missing=self.missing,
+                              channels=self.channels):
+            if self.t0_ns is None:
+                self.t0_ns = int(c.stamp_ns[0])
+            pr = c.position[self.pressure_topic]
+            if pr.size and not (pr > 0).all():
+                i, j = np.argwhere(~(pr > 0))[0]
+                raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
+                                     f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} must be > 0 "
+                                     "(absolute pressure)")
+            if c.velocity[CRANK_TOPIC].shape[1] < 1:
+                raise InputDataError(f"{self.path}: {CRANK_TOPIC}: no velocity (shaft speed, rad/s) in the crank "
+                                     "messages")
+            t_s = (c.stamp_ns - self.t0_ns).astype(np.float64) * 1e-9
+            yield RigChunk(t_s, c.crank_rad.copy(), c.omega_rad_s.copy(), c.names[self.pressure_topic], pr,
+                           c.names[self.probe_topic] if self.probe_topic else (),
+                           c.position[self.probe_topic] if self.probe_topic else None)
