@@ -1,5 +1,9 @@
 """The records that flow through the pipeline: chunks of samples as numpy arrays (SI units).
 
+Every chunk carries ``stamp_ns`` (int64 ns, the acquisition stamp of each sample, copied to the
+output messages' headers) and ``t_s`` (float64 s, run time since the first sample of the run, which
+is what the physics uses: small numbers, exact differences).
+
 A *chunk* holds ``N >= 1`` consecutive samples of one stage's output, as a struct of arrays
 (one row per sample). The ROS nodes handle chunks of one sample, the offline replay chunks of
 many; the stages compute the same numbers either way. No ROS imports here.
@@ -33,6 +37,7 @@ class RigChunk:
     axial displacement (m, + towards the fixed scroll) seen by probe ``probe_names[j]``.
     """
 
+    stamp_ns: NDArray[np.int64]
     t_s: F64
     crank_rad: F64
     omega_rad_s: F64
@@ -46,8 +51,8 @@ class RigChunk:
 
     def slice(self, a: int, b: int) -> RigChunk:
         """Samples ``a:b`` as a new chunk (views)."""
-        return RigChunk(self.t_s[a:b], self.crank_rad[a:b], self.omega_rad_s[a:b], self.pressure_names,
-                        self.pressures_pa[a:b], self.probe_names,
+        return RigChunk(self.stamp_ns[a:b], self.t_s[a:b], self.crank_rad[a:b], self.omega_rad_s[a:b],
+                        self.pressure_names, self.pressures_pa[a:b], self.probe_names,
                         None if self.probes_m is None else self.probes_m[a:b])
 
 
@@ -55,6 +60,7 @@ class RigChunk:
 class LoadChunk:
     """Forcing functions per sample (paper Fig. 6): ``values[:, k]`` is ``LOAD_COLUMNS[k]``."""
 
+    stamp_ns: NDArray[np.int64]
     t_s: F64
     crank_rad: F64
     omega_rad_s: F64
@@ -77,6 +83,7 @@ class StateChunk:
     ``energy_J``: cumulative energy terms (columns ``ENERGY_COLUMNS`` of the solver).
     """
 
+    stamp_ns: NDArray[np.int64]
     t_s: F64
     crank_rad: F64
     omega_rad_s: F64
@@ -118,6 +125,7 @@ class MonitorChunk:
     absent when no probes are recorded), ``error_q = q_model − q_measured``.
     """
 
+    stamp_ns: NDArray[np.int64]
     t_s: F64
     crank_rad: F64
     tilt_rad: F64
