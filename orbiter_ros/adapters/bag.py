@@ -651,8 +651,9 @@ def read_all(path: str | Path, topics: Sequence[str] | None = None, **kw: Any) -
 class RigBagStream:
     """The replay's view of a rig bag: an iterable of :class:`orbiter_ros.records.RigChunk`.
 
-    ``RigChunk.t_s`` is the time (s) since :attr:`t0_ns`, the header stamp (ns) of the bag's first
-    sample (float64 seconds of an epoch stamp would lose sub-µs resolution). Pressures come from
+    ``RigChunk.stamp_ns`` is each sample's header stamp (ns); ``RigChunk.t_s`` the time (s) since
+    :attr:`t0_ns`, the stamp of the bag's first sample (float64 seconds of an epoch stamp would lose
+    sub-µs resolution). Pressures come from
     ``/rig/pressures`` (``source="transducers"``: transducers + backchamber, suction, discharge, in the
     contract's order) or ``/rig/chamber_pressures`` (``source="chambers"``); probes from
     ``/rig/probes`` when the bag has them (``probes=False`` skips them). ``chunk_samples`` bounds memory.
@@ -695,6 +696,6 @@ class RigBagStream:
                 raise InputDataError(f"{self.path}: {CRANK_TOPIC}: no velocity (shaft speed, rad/s) in the crank "
                                      "messages")
             t_s = (c.stamp_ns - self.t0_ns).astype(np.float64) * 1e-9
-            yield RigChunk(t_s, c.crank_rad.copy(), c.omega_rad_s.copy(), c.names[self.pressure_topic], pr,
+            yield RigChunk(c.stamp_ns.copy(), t_s, c.crank_rad.copy(), c.omega_rad_s.copy(), c.names[self.pressure_topic], pr,
                            c.names[self.probe_topic] if self.probe_topic else (),
                            c.position[self.probe_topic] if self.probe_topic else None)
