@@ -68,11 +68,11 @@ operating:
 
 instrumentation:                   # positions in the fixed-scroll frame (m)
   transducers:                     # pressure transducers in the fixed scroll baseplate
-    - {name: t1, x_m: 0.0,    y_m: 0.012}
+    - {name: t1, x_m: 0.0,    y_m: 0.021}
     - {name: t2, x_m: 0.022,  y_m: 0.0}
     - {name: t3, x_m: 0.0,    y_m: -0.031}
     - {name: t4, x_m: -0.040, y_m: 0.0}
-    - {name: t5, x_m: 0.0,    y_m: 0.049}
+    - {name: t5, x_m: 0.0,    y_m: 0.040}
   probes:                          # proximity probes in the crank case, looking at the baseplate bottom
     - {name: p1, x_m: 0.055,   y_m: 0.0}
     - {name: p2, x_m: -0.0275, y_m: 0.04763}
