@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+
+from orbiter_ros.errors import OrbiterError
+
+DEFAULT_BAG = "steady-high-load-a"
+"""The bundled bag replayed when none is given."""
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -10,3 +17,20 @@ def add_config_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", default=None,
                    help="design file (YAML, SI units); default: the bundled reference design "
                    "config/reference_compressor.yaml")
+
+
+def bundled_bags_dir() -> Path:
+    """The folder of the bundled rig bags (source tree, then the install share)."""
+    for c in (Path(__file__).resolve().parent.parent.parent / "bags",
+              Path(sys.prefix) / "share" / "orbiter_ros" / "bags"):
+        if c.is_dir():
+            return c
+    raise OrbiterError("the bundled bags folder was not found (bags/ in the source tree or the install share)")
+
+
+def default_bag() -> Path:
+    """The bundled bag replayed when none is given."""
+    p = bundled_bags_dir() / DEFAULT_BAG
+    if not (p / "metadata.yaml").is_file():
+        raise OrbiterError(f"bundled bag {p} missing: regenerate it with `make bags`")
+    return p

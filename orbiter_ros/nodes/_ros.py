@@ -1,0 +1,180 @@
+"""What every node shell shares: QoS, stamps, message filling, stamp synchronisation, diagnostics.
+
+QoS for the lossless replay path: RELIABLE, KEEP_LAST with a deep queue (:data:`QUEUE_DEPTH`),
+VOLATILE. Reliable keep-last drops silently when a subscriber falls behind by more than the
+depth, so the bag replayer keeps at most ``window`` samples in flight (explicit flow control on
+the monitor's output) with ``window`` well below the depth: nothing can be dropped. Samples that
+never complete (a live stream that outruns the nodes, a node restarted mid-stream) are detected
+by :class:`StampSync` and counted as lost on ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+QUEUE_DEPTH = 5000
+"""Queue depth of every data topic (samples); the replayer's flow-control window stays below it."""
+
+DATA_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+DIAG_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+def stamp_ns(t: Time) -> int:
+    """Header stamp to int ns."""
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def to_time(ns: int) -> Time:
+    """Int ns to a header stamp."""
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def joint_state(ns: int, frame: str, names: Sequence[str], position: Sequence[float] | np.ndarray,
+                velocity: Sequence[float] | np.ndarray = (), effort: Sequence[float] | np.ndarray = ()) -> JointState:
+    """A JointState used as a stamped named-channel array."""
+    m = JointState()
+    m.header.stamp = to_time(ns)
+    m.header.frame_id = frame
+    m.name = list(names)
+    m.position = [float(v) for v in position]
+    m.velocity = [float(v) for v in velocity]
+    m.effort = [float(v) for v in effort]
+    return m
+
+
+def wrench(ns: int, frame: str, f6: np.ndarray) -> WrenchStamped:
+    """WrenchStamped from ``(Fx, Fy, Fz, Mx, My, Mz)``."""
+    m = WrenchStamped()
+    m.header.stamp = to_time(ns)
+    m.header.frame_id = frame
+    m.wrench.force.x, m.wrench.force.y, m.wrench.force.z = (float(v) for v in f6[:3])
+    m.wrench.torque.x, m.wrench.torque.y, m.wrench.torque.z = (float(v) for v in f6[3:])
+    return m
+
+
+def channel_values(msg: JointState, names: Sequence[str], topic: str) -> np.ndarray:
+    """The JointState ``position`` values of ``names`` (matched by name); raises ValueError naming what is wrong."""
+    idx = {n: i for i, n in enumerate(msg.name)}
+    if len(msg.position) != len(msg.name):
+        raise ValueError(f"{topic}: {len(msg.name)} names but {len(msg.position)} positions")
+    missing = [n for n in names if n not in idx]
+    if missing:
+        raise ValueError(f"{topic}: missing channel(s) {', '.join(missing)}")
+    return np.array([msg.position[idx[n]] for n in names], dtype=np.float64)
+
+
+@dataclass
+class StampSync:
+    """Pairs the messages of several topics by header stamp, in stamp order.
+
+    ``put(i, ns, payload)`` returns the complete samples now ready (oldest first) as
+    ``(ns, [payload_0, ...])``. A sample still incomplete when a later one completes is *lost*
+    (one of its messages never came): it is counted in ``lost`` and its stamp kept in ``lost_stamps``
+    (last few). A message at or before the last emitted stamp is *stale* (repeated or out of order).
+    """
+
+    n_inputs: int
+    max_pending: int = 20000
+    pending: dict[int, list[Any]] = field(default_factory=dict)
+    last_emitted: int = -1
+    lost: int = 0
+    stale: int = 0
+    lost_stamps: list[int] = field(default_factory=list)
+
+    def put(self, i: int, ns: int, payload: Any) -> list[tuple[int, list[Any]]]:
+        if ns <= self.last_emitted:
+            self.stale += 1
+            return []
+        slot = self.pending.get(ns)
+        if slot is None:
+            slot = self.pending[ns] = [None] * self.n_inputs
+        slot[i] = payload
+        if any(p is None for p in slot):
+            if len(self.pending) > self.max_pending:
+                self._drop(min(self.pending))
+            return []
+        ready = []
+        for s in sorted(k for k in self.pending if k <= ns):
+            vals = self.pending[s]
+            if s == ns or all(p is not None for p in vals):
+                del self.pending[s]
+                ready.append((s, vals))
+            else:
+                self._drop(s)
+        if ready:
+            self.last_emitted = ready[-1][0]
+        return ready
+
+    def _drop(self, s: int) -> None:
+        del self.pending[s]
+        self.lost += 1
+        self.lost_stamps = [*self.lost_stamps[-9:], s]
+
+    def reset(self) -> None:
+        self.pending.clear()
+        self.last_emitted = -1
+
+
+class Health:
+    """Counters a node publishes on ``/diagnostics`` about once a second, plus immediate problems."""
+
+    def __init__(self, node: Node, name: str) -> None:
+        self.node = node
+        self.name = name
+        self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", DIAG_QOS)
+        self.counters: dict[str, int] = {}
+        self.last_problem = ""
+        self.level = OK
+        node.create_timer(1.0, self.publish)
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def problem(self, message: str, level: int = WARN) -> None:
+        """Report a problem now (logged and published), e.g. bad data on a topic."""
+        self.last_problem = message
+        self.level = max(self.level, level)
+        self.count("problems")
+        self.node.get_logger().warning(message) if level == WARN else self.node.get_logger().error(message)
+        self.publish(message, level)
+
+    def publish(self, message: str | None = None, level: int | None = None) -> None:
+        st = DiagnosticStatus()
+        st.name = f"orbiter/{self.name}"
+        st.hardware_id = "orbiter_ros"
+        st.level = self.level if level is None else level
+        st.message = message if message is not None else (self.last_problem or "ok")
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(self.counters.items())]
+        arr = DiagnosticArray()
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        arr.status = [st]
+        self.pub.publish(arr)
+
+
+def spin(node: Node, stop: Callable[[], bool] | None = None) -> None:
+    """Spin a node with the EventsExecutor (the fastest here: ~20k msgs/s) until shutdown or ``stop()``."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+
+    ex = EventsExecutor()
+    ex.add_node(node)
+    try:
+        while rclpy.ok() and not (stop and stop()):
+            ex.spin_once(timeout_sec=0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        ex.shutdown()

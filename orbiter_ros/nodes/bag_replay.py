@@ -1,0 +1,289 @@
+"""bag_replay: plays a rig rosbag2 (MCAP or sqlite3, read with ``rosbags``) onto the rig topics.
+
+Real time (``rate: 1.0``), at a rate factor, or as fast as lossless lock-step allows
+(``rate: 0.0``). Publishes ``/clock`` for ``use_sim_time``. Messages are published as the bag's raw
+CDR bytes (no re-serialisation). Flow control keeps at most ``window`` samples in flight: a sample
+counts as done when the monitor's ``/orbiter/wobble`` for its stamp arrives, so no queue in the
+suite can overflow (all queues are deeper than ``window``). When paced (rate > 0) and the suite
+falls behind by more than ``late_ms``, the late samples are counted and reported: a stream that
+outruns the nodes is never silently absorbed.
+
+With ``record`` set, the node also records the suite's outputs (raw, as received) to a results
+bag (MCAP) and measures the end-to-end latency from publishing a crank sample to receiving the
+``/orbiter/state`` for it. At the end it prints one JSON summary line (and writes it to
+``summary_file`` if given) and exits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import sys
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from orbiter_ros import contract, outputs
+from orbiter_ros.errors import OrbiterError
+from orbiter_ros.nodes._ros import DATA_QOS, QUEUE_DEPTH, Health, to_time
+
+RECORD_TOPICS = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC,
+                 outputs.EVENTS_TOPIC)
+_TYPES = {t.name: t.msgtype for t in outputs.OUTPUT_TOPICS}
+
+
+def header_stamp_ns(raw: bytes) -> int:
+    """The ``header.stamp`` (ns) of a serialised stamped message (header is its first field)."""
+    sec, nsec = struct.unpack_from("<iI", raw, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+class ResultsRecorder:
+    """Writes raw messages to a results bag (MCAP, rosbags); log time = the message's header stamp."""
+
+    def __init__(self, path: Path, topics: dict[str, str]) -> None:
+        from orbiter_ros.adapters.bag import BagWriter
+
+        self.w = BagWriter(path, "mcap", custom_data={"producer": "orbiter_ros node suite"})
+        self.w.__enter__()
+        self.conns = {t: self.w.add_topic(t, ty) for t, ty in topics.items()}
+        self.count = 0
+
+    def write(self, topic: str, raw: bytes) -> None:
+        self.w.write_raw(self.conns[topic], header_stamp_ns(raw), raw)
+        self.count += 1
+
+    def close(self) -> None:
+        self.w.__exit__(None, None, None)
+
+
+class BagReplay(Node):
+    """Publishes a rig bag sample by sample with flow control; optionally records the outputs."""
+
+    def __init__(self) -> None:
+        super().__init__("bag_replay")
+        p = self.declare_parameter
+        p("bag", "", ParameterDescriptor(description="rig bag to play (directory with metadata.yaml, MCAP or sqlite3)"))
+        p("rate", 0.0, ParameterDescriptor(
+            description="playback rate factor: 1.0 = real time, 2.0 = twice as fast, 0.0 = as fast as lossless "
+            "lock-step allows", floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0)]))
+        p("window", 200, ParameterDescriptor(
+            description="max samples in flight (published, not yet seen on /orbiter/wobble); must stay below the "
+            f"queue depth {QUEUE_DEPTH}", integer_range=[IntegerRange(from_value=1, to_value=QUEUE_DEPTH // 2)]))
+        p("record", "", ParameterDescriptor(description="results bag to write (MCAP directory); empty = none"))
+        p("summary_file", "", ParameterDescriptor(description="write the JSON summary here; empty = stdout only"))
+        p("wait_for_nodes_s", 30.0, ParameterDescriptor(description="how long to wait for the suite's nodes (s)"))
+        p("stall_timeout_s", 10.0, ParameterDescriptor(description="give up when nothing comes back for this long (s)"))
+        p("late_ms", 50.0, ParameterDescriptor(description="paced replay: a sample acknowledged later than this "
+                                               "behind schedule counts as late (ms)"))
+        p("max_samples", 0, ParameterDescriptor(description="stop after this many samples (0 = whole bag)"))
+        g = self.get_parameter
+        self.bag = Path(str(g("bag").value))
+        self.rate = float(g("rate").value)
+        self.window = int(g("window").value)
+        self.record = str(g("record").value)
+        self.summary_file = str(g("summary_file").value)
+        self.wait_for_nodes_s = float(g("wait_for_nodes_s").value)
+        self.stall_timeout_s = float(g("stall_timeout_s").value)
+        self.late_s = float(g("late_ms").value) * 1e-3
+        self.max_samples = int(g("max_samples").value)
+        self.health = Health(self, "bag_replay")
+        self.clock_pub = self.create_publisher(Clock, "/clock", 10)
+        self.pubs: dict[str, Any] = {}
+        self.acked_ns = -1
+        self.acked = 0
+        self.last_ack_wall = time.monotonic()
+        self.sent_wall: dict[int, float] = {}
+        self.latency_s: list[float] = []
+        self.due_wall: deque[tuple[int, float]] = deque()
+        self.late = 0
+        self._inflight: deque[int] = deque()  # stamps published, output not yet seen
+        self._done = 0
+        self.recorder: ResultsRecorder | None = None
+        if self.record:
+            self.recorder = ResultsRecorder(Path(self.record), {t: _TYPES[t] for t in RECORD_TOPICS})
+        for topic in RECORD_TOPICS:
+            self.create_subscription(_msg_class(topic), topic, self._make_cb(topic), DATA_QOS, raw=True)
+
+    def _make_cb(self, topic: str) -> Any:
+        rec = self.recorder
+
+        def cb(raw: bytes) -> None:
+            if rec is not None:
+                rec.write(topic, raw)
+            if topic == outputs.WOBBLE_TOPIC:
+                ns = header_stamp_ns(raw)
+                if ns > self.acked_ns:
+                    self.acked_ns = ns
+                self.acked += 1
+                self.last_ack_wall = time.monotonic()
+                while self.due_wall and self.due_wall[0][0] <= ns:
+                    s, due = self.due_wall.popleft()
+                    if s == ns and time.monotonic() - due > self.late_s:
+                        self.late += 1
+            elif topic == outputs.STATE_TOPIC:
+                t_sent = self.sent_wall.pop(header_stamp_ns(raw), None)
+                if t_sent is not None:
+                    self.latency_s.append(time.perf_counter() - t_sent)
+        return cb
+
+    # ----------------------------------------------------------------------------------------
+    def run(self, executor: Any) -> dict[str, Any]:
+        """Play the bag; returns the summary."""
+        from orbiter_ros.adapters.bag import bag_summary, iter_raw
+
+        summ = bag_summary(self.bag)
+        topics = [t for t in (contract.CRANK_TOPIC, contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC,
+                              contract.PROBES_TOPIC) if t in summ.topics]
+        if contract.CRANK_TOPIC not in topics:
+            raise OrbiterError(f"{self.bag}: no {contract.CRANK_TOPIC} topic: nothing to drive the replay")
+        for t in topics:
+            self.pubs[t] = self.create_publisher(JointState, t, DATA_QOS)
+        self._wait_for_suite(executor, topics)
+        n_pub = 0
+        t0_bag: int | None = None
+        wall0 = time.monotonic()
+        cur_ns: int | None = None
+        group: list[tuple[str, bytes]] = []
+        stop = False
+
+        def flush(ns: int) -> None:
+            nonlocal n_pub
+            while n_pub - self._acked_samples() >= self.window:
+                executor.spin_once(timeout_sec=0.05)
+                if time.monotonic() - self.last_ack_wall > self.stall_timeout_s:
+                    raise OrbiterError(f"suite stalled: no /orbiter/wobble for {self.stall_timeout_s:g} s after "
+                                       f"sample {n_pub} (stamp {ns})")
+            if self.rate > 0 and t0_bag is not None:
+                due = wall0 + (ns - t0_bag) * 1e-9 / self.rate
+                while (dt := due - time.monotonic()) > 0:
+                    executor.spin_once(timeout_sec=min(dt, 0.01))
+                self.due_wall.append((ns, due))
+            self.clock_pub.publish(Clock(clock=to_time(ns)))
+            self.sent_wall[ns] = time.perf_counter()
+            for topic, raw in group:
+                self.pubs[topic].publish(raw)
+            n_pub += 1
+            executor.spin_once(timeout_sec=0.0)
+
+        last = -1
+        for topic, _log_ns, raw in iter_raw(self.bag, topics):
+            ns = header_stamp_ns(raw)
+            if cur_ns is not None and ns != cur_ns:
+                if t0_bag is None:
+                    t0_bag = cur_ns
+                self._inflight.append(cur_ns)
+                last = cur_ns
+                flush(cur_ns)
+                group = []
+                if self.max_samples and n_pub >= self.max_samples:
+                    stop = True
+                    break
+            cur_ns = ns
+            group.append((topic, raw))
+        if not stop and cur_ns is not None and group:
+            if t0_bag is None:
+                t0_bag = cur_ns
+            self._inflight.append(cur_ns)
+            last = cur_ns
+            flush(cur_ns)
+        # drain: wait for the last sample's output (or a stall)
+        self.last_ack_wall = time.monotonic()
+        while self.acked_ns < last and time.monotonic() - self.last_ack_wall < min(self.stall_timeout_s, 5.0):
+            executor.spin_once(timeout_sec=0.05)
+        t_end = time.monotonic()
+        for _ in range(20):  # let the last events/diagnostics arrive
+            executor.spin_once(timeout_sec=0.01)
+        span_s = (last - t0_bag) * 1e-9 + 1.0 / contract.SAMPLE_RATE_HZ if t0_bag is not None else 0.0
+        wall = t_end - wall0
+        lat = np.array(self.latency_s) * 1e3
+        summary = {
+            "bag": str(self.bag), "samples_published": n_pub, "samples_acknowledged": self.acked,
+            "messages_lost": n_pub - self.acked, "late_samples": self.late,
+            "bag_duration_s": span_s, "wall_s": wall, "realtime_factor": span_s / wall if wall > 0 else math.inf,
+            "messages_per_s_published": n_pub * len(topics) / wall if wall > 0 else 0.0,
+            "latency_median_ms": float(np.median(lat)) if lat.size else None,
+            "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
+            "recorded_messages": self.recorder.count if self.recorder else 0,
+            "record": self.record or None,
+        }
+        if self.recorder:
+            self.recorder.close()
+            self.recorder = None
+        return summary
+
+    def _acked_samples(self) -> int:
+        """How many published samples are done (stamps <= the newest acknowledged output)."""
+        while self._inflight and self._inflight[0] <= self.acked_ns:
+            self._inflight.popleft()
+            self._done += 1
+        return self._done
+
+    def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
+        t_end = time.monotonic() + self.wait_for_nodes_s
+        while time.monotonic() < t_end:
+            ready = all(self.pubs[t].get_subscription_count() > 0 for t in topics
+                        if t in (contract.CRANK_TOPIC, contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC))
+            if ready and self.count_publishers(outputs.WOBBLE_TOPIC) > 0:
+                for _ in range(10):
+                    executor.spin_once(timeout_sec=0.05)
+                return
+            executor.spin_once(timeout_sec=0.1)
+        raise OrbiterError(f"the node suite did not come up within {self.wait_for_nodes_s:g} s (no subscriber on "
+                           f"{contract.CRANK_TOPIC} or no publisher of {outputs.WOBBLE_TOPIC})")
+
+
+def _msg_class(topic: str) -> Any:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import WrenchStamped
+
+    return {outputs.WRENCH: WrenchStamped, outputs.JOINT_STATE: JointState,
+            outputs.DIAGNOSTIC_ARRAY: DiagnosticArray}[_TYPES[topic]]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``bag_replay``: ``bag_replay --ros-args -p bag:=BAG [-p rate:=1.0] [-p record:=OUT]``."""
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node = BagReplay()
+    ex = EventsExecutor()
+    ex.add_node(node)
+    rc = 0
+    try:
+        if not str(node.bag) or str(node.bag) == ".":
+            raise OrbiterError("parameter 'bag' is required (-p bag:=/path/to/bag)")
+        summary = node.run(ex)
+        line = json.dumps(summary)
+        print(line, flush=True)
+        if node.summary_file:
+            Path(node.summary_file).write_text(line + "\n")
+        node.get_logger().info(f"replayed {summary['samples_published']} samples at "
+                               f"{summary['realtime_factor']:.2f}x real time, lost {summary['messages_lost']}")
+    except OrbiterError as e:
+        node.get_logger().error(str(e))
+        print(f"bag_replay: error: {e}", file=sys.stderr)
+        rc = 2
+    except KeyboardInterrupt:
+        rc = 130
+    finally:
+        if node.recorder:
+            node.recorder.close()
+        ex.shutdown()
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

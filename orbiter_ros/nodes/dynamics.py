@@ -1,0 +1,110 @@
+"""dynamics: the constrained Newmark solver in lock-step with the crank-angle topic.
+
+Subscribes ``/rig/crank`` and ``/orbiter/loads``; for each crank sample it waits for that
+sample's loads, advances the solver exactly to the sample's time (sub-stepping internally) and
+publishes ``/orbiter/state`` and ``/orbiter/contact`` for that sample. Speed changes, a stopped
+shaft, angle wrap-around and gaps are handled by ``orbiter_ros.pipeline.DynamicsStage``. The
+service ``~/reset`` (std_srvs/Trigger) re-initialises the solver at the next sample.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from orbiter_ros import contract, outputs
+from orbiter_ros.errors import OrbiterError
+from orbiter_ros.nodes._base import RunClock, declare_design
+from orbiter_ros.nodes._ros import DATA_QOS, ERROR, WARN, Health, StampSync, joint_state, spin, stamp_ns
+from orbiter_ros.pipeline import DynamicsStage
+from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, LoadChunk
+
+
+class Dynamics(Node):
+    """Advances the orbiter model sample by sample."""
+
+    def __init__(self) -> None:
+        super().__init__("dynamics")
+        design = declare_design(self)
+        self.declare_parameter("scheme", design.solver.scheme, ParameterDescriptor(
+            description="time-integration scheme: 'stabilised' (default, contact-stabilised Newmark) or 'paper' "
+            "(position-level Newmark as printed, for comparison only)", read_only=True))
+        self.stage = DynamicsStage(design, str(self.get_parameter("scheme").value))
+        self.health = Health(self, "dynamics")
+        self.clock = RunClock()
+        self.sync = StampSync(2)
+        self.pub_state = self.create_publisher(JointState, outputs.STATE_TOPIC, DATA_QOS)
+        self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, DATA_QOS)
+        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), DATA_QOS)
+        self.create_subscription(WrenchStamped, outputs.LOADS_TOPIC, lambda m: self._put(1, m), DATA_QOS)
+        self.create_service(Trigger, "~/reset", self._reset)
+        self.health.publish("started: solver at rest, waiting for the first crank sample", WARN)
+
+    def _reset(self, _req: Any, resp: Any) -> Any:
+        self.stage.reset()
+        self.clock.reset()
+        self.sync.reset()
+        self.health.problem("reset requested: the solver restarts at rest at the next sample", WARN)
+        resp.success, resp.message = True, "solver reset"
+        return resp
+
+    def _put(self, i: int, msg: Any) -> None:
+        lost = self.sync.lost
+        for ns, (crank, w) in self.sync.put(i, stamp_ns(msg.header.stamp), msg):
+            self._process(ns, crank, w)
+        if self.sync.lost > lost:
+            self.health.count("samples_lost", self.sync.lost - lost)
+            self.health.problem(f"{self.sync.lost} sample(s) lost so far: crank or loads message missing")
+
+    def _process(self, ns: int, crank: Any, w: Any) -> None:
+        self.health.count("samples_in")
+        try:
+            if len(crank.position) < 1 or len(crank.velocity) < 1:
+                raise ValueError(f"{contract.CRANK_TOPIC}: needs position[0] (rad) and velocity[0] (rad/s)")
+            f, m = w.wrench.force, w.wrench.torque
+            vals = dict(zip(("Fz_N", "Mx_Nm", "My_Nm", "Fx_N", "Fy_N", "Mz_Nm"), (f.z, m.x, m.y, f.x, f.y, m.z),
+                            strict=True))
+            row = np.array([[vals.get(c, 0.0) for c in LOAD_COLUMNS]])
+            loads = LoadChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]),
+                              np.array([crank.position[0]], float), np.array([crank.velocity[0]], float), row)
+            st = self.stage.process(loads)
+        except (OrbiterError, ValueError) as e:
+            self.health.count("samples_rejected")
+            self.health.problem(f"sample at stamp {ns} rejected: {e}", ERROR)
+            return
+        for note in self.stage.notes:
+            self.health.problem(note, WARN)
+        self.stage.notes.clear()
+        pos, vel, eff = outputs.state_fields(st)
+        self.pub_state.publish(joint_state(ns, outputs.ORBITER_FRAME, outputs.STATE_CHANNELS, pos[0], vel[0], eff[0]))
+        gp, gv, ge = outputs.contact_fields(st)
+        self.pub_contact.publish(joint_state(ns, outputs.ORBITER_FRAME, FAMILIES, gp[0], gv[0], ge[0]))
+        self.health.count("samples_out")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``dynamics [--ros-args -p design_file:=FILE -p scheme:=stabilised]``."""
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    try:
+        node = Dynamics()
+    except OrbiterError as e:
+        print(f"dynamics: error: {e}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
+    spin(node)
+    node.destroy_node()
+    if rclpy.ok():
+        rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

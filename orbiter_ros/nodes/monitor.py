@@ -1,0 +1,149 @@
+"""monitor: wobble, contact events and model-vs-measured, published and logged to Rerun.
+
+Subscribes ``/orbiter/state``, ``/orbiter/contact`` and (``use_probes: true``) ``/rig/probes``,
+pairs them by stamp and publishes ``/orbiter/wobble`` (tilt magnitude and direction, ``z_o``,
+and the motion reconstructed from the proximity probes with the model-minus-measured error) and
+``/orbiter/events`` (diagnostic_msgs: one status per finished contact episode). With ``rerun``
+set (``spawn``, ``connect`` or a ``.rrd`` path) it logs the same recording layout as
+``orbiter replay``. The analysis is ``orbiter_ros.pipeline.MonitorStage``.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from orbiter_ros import contract, outputs
+from orbiter_ros.errors import OrbiterError
+from orbiter_ros.nodes._base import RunClock, declare_design
+from orbiter_ros.nodes._ros import (
+    DATA_QOS,
+    ERROR,
+    Health,
+    StampSync,
+    channel_values,
+    joint_state,
+    spin,
+    stamp_ns,
+    to_time,
+)
+from orbiter_ros.pipeline import MonitorStage
+from orbiter_ros.records import FAMILIES, ContactEvent, StateChunk
+
+
+class Monitor(Node):
+    """Turns the model state into wobble, events and model-vs-measured."""
+
+    def __init__(self) -> None:
+        super().__init__("monitor")
+        design = declare_design(self)
+        self.declare_parameter("use_probes", True, ParameterDescriptor(
+            description="pair each sample with /rig/probes and publish the measured wobble (needs >= 3 probes "
+            "in the design)", read_only=True))
+        self.declare_parameter("rerun", "", ParameterDescriptor(
+            description="Rerun logging: '' (off), 'spawn' (start a viewer), 'connect' (default viewer URL), "
+            "'connect:URL', or a path ending in .rrd", read_only=True))
+        self.declare_parameter("event_threshold_N", 1e-3, ParameterDescriptor(
+            description="a family is in contact while its resultant force exceeds this (N)", read_only=True))
+        probes = contract.probe_channels(design) if self.get_parameter("use_probes").value else ()
+        self.stage = MonitorStage(design, probes, float(self.get_parameter("event_threshold_N").value))
+        self.health = Health(self, "monitor")
+        self.clock = RunClock()
+        self.sync = StampSync(3 if self.stage.has_probes else 2)
+        self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, DATA_QOS)
+        self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, DATA_QOS)
+        self.wobble_names = outputs.wobble_names(self.stage.has_probes)
+        self.create_subscription(JointState, outputs.STATE_TOPIC, lambda m: self._put(0, m), DATA_QOS)
+        self.create_subscription(JointState, outputs.CONTACT_TOPIC, lambda m: self._put(1, m), DATA_QOS)
+        if self.stage.has_probes:
+            self.create_subscription(JointState, contract.PROBES_TOPIC, lambda m: self._put(2, m), DATA_QOS)
+        self.rerun: Any = None
+        target = str(self.get_parameter("rerun").value)
+        if target:
+            from orbiter_ros.adapters.rerun_log import LiveRerun
+
+            self.rerun = LiveRerun.from_target(design, target)
+
+    def _put(self, i: int, msg: JointState) -> None:
+        lost = self.sync.lost
+        for ns, msgs in self.sync.put(i, stamp_ns(msg.header.stamp), msg):
+            self._process(ns, msgs)
+        if self.sync.lost > lost:
+            self.health.count("samples_lost", self.sync.lost - lost)
+            self.health.problem(f"{self.sync.lost} sample(s) lost so far: state, contact or probe message missing")
+
+    def _process(self, ns: int, msgs: list[Any]) -> None:
+        self.health.count("samples_in")
+        try:
+            s, c = msgs[0], msgs[1]
+            sv = channel_values(s, outputs.STATE_CHANNELS, outputs.STATE_TOPIC)
+            idx = {n: k for k, n in enumerate(s.name)}
+            vel = np.array([s.velocity[idx[n]] for n in outputs.STATE_CHANNELS])
+            acc = np.array([s.effort[idx[n]] for n in outputs.STATE_CHANNELS])
+            cidx = {n: k for k, n in enumerate(c.name)}
+            gap = np.array([c.position[cidx[f]] for f in FAMILIES])
+            act = np.array([c.velocity[cidx[f]] for f in FAMILIES])
+            force = np.array([c.effort[cidx[f]] for f in FAMILIES])
+            st = StateChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]), sv[3:4], vel[3:4],
+                            sv[None, :3], vel[None, :3], acc[None, :3], force[None, :], gap[None, :],
+                            act[None, :].astype(np.int64))
+            probes = None
+            if self.stage.has_probes:
+                probes = channel_values(msgs[2], self.stage.probe_names, contract.PROBES_TOPIC)[None, :]
+            mon = self.stage.process(st, probes)
+        except (OrbiterError, ValueError, KeyError, IndexError) as e:
+            self.health.count("samples_rejected")
+            self.health.problem(f"sample at stamp {ns} rejected: {e}", ERROR)
+            return
+        wob = outputs.wobble_fields(mon)[0]
+        self.pub_wobble.publish(joint_state(ns, outputs.ORBITER_FRAME, self.wobble_names, wob))
+        if mon.events:
+            self._publish_events(ns, mon.events)
+        if self.rerun is not None:
+            self.rerun.add(st, mon)
+        self.health.count("samples_out")
+
+    def _publish_events(self, ns: int, events: list[ContactEvent]) -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = to_time(ns)
+        for ev in events:
+            name, msg, kv = outputs.event_status(ev)
+            arr.status.append(DiagnosticStatus(level=DiagnosticStatus.OK, name=name, message=msg,
+                                               hardware_id="orbiter_ros",
+                                               values=[KeyValue(key=k, value=v) for k, v in kv]))
+            self.health.count(f"events_{ev.family}")
+        self.pub_events.publish(arr)
+
+    def close(self) -> None:
+        if self.rerun is not None:
+            self.rerun.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``monitor [--ros-args -p design_file:=FILE -p rerun:=spawn]``."""
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    try:
+        node = Monitor()
+    except OrbiterError as e:
+        print(f"monitor: error: {e}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
+    try:
+        spin(node)
+    finally:
+        node.close()
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,256 @@
+"""The one pipeline: ingest → dynamics → monitor, shared by the ROS nodes and the offline replay.
+
+Each stage is an object with a ``process(chunk) -> chunk`` step contract over chunks of ``N >= 1``
+consecutive samples (``orbiter_ros.records``). The node shells call the stages with one sample per
+message; the offline replay calls them with thousands. A stage's output for a sample does not
+depend on how the stream was chunked, so ROS replay and offline replay give the same numbers
+(``test/test_ros_suite.py`` checks it to 1e-12).
+
+Bad samples raise :class:`orbiter_ros.errors.InputDataError` naming the channel and the sample's
+stamp; the offline replay stops with that message (non-zero exit), a node publishes it as a
+diagnostic and drops the sample (nothing is published from bad data). Recoverable oddities
+(gaps in the stream, crank-angle jumps, a stopped shaft) are appended to ``stage.notes`` and the
+stage carries on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from orbiter_ros.errors import InputDataError
+from orbiter_ros.model.design import Design
+from orbiter_ros.model.wobble import ContactEventDetector, tilt
+from orbiter_ros.records import (
+    FAMILIES,
+    LOAD_COLUMNS,
+    ContactEvent,
+    LoadChunk,
+    MonitorChunk,
+    RigChunk,
+    StateChunk,
+)
+
+PRESSURE_MAX_PA = 2.0e7
+"""Largest plausible absolute pressure (Pa): above it a sample is rejected as absurd (200 bar)."""
+
+
+def _stamp(ns: int) -> str:
+    return f"stamp {ns * 1e-9:.6f} s"
+
+
+def check_pressures(stamp_ns: np.ndarray, names: Sequence[str], p_pa: np.ndarray, topic: str) -> None:
+    """Raise InputDataError at the first non-finite, non-positive or absurd pressure (channel and sample)."""
+    bad = ~np.isfinite(p_pa) | (p_pa <= 0) | (p_pa > PRESSURE_MAX_PA)
+    if bad.any():
+        i, j = (int(v) for v in np.argwhere(bad)[0])
+        v = p_pa[i, j]
+        why = "not finite" if not math.isfinite(v) else ("not positive (absolute pressure)" if v <= 0
+                                                         else f"above {PRESSURE_MAX_PA:g} Pa")
+        raise InputDataError(f"{topic}: channel {names[j]!r}, {_stamp(int(stamp_ns[i]))}: pressure {v!r} Pa is {why}")
+
+
+class IngestStage:
+    """Pressures → forcing functions ``F_z, M_x, M_y`` (+ in-plane terms) about ``O_o`` (paper §4.2, Fig. 6).
+
+    ``source``: ``"transducers"`` (rig transducer channels + backchamber) or ``"chambers"``
+    (per-chamber pressures + backchamber). The shaft's angular acceleration (for the hub
+    reaction's tangential inertia) is the backward difference of the shaft speed over the sample
+    interval (carried across chunks).
+    """
+
+    def __init__(self, design: Design, pressure_names: Sequence[str], source: str = "transducers",
+                 topic: str = "/rig/pressures") -> None:
+        from orbiter_ros.model.loads import LoadModel
+
+        self.design = design
+        self.names = tuple(pressure_names)
+        self.source = source
+        self.topic = topic
+        self.model = LoadModel(design)
+        if "backchamber" not in self.names:
+            raise InputDataError(f"{topic}: no 'backchamber' channel (channels: {', '.join(self.names)})")
+        self._i_bc = self.names.index("backchamber")
+        if source == "transducers":
+            want = [t.name for t in design.instrumentation.transducers]
+        else:
+            want = [n for n in self.names if n not in ("backchamber", "suction", "discharge")]
+        missing = [n for n in want if n not in self.names]
+        if missing:
+            raise InputDataError(f"{topic}: missing channel(s) {', '.join(missing)} required by the design")
+        self._cols = [(n, self.names.index(n)) for n in want]
+        self._prev: tuple[int, float] | None = None
+
+    def reset(self) -> None:
+        self._prev = None
+
+    def process(self, rig: RigChunk) -> LoadChunk:
+        """Loads for every sample of ``rig`` (raises InputDataError on a bad pressure)."""
+        check_pressures(rig.stamp_ns, rig.pressure_names, rig.pressures_pa, self.topic)
+        om = rig.omega_rad_s
+        if not np.isfinite(om).all() or not np.isfinite(rig.crank_rad).all():
+            i = int(np.flatnonzero(~(np.isfinite(om) & np.isfinite(rig.crank_rad)))[0])
+            raise InputDataError(f"/rig/crank: {_stamp(int(rig.stamp_ns[i]))}: crank angle or shaft speed not finite")
+        alpha = self._alpha(rig.stamp_ns, om)
+        p = {n: rig.pressures_pa[:, j] for n, j in self._cols}
+        pbc = rig.pressures_pa[:, self._i_bc]
+        if self.source == "transducers":
+            ls = self.model.from_transducers(rig.crank_rad, p, pbc, omega_rad_s=om, alpha_rad_s2=alpha)
+        else:
+            ls = self.model.from_chamber_pressures(rig.crank_rad, p, pbc, omega_rad_s=om, alpha_rad_s2=alpha)
+        values = np.column_stack([np.asarray(ls.total[c], dtype=np.float64) for c in LOAD_COLUMNS])
+        return LoadChunk(rig.stamp_ns, rig.t_s, rig.crank_rad, om, values)
+
+    def _alpha(self, stamp_ns: np.ndarray, om: np.ndarray) -> np.ndarray:
+        prev_ns = np.empty_like(stamp_ns)
+        prev_om = np.empty_like(om)
+        prev_ns[1:], prev_om[1:] = stamp_ns[:-1], om[:-1]
+        if self._prev is None:
+            prev_ns[0], prev_om[0] = stamp_ns[0], om[0]
+        else:
+            prev_ns[0], prev_om[0] = self._prev
+        self._prev = (int(stamp_ns[-1]), float(om[-1]))
+        dt = (stamp_ns - prev_ns).astype(np.float64) * 1e-9
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a = np.where(dt > 0, (om - prev_om) / np.where(dt > 0, dt, 1.0), 0.0)
+        return a
+
+
+class DynamicsStage:
+    """The constrained Newmark solver in lock-step with the crank samples (paper §2.4, §3).
+
+    Each sample advances the solver exactly to that sample's time (sub-stepping internally), with
+    the loads of that sample. The first sample after construction or :meth:`reset` starts the
+    solver at rest in the seated position.
+    """
+
+    GAP_SAMPLES = 20
+    """A sample interval longer than this many nominal periods is noted as a gap (and bridged)."""
+
+    def __init__(self, design: Design, scheme: str | None = None, sample_rate_hz: float | None = None) -> None:
+        from orbiter_ros.contract import SAMPLE_RATE_HZ
+        from orbiter_ros.model.solver import OrbiterSolver
+
+        self.design = design
+        self.solver = OrbiterSolver(design, scheme=scheme or design.solver.scheme)
+        self.period_s = 1.0 / (sample_rate_hz or SAMPLE_RATE_HZ)
+        self.notes: list[str] = []
+        self._started = False
+        self._last_ns = -1
+
+    def reset(self) -> None:
+        self._started = False
+        self._last_ns = -1
+
+    def process(self, loads: LoadChunk) -> StateChunk:
+        """States for every sample of ``loads`` (which carries each sample's crank angle and speed)."""
+        n = len(loads)
+        st = loads.stamp_ns
+        if n == 0:
+            return self._empty()
+        prev = np.concatenate([[self._last_ns], st[:-1]])
+        bad = st <= prev
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            kind = "repeated" if st[i] == prev[i] else "out-of-order"
+            raise InputDataError(f"/rig/crank: {_stamp(int(st[i]))}: {kind} stamp (previous {_stamp(int(prev[i]))})")
+        F = loads.values[:, :3]
+        if not np.isfinite(F).all():
+            i = int(np.flatnonzero(~np.isfinite(F).all(axis=1))[0])
+            raise InputDataError(f"/orbiter/loads: {_stamp(int(st[i]))}: non-finite load")
+        if not self._started:
+            self.solver.reset(float(loads.t_s[0]), float(loads.crank_rad[0]), float(loads.omega_rad_s[0]))
+            self._started = True
+        dt_s = (st - prev).astype(np.float64) * 1e-9
+        for i in (int(k) for k in np.flatnonzero(dt_s > self.GAP_SAMPLES * self.period_s)):
+            if prev[i] >= 0:
+                self.notes.append(f"gap of {dt_s[i] * 1e3:.1f} ms before {_stamp(int(st[i]))}: bridged")
+        res = self.solver.advance_many(loads.t_s, loads.crank_rad, loads.omega_rad_s, F)
+        self._last_ns = int(st[-1])
+        return StateChunk(st, loads.t_s, loads.crank_rad, loads.omega_rad_s, res.q, res.qd, res.qdd,
+                          res.contact_force_N, res.min_gap_m, res.active_points, res.energy_J)
+
+    def _empty(self) -> StateChunk:
+        z = np.zeros((0, 3))
+        zf = np.zeros((0, len(FAMILIES)))
+        return StateChunk(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0), z, z, z, zf, zf,
+                          np.zeros((0, len(FAMILIES)), np.int64))
+
+
+class MonitorStage:
+    """Wobble, contact events and model-vs-measured from the proximity probes (paper Fig. 7)."""
+
+    def __init__(self, design: Design, probe_names: Sequence[str] = (), event_threshold_N: float = 1e-3) -> None:
+        self.design = design
+        pos = {p.name: (p.x_m, p.y_m) for p in design.instrumentation.probes}
+        unknown = [n for n in probe_names if n not in pos]
+        if unknown:
+            raise InputDataError(f"/rig/probes: channel(s) {', '.join(unknown)} not in the design's instrumentation")
+        self.probe_names = tuple(probe_names)
+        self.probe_xy = np.array([pos[n] for n in self.probe_names]) if self.probe_names else np.zeros((0, 2))
+        if len(self.probe_names) >= 3:
+            from orbiter_ros.model.probes import check_probe_layout
+
+            check_probe_layout(self.probe_xy)
+        self.events = ContactEventDetector(FAMILIES, event_threshold_N)
+
+    @property
+    def has_probes(self) -> bool:
+        return len(self.probe_names) >= 3
+
+    def process(self, state: StateChunk, probes_m: np.ndarray | None = None) -> MonitorChunk:
+        mag, ang = tilt(state.q)
+        meas = err = None
+        if self.has_probes and probes_m is not None:
+            if not np.isfinite(probes_m).all():
+                i, j = (int(v) for v in np.argwhere(~np.isfinite(probes_m))[0])
+                raise InputDataError(f"/rig/probes: channel {self.probe_names[j]!r}, "
+                                     f"{_stamp(int(state.stamp_ns[i]))}: value not finite")
+            from orbiter_ros.model.geometry import orbit_centre_m
+            from orbiter_ros.model.probes import reconstruct_q
+
+            cx, cy = orbit_centre_m(self.design.wrap, state.crank_rad)
+            meas = reconstruct_q(probes_m, self.probe_xy, np.column_stack([cx, cy]))
+            err = state.q - meas
+        ev = self.events.update(state.t_s, state.crank_rad, state.contact_force_N)
+        return MonitorChunk(state.stamp_ns, state.t_s, state.crank_rad, mag, ang, state.q[:, 0].copy(), meas, err, ev)
+
+    def finish(self) -> list[ContactEvent]:
+        """Episodes still open at the end of the stream."""
+        return self.events.flush()
+
+
+@dataclass
+class PipelineOutput:
+    """What one chunk produced at every stage."""
+
+    rig: RigChunk
+    loads: LoadChunk
+    state: StateChunk
+    monitor: MonitorChunk
+    notes: list[str] = field(default_factory=list)
+
+
+class Pipeline:
+    """ingest → dynamics → monitor over a stream of :class:`RigChunk`."""
+
+    def __init__(self, design: Design, pressure_names: Sequence[str], probe_names: Sequence[str] = (),
+                 source: str = "transducers", scheme: str | None = None) -> None:
+        self.design = design
+        topic = "/rig/pressures" if source == "transducers" else "/rig/chamber_pressures"
+        self.ingest = IngestStage(design, pressure_names, source, topic)
+        self.dynamics = DynamicsStage(design, scheme)
+        self.monitor = MonitorStage(design, probe_names)
+
+    def process(self, rig: RigChunk) -> PipelineOutput:
+        loads = self.ingest.process(rig)
+        state = self.dynamics.process(loads)
+        mon = self.monitor.process(state, rig.probes_m)
+        notes, self.dynamics.notes = self.dynamics.notes, []
+        return PipelineOutput(rig, loads, state, mon, notes)
+
+    def finish(self) -> list[ContactEvent]:
+        return self.monitor.finish()

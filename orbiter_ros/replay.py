@@ -1,0 +1,200 @@
+"""The offline replay: a rig bag through the pipeline in one process, no DDS.
+
+Streams the bag in chunks (memory bounded by the chunk size, not the bag length) through
+:class:`orbiter_ros.pipeline.Pipeline` and writes, to the output directory:
+
+- ``results/``: the results bag (MCAP) with the node suite's output topics;
+- ``recording.rrd``: the Rerun recording (and/or a live viewer);
+- ``summary.json``, ``pressures.png``, ``loads.png``, ``wobble.png``: the report.
+
+SIGINT/SIGTERM stop it at the next chunk boundary; everything written so far is closed
+properly (a readable results bag and ``.rrd`` up to the last processed sample) and the summary
+says where it stopped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from orbiter_ros.errors import OrbiterError
+from orbiter_ros.model.design import Design
+
+
+@dataclass
+class ReplayOptions:
+    """What to write and show."""
+
+    out_dir: Path
+    rrd: bool = True
+    spawn: bool = False
+    connect_url: str | None = None
+    report: bool = True
+    results_bag: bool = True
+    chunk_samples: int = 2160
+    progress: bool = True
+    scheme: str | None = None
+    max_samples: int = 0
+    on_chunk: Callable[[Any], None] | None = None
+    extra_summary: dict[str, Any] = field(default_factory=dict)
+
+
+class _Stop:
+    """SIGINT/SIGTERM → stop at the next chunk boundary (handlers restored afterwards)."""
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _Stop:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(ValueError):  # not in the main thread
+                self._old[s] = signal.signal(s, self._handler)
+        return self
+
+    def _handler(self, signum: int, _frame: FrameType | None) -> None:
+        self.signal = signal.Signals(signum).name
+
+    def __exit__(self, *exc: object) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
+    """Replay ``bag`` through the pipeline; returns the summary (also written to summary.json)."""
+    from orbiter_ros.adapters.bag import RigBagStream
+    from orbiter_ros.adapters.results import ResultsBag
+    from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, CRANK_TOPIC, PRESSURES_TOPIC, probe_channels
+    from orbiter_ros.pipeline import Pipeline
+
+    out = opts.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("results", "recording.rrd"):
+        if (out / name).exists():
+            raise OrbiterError(f"{out / name} exists already; not overwriting (remove it or choose another --out)")
+    t_wall0 = time.perf_counter()
+    stream0 = RigBagStream(bag, probes=False, chunk_samples=1)
+    summ = stream0.summary
+    source = "transducers" if PRESSURES_TOPIC in summ.topics else (
+        "chambers" if CHAMBER_PRESSURES_TOPIC in summ.topics else None)
+    if source is None:
+        raise OrbiterError(f"{bag}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in the bag")
+    stream = RigBagStream(bag, source=source, probes=True, chunk_samples=opts.chunk_samples)
+    n_total = summ.topics[CRANK_TOPIC].count if CRANK_TOPIC in summ.topics else 0
+    pipe: Pipeline | None = None
+    results: ResultsBag | None = None
+    rr: Any = None
+    acc: Any = None
+    n_done = 0
+    last_stamp = None
+    last_t = 0.0
+    notes: list[str] = []
+    stopped = None
+    bar: Any = None
+    if opts.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_total, unit="sample", desc=f"replay {bag.name}", leave=False, dynamic_ncols=True)
+    try:
+        with _Stop() as stop:
+            for rig in stream:
+                if pipe is None:
+                    probes = rig.probe_names if rig.probes_m is not None else ()
+                    if probes and tuple(probes) != probe_channels(design):
+                        raise OrbiterError(f"{bag}: /rig/probes channels {', '.join(probes)} do not match the "
+                                           f"design's probes {', '.join(probe_channels(design))}")
+                    pipe = Pipeline(design, rig.pressure_names, probes, source, opts.scheme)
+                    if opts.results_bag:
+                        results = ResultsBag(out / "results", pipe.monitor.has_probes,
+                                             {"producer": "orbiter replay", "source_bag": str(bag)})
+                    rr = _start_rerun(design, opts, pipe.monitor.has_probes)
+                    acc = _start_report(design, opts, pipe.monitor.has_probes)
+                if opts.max_samples and n_done + len(rig) > opts.max_samples:
+                    rig = rig.slice(0, opts.max_samples - n_done)
+                res = pipe.process(rig)
+                notes += res.notes
+                if results is not None:
+                    results.write(res.loads, res.state, res.monitor)
+                if rr is not None:
+                    rr.log_chunk(res.rig, res.loads, res.state, res.monitor)
+                if acc is not None:
+                    acc.add(res.rig, res.loads, res.state, res.monitor)
+                if opts.on_chunk is not None:
+                    opts.on_chunk(res)
+                n_done += len(rig)
+                last_stamp, last_t = int(rig.stamp_ns[-1]), float(rig.t_s[-1])
+                if bar is not None:
+                    bar.update(len(rig))
+                if stop.signal:
+                    stopped = stop.signal
+                    break
+                if opts.max_samples and n_done >= opts.max_samples:
+                    break
+            if pipe is not None:
+                tail = pipe.finish()
+                if tail:
+                    if results is not None and last_stamp is not None:
+                        results.write_events(last_stamp, tail)
+                    if rr is not None:
+                        rr.log_events(tail)
+                    if acc is not None:
+                        acc.add_events(tail)
+    finally:
+        if bar is not None:
+            bar.close()
+        if results is not None:
+            results.close()
+        if rr is not None:
+            rr.close()
+    wall = time.perf_counter() - t_wall0
+    if pipe is None:
+        raise OrbiterError(f"{bag}: no samples to replay")
+    duration = last_t + 1.0 / _rate(n_done, last_t)
+    summary: dict[str, Any] = {
+        "bag": str(bag), "design": design.name, "samples": n_done, "samples_in_bag": n_total,
+        "duration_s": duration, "run_time_s": wall, "realtime_factor": duration / wall if wall > 0 else None,
+        "interrupted": stopped is not None, "stopped_by": stopped,
+        "last_sample_stamp_ns": last_stamp, "last_sample_t_s": last_t,
+        "notes": notes[:100], "notes_total": len(notes),
+        "outputs": {"results_bag": str(out / "results") if results is not None else None,
+                    "recording": str(out / "recording.rrd") if opts.rrd else None},
+        **opts.extra_summary,
+    }
+    if acc is not None:
+        summary.update(acc.summary(run_time_s=wall, realtime_factor=summary["realtime_factor"]))
+        acc.plots(out)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    return summary
+
+
+def _rate(n: int, last_t: float) -> float:
+    from orbiter_ros.contract import SAMPLE_RATE_HZ
+
+    return (n - 1) / last_t if n > 1 and last_t > 0 else SAMPLE_RATE_HZ
+
+
+def _start_rerun(design: Design, opts: ReplayOptions, with_measured: bool) -> Any:
+    if not (opts.rrd or opts.spawn or opts.connect_url):
+        return None
+    from orbiter_ros.adapters.rerun_log import RerunLogger
+
+    lg = RerunLogger(design, with_measured=with_measured)
+    lg.start(path=opts.out_dir / "recording.rrd" if opts.rrd else None, spawn=opts.spawn,
+             connect_url=opts.connect_url)
+    lg.log_static()
+    return lg
+
+
+def _start_report(design: Design, opts: ReplayOptions, with_measured: bool) -> Any:
+    if not opts.report:
+        return None
+    from orbiter_ros.report import ReportAccumulator
+
+    return ReportAccumulator(design, with_measured=with_measured)

@@ -1,0 +1,132 @@
+"""Start the node suite (pressure_ingest, dynamics, monitor, bag_replay) as separate processes.
+
+There is no ``ros2 launch`` here (ROS 2 comes as wheels without the launch system), so this is
+a small launcher: it starts each node in its own process (``python -m orbiter_ros.nodes.X
+--ros-args ...``) on one ROS domain, waits for the replayer to finish, stops the others with
+SIGINT, and returns the replayer's JSON summary. ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
+keeps DDS discovery on this machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from orbiter_ros.errors import OrbiterError
+
+NODES = ("pressure_ingest", "dynamics", "monitor")
+
+
+@dataclass
+class SuiteProcess:
+    """One node process and its log file."""
+
+    name: str
+    proc: subprocess.Popen[bytes]
+    log: Path
+
+
+@dataclass
+class Suite:
+    """The running processing nodes (without the replayer)."""
+
+    procs: list[SuiteProcess] = field(default_factory=list)
+    env: dict[str, str] = field(default_factory=dict)
+
+    def alive(self) -> dict[str, bool]:
+        return {p.name: p.proc.poll() is None for p in self.procs}
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int | None]:
+        for p in self.procs:
+            if p.proc.poll() is None:
+                p.proc.send_signal(signal.SIGINT)
+        t_end = time.monotonic() + timeout_s
+        for p in self.procs:
+            try:
+                p.proc.wait(max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.proc.kill()
+                p.proc.wait()
+        return {p.name: p.proc.returncode for p in self.procs}
+
+
+def ros_env(domain_id: int | None = None) -> dict[str, str]:
+    """Environment for the node processes: one ROS domain, discovery on localhost only."""
+    env = dict(os.environ)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "1")
+    return env
+
+
+def node_cmd(name: str, params: dict[str, Any]) -> list[str]:
+    """The command line of one node with its parameters."""
+    cmd = [sys.executable, "-m", f"orbiter_ros.nodes.{name}", "--ros-args"]
+    for k, v in params.items():
+        val = ("true" if v else "false") if isinstance(v, bool) else str(v)
+        cmd += ["-p", f"{k}:={val}"]
+    return cmd
+
+
+def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, domain_id: int | None = None,
+                monitor_params: dict[str, Any] | None = None, nodes: tuple[str, ...] = NODES) -> Suite:
+    """Start the processing nodes; their stdout/stderr go to ``log_dir/<node>.log``."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    env = ros_env(domain_id)
+    suite = Suite(env=env)
+    for name in nodes:
+        params: dict[str, Any] = {"design_file": design_file}
+        if name == "monitor":
+            params["use_probes"] = use_probes
+            params.update(monitor_params or {})
+        log = log_dir / f"{name}.log"
+        f = log.open("wb")
+        proc = subprocess.Popen(node_cmd(name, params), stdout=f, stderr=subprocess.STDOUT, env=env)
+        suite.procs.append(SuiteProcess(name, proc, log))
+    return suite
+
+
+def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "", window: int = 200,
+               domain_id: int | None = None, record: bool = True, timeout_s: float = 1800.0,
+               extra_replay_params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Start the suite, replay ``bag`` through it, stop it; returns the replayer's summary.
+
+    The results bag goes to ``out_dir/results`` (when ``record``), node logs to ``out_dir/logs``.
+    """
+    from orbiter_ros.adapters.bag import bag_summary
+    from orbiter_ros.contract import PROBES_TOPIC
+
+    summ = bag_summary(bag)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = out_dir / "results"
+    if record and results.exists():
+        raise OrbiterError(f"{results} exists already; not overwriting (choose another --out)")
+    suite = start_nodes(out_dir / "logs", design_file, PROBES_TOPIC in summ.topics, domain_id)
+    summary_file = out_dir / "suite_summary.json"
+    params: dict[str, Any] = {"bag": str(bag), "rate": rate, "window": window, "summary_file": str(summary_file),
+                              "record": str(results) if record else ""}
+    params.update(extra_replay_params or {})
+    log = (out_dir / "logs" / "bag_replay.log").open("wb")
+    try:
+        rp = subprocess.run(node_cmd("bag_replay", params), stdout=log, stderr=subprocess.STDOUT, env=suite.env,
+                            timeout=timeout_s)
+    finally:
+        alive_before_stop = suite.alive()
+        codes = suite.stop()
+        log.close()
+    if rp.returncode != 0 or not summary_file.exists():
+        tail = (out_dir / "logs" / "bag_replay.log").read_text(errors="replace")[-2000:]
+        raise OrbiterError(f"bag_replay failed (exit {rp.returncode}); log tail:\n{tail}")
+    summary: dict[str, Any] = json.loads(summary_file.read_text())
+    summary["nodes_alive_at_end"] = alive_before_stop
+    summary["node_exit_codes"] = codes
+    return summary
