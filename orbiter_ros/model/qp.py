@@ -166,6 +166,16 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
         excl[k] = False
     rnorm[0] = 1.0
     iq = 0
+    # previously active constraints (at most n + 1 are tried first)
+    nw = 0
+    for k in range(m):
+        if warm[k] and use[k] and nw <= n:
+            act[nw] = k  # act doubles as the warm list until the first constraint is added
+            nw += 1
+    wl0 = act[0] if nw > 0 else -1
+    wl1 = act[1] if nw > 1 else -1
+    wl2 = act[2] if nw > 2 else -1
+    wl3 = act[3] if nw > 3 else -1
     status = OK
     max_outer = 4 * (m + n) + 20
     converged = False
@@ -173,8 +183,9 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
         # step 1: the most violated constraint, previously active ones first
         ip = -1
         worst = -FEAS_TOL
-        for k in range(m):
-            if use[k] and warm[k] and not excl[k]:
+        for jw in range(nw):
+            k = wl0 if jw == 0 else (wl1 if jw == 1 else (wl2 if jw == 2 else wl3))
+            if not excl[k]:
                 sk = b[k]
                 for i in range(n):
                     sk -= A[k, i] * x[i]
