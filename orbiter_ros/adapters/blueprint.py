@@ -1,0 +1,79 @@
+"""The Rerun viewer layout, in code (``rerun.blueprint``), for the entities of :mod:`.rerun_log`.
+
+Layout (top to bottom):
+
+1. **Wobble, model | measured** side by side: each column has the tilt trajectory ``θx``–``θy``
+   (2D, mrad, last revolution + current point) over the tilt magnitude and ``z_o`` vs crank angle;
+   a third column is the **3D view** of both scrolls, axial motion exaggerated (factor in its name).
+2. **Contacts, forcing functions, pressures**: contact force per family with the events text log
+   under it, ``F_z`` and ``M_x``/``M_y``, and the pressure channels.
+
+Time-series views plot against the ``crank`` timeline (degrees), the last two revolutions up to
+the time cursor; the time panel opens on ``crank``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from orbiter_ros.model.design import Design
+
+#: crank degrees shown in the time-series views, up to the cursor (two revolutions)
+WINDOW_DEG = 720
+
+#: names of the views (stable: the screenshot test looks them up)
+VIEW_NAMES = (
+    "Model tilt trajectory θx–θy (mrad)", "Model tilt |θ| (rad)", "Model z_o (m)",
+    "Measured tilt trajectory θx–θy (mrad)", "Measured tilt |θ| (rad)", "Measured z_o (m)",
+    "Contact force per family (N)", "Contact events", "Axial force F_z (N)", "Tilting moments M_x, M_y (N m)",
+    "Pressures (Pa abs)",
+)
+
+
+def scene_view_name(exaggeration: float) -> str:
+    """Name of the 3D view, with the exaggeration factor."""
+    return f"Scrolls 3D — axial motion ×{exaggeration:g}"
+
+
+def make_blueprint(design: Design, *, exaggeration: float = 500.0) -> Any:
+    """The default blueprint of a recording (``rerun.blueprint.Blueprint``)."""
+    import rerun.blueprint as rrb
+
+    window = rrb.VisibleTimeRange("crank", start=rrb.TimeRangeBoundary.cursor_relative(seq=-WINDOW_DEG),
+                                  end=rrb.TimeRangeBoundary.cursor_relative())
+    last_rev = rrb.VisibleTimeRange("crank", start=rrb.TimeRangeBoundary.cursor_relative(seq=-360),
+                                    end=rrb.TimeRangeBoundary.cursor_relative())
+
+    def series(name: str, contents: str | list[str]) -> Any:
+        return rrb.TimeSeriesView(name=name, origin="/", contents=contents, time_ranges=[window],
+                                  plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftTop))
+
+    def wobble(src: str, title: str) -> Any:
+        return rrb.Vertical(
+            rrb.Spatial2DView(name=f"{title} tilt trajectory θx–θy (mrad)", origin=f"/{src}/tilt_trajectory",
+                              time_ranges=[last_rev]),
+            series(f"{title} tilt |θ| (rad)", f"/{src}/wobble/tilt_rad"),
+            series(f"{title} z_o (m)", f"/{src}/wobble/z_o_m"),
+            row_shares=[2, 1, 1], name=f"{title} wobble")
+
+    top = rrb.Horizontal(
+        wobble("model", "Model"), wobble("measured", "Measured"),
+        rrb.Vertical(
+            rrb.Spatial3DView(name=scene_view_name(exaggeration), origin="/scene"),
+            rrb.TextDocumentView(name="3D scale", origin="/scene/scale"),
+            row_shares=[5, 1]),
+        column_shares=[1, 1, 1.4])
+    bottom = rrb.Horizontal(
+        rrb.Vertical(series("Contact force per family (N)", "/contact/force/**"),
+                     rrb.TextLogView(name="Contact events", origin="/contact/events"), row_shares=[3, 2]),
+        rrb.Vertical(series("Axial force F_z (N)", "/loads/Fz_N"),
+                     series("Tilting moments M_x, M_y (N m)", ["/loads/Mx_Nm", "/loads/My_Nm"])),
+        series("Pressures (Pa abs)", "/pressures/**"),
+        column_shares=[1.2, 1, 1])
+    return rrb.Blueprint(
+        rrb.Vertical(top, bottom, row_shares=[3, 2]),
+        rrb.TimePanel(timeline="crank", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        collapse_panels=False,
+    )

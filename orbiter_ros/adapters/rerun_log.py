@@ -1,0 +1,493 @@
+"""Rerun recording of a replay or a live run: columnar logging of the pipeline's chunks.
+
+An adapter (no physics): :class:`RerunLogger` turns the chunks of :mod:`orbiter_ros.records` into
+a Rerun recording (``.rrd`` file and/or a live viewer), laid out by
+:func:`orbiter_ros.adapters.blueprint.make_blueprint`. Every per-sample signal is sent with one
+``rr.send_columns`` call per entity and chunk (no per-sample ``rr.log``), so logging costs a few µs
+per chunk and entity, far below the solver.
+
+Timelines
+---------
+- ``time`` (timestamp): the acquisition stamp ``stamp_ns`` of each sample (the bag's header stamps).
+- ``crank`` (sequence): the *unwrapped* crank angle in whole degrees since the start of the run's
+  first revolution (revolution ``n`` spans ``[360 n, 360 (n+1))``). A sequence of degrees, not of
+  sample index, because the paper's figures and an engineer's questions are "vs crank angle": the
+  time-series x axis then reads directly in crank degrees, a window of 720 on it is two
+  revolutions whatever the shaft speed, and a start-up ramp is not stretched by its slow first
+  turns. 1° resolution suffices: the rig samples every 10° at 60 Hz; at lower speeds several
+  samples share a degree and are all kept (rows at the same index).
+
+Entities (stable; SI units, the unit in each name)
+--------------------------------------------------
+Scalars entities with several series hold one *instance* per series, in a fixed order, named
+in the legend by a static ``SeriesLines`` (one row per sample instead of one per series: the
+logging cost is per row). :func:`entity_paths` lists them.
+
+- ``model/wobble/{tilt_rad,z_o_m,theta_x_rad,theta_y_rad}``: model tilt magnitude, axial
+  displacement and tilts (one series each).
+- ``measured/wobble/{tilt_rad,z_o_m,theta_x_rad,theta_y_rad}``: the same from the proximity
+  probes (only when they are recorded); ``error/q``: model − measured, instances
+  ``(z_o_m, theta_x_rad, theta_y_rad)``; ``measured/probes``: raw probe displacements (m), one
+  instance per probe channel.
+- ``model/tilt_trajectory``: LineStrips2D of ``(θx, −θy)`` in **mrad** over the last full
+  revolution, logged when a revolution completes (``−θy`` because Rerun's 2D view draws +y
+  downwards: on screen +θy points up); ``model/tilt_trajectory/current``: Points2D, the current
+  ``(θx, −θy)`` (mrad) every sample; ``measured/tilt_trajectory[/current]``: from the probes.
+- ``contact/force``: resultant normal force (N), one instance per family in ``FAMILIES`` order;
+  ``contact/min_gap``: smallest gap (m), same instances; ``contact/events``: TextLog, one line
+  per finished contact episode, at its release.
+- ``loads/{Fz_N,Mx_Nm,My_Nm}``: the forcing functions about ``O_o``; ``loads/in_plane``:
+  instances ``(Fx_N, Fy_N, Mz_Nm, Fr_N, Ft_N)``.
+- ``pressures``: rig pressure channels (Pa abs), one instance per channel (``RigChunk.pressure_names``).
+- ``scene/fixed_scroll``: LineStrips3D (static), the fixed wrap in the fixed frame (m);
+  ``scene/fixed_contacts/tip``: the fixed wrap's tip contact points (static positions).
+- ``scene/orbiting_scroll``: LineStrips3D (static, orbiter frame) + a Transform3D per sample:
+  orbit translation ``c(θ)`` true to scale, ``z_o`` and the tilts multiplied by ``exaggeration``;
+  ``scene/orbiting_scroll/contacts/<family>``: the family's contact points (static positions,
+  orbiter frame), recoloured/enlarged while the family is in contact (rows only at changes).
+- ``scene/scale``: TextDocument stating the exaggeration factor.
+
+The flank families (λ2–5) have no fixed points on the wraps (the contact lines move with the
+orbit), so they are not drawn in 3D; their forces are under ``contact/force``.
+
+Geometry conventions (docs/model.md): the orbiting wrap is the fixed one rotated by π about the
+origin, translated by the orbit centre ``c = r_o (cos ψ, sin ψ)`` with ``ψ = φ_ie − π/2 − θ``.
+A body point moves by the small rotation ``(θx, θy, 0) × r`` plus ``z_o`` along z.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orbiter_ros.errors import InputDataError
+from orbiter_ros.model.design import Design
+from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk, MonitorChunk, RigChunk, StateChunk
+from orbiter_ros.report import CrankCounter
+
+F64 = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+COORD_ENTITIES = ("z_o_m", "theta_x_rad", "theta_y_rad")
+_MAIN_LOADS = [LOAD_COLUMNS.index(c) for c in ("Fz_N", "Mx_Nm", "My_Nm")]
+_IN_PLANE_LOADS = [k for k in range(len(LOAD_COLUMNS)) if k not in _MAIN_LOADS]
+
+#: colour (RGB) of each contact family in plots and in the 3D view
+FAMILY_COLORS: dict[str, tuple[int, int, int]] = {
+    "tip": (230, 25, 75), "flank_2": (245, 130, 48), "flank_3": (255, 225, 25), "flank_4": (210, 245, 60),
+    "flank_5": (60, 180, 75), "thrust": (0, 130, 200), "crank_case": (145, 30, 180), "hub": (240, 50, 230),
+}
+MODEL_COLOR = (31, 119, 180)
+MEASURED_COLOR = (214, 39, 40)
+INACTIVE_COLOR = (110, 110, 110)
+
+
+def orbit_centre_m(design: Design, crank_rad: F64) -> tuple[F64, F64]:
+    """Orbit-centre position ``c = r_o (cos ψ, sin ψ)``, ``ψ = φ_ie − π/2 − θ`` (m)."""
+    psi = design.wrap.phi_ie_rad - math.pi / 2 - np.asarray(crank_rad, dtype=np.float64)
+    r_o = design.wrap.r_o_m
+    return r_o * np.cos(psi), r_o * np.sin(psi)
+
+
+def tilt_quaternions(theta_x_rad: F64, theta_y_rad: F64, factor: float = 1.0) -> F64:
+    """Quaternions ``(x, y, z, w)`` of the rotation vector ``factor · (θx, θy, 0)`` (N×4).
+
+    The small-angle kinematics (paper eq. 2) move a body point ``r`` by ``(θx, θy, 0) × r``.
+    """
+    vx = factor * np.asarray(theta_x_rad, dtype=np.float64)
+    vy = factor * np.asarray(theta_y_rad, dtype=np.float64)
+    a = np.hypot(vx, vy)
+    s = 0.5 * np.sinc(a / TWO_PI)  # sin(a/2)/a, finite at a = 0
+    return np.column_stack([vx * s, vy * s, np.zeros_like(a), np.cos(a / 2)])
+
+
+def _wrap_strips(design: Design, z_bottom_m: float, z_top_m: float, sign: float, n: int = 600) -> list[F64]:
+    """Wrap outline at two heights plus vertical edges (3D polylines, m); ``sign = −1`` rotates by π."""
+    from orbiter_ros.model.involute import wrap_outline_xy
+
+    w = design.wrap
+    xy = sign * wrap_outline_xy(w.r_b_m, w.phi_i0_rad, w.phi_is_rad, w.phi_ie_rad, w.phi_o0_rad, w.phi_os_rad, n)
+    xy = np.vstack([xy, xy[:1]])
+    strips = [np.column_stack([xy, np.full(len(xy), z)]) for z in (z_bottom_m, z_top_m)]
+    for i in np.linspace(0, len(xy) - 2, 16).astype(int):
+        strips.append(np.array([[xy[i, 0], xy[i, 1], z_bottom_m], [xy[i, 0], xy[i, 1], z_top_m]]))
+    return strips
+
+
+def _circle(r_m: float, z_m: float, n: int = 120) -> F64:
+    a = np.linspace(0, TWO_PI, n + 1)
+    return np.column_stack([r_m * np.cos(a), r_m * np.sin(a), np.full(n + 1, z_m)])
+
+
+def _take(chunk: Any, sel: NDArray[np.intp]) -> Any:
+    """Rows ``sel`` of a record chunk (every per-sample array field; others kept)."""
+    if chunk is None:
+        return None
+    n = len(chunk)
+    kw = {}
+    for k, v in vars(chunk).items():
+        kw[k] = v[sel] if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n else v
+    return type(chunk)(**kw)
+
+
+class RerunLogger:
+    """Logs a run to Rerun: static scene, per-chunk signals (columnar), contact events.
+
+    ``exaggeration``: factor applied to ``z_o`` and the tilts in the 3D view (shown in the view's
+    name and in ``scene/scale``); ``flush_every_s``: wall-clock interval of the periodic flush to
+    the sinks (so an interrupted run leaves a readable ``.rrd``); ``write_footer``: write the
+    ``.rrd`` footer (chunk manifest, kept in memory: about 100 bytes per chunk) on close;
+    ``decimate``: log every ``decimate``-th sample of the per-sample signals (run-wide sample
+    index ``% decimate == 0``; contact-state changes and events are always logged exactly).
+    Usage::
+
+        log = RerunLogger(design, recording_id="run-1")
+        log.start(Path("out/recording.rrd"), spawn=False)
+        log.log_static(pressure_names, probe_names)
+        for rig, loads, state, monitor in pipeline:  # chunks of the same samples
+            log.log_chunk(rig, loads, state, monitor)  # also logs monitor.events
+        log.close()
+    """
+
+    def __init__(self, design: Design, *, recording_id: str | None = None, application_id: str = "orbiter_ros",
+                 exaggeration: float = 500.0, flush_every_s: float = 2.0, write_footer: bool = True,
+                 decimate: int = 1) -> None:
+        import rerun as rr
+
+        if not exaggeration > 0:
+            raise ValueError("exaggeration must be > 0")
+        if decimate < 1:
+            raise ValueError("decimate must be >= 1")
+        self.decimate = int(decimate)
+        self.design = design
+        self.exaggeration = float(exaggeration)
+        self.flush_every_s = flush_every_s
+        self.write_footer = write_footer
+        self.recording_id = recording_id or uuid.uuid4().hex
+        self.application_id = application_id
+        self.rec = rr.RecordingStream(application_id, recording_id=self.recording_id)
+        self._crank = CrankCounter()
+        self._rev_done: int | None = None
+        self._traj: dict[str, tuple[F64, F64]] = {}
+        self._active: NDArray[np.bool_] = np.zeros(len(FAMILIES), dtype=bool)
+        self._active_known = False
+        self._last_flush = time.monotonic()
+        self._instance_names: dict[str, tuple[str, ...]] = {}
+        self._recent: tuple[F64, NDArray[np.int64], F64] | None = None  # (t_s, stamp_ns, cum_rad) of the last chunk
+        self._started = False
+        self._closed = False
+        self.samples = 0
+
+    # ------------------------------------------------------------------ sinks
+    def start(self, path: str | Path | None = None, spawn: bool = False, connect_url: str | None = None, *,
+              spawn_port: int = 9876) -> None:
+        """Attach sinks: an ``.rrd`` file at ``path``, a spawned viewer, and/or a viewer at ``connect_url``.
+
+        Sends the blueprint (:func:`~orbiter_ros.adapters.blueprint.make_blueprint`) as the default.
+        """
+        import rerun as rr
+
+        from orbiter_ros.adapters.blueprint import make_blueprint
+
+        sinks: list[Any] = []
+        if path is not None:
+            p = Path(path)
+            p.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(p), write_footer=self.write_footer))
+        if spawn:
+            self.rec.spawn(port=spawn_port, connect=False)
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
+        if connect_url is not None:
+            sinks.append(rr.GrpcSink(connect_url))
+        if not sinks:
+            raise ValueError("RerunLogger.start: give a path, spawn=True or a connect_url")
+        bp = make_blueprint(self.design, exaggeration=self.exaggeration)
+        self.rec.set_sinks(*sinks, default_blueprint=bp)
+        if spawn or connect_url is not None:
+            self.rec.send_blueprint(bp, make_active=True, make_default=True)
+        self._started = True
+
+    # ------------------------------------------------------------------ static
+    def log_static(self, pressure_names: Sequence[str] = (), probe_names: Sequence[str] = ()) -> None:
+        """Static content: the scrolls, the contact points, series names/colours, the scale note."""
+        import rerun as rr
+
+        from orbiter_ros.model.constraints import build_constraints
+
+        rec, d = self.rec, self.design
+        tbp, h = d.body.baseplate_thickness_m, d.wrap.height_m
+        k = self.exaggeration
+        rec.log("scene", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        fixed = [*_wrap_strips(d, tbp, tbp + h, +1.0), _circle(d.body.baseplate_radius_m * 1.05, tbp + h)]
+        rec.log("scene/fixed_scroll", rr.LineStrips3D(fixed, colors=[(150, 150, 160)], radii=[2e-4]), static=True)
+        orb = [
+            *_wrap_strips(d, tbp, tbp + h, -1.0),
+            _circle(d.body.baseplate_radius_m, 0.0), _circle(d.body.baseplate_radius_m, tbp),
+            _circle(d.body.hub_outer_radius_m, 0.0), _circle(d.body.hub_outer_radius_m, -d.body.hub_length_m)]
+        rec.log("scene/orbiting_scroll", rr.LineStrips3D(orb, colors=[(255, 180, 60)], radii=[2.5e-4]), static=True)
+        rec.log("scene/scale", rr.TextDocument(
+            f"Axial motion (z_o and tilts) drawn ×{k:g}; orbit translation true to scale.\n"
+            f"Fixed scroll grey, orbiting scroll orange; contact points grey = open, coloured = in contact.",
+            media_type=rr.MediaType.TEXT), static=True)
+        cs = build_constraints(d)
+        self._contact_paths: list[tuple[int, str]] = []
+        for f, fam in enumerate(FAMILIES):
+            if fam.startswith("flank"):
+                continue
+            sel = cs.family == f
+            body = sel & (cs.kappa == 0.0)
+            if body.any():
+                path = f"scene/orbiting_scroll/contacts/{fam}"
+                rec.log(path, rr.Points3D(cs.points_m[body]), static=True)
+                self._contact_paths.append((f, path))
+            fixed_pts = sel & (cs.kappa != 0.0)
+            if fixed_pts.any():
+                path = f"scene/fixed_contacts/{fam}"
+                rec.log(path, rr.Points3D(cs.points_m[fixed_pts]), static=True)
+                self._contact_paths.append((f, path))
+        # series styles (names of multi-instance entities are per instance)
+        for src, color in (("model", MODEL_COLOR), ("measured", MEASURED_COLOR)):
+            for name in ("tilt_rad", *COORD_ENTITIES):
+                rec.log(f"{src}/wobble/{name}", rr.SeriesLines(colors=[color], names=[f"{src} {name}"]), static=True)
+            # colours only: static strips/positions would hide the temporal ones
+            rec.log(f"{src}/tilt_trajectory", rr.LineStrips2D.from_fields(colors=[color], radii=[-1.5]), static=True)
+            rec.log(f"{src}/tilt_trajectory/current", rr.Points2D.from_fields(colors=[color], radii=[-5.0]),
+                    static=True)
+        rec.log("error/q", rr.SeriesLines(names=[f"error {c}" for c in COORD_ENTITIES]), static=True)
+        fam_colors = [FAMILY_COLORS[f] for f in FAMILIES]
+        rec.log("contact/force", rr.SeriesLines(colors=fam_colors, names=list(FAMILIES)), static=True)
+        rec.log("contact/min_gap", rr.SeriesLines(colors=fam_colors, names=list(FAMILIES)), static=True)
+        for k in _MAIN_LOADS:
+            rec.log(f"loads/{LOAD_COLUMNS[k]}", rr.SeriesLines(names=[LOAD_COLUMNS[k]]), static=True)
+        rec.log("loads/in_plane", rr.SeriesLines(names=[LOAD_COLUMNS[k] for k in _IN_PLANE_LOADS]), static=True)
+        if pressure_names:
+            self._check_names("pressures", pressure_names)
+            rec.log("pressures", rr.SeriesLines(names=list(pressure_names)), static=True)
+        if probe_names:
+            self._check_names("measured/probes", probe_names)
+            rec.log("measured/probes", rr.SeriesLines(names=list(probe_names)), static=True)
+
+    # ------------------------------------------------------------------ per chunk
+    def _check_names(self, entity: str, names: Sequence[str]) -> None:
+        """Multi-instance entities keep their instance names: a channel set change is an error."""
+        known = self._instance_names.setdefault(entity, tuple(names))
+        if tuple(names) != known:
+            raise InputDataError(f"rerun: {entity} channels changed from {', '.join(known)} to {', '.join(names)}")
+
+    def _scalars(self, path: str, idx: list[Any], values: F64) -> None:
+        import rerun as rr
+
+        rr.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values), recording=self.rec)
+
+    def log_chunk(self, rig: RigChunk | None, loads: LoadChunk | None, state: StateChunk,
+                  monitor: MonitorChunk) -> None:
+        """Log ``N`` samples of one step (chunks of the same samples; ``rig``/``loads`` optional).
+
+        Also logs ``monitor.events`` (do not pass them to :meth:`log_events` again). Measured wobble
+        is logged when ``monitor.measured_q`` is present.
+        """
+        import rerun as rr
+
+        n = len(state)
+        for name, c in (("rig", rig), ("loads", loads), ("monitor", monitor)):
+            if c is not None and len(c) != n:
+                raise InputDataError(f"rerun: {name} chunk has {len(c)} samples, the state chunk {n}")
+        if n == 0:
+            self.log_events(monitor.events)
+            return
+        cum = self._crank.unwrap(state.crank_rad)
+        stamp = np.asarray(state.stamp_ns, dtype=np.int64)
+        crank_deg = np.floor(np.degrees(cum)).astype(np.int64)
+        self._contacts(stamp, crank_deg, np.asarray(state.active_points) > 0)
+        self._recent = (np.asarray(state.t_s, dtype=np.float64), stamp, cum)
+        if self.decimate > 1:
+            sel = np.flatnonzero((self.samples + np.arange(n)) % self.decimate == 0)
+            self.samples += n
+            if sel.size == 0:
+                self.log_events(monitor.events)
+                return
+            rig, loads, state, monitor = _take(rig, sel), _take(loads, sel), _take(state, sel), _take(monitor, sel)
+            cum, stamp, crank_deg = cum[sel], stamp[sel], crank_deg[sel]
+        else:
+            self.samples += n
+        idx = [rr.TimeColumn("time", timestamp=stamp.astype("datetime64[ns]")),
+               rr.TimeColumn("crank", sequence=crank_deg)]
+        q = np.asarray(state.q, dtype=np.float64)
+        sc = self._scalars
+        sc("model/wobble/tilt_rad", idx, np.asarray(monitor.tilt_rad, dtype=np.float64))
+        for k, name in enumerate(COORD_ENTITIES):
+            sc(f"model/wobble/{name}", idx, q[:, k])
+        self._trajectory("model", idx, cum, stamp, q)
+        if monitor.measured_q is not None:
+            mq = np.asarray(monitor.measured_q, dtype=np.float64)
+            sc("measured/wobble/tilt_rad", idx, np.hypot(mq[:, 1], mq[:, 2]))
+            for k, name in enumerate(COORD_ENTITIES):
+                sc(f"measured/wobble/{name}", idx, mq[:, k])
+            err = np.asarray(monitor.error_q if monitor.error_q is not None else q - mq, dtype=np.float64)
+            sc("error/q", idx, err)
+            self._trajectory("measured", idx, cum, stamp, mq)
+        sc("contact/force", idx, np.asarray(state.contact_force_N, dtype=np.float64))
+        sc("contact/min_gap", idx, np.asarray(state.min_gap_m, dtype=np.float64))
+        if loads is not None:
+            vals = np.asarray(loads.values, dtype=np.float64)
+            for k in _MAIN_LOADS:
+                sc(f"loads/{LOAD_COLUMNS[k]}", idx, vals[:, k])
+            sc("loads/in_plane", idx, vals[:, _IN_PLANE_LOADS])
+        if rig is not None:
+            self._check_names("pressures", rig.pressure_names)
+            sc("pressures", idx, np.asarray(rig.pressures_pa, dtype=np.float64))
+            if rig.probes_m is not None:
+                self._check_names("measured/probes", rig.probe_names)
+                sc("measured/probes", idx, np.asarray(rig.probes_m, dtype=np.float64))
+        # 3D: orbiter pose per sample
+        cx, cy = orbit_centre_m(self.design, state.crank_rad)
+        tr = rr.Transform3D.columns(translation=np.column_stack([cx, cy, self.exaggeration * q[:, 0]]),
+                                    quaternion=tilt_quaternions(q[:, 1], q[:, 2], self.exaggeration))
+        rr.send_columns("scene/orbiting_scroll", indexes=idx, columns=tr, recording=self.rec)
+        self.log_events(monitor.events)
+        self._maybe_flush()
+
+    def _trajectory(self, src: str, idx: list[Any], cum: F64, stamp: NDArray[np.int64], q: F64) -> None:
+        """Current point every sample; the strip of the last revolution completed in this chunk.
+
+        One strip per chunk at most (live: one per revolution; offline chunks: the latest one).
+        """
+        import rerun as rr
+
+        xy = np.column_stack([q[:, 1] * 1e3, -q[:, 2] * 1e3])  # mrad, y negated (2D view: +y down)
+        rr.send_columns(f"{src}/tilt_trajectory/current", indexes=idx,
+                        columns=rr.Points2D.columns(positions=xy), recording=self.rec)
+        prev_cum, prev_xy = self._traj.get(src, (np.zeros(0), np.zeros((0, 2))))
+        bc = np.concatenate([prev_cum, cum])
+        bxy = np.concatenate([prev_xy, xy])
+        rev = np.floor(bc / TWO_PI).astype(np.int64)
+        first_new = len(prev_cum)
+        starts = np.flatnonzero(np.diff(rev) != 0) + 1
+        starts = starts[starts >= max(first_new, 1)]
+        if starts.size:  # the last revolution completed in this chunk, logged where it completes
+            i = int(starts[-1])
+            m = rev[:i] == rev[i] - 1
+            if m.sum() >= 2:
+                rr.send_columns(f"{src}/tilt_trajectory",
+                                indexes=[rr.TimeColumn("time", timestamp=stamp[i - first_new:i - first_new + 1]
+                                                       .astype("datetime64[ns]")),
+                                         rr.TimeColumn("crank", sequence=[int(np.floor(np.degrees(bc[i])))])],
+                                columns=rr.LineStrips2D.columns(strips=[bxy[:i][m]]), recording=self.rec)
+        keep = rev >= rev[-1] - 1  # the current and the previous revolution (bounded)
+        self._traj[src] = (bc[keep][-20000:], bxy[keep][-20000:])
+
+    def _contacts(self, stamp: NDArray[np.int64], crank_deg: NDArray[np.int64], active: NDArray[np.bool_]) -> None:
+        """Recolour the 3D contact points of a family only where its contact state changes."""
+        import rerun as rr
+
+        prev = self._active if self._active_known else ~active[0]
+        change = np.vstack([prev[None, :], active]).astype(np.int8)
+        ch = np.diff(change, axis=0) != 0
+        for f, path in getattr(self, "_contact_paths", []):
+            rows = np.flatnonzero(ch[:, f])
+            if rows.size == 0:
+                continue
+            on = active[rows, f]
+            colors = np.where(on[:, None], np.array(FAMILY_COLORS[FAMILIES[f]]), np.array(INACTIVE_COLOR))
+            radii = np.where(on, 1.5e-3, 5e-4)
+            rr.send_columns(path, indexes=[rr.TimeColumn("time", timestamp=stamp[rows].astype("datetime64[ns]")),
+                                           rr.TimeColumn("crank", sequence=crank_deg[rows])],
+                            columns=rr.Points3D.columns(colors=colors.astype(np.uint8), radii=radii),
+                            recording=self.rec)
+        self._active = active[-1].copy()
+        self._active_known = True
+
+    # ------------------------------------------------------------------ events
+    def log_events(self, events: Sequence[ContactEvent]) -> None:
+        """One TextLog line per finished contact episode, at its release time and crank angle."""
+        import rerun as rr
+
+        if not events:
+            return
+        rel_t = np.array([e.release_t_s for e in events])
+        rel_c = np.array([e.release_crank_rad for e in events])
+        stamps, cum = self._locate(rel_t, rel_c)
+        texts = [f"{e.family}: contact {math.degrees(e.onset_crank_rad) % 360:.1f}° → "
+                 f"{math.degrees(e.release_crank_rad) % 360:.1f}°, {e.duration_s * 1e3:.3f} ms, "
+                 f"peak {e.peak_force_N:.4g} N" for e in events]
+        rr.send_columns("contact/events",
+                        indexes=[rr.TimeColumn("time", timestamp=stamps.astype("datetime64[ns]")),
+                                 rr.TimeColumn("crank", sequence=np.floor(np.degrees(cum)).astype(np.int64))],
+                        columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts)), recording=self.rec)
+
+    def _locate(self, t_s: F64, crank_rad: F64) -> tuple[NDArray[np.int64], F64]:
+        """Stamps (ns) and cumulative crank angles (rad) of run times ``t_s``.
+
+        Interpolated on the last chunk; outside it, offset from its last sample in time and, for the
+        crank angle, the nearest angle congruent to ``crank_rad`` not after the last sample.
+        """
+        if self._recent is None:
+            return np.zeros(len(t_s), dtype=np.int64), np.mod(crank_rad, TWO_PI)
+        ts, st, cum = self._recent
+        last_cum = self._crank.last_cum_rad
+        stamp = (st[-1] + np.round((t_s - ts[-1]) * 1e9)).astype(np.int64)
+        c = last_cum - np.mod(last_cum - crank_rad, TWO_PI)
+        if len(ts) > 1:
+            inside = (t_s >= ts[0]) & (t_s <= ts[-1])
+            rel = np.interp(t_s[inside], ts, (st - st[0]).astype(np.float64))
+            stamp[inside] = np.round(rel).astype(np.int64) + st[0]
+            c[inside] = np.interp(t_s[inside], ts, cum)
+        return stamp, c
+
+    # ------------------------------------------------------------------ flushing
+    def _maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_every_s:
+            self.rec.flush(timeout_sec=0.0)
+            self._last_flush = now
+
+    def flush(self, timeout_s: float = 10.0) -> None:
+        """Push everything logged so far to the sinks (blocking up to ``timeout_s``)."""
+        self.rec.flush(timeout_sec=timeout_s)
+
+    def close(self) -> None:
+        """Flush and close the sinks (writes the ``.rrd`` footer). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._started:
+            self.rec.flush(timeout_sec=30.0)
+            self.rec.disconnect()
+
+    def __enter__(self) -> RerunLogger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def entity_paths(measured: bool = False, probes: bool = False, rig: bool = True,
+                 loads: bool = True) -> dict[str, tuple[str, ...]]:
+    """The per-sample scalar entities :meth:`RerunLogger.log_chunk` writes -> instance names.
+
+    Single-series entities have one instance named after the entity's last part; the packed ones
+    (``contact/force``, ``contact/min_gap``, ``loads/in_plane``, ``error/q``) list their instances
+    (``pressures`` and ``measured/probes`` are named by the rig's channels and given as ``()``).
+    """
+    out: dict[str, tuple[str, ...]] = {"model/wobble/tilt_rad": ("tilt_rad",)}
+    out.update({f"model/wobble/{c}": (c,) for c in COORD_ENTITIES})
+    if measured:
+        out["measured/wobble/tilt_rad"] = ("tilt_rad",)
+        out.update({f"measured/wobble/{c}": (c,) for c in COORD_ENTITIES})
+        out["error/q"] = COORD_ENTITIES
+    out["contact/force"] = FAMILIES
+    out["contact/min_gap"] = FAMILIES
+    if loads:
+        out.update({f"loads/{LOAD_COLUMNS[k]}": (LOAD_COLUMNS[k],) for k in _MAIN_LOADS})
+        out["loads/in_plane"] = tuple(LOAD_COLUMNS[k] for k in _IN_PLANE_LOADS)
+    if rig:
+        out["pressures"] = ()
+    if probes:
+        out["measured/probes"] = ()
+    return out

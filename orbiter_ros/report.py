@@ -1,0 +1,608 @@
+"""The replay report: bounded accumulation of the pipeline's chunks, the summary, and the plots.
+
+:class:`ReportAccumulator` takes the chunks of a run (:mod:`orbiter_ros.records`) and keeps only
+bounded state: the last ``keep_revolutions`` revolutions at full resolution (for the plots, also
+capped at ``max_samples``), per-revolution statistics of the last ``max_revolution_stats``
+revolutions, and running totals over the whole run (counts, maxima, sums of squared errors). Its
+memory does not grow with the bag length.
+
+Outputs (paper §4, Fig. 5–7 analogues), written by :meth:`ReportAccumulator.write`:
+
+- ``pressures.png``: pressure channels vs crank angle, last revolutions (Fig. 5);
+- ``loads.png``: the forcing functions ``F_z``, ``M_x``, ``M_y`` about ``O_o`` vs crank angle (Fig. 6);
+- ``wobble.png``: tilt trajectory ``θx``–``θy``, tilt magnitude and ``z_o`` vs crank angle, model and
+  measured together (Fig. 7);
+- ``summary.json``: :meth:`ReportAccumulator.summary`.
+
+Revolutions are counted on the *unwrapped* crank angle (:class:`CrankCounter`): revolution ``n``
+holds the samples with ``2πn <= θ_cum < 2π(n+1)``, so revolutions start at crank angle 0. The first
+and the last revolution of a run are usually partial (``complete: false`` in the statistics).
+
+No ROS or Rerun imports; matplotlib (Agg) only in the plot functions.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orbiter_ros.errors import InputDataError
+from orbiter_ros.model.design import Design
+from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk, MonitorChunk, RigChunk, StateChunk
+
+F64 = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+COORDS = ("z_o_m", "theta_x_rad", "theta_y_rad")
+
+
+class CrankCounter:
+    """Unwraps a crank-angle stream (wrapped to ``[0, 2π)`` or already continuous) across chunks.
+
+    Assumes less than half a turn between consecutive samples (true at the rig's 2160 Hz up to
+    1080 Hz shaft speed). The cumulative angle starts at the first sample's angle, so revolution
+    ``floor(θ_cum / 2π)`` changes when the crank passes 0.
+    """
+
+    def __init__(self) -> None:
+        self._last_wrapped: float | None = None
+        self._last_cum = 0.0
+
+    def unwrap(self, crank_rad: F64) -> F64:
+        """Cumulative crank angle (rad) of the samples ``crank_rad`` (continuing from the last call)."""
+        a = np.asarray(crank_rad, dtype=np.float64)
+        if a.size == 0:
+            return a.copy()
+        if self._last_wrapped is None:
+            first = float(a[0])
+            head = np.array([first])
+            base = first
+        else:
+            head = np.array([self._last_wrapped])
+            base = self._last_cum
+        u = np.unwrap(np.concatenate([head, a]))
+        cum = u[1:] - u[0] + base
+        self._last_wrapped = float(a[-1])
+        self._last_cum = float(cum[-1])
+        return cum
+
+    @property
+    def last_cum_rad(self) -> float:
+        """Cumulative crank angle (rad) of the last sample seen."""
+        return self._last_cum
+
+
+def _check_lengths(n: int, **chunks: Any) -> None:
+    for name, c in chunks.items():
+        if c is not None and len(c) != n:
+            raise InputDataError(f"report: {name} chunk has {len(c)} samples, the state chunk {n}: "
+                                 "chunks of one step must cover the same samples")
+
+
+# --------------------------------------------------------------------------------------------
+# Per-revolution statistics
+# --------------------------------------------------------------------------------------------
+@dataclass
+class RevolutionStats:
+    """Wobble and contact statistics of one revolution (SI units; angles in rad)."""
+
+    revolution: int
+    complete: bool
+    t_start_s: float
+    t_end_s: float
+    samples: int
+    max_tilt_rad: float
+    tilt_direction_at_max_rad: float
+    crank_at_max_tilt_rad: float
+    z_o_min_m: float
+    z_o_max_m: float
+    contact_samples: list[int]
+    peak_force_N: list[float]
+    measured_max_tilt_rad: float | None = None
+
+    @property
+    def axial_range_m(self) -> float:
+        """``max z_o − min z_o`` over the revolution (m)."""
+        return self.z_o_max_m - self.z_o_min_m
+
+    def merge(self, o: RevolutionStats) -> None:
+        """Fold the statistics of a later part ``o`` of the same revolution into this one."""
+        if o.max_tilt_rad > self.max_tilt_rad:
+            self.max_tilt_rad = o.max_tilt_rad
+            self.tilt_direction_at_max_rad = o.tilt_direction_at_max_rad
+            self.crank_at_max_tilt_rad = o.crank_at_max_tilt_rad
+        self.t_end_s = o.t_end_s
+        self.samples += o.samples
+        self.z_o_min_m = min(self.z_o_min_m, o.z_o_min_m)
+        self.z_o_max_m = max(self.z_o_max_m, o.z_o_max_m)
+        self.contact_samples = [a + b for a, b in zip(self.contact_samples, o.contact_samples, strict=True)]
+        self.peak_force_N = [max(a, b) for a, b in zip(self.peak_force_N, o.peak_force_N, strict=True)]
+        if o.measured_max_tilt_rad is not None:
+            self.measured_max_tilt_rad = max(self.measured_max_tilt_rad or 0.0, o.measured_max_tilt_rad)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "revolution": self.revolution, "complete": self.complete,
+            "t_start_s": self.t_start_s, "t_end_s": self.t_end_s, "samples": self.samples,
+            "max_tilt_rad": self.max_tilt_rad, "tilt_direction_at_max_rad": self.tilt_direction_at_max_rad,
+            "crank_at_max_tilt_rad": self.crank_at_max_tilt_rad,
+            "z_o_min_m": self.z_o_min_m, "z_o_max_m": self.z_o_max_m, "axial_range_m": self.axial_range_m,
+            "contact_duty": {f: c / self.samples for f, c in zip(FAMILIES, self.contact_samples, strict=True)},
+            "peak_force_N": dict(zip(FAMILIES, self.peak_force_N, strict=True)),
+            "measured_max_tilt_rad": self.measured_max_tilt_rad,
+        }
+
+
+def revolution_segments(rev: NDArray[np.int64]) -> NDArray[np.intp]:
+    """Start indices of the runs of equal revolution number in ``rev`` (first is 0)."""
+    return np.concatenate([[0], np.flatnonzero(np.diff(rev) != 0) + 1]).astype(np.intp)
+
+
+def _segment_stats(rev: NDArray[np.int64], t_s: F64, crank_cum: F64, tilt: F64, tilt_dir: F64, z_o: F64,
+                   active: NDArray[np.bool_], force: F64, meas_tilt: F64 | None) -> list[RevolutionStats]:
+    """Statistics of each run of equal revolution number (vectorised with ``ufunc.reduceat``)."""
+    n = rev.shape[0]
+    starts = revolution_segments(rev)
+    ends = np.append(starts[1:], n)
+    seg = np.repeat(np.arange(starts.size), ends - starts)
+    tmax = np.maximum.reduceat(tilt, starts)
+    idx = np.where(tilt == tmax[seg], np.arange(n), n)
+    imax = np.minimum.reduceat(idx, starts)
+    zmin = np.minimum.reduceat(z_o, starts)
+    zmax = np.maximum.reduceat(z_o, starts)
+    csum = np.add.reduceat(active.astype(np.int64), starts, axis=0)
+    fmax = np.maximum.reduceat(force, starts, axis=0)
+    mmax = np.maximum.reduceat(meas_tilt, starts) if meas_tilt is not None else None
+    out = []
+    for k, (a, b) in enumerate(zip(starts, ends, strict=True)):
+        i = int(imax[k])
+        out.append(RevolutionStats(
+            revolution=int(rev[a]), complete=False, t_start_s=float(t_s[a]), t_end_s=float(t_s[b - 1]),
+            samples=int(b - a), max_tilt_rad=float(tmax[k]), tilt_direction_at_max_rad=float(tilt_dir[i]),
+            crank_at_max_tilt_rad=float(np.mod(crank_cum[i], TWO_PI)),
+            z_o_min_m=float(zmin[k]), z_o_max_m=float(zmax[k]),
+            contact_samples=[int(v) for v in csum[k]], peak_force_N=[float(v) for v in fmax[k]],
+            measured_max_tilt_rad=None if mmax is None else float(mmax[k]),
+        ))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Full-resolution window of the last revolutions
+# --------------------------------------------------------------------------------------------
+@dataclass
+class ReportWindow:
+    """Full-resolution samples of the last revolutions (what the plots draw); SI units.
+
+    ``crank_cum_rad`` is the unwrapped crank angle; ``q``/``measured_q`` are ``(N, 3)`` in
+    ``(z_o, θx, θy)``; ``loads`` is ``(N, 3)`` in ``(F_z [N], M_x [N m], M_y [N m])``.
+    """
+
+    t_s: F64
+    crank_cum_rad: F64
+    q: F64
+    tilt_rad: F64
+    measured_q: F64 | None
+    loads: F64 | None
+    pressure_names: tuple[str, ...]
+    pressures_pa: F64 | None
+    design_name: str = ""
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    def revolutions(self) -> list[tuple[int, slice]]:
+        """``(revolution number, slice)`` of each revolution in the window, oldest first."""
+        if len(self) == 0:
+            return []
+        rev = np.floor(self.crank_cum_rad / TWO_PI).astype(np.int64)
+        starts = revolution_segments(rev)
+        ends = np.append(starts[1:], len(self))
+        return [(int(rev[a]), slice(int(a), int(b))) for a, b in zip(starts, ends, strict=True)]
+
+
+_WINDOW_FIELDS = ("t", "cum", "q", "tilt", "mq", "loads", "p")
+
+
+class ReportAccumulator:
+    """Takes a run's chunks, keeps bounded state, and produces the summary and the plots.
+
+    ``keep_revolutions``: revolutions kept at full resolution for the plots (the last, possibly
+    partial, one plus ``keep_revolutions - 1`` before it); ``max_samples``: hard cap on those
+    samples (slow shafts); ``max_revolution_stats``: per-revolution statistics kept (the last ones;
+    the whole-run aggregates cover every revolution).
+    """
+
+    def __init__(self, design: Design, *, keep_revolutions: int = 4, max_samples: int = 100_000,
+                 max_revolution_stats: int = 2000) -> None:
+        if keep_revolutions < 1 or max_samples < 1 or max_revolution_stats < 1:
+            raise ValueError("keep_revolutions, max_samples and max_revolution_stats must be >= 1")
+        self.design = design
+        self.keep_revolutions = keep_revolutions
+        self.max_samples = max_samples
+        self._crank = CrankCounter()
+        self._segs: deque[dict[str, Any]] = deque()
+        self._nwin = 0
+        self._pressure_names: tuple[str, ...] = ()
+        self.revolutions: deque[RevolutionStats] = deque(maxlen=max_revolution_stats)
+        self._pending: RevolutionStats | None = None
+        self._first_rev: int | None = None
+        # whole-run totals
+        self.samples = 0
+        self.t_first_s: float | None = None
+        self.t_last_s: float | None = None
+        self._dt_s = 0.0
+        self._contact_samples = np.zeros(len(FAMILIES), dtype=np.int64)
+        self._peak_force = np.zeros(len(FAMILIES))
+        self._peak_force_t = np.full(len(FAMILIES), np.nan)
+        self._max_tilt = 0.0
+        self._max_tilt_t: float | None = None
+        self._z_min = math.inf
+        self._z_max = -math.inf
+        self._nrev_done = 0
+        self._rev_max_tilt_sum = 0.0
+        self._rev_max_tilt_max = 0.0
+        self._rev_range_sum = 0.0
+        self._rev_range_max = 0.0
+        self._err_n = 0
+        self._err_sq = np.zeros(3)
+        self._err_max = np.zeros(3)
+        self._event_count = np.zeros(len(FAMILIES), dtype=np.int64)
+        self._event_peak = np.zeros(len(FAMILIES))
+        self._event_time = np.zeros(len(FAMILIES))
+
+    # ---------------------------------------------------------------- input
+    def add(self, rig: RigChunk | None, loads: LoadChunk | None, state: StateChunk, monitor: MonitorChunk) -> None:
+        """Take one step's chunks (same samples); ``monitor.events`` are counted too."""
+        n = len(state)
+        _check_lengths(n, rig=rig, loads=loads, monitor=monitor)
+        if n == 0:
+            self.add_events(monitor.events)
+            return
+        t = np.asarray(state.t_s, dtype=np.float64)
+        cum = self._crank.unwrap(state.crank_rad)
+        q = np.asarray(state.q, dtype=np.float64)
+        tilt = np.asarray(monitor.tilt_rad, dtype=np.float64)
+        force = np.asarray(state.contact_force_N, dtype=np.float64)
+        active = np.asarray(state.active_points) > 0
+        mq = None if monitor.measured_q is None else np.asarray(monitor.measured_q, dtype=np.float64)
+
+        # whole-run totals
+        if self.t_first_s is None:
+            self.t_first_s = float(t[0])
+        if n > 1:
+            self._dt_s = float(t[-1] - t[-2])
+        elif self.t_last_s is not None:
+            self._dt_s = float(t[0] - self.t_last_s)
+        self.t_last_s = float(t[-1])
+        self.samples += n
+        self._contact_samples += active.sum(axis=0)
+        fmax = force.max(axis=0)
+        better = fmax > self._peak_force
+        if better.any():
+            self._peak_force_t[better] = t[force[:, better].argmax(axis=0)]
+            self._peak_force[better] = fmax[better]
+        i = int(np.argmax(tilt))
+        if tilt[i] > self._max_tilt or self._max_tilt_t is None:
+            self._max_tilt, self._max_tilt_t = float(tilt[i]), float(t[i])
+        z = np.asarray(monitor.z_o_m, dtype=np.float64)
+        self._z_min = min(self._z_min, float(z.min()))
+        self._z_max = max(self._z_max, float(z.max()))
+        if mq is not None:
+            err = monitor.error_q if monitor.error_q is not None else q - mq
+            err = np.asarray(err, dtype=np.float64)
+            self._err_n += n
+            self._err_sq += (err * err).sum(axis=0)
+            self._err_max = np.maximum(self._err_max, np.abs(err).max(axis=0))
+
+        # per-revolution statistics
+        rev = np.floor(cum / TWO_PI).astype(np.int64)
+        mtilt = None if mq is None else np.hypot(mq[:, 1], mq[:, 2])
+        segs = _segment_stats(rev, t, cum, tilt, np.asarray(monitor.tilt_direction_rad, dtype=np.float64), z,
+                              active, force, mtilt)
+        if self._first_rev is None:
+            self._first_rev = segs[0].revolution
+        for s in segs:
+            if self._pending is not None and s.revolution == self._pending.revolution:
+                self._pending.merge(s)
+            else:
+                if self._pending is not None:
+                    self._finish(self._pending, complete=self._pending.revolution != self._first_rev)
+                self._pending = s
+
+        # full-resolution window
+        lo = self._load_cols(loads)
+        if rig is not None:
+            if self._pressure_names and rig.pressure_names != self._pressure_names:
+                self._segs.clear()
+                self._nwin = 0
+            self._pressure_names = rig.pressure_names
+        self._segs.append({"t": t, "cum": cum, "q": q, "tilt": tilt, "mq": mq, "loads": lo,
+                           "p": None if rig is None else np.asarray(rig.pressures_pa, dtype=np.float64)})
+        self._nwin += n
+        self._trim()
+        self.add_events(monitor.events)
+
+    @staticmethod
+    def _load_cols(loads: LoadChunk | None) -> F64 | None:
+        if loads is None:
+            return None
+        cols = [LOAD_COLUMNS.index(c) for c in ("Fz_N", "Mx_Nm", "My_Nm")]
+        return np.asarray(loads.values, dtype=np.float64)[:, cols]
+
+    def add_events(self, events: Sequence[ContactEvent]) -> None:
+        """Count finished contact events (per family: count, peak force, total duration)."""
+        for e in events:
+            if e.family not in FAMILIES:
+                raise InputDataError(f"report: contact event of unknown family {e.family!r} "
+                                     f"(expected one of {', '.join(FAMILIES)})")
+            k = FAMILIES.index(e.family)
+            self._event_count[k] += 1
+            self._event_peak[k] = max(self._event_peak[k], e.peak_force_N)
+            self._event_time[k] += e.duration_s
+
+    def _finish(self, r: RevolutionStats, complete: bool) -> None:
+        r.complete = complete
+        self.revolutions.append(r)
+        if complete:
+            self._nrev_done += 1
+            self._rev_max_tilt_sum += r.max_tilt_rad
+            self._rev_max_tilt_max = max(self._rev_max_tilt_max, r.max_tilt_rad)
+            self._rev_range_sum += r.axial_range_m
+            self._rev_range_max = max(self._rev_range_max, r.axial_range_m)
+
+    def _trim(self) -> None:
+        last = self._segs[-1]["cum"][-1]
+        lo_cum = (math.floor(last / TWO_PI) - (self.keep_revolutions - 1)) * TWO_PI
+        while self._segs and (self._segs[0]["cum"][-1] < lo_cum
+                              or self._nwin - len(self._segs[0]["t"]) >= self.max_samples):
+            self._nwin -= len(self._segs.popleft()["t"])
+        first = self._segs[0]
+        cut = int(np.searchsorted(first["cum"], lo_cum, side="left")) if first["cum"][0] < lo_cum else 0
+        cut = max(cut, self._nwin - self.max_samples)
+        if cut > 0:
+            self._segs[0] = {k: (None if v is None else v[cut:]) for k, v in first.items()}
+            self._nwin -= cut
+
+    # ---------------------------------------------------------------- output
+    @property
+    def nbytes(self) -> int:
+        """Bytes held in the full-resolution window (the only part that scales with samples)."""
+        return sum(v.nbytes for s in self._segs for v in s.values() if v is not None)
+
+    def window(self) -> ReportWindow:
+        """The full-resolution samples kept (the last revolutions)."""
+        segs = list(self._segs)
+
+        def cat(key: str, width: int) -> F64 | None:
+            if not segs or any(s[key] is None for s in segs):
+                return None
+            return np.concatenate([s[key] for s in segs]).reshape(-1, width) if width else np.concatenate(
+                [s[key] for s in segs])
+
+        if not segs:
+            z = np.zeros(0)
+            return ReportWindow(z, z, np.zeros((0, 3)), z, None, None, self._pressure_names, None, self.design.name)
+        return ReportWindow(
+            t_s=np.concatenate([s["t"] for s in segs]), crank_cum_rad=np.concatenate([s["cum"] for s in segs]),
+            q=np.concatenate([s["q"] for s in segs]), tilt_rad=np.concatenate([s["tilt"] for s in segs]),
+            measured_q=cat("mq", 3), loads=cat("loads", 3), pressure_names=self._pressure_names,
+            pressures_pa=cat("p", len(self._pressure_names)), design_name=self.design.name)
+
+    def all_revolutions(self) -> list[RevolutionStats]:
+        """Kept per-revolution statistics, including the current (unfinished) revolution."""
+        out = list(self.revolutions)
+        if self._pending is not None:
+            p = self._pending
+            out.append(RevolutionStats(**{**p.__dict__, "complete": False}))
+        return out
+
+    def summary(self, *, run_time_s: float | None = None, realtime_factor: float | None = None,
+                max_revolutions: int = 200) -> dict[str, Any]:
+        """The ``summary.json`` content (JSON-safe: no NaN; ``None`` where undefined).
+
+        ``run_time_s``: wall-clock run time; ``realtime_factor``: data time / run time (computed
+        from ``run_time_s`` when not given). ``max_revolutions``: per-revolution records listed
+        (the last ones); the ``wobble`` aggregates cover every complete revolution.
+        """
+        from orbiter_ros.model.eom import modes
+
+        md = modes(self.design)
+        duration = 0.0 if self.t_first_s is None or self.t_last_s is None else \
+            self.t_last_s - self.t_first_s + self._dt_s
+        if realtime_factor is None and run_time_s:
+            realtime_factor = duration / run_time_s
+        n = max(self.samples, 1)
+        mvm: dict[str, Any] | None = None
+        if self._err_n:
+            rms = np.sqrt(self._err_sq / self._err_n)
+            mvm = {"samples": self._err_n,
+                   **{c: {"rms": float(rms[k]), "max_abs": float(self._err_max[k])} for k, c in enumerate(COORDS)}}
+        revs = self.all_revolutions()[-max_revolutions:] if max_revolutions > 0 else []
+        nd = self._nrev_done
+        return {
+            "design": self.design.name,
+            "design_frequencies_hz": [float(f) for f in md.frequencies_hz],
+            "modal_damping_ratios": [float(z) for z in md.damping_ratios],
+            "samples": self.samples,
+            "data_duration_s": duration,
+            "run_time_s": run_time_s,
+            "realtime_factor": realtime_factor,
+            "wobble": {
+                "max_tilt_rad": self._max_tilt, "max_tilt_t_s": self._max_tilt_t,
+                "z_o_min_m": None if self.samples == 0 else self._z_min,
+                "z_o_max_m": None if self.samples == 0 else self._z_max,
+                "complete_revolutions": nd,
+                "revolution_max_tilt_rad": {"mean": self._rev_max_tilt_sum / nd if nd else None,
+                                            "max": self._rev_max_tilt_max if nd else None},
+                "revolution_axial_range_m": {"mean": self._rev_range_sum / nd if nd else None,
+                                             "max": self._rev_range_max if nd else None},
+            },
+            "contacts": {
+                f: {"duty": float(self._contact_samples[k] / n), "events": int(self._event_count[k]),
+                    "event_time_s": float(self._event_time[k]),
+                    "peak_force_N": float(self._peak_force[k]),
+                    "peak_force_t_s": None if math.isnan(self._peak_force_t[k]) else float(self._peak_force_t[k]),
+                    "event_peak_force_N": float(self._event_peak[k])}
+                for k, f in enumerate(FAMILIES)},
+            "model_vs_measured": mvm,
+            "revolutions": [r.as_dict() for r in revs],
+        }
+
+    def write(self, out_dir: str | Path, *, run_time_s: float | None = None,
+              realtime_factor: float | None = None) -> dict[str, Path]:
+        """Write ``summary.json``, ``pressures.png``, ``loads.png``, ``wobble.png`` into ``out_dir``.
+
+        Plots with nothing to draw (no rig pressures, no loads) are skipped. Returns name -> path.
+        """
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths: dict[str, Path] = {}
+        summ = self.summary(run_time_s=run_time_s, realtime_factor=realtime_factor)
+        p = out / "summary.json"
+        p.write_text(json.dumps(summ, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        paths["summary"] = p
+        w = self.window()
+        if len(w):
+            if w.pressures_pa is not None:
+                paths["pressures"] = plot_pressures(w, out / "pressures.png")
+            if w.loads is not None:
+                paths["loads"] = plot_loads(w, out / "loads.png")
+            paths["wobble"] = plot_wobble(w, out / "wobble.png")
+        return paths
+
+
+# --------------------------------------------------------------------------------------------
+# Plots (matplotlib, Agg)
+# --------------------------------------------------------------------------------------------
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _crank_axis(ax: Any) -> None:
+    ax.set_xlim(0, 360)
+    ax.set_xticks(np.arange(0, 361, 60))
+    ax.set_xlabel("crank angle θ (deg)")
+    ax.grid(True, alpha=0.3)
+
+
+def _rev_lines(w: ReportWindow) -> list[tuple[int, slice, float]]:
+    """Revolutions to draw, oldest first, with a line alpha (the latest is opaque)."""
+    revs = w.revolutions()
+    n = len(revs)
+    return [(r, s, 1.0 if i == n - 1 else 0.25 + 0.5 * i / max(n - 1, 1)) for i, (r, s) in enumerate(revs)]
+
+
+def _deg(w: ReportWindow, s: slice) -> F64:
+    return np.asarray(np.degrees(w.crank_cum_rad[s] - TWO_PI * np.floor(w.crank_cum_rad[s][0] / TWO_PI)))
+
+
+def _title(w: ReportWindow, what: str) -> str:
+    revs = w.revolutions()
+    span = f"revolutions {revs[0][0]}–{revs[-1][0]}" if len(revs) > 1 else f"revolution {revs[-1][0]}"
+    return f"{what} — {w.design_name} ({span}, latest opaque)"
+
+
+def plot_pressures(w: ReportWindow, path: str | Path) -> Path:
+    """Pressure channels (bar abs) vs crank angle over the window's revolutions (paper Fig. 5)."""
+    if w.pressures_pa is None:
+        raise InputDataError("report: no rig pressures to plot")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(10, 5.5), dpi=110)
+    colors = plt.get_cmap("tab10")
+    for _r, s, alpha in _rev_lines(w):
+        x = _deg(w, s)
+        for j, name in enumerate(w.pressure_names):
+            ax.plot(x, w.pressures_pa[s, j] / 1e5, color=colors(j % 10), alpha=alpha, lw=1.4 if alpha == 1 else 0.8,
+                    label=name if alpha == 1 else None)
+    _crank_axis(ax)
+    ax.set_ylabel("pressure (bar abs)")
+    ax.set_title(_title(w, "Pressures"))
+    ax.legend(loc="upper left", ncol=min(len(w.pressure_names), 4), fontsize="small", title="channel")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_loads(w: ReportWindow, path: str | Path) -> Path:
+    """Forcing functions ``F_z`` (kN), ``M_x``, ``M_y`` (N m) about ``O_o`` vs crank angle (paper Fig. 6)."""
+    if w.loads is None:
+        raise InputDataError("report: no loads to plot")
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), dpi=110, sharex=True)
+    spec = (("axial force $F_z$ (kN)", 1e-3, "tab:blue"), ("tilting moment $M_x$ (N·m)", 1.0, "tab:orange"),
+            ("tilting moment $M_y$ (N·m)", 1.0, "tab:green"))
+    for k, (label, scale, color) in enumerate(spec):
+        ax = axes[k]
+        for r, s, alpha in _rev_lines(w):
+            ax.plot(_deg(w, s), w.loads[s, k] * scale, color=color, alpha=alpha, lw=1.4 if alpha == 1 else 0.8,
+                    label=f"revolution {r}")
+        ax.set_ylabel(label)
+        _crank_axis(ax)
+        if k < 2:
+            ax.set_xlabel("")
+    axes[0].legend(loc="best", fontsize="small")
+    axes[0].set_title(_title(w, "Forcing functions about $O_o$"))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_wobble(w: ReportWindow, path: str | Path) -> Path:
+    """Wobble, model and measured (paper Fig. 7): ``θx``–``θy`` trajectory (mrad), tilt (mrad), ``z_o`` (µm)."""
+    plt = _pyplot()
+    fig = plt.figure(figsize=(12, 6.5), dpi=110)
+    gs = fig.add_gridspec(2, 2, width_ratios=(1, 1.4))
+    ax_t = fig.add_subplot(gs[:, 0])
+    ax_m = fig.add_subplot(gs[0, 1])
+    ax_z = fig.add_subplot(gs[1, 1], sharex=ax_m)
+    mq = w.measured_q
+    for _r, s, alpha in _rev_lines(w):
+        lw = 1.6 if alpha == 1 else 0.8
+        last = alpha == 1
+        x = _deg(w, s)
+        ax_t.plot(w.q[s, 1] * 1e3, w.q[s, 2] * 1e3, color="tab:blue", alpha=alpha, lw=lw,
+                  label="model" if last else None)
+        ax_m.plot(x, w.tilt_rad[s] * 1e3, color="tab:blue", alpha=alpha, lw=lw, label="model" if last else None)
+        ax_z.plot(x, w.q[s, 0] * 1e6, color="tab:blue", alpha=alpha, lw=lw, label="model" if last else None)
+        if mq is not None:
+            ax_t.plot(mq[s, 1] * 1e3, mq[s, 2] * 1e3, color="tab:red", ls="--", alpha=alpha, lw=lw,
+                      label="measured (probes)" if last else None)
+            ax_m.plot(x, np.hypot(mq[s, 1], mq[s, 2]) * 1e3, color="tab:red", ls="--", alpha=alpha, lw=lw,
+                      label="measured (probes)" if last else None)
+            ax_z.plot(x, mq[s, 0] * 1e6, color="tab:red", ls="--", alpha=alpha, lw=lw,
+                      label="measured (probes)" if last else None)
+    ax_t.set_xlabel("tilt θx (mrad)")
+    ax_t.set_ylabel("tilt θy (mrad)")
+    ax_t.set_title("tilt trajectory θx–θy")
+    ax_t.set_aspect("equal", adjustable="datalim")
+    ax_t.axhline(0, color="k", lw=0.5)
+    ax_t.axvline(0, color="k", lw=0.5)
+    ax_t.grid(True, alpha=0.3)
+    ax_t.legend(loc="best", fontsize="small")
+    ax_m.set_ylabel("tilt magnitude |θ| (mrad)")
+    ax_m.set_title("tilt magnitude and axial displacement vs crank angle")
+    _crank_axis(ax_m)
+    ax_m.set_xlabel("")
+    ax_m.legend(loc="best", fontsize="small")
+    ax_z.set_ylabel("axial displacement $z_o$ (µm)")
+    _crank_axis(ax_z)
+    fig.suptitle(_title(w, "Orbiter wobble"))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)

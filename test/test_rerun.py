@@ -1,0 +1,306 @@
+"""The Rerun recording: written from synthetic chunks of a closed-form motion, read back with
+``rerun.chunk.RrdReader`` and compared with the closed form (entity paths, timelines, values)."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from orbiter_ros.contract import SYNTHETIC_EPOCH_NS
+from orbiter_ros.model.design import Design
+from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk, MonitorChunk, RigChunk, StateChunk
+
+FS_HZ = 2160.0
+SHAFT_HZ = 60.0
+OMEGA = 2 * math.pi * SHAFT_HZ
+THETA0 = 0.3
+TILT_A = 1.0e-4
+PEAK_TIP_N = 800.0
+PRESSURES = ("t1", "t2", "t3", "t4", "t5", "backchamber", "suction", "discharge")
+
+
+def closed_form(k: np.ndarray) -> dict[str, np.ndarray]:
+    """The synthetic run at sample indices ``k``: every signal in closed form."""
+    t = k / FS_HZ
+    th = OMEGA * t + THETA0  # unwrapped crank angle
+    tilt = TILT_A * (1 + 0.3 * np.cos(2 * th))
+    tx, ty = tilt * np.cos(th + 0.5), tilt * np.sin(th + 0.5)
+    z = 5e-6 + 3e-6 * np.sin(th)
+    q = np.column_stack([z, tx, ty])
+    mq = q + np.column_stack([1e-7 * np.sin(5 * th), 2e-6 * np.cos(3 * th), -2e-6 * np.sin(2 * th)])
+    force = np.zeros((k.size, len(FAMILIES)))
+    force[:, 0] = np.maximum(0.0, PEAK_TIP_N * np.cos(th))
+    force[:, 5] = np.maximum(0.0, 300.0 * np.sin(3 * th))
+    active = (force > 0).astype(np.int64) * 2
+    loads = np.zeros((k.size, len(LOAD_COLUMNS)))
+    loads[:, 0] = 2000 + 500 * np.cos(th)
+    loads[:, 1] = 10 * np.sin(th)
+    loads[:, 2] = 10 * np.cos(2 * th)
+    loads[:, 3:] = np.sin(th)[:, None] * np.arange(1, 6)
+    p = 3e5 + 1e5 * np.arange(len(PRESSURES)) + 2e5 * np.sin(th[:, None] + np.arange(len(PRESSURES)))
+    return {"t": t, "stamp": SYNTHETIC_EPOCH_NS + np.round(k * 1e9 / FS_HZ).astype(np.int64), "cum": th,
+            "crank": np.mod(th, 2 * math.pi), "q": q, "mq": mq, "tilt": tilt, "dir": np.arctan2(tx, -ty),
+            "force": force, "active": active, "gap": 1e-5 * (1 + np.cos(th))[:, None] * np.ones(len(FAMILIES)),
+            "loads": loads, "p": p}
+
+
+def tip_events_released_in(t0: float, t1: float) -> list[ContactEvent]:
+    """Tip episodes (cos θ > 0, θ in (2πn − π/2, 2πn + π/2)) released in ``[t0, t1)``."""
+    out = []
+    n0 = math.floor((OMEGA * t0 + THETA0 - math.pi / 2) / (2 * math.pi))
+    for n in range(n0, n0 + 1000):
+        on, off = 2 * math.pi * n - math.pi / 2, 2 * math.pi * n + math.pi / 2
+        t_on, t_off = (on - THETA0) / OMEGA, (off - THETA0) / OMEGA
+        if t_off >= t1:
+            break
+        if t_off >= t0 and t_on >= 0:
+            out.append(ContactEvent("tip", t_on, on % (2 * math.pi), t_off, off % (2 * math.pi), PEAK_TIP_N))
+    return out
+
+
+def synthetic_run(n_chunks: int, chunk_len: int, probes: bool = True
+                  ) -> Iterator[tuple[RigChunk, LoadChunk, StateChunk, MonitorChunk]]:
+    """Chunks of the closed-form run, as the pipeline would hand them over."""
+    for c in range(n_chunks):
+        k = np.arange(c * chunk_len, (c + 1) * chunk_len, dtype=np.float64)
+        s = closed_form(k)
+        om = np.full(k.size, OMEGA)
+        rig = RigChunk(s["stamp"], s["t"], s["crank"], om, PRESSURES, s["p"],
+                       ("p1", "p2", "p3") if probes else (), s["mq"][:, :3].copy() if probes else None)
+        loads = LoadChunk(s["stamp"], s["t"], s["crank"], om, s["loads"])
+        state = StateChunk(s["stamp"], s["t"], s["crank"], om, s["q"], np.zeros_like(s["q"]), np.zeros_like(s["q"]),
+                           s["force"], s["gap"], s["active"])
+        t_end = (c + 1) * chunk_len / FS_HZ
+        mon = MonitorChunk(s["stamp"], s["t"], s["crank"], s["tilt"], s["dir"], s["q"][:, 0],
+                           s["mq"] if probes else None, (s["q"] - s["mq"]) if probes else None,
+                           tip_events_released_in(s["t"][0], t_end))
+        yield rig, loads, state, mon
+
+
+# ------------------------------------------------------------------------------------------------
+# Reading the .rrd back
+# ------------------------------------------------------------------------------------------------
+def read_rrd(path: Path) -> dict[str, list[Any]]:
+    """entity path -> its chunks' record batches (rerun.chunk.RrdReader, streamed)."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list[Any]] = {}
+    for c in RrdReader(path).stream().to_chunks():
+        out.setdefault(c.entity_path, []).append(c.to_record_batch())
+    return out
+
+
+def column(batches: list[Any], name: str) -> np.ndarray:
+    """One column of an entity over all its temporal chunks, sorted by the ``time`` timeline."""
+    rows = [b for b in batches if name in b.schema.names and "time" in b.schema.names]
+    t = np.concatenate([b.column("time").cast("int64").to_numpy() for b in rows])
+    order = np.argsort(t, kind="stable")
+    vals = []
+    for b in rows:
+        py = b.column(name).to_pylist()
+        is_text = bool(py) and isinstance(py[0], list) and bool(py[0]) and isinstance(py[0][0], str)
+        vals.append(np.array([v[0] for v in py], dtype=object)[:, None] if is_text else
+                    np.stack([np.asarray(v, dtype=float) for v in py]))
+    return np.concatenate(vals)[order]
+
+
+def times(batches: list[Any], timeline: str) -> np.ndarray:
+    rows = [b for b in batches if "time" in b.schema.names]
+    t = np.concatenate([b.column("time").cast("int64").to_numpy() for b in rows])
+    v = np.concatenate([b.column(timeline).cast("int64").to_numpy() for b in rows])
+    return v[np.argsort(t, kind="stable")]
+
+
+def write_run(design: Design, path: Path, n_chunks: int = 6, chunk_len: int = 360, probes: bool = True,
+              **kw: Any) -> None:
+    from orbiter_ros.adapters.rerun_log import RerunLogger
+
+    log = RerunLogger(design, recording_id="test-run", **kw)
+    log.start(path)
+    log.log_static(PRESSURES, ("p1", "p2", "p3") if probes else ())
+    for ch in synthetic_run(n_chunks, chunk_len, probes):
+        log.log_chunk(*ch)
+    log.close()
+
+
+@pytest.fixture(scope="module")
+def recording(reference_design: Design, tmp_path_factory: pytest.TempPathFactory) -> dict[str, list[Any]]:
+    path = tmp_path_factory.mktemp("rrd") / "recording.rrd"
+    write_run(reference_design, path)
+    return read_rrd(path)
+
+
+N_TOTAL = 6 * 360
+
+
+def test_entity_paths_and_timelines(recording: dict[str, list[Any]]) -> None:
+    from orbiter_ros.adapters.rerun_log import entity_paths
+
+    expected = {"/" + p for p in entity_paths(measured=True, probes=True)}
+    expected |= {"/model/tilt_trajectory", "/model/tilt_trajectory/current", "/measured/tilt_trajectory",
+                 "/contact/events", "/scene/fixed_scroll", "/scene/orbiting_scroll", "/scene/scale",
+                 "/scene/orbiting_scroll/contacts/tip", "/scene/orbiting_scroll/contacts/thrust",
+                 "/scene/orbiting_scroll/contacts/crank_case", "/scene/orbiting_scroll/contacts/hub"}
+    missing = expected - set(recording)
+    assert not missing, f"missing entities {sorted(missing)}"
+    k = np.arange(N_TOTAL, dtype=float)
+    ref = closed_form(k)
+    b = recording["/model/wobble/theta_x_rad"]
+    # time = the acquisition stamps (ns); crank = floor of the unwrapped crank angle in degrees
+    assert np.array_equal(times(b, "time"), ref["stamp"])
+    assert np.array_equal(times(b, "crank"), np.floor(np.degrees(ref["cum"])).astype(np.int64))
+
+
+@pytest.mark.parametrize(("entity", "key", "col"), [
+    ("/model/wobble/z_o_m", "q", 0), ("/model/wobble/theta_x_rad", "q", 1), ("/model/wobble/theta_y_rad", "q", 2),
+    ("/model/wobble/tilt_rad", "tilt", None), ("/measured/wobble/theta_y_rad", "mq", 2),
+    ("/measured/wobble/z_o_m", "mq", 0), ("/contact/force", "force", slice(None)),
+    ("/contact/min_gap", "gap", slice(None)), ("/pressures", "p", slice(None)),
+])
+def test_scalar_values(recording: dict[str, list[Any]], entity: str, key: str, col: int | slice | None) -> None:
+    ref = closed_form(np.arange(N_TOTAL, dtype=float))[key]
+    want = ref if col is None else ref[:, col]
+    got = column(recording[entity], "Scalars:scalars")
+    got = got[:, 0] if want.ndim == 1 else got
+    np.testing.assert_array_equal(got, want)
+
+
+def test_error_and_loads(recording: dict[str, list[Any]]) -> None:
+    ref = closed_form(np.arange(N_TOTAL, dtype=float))
+    np.testing.assert_array_equal(column(recording["/error/q"], "Scalars:scalars"), ref["q"] - ref["mq"])
+    np.testing.assert_array_equal(column(recording["/loads/Fz_N"], "Scalars:scalars")[:, 0], ref["loads"][:, 0])
+    np.testing.assert_array_equal(column(recording["/loads/My_Nm"], "Scalars:scalars")[:, 0], ref["loads"][:, 2])
+    in_plane = [LOAD_COLUMNS.index(c) for c in ("Fx_N", "Fy_N", "Mz_Nm", "Fr_N", "Ft_N")]
+    np.testing.assert_array_equal(column(recording["/loads/in_plane"], "Scalars:scalars"), ref["loads"][:, in_plane])
+
+
+def test_orbiter_pose(recording: dict[str, list[Any]], reference_design: Design) -> None:
+    """Translation = orbit centre c(ψ) (true scale) and ×500 z_o; rotation = ×500 tilt rotation vector."""
+    from scipy.spatial.transform import Rotation
+
+    ref = closed_form(np.arange(N_TOTAL, dtype=float))
+    b = recording["/scene/orbiting_scroll"]
+    tr = column(b, "Transform3D:translation")[:, 0, :]  # one instance per row
+    quat = column(b, "Transform3D:quaternion")[:, 0, :]
+    w = reference_design.wrap
+    psi = w.phi_ie_rad - math.pi / 2 - ref["crank"]
+    np.testing.assert_allclose(tr[:, 0], w.r_o_m * np.cos(psi), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(tr[:, 1], w.r_o_m * np.sin(psi), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(tr[:, 2], 500 * ref["q"][:, 0], rtol=1e-6, atol=1e-12)
+    rv = Rotation.from_quat(quat).as_rotvec()
+    np.testing.assert_allclose(rv[:, :2], 500 * ref["q"][:, 1:], rtol=1e-5, atol=1e-9)
+    # first-order kinematics: the body point (0, 0, z) moves by (z θy, −z θx, ·)
+    z = 0.05
+    moved = Rotation.from_rotvec(ref["q"][:, 1:2] * [1, 0, 0] + ref["q"][:, 2:3] * [0, 1, 0]).apply([0, 0, z])
+    np.testing.assert_allclose(moved[:, :2], np.column_stack([z * ref["q"][:, 2], -z * ref["q"][:, 1]]),
+                               rtol=1e-3, atol=1e-12)
+
+
+def test_tilt_trajectory_is_last_revolution(recording: dict[str, list[Any]]) -> None:
+    """One strip per chunk: the last revolution completed in it, as (θx, −θy) in mrad."""
+    b = recording["/model/tilt_trajectory"]
+    strips = column(b, "LineStrips2D:strips")
+    cranks = times(b, "crank")
+    k = np.arange(N_TOTAL, dtype=float)
+    ref = closed_form(k)
+    rev = np.floor(ref["cum"] / (2 * math.pi)).astype(int)
+    assert len(strips) >= 5
+    for strip, c in zip(strips, cranks, strict=True):
+        done = c // 360 - 1
+        m = rev == done
+        want = np.column_stack([ref["q"][m, 1], -ref["q"][m, 2]]) * 1e3
+        got = np.asarray(strip, dtype=float)[0]  # one strip per row
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)  # float32 positions
+
+
+def test_contact_highlight_at_changes_only(recording: dict[str, list[Any]]) -> None:
+    ref = closed_form(np.arange(N_TOTAL, dtype=float))
+    on = ref["active"][:, 0] > 0
+    changes = np.flatnonzero(np.diff(np.concatenate([[not on[0]], on]).astype(int)) != 0)
+    b = recording["/scene/orbiting_scroll/contacts/tip"]
+    t = times(b, "time")
+    assert np.array_equal(t, ref["stamp"][changes])
+    radii = column(b, "Points3D:radii")
+    assert np.array_equal(radii[:, 0] > 1e-3, on[changes])
+
+
+def test_events_text_log(recording: dict[str, list[Any]]) -> None:
+    ev = tip_events_released_in(0.0, N_TOTAL / FS_HZ)
+    b = recording["/contact/events"]
+    text = column(b, "TextLog:text")
+    assert len(text) == len(ev) > 0
+    assert all(s[0].startswith("tip: contact") and "peak 800 N" in s[0] for s in text)
+    # logged at the release: stamp and unwrapped crank angle of the release time
+    t_rel = np.array([e.release_t_s for e in ev])
+    stamp = SYNTHETIC_EPOCH_NS + np.round(t_rel * 1e9).astype(np.int64)
+    assert np.all(np.abs(times(b, "time") - stamp) <= 1)
+    crank = np.floor(np.degrees(OMEGA * t_rel + THETA0) + 1e-9).astype(np.int64)
+    assert np.all(np.abs(times(b, "crank") - crank) <= 1)
+
+
+def test_no_probes_no_measured(reference_design: Design, tmp_path: Path) -> None:
+    path = tmp_path / "r.rrd"
+    write_run(reference_design, path, n_chunks=2, probes=False)
+    rec = read_rrd(path)
+    assert not any(p.startswith("/measured/wobble") or p.startswith("/error") for p in rec if
+                   any("time" in b.schema.names for b in rec[p]))
+    assert "/model/wobble/tilt_rad" in rec
+
+
+def test_decimate(reference_design: Design, tmp_path: Path) -> None:
+    path = tmp_path / "r.rrd"
+    write_run(reference_design, path, n_chunks=3, chunk_len=100, decimate=7)
+    rec = read_rrd(path)
+    ref = closed_form(np.arange(300, dtype=float))
+    keep = np.arange(300) % 7 == 0
+    np.testing.assert_array_equal(times(rec["/model/wobble/z_o_m"], "time"), ref["stamp"][keep])
+    np.testing.assert_array_equal(column(rec["/model/wobble/z_o_m"], "Scalars:scalars")[:, 0], ref["q"][keep, 0])
+
+
+def test_bad_chunk_lengths(reference_design: Design, tmp_path: Path) -> None:
+    from orbiter_ros.adapters.rerun_log import RerunLogger
+    from orbiter_ros.errors import InputDataError
+
+    rig, loads, state, mon = next(synthetic_run(1, 50))
+    log = RerunLogger(reference_design)
+    log.start(tmp_path / "r.rrd")
+    with pytest.raises(InputDataError, match="rig chunk has 49 samples"):
+        log.log_chunk(rig.slice(0, 49), loads, state, mon)
+    log.close()
+
+
+_INTERRUPTED = """
+import sys, os, signal, time
+sys.path.insert(0, {testdir!r})
+from test_rerun import synthetic_run, PRESSURES
+from orbiter_ros.model.design import load_design
+from orbiter_ros.adapters.rerun_log import RerunLogger
+log = RerunLogger(load_design(), recording_id="killed", flush_every_s=0.0)
+log.start({path!r})
+log.log_static(PRESSURES, ("p1", "p2", "p3"))
+for ch in synthetic_run(4, 200):
+    log.log_chunk(*ch)
+log.flush()
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_interrupted_run_leaves_readable_rrd(tmp_path: Path) -> None:
+    """A run killed without close() (no footer) still leaves the flushed samples readable."""
+    path = tmp_path / "killed.rrd"
+    code = _INTERRUPTED.format(testdir=str(Path(__file__).parent), path=str(path))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120)
+    assert r.returncode == -signal.SIGKILL, r.stderr.decode()[-2000:]
+    rec = read_rrd(path)
+    z = column(rec["/model/wobble/z_o_m"], "Scalars:scalars")[:, 0]
+    np.testing.assert_array_equal(z, closed_form(np.arange(800, dtype=float))["q"][:, 0])
+    assert os.path.getsize(path) > 0
