@@ -218,6 +218,10 @@ class BagWriter:
         """Serialise one message object with the typestore and write it at log time ``stamp_ns``."""
         self._w.write(connection, int(stamp_ns), typestore().serialize_cdr(msg, connection.msgtype))
 
+    def write_raw(self, connection: Any, stamp_ns: int, raw: bytes) -> None:
+        """Write one already-serialised (CDR) message at log time ``stamp_ns``."""
+        self._w.write(connection, int(stamp_ns), raw)
+
     def write_joint_states(self, h: TopicHandle, stamp_ns: ArrayLike, position: ArrayLike,
                            velocity: ArrayLike | None = None) -> None:
         """Write ``n`` JointState samples: stamps (ns, int), ``position`` (n, k) and optional velocity.
@@ -696,6 +700,46 @@ class RigBagStream:
                 raise InputDataError(f"{self.path}: {CRANK_TOPIC}: no velocity (shaft speed, rad/s) in the crank "
                                      "messages")
             t_s = (c.stamp_ns - self.t0_ns).astype(np.float64) * 1e-9
-            yield RigChunk(c.stamp_ns.copy(), t_s, c.crank_rad.copy(), c.omega_rad_s.copy(), c.names[self.pressure_topic], pr,
+            yield RigChunk(c.stamp_ns.copy(), t_s, c.crank_rad.copy(), c.omega_rad_s.copy(),
+                           c.names[self.pressure_topic], pr,
                            c.names[self.probe_topic] if self.probe_topic else (),
                            c.position[self.probe_topic] if self.probe_topic else None)
+
+
+@dataclass
+class TopicBlock:
+    """Consecutive messages of one JointState topic, decoded: header stamps (ns), positions, velocities."""
+
+    topic: str
+    index0: int
+    names: tuple[str, ...]
+    stamp_ns: NDArray[np.int64]
+    log_ns: NDArray[np.int64]
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+
+
+def iter_topic_blocks(path: str | Path, topics: Sequence[str], block: int = 4096) -> Iterator[TopicBlock]:
+    """Decode each JointState topic of ``topics`` in blocks of ``block`` messages, without validation
+    (for ``bag-info``, which reports every violation instead of stopping at the first)."""
+    p = Path(path)
+    dec = {t: _TopicDecoder(p, t, None) for t in topics}
+    pend: dict[str, list[bytes]] = {t: [] for t in topics}
+    logs: dict[str, list[int]] = {t: [] for t in topics}
+    count = dict.fromkeys(topics, 0)
+
+    def flush(t: str) -> TopicBlock:
+        st, po, ve = dec[t].decode(pend[t], count[t])
+        b = TopicBlock(t, count[t], dec[t].names or (), st, np.asarray(logs[t], dtype=np.int64), po, ve)
+        count[t] += len(pend[t])
+        pend[t], logs[t] = [], []
+        return b
+
+    for topic, log_ns, raw in iter_raw(p, topics):
+        pend[topic].append(raw)
+        logs[topic].append(log_ns)
+        if len(pend[topic]) >= block:
+            yield flush(topic)
+    for tp in topics:
+        if pend[tp]:
+            yield flush(tp)

@@ -1,0 +1,197 @@
+"""``orbiter bag-info BAG``: topics, types, counts, rates, duration, and a check against the rig contract."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from orbiter_ros import contract
+from orbiter_ros.cli._common import add_config_arg
+from orbiter_ros.errors import InputDataError
+
+EPILOG = """\
+examples:
+  orbiter bag-info bags/steady-high-load-a
+  orbiter bag-info my_rig_run/ --config my_design.yaml      # channels named by your design's instrumentation
+  orbiter bag-info bags/startup --json | jq .violations
+
+Checks (exit 2 and one line per violation if any fails): required topics present (/rig/crank,
+/rig/pressures, /rig/probes), types sensor_msgs/msg/JointState, channel names as the design's
+instrumentation (unknown / missing channels), header stamps strictly increasing on every topic (no
+repeated or out-of-order stamps), every value finite, pressures > 0 Pa, crank angle in [0, 2 pi),
+and every /rig/* sample sharing its stamp with a /rig/crank sample. A truncated or corrupt bag is
+reported as one line, never a traceback.
+"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "bag-info", aliases=["bag_info"], help="summarise a rig bag and check it against the topic contract",
+        description="Print a rosbag2 bag's topics, types, message counts, rates and duration, and check it "
+        "against the rig topic contract (README 'Rig topic contract').",
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
+    p.add_argument("bag", metavar="BAG", help="bag directory (metadata.yaml + .mcap/.db3) or storage file")
+    add_config_arg(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.set_defaults(func=run)
+
+
+@dataclass
+class TopicStats:
+    """Per-topic statistics gathered while scanning the bag."""
+
+    count: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    names: tuple[str, ...] = ()
+    repeated: int = 0
+    decreasing: int = 0
+    first_bad_stamp: str = ""
+    nonfinite: int = 0
+    first_nonfinite: str = ""
+    nonpositive: int = 0
+    first_nonpositive: str = ""
+    crank_range: int = 0
+    first_crank_range: str = ""
+    stamps: list[np.ndarray] = field(default_factory=list)
+
+
+def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
+    """Decode every message of the JointState ``topics`` and collect the statistics the checks need."""
+    from orbiter_ros.adapters.bag import iter_topic_blocks
+
+    stats = {t: TopicStats() for t in topics}
+    for b in iter_topic_blocks(bag, topics):
+        s = stats[b.topic]
+        n = len(b.stamp_ns)
+        if not n:
+            continue
+        s.names = b.names
+        prev = s.last_ns if s.last_ns is not None else None
+        st = b.stamp_ns
+        d = np.diff(st) if prev is None else np.diff(np.concatenate([[prev], st]))
+        off = 1 if prev is None else 0
+        rep = np.flatnonzero(d == 0)
+        dec = np.flatnonzero(d < 0)
+        s.repeated += rep.size
+        s.decreasing += dec.size
+        if (rep.size or dec.size) and not s.first_bad_stamp:
+            i = int(min(rep[0] if rep.size else 1 << 62, dec[0] if dec.size else 1 << 62)) + off
+            kind = "repeated" if d[i - off] == 0 else "decreasing"
+            s.first_bad_stamp = f"sample {b.index0 + i} ({kind} stamp {int(st[i])} ns)"
+        vals = np.concatenate([b.position, b.velocity], axis=1)
+        bad = ~np.isfinite(vals)
+        if bad.any():
+            s.nonfinite += int(bad.any(axis=1).sum())
+            if not s.first_nonfinite:
+                i, j = np.argwhere(bad)[0]
+                ch = (list(b.names) + [f"velocity[{k}]" for k in range(b.velocity.shape[1])])[j] \
+                    if j < len(b.names) + b.velocity.shape[1] else f"[{j}]"
+                s.first_nonfinite = f"sample {b.index0 + int(i)}, channel {ch!r}"
+        if b.topic in (contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC) and b.position.size:
+            nonpos = np.isfinite(b.position) & (b.position <= 0)
+            if nonpos.any():
+                s.nonpositive += int(nonpos.any(axis=1).sum())
+                if not s.first_nonpositive:
+                    i, j = np.argwhere(nonpos)[0]
+                    s.first_nonpositive = (f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = "
+                                           f"{b.position[i, j]:g} Pa")
+        if b.topic == contract.CRANK_TOPIC and b.position.size:
+            th = b.position[:, 0]
+            out = np.isfinite(th) & ((th < 0) | (th >= 2 * math.pi))
+            if out.any():
+                s.crank_range += int(out.sum())
+                if not s.first_crank_range:
+                    i = int(np.flatnonzero(out)[0])
+                    s.first_crank_range = f"sample {b.index0 + i} ({th[i]:g} rad)"
+        s.count += n
+        s.first_ns = int(st[0]) if s.first_ns is None else s.first_ns
+        s.last_ns = int(st[-1])
+        if b.topic.startswith("/rig/"):
+            s.stamps.append(st.copy())
+    return stats
+
+
+def check_bag(bag: str | Path, design: Any) -> dict[str, Any]:
+    """Summary and contract violations of a bag (the report of ``bag-info --json``)."""
+    from orbiter_ros.adapters.bag import bag_summary
+
+    p = Path(bag)
+    summ = bag_summary(p)
+    types = {t: s.msgtype for t, s in summ.topics.items()}
+    js = [t for t, ty in types.items() if ty == contract.JOINT_STATE]
+    stats = scan(p, js)
+    chans = {t: stats[t].names for t in js if stats[t].count}
+    from orbiter_ros.model.geometry import geometry_of
+
+    specs = contract.rig_topics(design, geometry_of(design).names)
+    viol = [str(v) for v in contract.check_topics(types, chans, specs)]
+    for t in js:
+        s = stats[t]
+        if s.first_bad_stamp:
+            viol.append(f"{t}: {s.repeated} repeated and {s.decreasing} out-of-order header stamp(s); first at "
+                        f"{s.first_bad_stamp}")
+        if s.nonfinite:
+            viol.append(f"{t}: {s.nonfinite} sample(s) with non-finite values; first at {s.first_nonfinite}")
+        if s.nonpositive:
+            viol.append(f"{t}: {s.nonpositive} sample(s) with pressure <= 0 Pa; first at {s.first_nonpositive}")
+        if s.crank_range:
+            viol.append(f"{t}: {s.crank_range} crank angle(s) outside [0, 2 pi); first at {s.first_crank_range}")
+    # every /rig/* sample shares its stamp with a crank sample
+    if contract.CRANK_TOPIC in stats and stats[contract.CRANK_TOPIC].stamps:
+        crank = np.concatenate(stats[contract.CRANK_TOPIC].stamps)
+        for t in js:
+            if t == contract.CRANK_TOPIC or not t.startswith("/rig/") or not stats[t].stamps:
+                continue
+            st = np.concatenate(stats[t].stamps)
+            orphan = np.setdiff1d(st, crank)
+            missing = np.setdiff1d(crank, st)
+            if orphan.size:
+                viol.append(f"{t}: {orphan.size} message(s) whose header stamp matches no {contract.CRANK_TOPIC} "
+                            f"sample; first {int(orphan[0])} ns")
+            if missing.size and t != contract.CHAMBER_PRESSURES_TOPIC:
+                viol.append(f"{t}: no message for {missing.size} {contract.CRANK_TOPIC} sample(s); first at "
+                            f"{int(missing[0])} ns")
+    topics_out = {}
+    for t, ts in summ.topics.items():
+        st_ = stats.get(t)
+        dur = ((st_.last_ns or 0) - (st_.first_ns or 0)) / 1e9 if st_ and st_.count else 0.0
+        rate = (st_.count - 1) / dur if st_ and st_.count > 1 and dur > 0 else None
+        topics_out[t] = {"type": ts.msgtype, "count": ts.count, "rate_hz": rate, "duration_s": dur,
+                         "channels": list(st_.names) if st_ else []}
+    return {"bag": str(p), "storage": summ.storage, "messages": summ.message_count,
+            "start_ns": summ.start_ns, "duration_s": summ.duration_s, "custom_data": summ.custom_data,
+            "synthetic": summ.custom_data.get("synthetic") == "true", "topics": topics_out, "violations": viol}
+
+
+def run(args: argparse.Namespace) -> int:
+    from orbiter_ros.model.design import load_design
+
+    design = load_design(args.config)
+    rep = check_bag(args.bag, design)
+    if args.json:
+        print(json.dumps(rep, indent=2))
+    else:
+        syn = "  [SYNTHETIC: simulated rig data]" if rep["synthetic"] else ""
+        print(f"bag: {rep['bag']}  ({rep['storage']}, {rep['messages']} messages, {rep['duration_s']:.3f} s){syn}")
+        if rep["custom_data"]:
+            print("metadata: " + ", ".join(f"{k}={v}" for k, v in sorted(rep["custom_data"].items())))
+        print(f"{'topic':<26} {'type':<30} {'count':>8} {'rate [Hz]':>10}  channels")
+        for t, d in sorted(rep["topics"].items()):
+            rate = f"{d['rate_hz']:.2f}" if d["rate_hz"] else "-"
+            print(f"{t:<26} {d['type']:<30} {d['count']:>8} {rate:>10}  {', '.join(d['channels'])}")
+        if not rep["violations"]:
+            print(f"contract: OK (design {design.name}; {contract.SAMPLE_RATE_HZ:g} Hz nominal)")
+    if rep["violations"]:
+        if not args.json:
+            for v in rep["violations"]:
+                print(f"violation: {v}")
+        raise InputDataError(f"{args.bag}: {len(rep['violations'])} contract violation(s): {rep['violations'][0]}")
+    return 0
