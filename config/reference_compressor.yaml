@@ -10,7 +10,7 @@ description: Representative residential scroll compressor (synthetic reference d
 wrap:                              # involute wraps, Bell et al. (2014) convention; symmetric
   base_circle_radius_m: 0.0030     # r_b
   phi_i0_rad: 0.0                  # initial angle of the inner involute
-  phi_is_rad: 3.1416               # starting angle of the inner involute
+  phi_is_rad: 2.0                  # starting angle of the inner involute (straight inner-end closure to phi_os: docs/model.md)
   phi_ie_rad: 19.0                 # ending angle of the inner involute (and of the outer)
   phi_o0_rad: -1.4                 # initial angle of the outer involute -> t = r_b (phi_i0 - phi_o0) = 4.2 mm
   phi_os_rad: 0.3                  # starting angle of the outer involute

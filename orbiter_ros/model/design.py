@@ -185,6 +185,9 @@ class WrapGeometry:
         if g.phi_os_rad < g.phi_o0_rad:
             raise s.err("phi_os_rad", f"inconsistent involute angles: phi_os ({g.phi_os_rad:g}) must be >= "
                         f"phi_o0 ({g.phi_o0_rad:g})")
+        if not g.phi_os_rad <= g.phi_is_rad <= g.phi_os_rad + math.pi:
+            raise s.err("phi_is_rad", f"inconsistent involute angles: the inner-end closure needs phi_os <= phi_is "
+                        f"<= phi_os + pi; got phi_is = {g.phi_is_rad:g}, phi_os = {g.phi_os_rad:g}")
         if g.phi_ie_rad < g.phi_is_rad + 3 * math.pi:
             raise s.err("phi_ie_rad", f"inconsistent involute angles: phi_ie ({g.phi_ie_rad:g}) must exceed "
                         f"phi_is + 3*pi ({g.phi_is_rad + 3 * math.pi:g}) for at least one compression pair")
@@ -400,6 +403,29 @@ class Instrumentation:
 
 
 @dataclass(frozen=True)
+class GasLoadDesign:
+    """Which pressure acts on the baseplate bottom outside the backchamber annuli (docs/model.md, gas loads).
+
+    ``inside_inner_seal``: ``discharge``, ``suction`` or ``backchamber`` (``None``: ``backchamber``
+    with one seal, else ``discharge``); ``outside_outer_seal``: ``suction`` (low-side shell) or
+    ``discharge``/``backchamber``.
+    """
+
+    inside_inner_seal: str | None = None
+    outside_outer_seal: str = "suction"
+
+    @staticmethod
+    def read(s: _Section) -> GasLoadDesign:
+        ch = ("discharge", "suction", "backchamber")
+        gl = GasLoadDesign(
+            inside_inner_seal=s.string("inside_inner_seal", choices=ch) if s.has("inside_inner_seal") else None,
+            outside_outer_seal=s.string("outside_outer_seal", "suction", choices=ch),
+        )
+        s.done()
+        return gl
+
+
+@dataclass(frozen=True)
 class SolverSettings:
     """Time-integration settings: scheme, nominal step in crank degrees, hard bound in seconds."""
 
@@ -436,6 +462,7 @@ class Design:
     instrumentation: Instrumentation = field(default_factory=Instrumentation)
     solver: SolverSettings = field(default_factory=SolverSettings)
     source: str | None = None
+    gas_loads: GasLoadDesign = field(default_factory=GasLoadDesign)
 
     def with_mass(self, mass: MassProperties) -> Design:
         """A copy with other mass properties (validated again)."""
@@ -557,6 +584,7 @@ def design_from_mapping(data: Any, source: str | None = None) -> Design:
     op.done()
     instr = Instrumentation.read(root.section("instrumentation", {}))
     solver = SolverSettings.read(root.section("solver", {}))
+    gas_loads = GasLoadDesign.read(root.section("gas_loads", {}))
     root.done()
     for i, s in enumerate(seals):
         if s.r_m >= body.baseplate_radius_m:
@@ -564,7 +592,7 @@ def design_from_mapping(data: Any, source: str | None = None) -> Design:
                               f"(radius {body.baseplate_radius_m:g} m)", source)
     d = Design(name=name, description=description, wrap=wrap, body=body, mass=mass, seals=seals,
                contacts=contacts, gravity_m_s2=(g[0], g[1], g[2]), shaft_speed_hz=speed,
-               instrumentation=instr, solver=solver, source=source)
+               instrumentation=instr, solver=solver, source=source, gas_loads=gas_loads)
     check_mass_matrix(d)
     return d
 
