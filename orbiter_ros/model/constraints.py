@@ -156,10 +156,13 @@ def flank_contact_points_m(d: Design, psi_rad: float) -> tuple[NDArray[np.float6
     """
     w = d.wrap
     out = []
-    for base, phi0, lo in ((psi_rad + math.pi / 2, w.phi_i0_rad, max(w.phi_is_rad, w.phi_os_rad + math.pi)),
-                           (psi_rad - math.pi / 2, w.phi_o0_rad, max(w.phi_os_rad, w.phi_is_rad + math.pi))):
+    # pair A: fixed inner at φ meets orbiting outer at φ − π; pair B: fixed outer at φ meets orbiting inner at φ + π
+    for base, phi0, lo, hi in ((psi_rad + math.pi / 2, w.phi_i0_rad, max(w.phi_is_rad, w.phi_os_rad + math.pi),
+                                w.phi_ie_rad),
+                               (psi_rad - math.pi / 2, w.phi_o0_rad, max(w.phi_os_rad, w.phi_is_rad - math.pi),
+                                w.phi_ie_rad - math.pi)):
         k0 = math.ceil((lo - base) / (2 * math.pi))
-        k1 = math.floor((w.phi_ie_rad - base) / (2 * math.pi))
+        k1 = math.floor((hi - base) / (2 * math.pi))
         phi = base + 2 * math.pi * np.arange(k0, k1 + 1)
         x, y = involute_xy(w.r_b_m, phi, phi0)
         out.append(np.column_stack([x, y]))
