@@ -1,0 +1,128 @@
+"""The replay report: summary numbers against values computed independently from the input
+arrays (closed-form synthetic run), bounded memory over many chunks, non-trivial PNGs."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_rerun import FS_HZ, OMEGA, PEAK_TIP_N, closed_form, synthetic_run, tip_events_released_in
+
+from orbiter_ros.model.design import Design
+from orbiter_ros.model.eom import modes
+from orbiter_ros.records import FAMILIES
+from orbiter_ros.report import CrankCounter, ReportAccumulator
+
+N_CHUNKS, CHUNK = 12, 450
+
+
+@pytest.fixture(scope="module")
+def run(reference_design: Design) -> tuple[ReportAccumulator, dict[str, np.ndarray]]:
+    acc = ReportAccumulator(reference_design, keep_revolutions=3)
+    for ch in synthetic_run(N_CHUNKS, CHUNK):
+        acc.add(*ch)
+    return acc, closed_form(np.arange(N_CHUNKS * CHUNK, dtype=float))
+
+
+def test_crank_counter_unwraps_across_chunks() -> None:
+    th = 0.2 + np.linspace(0, 40 * math.pi, 3001)
+    c = CrankCounter()
+    parts = [c.unwrap(np.mod(p, 2 * math.pi)) for p in np.array_split(th, 7)]
+    np.testing.assert_allclose(np.concatenate(parts), th, atol=1e-9)
+
+
+def test_summary_against_inputs(run: tuple[ReportAccumulator, dict[str, np.ndarray]],
+                                reference_design: Design) -> None:
+    acc, ref = run
+    s = acc.summary(run_time_s=0.5)
+    assert s["design_frequencies_hz"] == pytest.approx(list(modes(reference_design).frequencies_hz), rel=1e-12)
+    n = N_CHUNKS * CHUNK
+    assert s["samples"] == n
+    assert s["data_duration_s"] == pytest.approx(n / FS_HZ, rel=1e-12)
+    assert s["realtime_factor"] == pytest.approx(n / FS_HZ / 0.5, rel=1e-12)
+    # wobble over the run
+    assert s["wobble"]["max_tilt_rad"] == ref["tilt"].max()
+    assert s["wobble"]["z_o_max_m"] == ref["q"][:, 0].max()
+    # contacts: duty = fraction of samples in contact, peak force, event counts
+    for f, fam in enumerate(FAMILIES):
+        c = s["contacts"][fam]
+        assert c["duty"] == pytest.approx(float((ref["active"][:, f] > 0).mean()), abs=1e-15)
+        assert c["peak_force_N"] == ref["force"][:, f].max()
+    ev = tip_events_released_in(0.0, n / FS_HZ)
+    assert s["contacts"]["tip"]["events"] == len(ev) > 10
+    assert s["contacts"]["tip"]["event_peak_force_N"] == PEAK_TIP_N
+    assert s["contacts"]["thrust"]["events"] == 0
+    # model vs measured, from the error arrays
+    err = ref["q"] - ref["mq"]
+    for k, c in enumerate(("z_o_m", "theta_x_rad", "theta_y_rad")):
+        assert s["model_vs_measured"][c]["rms"] == pytest.approx(float(np.sqrt(np.mean(err[:, k] ** 2))), rel=1e-12)
+        assert s["model_vs_measured"][c]["max_abs"] == np.abs(err[:, k]).max()
+    json.dumps(s, allow_nan=False)
+
+
+def test_revolution_statistics(run: tuple[ReportAccumulator, dict[str, np.ndarray]]) -> None:
+    acc, ref = run
+    rev = np.floor(ref["cum"] / (2 * math.pi)).astype(int)
+    revs = acc.all_revolutions()
+    assert [r.revolution for r in revs] == sorted(set(rev.tolist()))
+    assert not revs[0].complete and not revs[-1].complete and all(r.complete for r in revs[1:-1])
+    for r in revs:
+        m = rev == r.revolution
+        i = np.flatnonzero(m)[np.argmax(ref["tilt"][m])]
+        assert r.samples == m.sum()
+        assert r.max_tilt_rad == ref["tilt"][i]
+        assert r.tilt_direction_at_max_rad == ref["dir"][i]
+        assert r.crank_at_max_tilt_rad == pytest.approx(ref["crank"][i], abs=1e-12)
+        assert r.axial_range_m == ref["q"][m, 0].max() - ref["q"][m, 0].min()
+        assert r.contact_samples[0] == int((ref["active"][m, 0] > 0).sum())
+        assert r.peak_force_N[5] == ref["force"][m, 5].max()
+    d = acc.summary()["wobble"]
+    complete = [r for r in revs if r.complete]
+    assert d["complete_revolutions"] == len(complete)
+    assert d["revolution_axial_range_m"]["max"] == max(r.axial_range_m for r in complete)
+
+
+def test_window_is_last_revolutions(run: tuple[ReportAccumulator, dict[str, np.ndarray]]) -> None:
+    acc, ref = run
+    w = acc.window()
+    rev = np.floor(ref["cum"] / (2 * math.pi)).astype(int)
+    keep = rev >= rev[-1] - 2
+    np.testing.assert_array_equal(w.t_s, ref["t"][keep])
+    np.testing.assert_array_equal(w.q, ref["q"][keep])
+    np.testing.assert_array_equal(w.pressures_pa, ref["p"][keep])
+    assert w.measured_q is not None and w.loads is not None
+
+
+def test_memory_bounded(reference_design: Design) -> None:
+    """The full-resolution window and the statistics stay bounded however long the run."""
+    acc = ReportAccumulator(reference_design, keep_revolutions=2, max_revolution_stats=50)
+    sizes = []
+    for i, ch in enumerate(synthetic_run(120, 216)):
+        acc.add(*ch)
+        if i >= 10:
+            sizes.append(acc.nbytes)
+    samples_per_rev = FS_HZ / (OMEGA / (2 * math.pi))
+    assert len(acc.window()) <= 2 * samples_per_rev + 216
+    assert max(sizes) <= 1.05 * min(sizes[5:]) + 216 * 40 * 8
+    assert len(acc.revolutions) == 50
+    rev = np.floor(closed_form(np.arange(120 * 216, dtype=float))["cum"] / (2 * math.pi)).astype(int)
+    assert acc.summary()["wobble"]["complete_revolutions"] == len(set(rev.tolist())) - 2  # first, last partial
+
+
+def test_pngs(run: tuple[ReportAccumulator, dict[str, np.ndarray]], tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    acc, _ = run
+    paths = acc.write(tmp_path, run_time_s=1.0)
+    assert set(paths) == {"summary", "pressures", "loads", "wobble"}
+    assert json.loads(paths["summary"].read_text())["samples"] == N_CHUNKS * CHUNK
+    for name in ("pressures", "loads", "wobble"):
+        img = np.asarray(mpimg.imread(str(paths[name])))[..., :3]
+        assert img.shape[0] > 400 and img.shape[1] > 600
+        colours = np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0).shape[0]
+        dark = float((img.mean(axis=-1) < 0.6).mean())
+        assert colours > 100, f"{name}.png has only {colours} colours"
+        assert 0.01 < dark < 0.5, f"{name}.png: {dark:.1%} of the pixels are drawn"
