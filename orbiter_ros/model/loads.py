@@ -486,15 +486,16 @@ class AgeHistory:
 
     def __init__(self, n_bins: int) -> None:
         self.p_pa = np.zeros(n_bins)
+        self.age_rad = np.zeros(n_bins)
         self.filled = np.zeros(n_bins, dtype=bool)
 
-    def update(self, bins: NDArray[np.int64], p_pa: NDArray[np.float64]) -> None:
+    def update(self, bins: NDArray[np.int64], ages_rad: NDArray[np.float64], p_pa: NDArray[np.float64]) -> None:
         """Store observations (in sample order: the last one of a bin wins)."""
         if bins.size == 0:
             return
-        rb = bins[::-1]
-        u, first = np.unique(rb, return_index=True)
+        u, first = np.unique(bins[::-1], return_index=True)
         self.p_pa[u] = p_pa[::-1][first]
+        self.age_rad[u] = ages_rad[::-1][first]
         self.filled[u] = True
 
 
@@ -587,7 +588,8 @@ class TransducerMap:
 
         Direct reading where a transducer sees the chamber (mean if several); else the pressure
         at the chamber's age on the curve of all observations (this call's, or ``history`` updated
-        with them), linear in age between observed bins, constant beyond the ends.
+        with them; binned in 0.5° of age at the bins' mean ages), linear in age between them,
+        constant beyond the ends. Readings of a transducer covered by a wrap tip are ignored.
         """
         th = check_crank(crank_rad)
         n = th.size
@@ -613,16 +615,17 @@ class TransducerMap:
         pp = np.concatenate(p_l)
         bins = np.minimum((ages / _AGE_BIN).astype(np.int64), self.n_bins - 1)
         if history is not None:
-            history.update(bins, pp)
-            filled, curve = history.filled, history.p_pa
+            history.update(bins, ages, pp)
+            filled, curve, at = history.filled, history.p_pa, history.age_rad
         else:
             c = np.bincount(bins, minlength=self.n_bins)
-            s = np.bincount(bins, weights=pp, minlength=self.n_bins)
             filled = c > 0
-            curve = np.where(filled, s / np.maximum(c, 1), 0.0)
+            cc = np.maximum(c, 1)
+            curve = np.bincount(bins, weights=pp, minlength=self.n_bins) / cc
+            at = np.bincount(bins, weights=ages, minlength=self.n_bins) / cc
         if not filled.any():
             raise InputDataError("no transducer sees any chamber in these samples (all covered by wrap tips)")
-        centres = (np.flatnonzero(filled) + 0.5) * _AGE_BIN
+        centres = at[filled]
         vals = curve[filled]
         out = np.empty((n, nch))
         for i in range(nch):
