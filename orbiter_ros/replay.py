@@ -114,8 +114,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                     if opts.results_bag:
                         results = ResultsBag(out / "results", pipe.monitor.has_probes,
                                              {"producer": "orbiter replay", "source_bag": str(bag)})
-                    rr = _start_rerun(design, opts, pipe.monitor.has_probes)
-                    acc = _start_report(design, opts, pipe.monitor.has_probes)
+                    rr = _start_rerun(design, opts, rig.pressure_names, probes)
+                    acc = _start_report(design, opts)
                 if opts.max_samples and n_done + len(rig) > opts.max_samples:
                     rig = rig.slice(0, opts.max_samples - n_done)
                 res = pipe.process(rig)
@@ -168,9 +168,10 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         **opts.extra_summary,
     }
     if acc is not None:
+        acc.write(out, run_time_s=wall, realtime_factor=summary["realtime_factor"])  # plots (+ its summary)
         summary.update(acc.summary(run_time_s=wall, realtime_factor=summary["realtime_factor"]))
-        acc.plots(out)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+        summary["samples"] = n_done
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return summary
 
 
@@ -180,21 +181,22 @@ def _rate(n: int, last_t: float) -> float:
     return (n - 1) / last_t if n > 1 and last_t > 0 else SAMPLE_RATE_HZ
 
 
-def _start_rerun(design: Design, opts: ReplayOptions, with_measured: bool) -> Any:
+def _start_rerun(design: Design, opts: ReplayOptions, pressure_names: tuple[str, ...],
+                 probe_names: tuple[str, ...]) -> Any:
     if not (opts.rrd or opts.spawn or opts.connect_url):
         return None
     from orbiter_ros.adapters.rerun_log import RerunLogger
 
-    lg = RerunLogger(design, with_measured=with_measured)
+    lg = RerunLogger(design)
     lg.start(path=opts.out_dir / "recording.rrd" if opts.rrd else None, spawn=opts.spawn,
              connect_url=opts.connect_url)
-    lg.log_static()
+    lg.log_static(pressure_names, probe_names)
     return lg
 
 
-def _start_report(design: Design, opts: ReplayOptions, with_measured: bool) -> Any:
+def _start_report(design: Design, opts: ReplayOptions) -> Any:
     if not opts.report:
         return None
     from orbiter_ros.report import ReportAccumulator
 
-    return ReportAccumulator(design, with_measured=with_measured)
+    return ReportAccumulator(design)
