@@ -236,9 +236,13 @@ class BagWriter:
 
     def write_interleaved(self, handles: Sequence[TopicHandle], stamp_ns: ArrayLike,
                           positions: Sequence[ArrayLike], velocities: Sequence[ArrayLike | None],
-                          block: int = 4096) -> None:
-        """Write several JointState topics sample by sample (sample-major order in the file)."""
+                          block: int = 4096, log_time_ns: ArrayLike | None = None) -> None:
+        """Write several JointState topics sample by sample (sample-major order in the file).
+
+        ``log_time_ns``: the bag's receive (log) times; default the header stamps (acquisition times).
+        """
         st = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
+        lt = st if log_time_ns is None else np.asarray(log_time_ns, dtype=np.int64).reshape(-1)
         w = self._w
         for a in range(0, len(st), block):
             b = min(a + block, len(st))
@@ -246,7 +250,7 @@ class BagWriter:
                     for h, p, v in zip(handles, positions, velocities, strict=True)]
             conns = [h.connection for h in handles]
             for i in range(b - a):
-                t = int(st[a + i])
+                t = int(lt[a + i])
                 for c, buf in zip(conns, bufs, strict=True):
                     w.write(c, t, buf[i].tobytes())
 

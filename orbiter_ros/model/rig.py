@@ -529,28 +529,38 @@ class RigRun:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+_TIMELINES: dict[Any, Timeline] = {}
+
+
 def transducer_timelines(design: Design) -> dict[str, Timeline]:
-    """Chamber timeline (over one revolution) of every transducer of the design, from ``chamber_at``."""
+    """Chamber timeline (over one revolution) of every transducer of the design, from ``chamber_at`` (cached)."""
     from orbiter_ros.model.geometry import geometry_of
 
     g = geometry_of(design)
     out = {}
     for tr in design.instrumentation.transducers:
-        out[tr.name] = chamber_timeline(lambda th, x=tr.x_m, y=tr.y_m: g.chamber_at(x, y, th))
+        key = (design.wrap, "fixed", tr.x_m, tr.y_m)
+        if key not in _TIMELINES:
+            _TIMELINES[key] = chamber_timeline(lambda th, x=tr.x_m, y=tr.y_m: g.chamber_at(x, y, th))
+        out[tr.name] = _TIMELINES[key]
     return out
 
 
 def port_timeline(design: Design, port_xy_m: tuple[float, float]) -> Timeline:
-    """Chamber timeline of the backchamber port (a point on the orbiter: it moves with the orbit)."""
+    """Chamber timeline of the backchamber port (a point on the orbiter: it moves with the orbit; cached)."""
     from orbiter_ros.model.geometry import geometry_of, orbit_centre_m
 
+    key = (design.wrap, "orbiting", float(port_xy_m[0]), float(port_xy_m[1]))
+    if key in _TIMELINES:
+        return _TIMELINES[key]
     g = geometry_of(design)
 
     def where(th: float) -> str | None:
         cx, cy = orbit_centre_m(design, th)
         return g.chamber_at(float(cx) + port_xy_m[0], float(cy) + port_xy_m[1], th)
 
-    return chamber_timeline(where)
+    _TIMELINES[key] = chamber_timeline(where)
+    return _TIMELINES[key]
 
 
 def simulate_rig(s: Scenario, design: Design | None = None, *, duration_s: float | None = None,
