@@ -130,7 +130,7 @@ def simulate(M: np.ndarray, C: np.ndarray, K: np.ndarray, A: np.ndarray, b: np.n
             ev.terminal = True  # type: ignore[attr-defined]
             ev.direction = -1  # type: ignore[attr-defined]
             events.append(ev)
-        for i, j in enumerate(J):
+        for i in range(len(J)):
             def evl(t: float, y: np.ndarray, i: int = i, P: np.ndarray = P) -> float:
                 return float(P[i] @ (force(t) - C @ y[3:] - K @ y[:3]))
             evl.terminal = True  # type: ignore[attr-defined]
