@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: venv demo test lint pytest bench sysdeps clean
+.PHONY: venv demo test lint pytest bench bags sysdeps clean
 
 $(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -37,6 +37,10 @@ pytest: venv sysdeps
 
 # pytest exits 5 when it collects no test: make then fails, and so does CI.
 test: lint pytest
+
+# Regenerate the bundled SYNTHETIC rig bags (bags/<scenario>/ + bags/<scenario>.json); deterministic.
+bags: venv
+	$(VENV)/bin/orbiter rig-sim --all --out-dir bags --force
 
 bench: venv
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
