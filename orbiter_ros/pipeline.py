@@ -15,16 +15,15 @@ stage carries on.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design
+from orbiter_ros.model.reconstruct import CausalReconstruction
 from orbiter_ros.model.wobble import ContactEventDetector, tilt
 from orbiter_ros.records import (
     FAMILIES,
@@ -53,100 +52,6 @@ def check_pressures(stamp_ns: np.ndarray, names: Sequence[str], p_pa: np.ndarray
         why = "not finite" if not math.isfinite(v) else ("not positive (absolute pressure)" if v <= 0
                                                          else f"above {PRESSURE_MAX_PA:g} Pa")
         raise InputDataError(f"{topic}: channel {names[j]!r}, {_stamp(int(stamp_ns[i]))}: pressure {v!r} Pa is {why}")
-
-
-class CausalTransducerReconstruction:
-    """Every chamber's pressure from the transducers, causally and independent of chunking.
-
-    A chamber a transducer sees takes that reading (mean of several). Any other chamber takes the
-    pressure at its pocket age on the pressure-vs-age curve of the *previous completed revolutions*
-    (``orbiter_ros.model.loads.AgeHistory``, updated at every crank wrap-around with that
-    revolution's readings); before the first wrap-around, the curve of every reading so far (sample
-    by sample; the suction pressure while no transducer has seen a chamber yet). So sample ``k``'s
-    result depends only on samples ``<= k``, whether they come one per call (ROS) or thousands
-    (offline). Built on ``LoadModel.transducers`` (a ``TransducerMap``).
-    """
-
-    def __init__(self, model: Any) -> None:
-        from orbiter_ros.model.loads import AgeHistory
-
-        self.tm = model.transducers
-        self.history = AgeHistory(self.tm.n_bins)
-        self.has_curve = False
-        self._prev_crank: float | None = None
-        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-
-    def pressures(self, crank_rad: np.ndarray, p_tr: dict[str, np.ndarray],
-                  fallback_pa: np.ndarray | None = None) -> np.ndarray:
-        """(N, channels) chamber pressures (Pa) in ``LoadModel.channels`` order (without backchamber).
-
-        ``fallback_pa``: per-sample pressure (e.g. suction) for every chamber while no transducer
-        has seen any chamber yet.
-        """
-        th = crank_rad
-        prev = np.concatenate([[th[0] if self._prev_crank is None else self._prev_crank], th[:-1]])
-        wraps = np.flatnonzero(np.abs(th - prev) > math.pi)
-        self._prev_crank = float(th[-1])
-        out = np.empty((th.size, len(self.tm.channels)))
-        starts = {int(w) for w in wraps}  # sample w begins a new revolution
-        bounds = sorted({0, th.size, *starts})
-        for a, b in itertools.pairwise(bounds):
-            if a in starts:
-                self._close_revolution()
-            out[a:b] = self._segment(th[a:b], {k: v[a:b] for k, v in p_tr.items()},
-                                     None if fallback_pa is None else fallback_pa[a:b])
-        return out
-
-    def _close_revolution(self) -> None:
-        for bins, ages, pp in self._pending:
-            self.history.update(bins, ages, pp)
-        self._pending = []
-        self.has_curve = bool(self.history.filled.any())
-
-    def _segment(self, th: np.ndarray, p_tr: dict[str, np.ndarray], fallback_pa: np.ndarray | None) -> np.ndarray:
-        from orbiter_ros.model.loads import _AGE_BIN
-
-        tm = self.tm
-        n, nch = th.size, len(tm.channels)
-        sums = np.zeros((n, nch))
-        cnt = np.zeros((n, nch))
-        rows = np.arange(n)
-        obs_i, obs_a, obs_p = [], [], []
-        for name, p in p_tr.items():
-            ix = tm.chamber_index(tm.names.index(name), th)
-            ok = ix >= 0
-            sums[rows[ok], ix[ok]] += p[ok]
-            cnt[rows[ok], ix[ok]] += 1
-            obs_i.append(rows[ok])
-            obs_a.append(tm.ages_rad(ix[ok], th[ok]))
-            obs_p.append(p[ok])
-        r_i, ages, pp = np.concatenate(obs_i), np.concatenate(obs_a), np.concatenate(obs_p)
-        order = np.argsort(r_i, kind="stable")  # sample order, so "last in a bin wins" is causal
-        r_i, ages, pp = r_i[order], ages[order], pp[order]
-        bins = np.minimum((ages / _AGE_BIN).astype(np.int64), tm.n_bins - 1)
-        self._pending.append((bins, ages, pp))
-        out = np.empty((n, nch))
-        h = self.history
-        if self.has_curve:
-            centres, vals = h.age_rad[h.filled], h.p_pa[h.filled]
-            for i in range(nch):
-                out[:, i] = np.interp(tm.ages_rad(i, th), centres, vals)
-        else:  # first revolution: the curve of every reading so far, sample by sample
-            for k in range(n):
-                sel = r_i == k
-                h.update(bins[sel], ages[sel], pp[sel])
-                if h.filled.any():
-                    centres, vals = h.age_rad[h.filled], h.p_pa[h.filled]
-                    for i in range(nch):
-                        out[k, i] = np.interp(tm.ages_rad(i, th[k:k + 1]), centres, vals)[0]
-                elif fallback_pa is not None:
-                    out[k] = fallback_pa[k]
-                else:
-                    raise InputDataError("no transducer has seen a chamber yet (all covered by wrap tips) and "
-                                         "there is no 'suction' channel to fall back on")
-        seen = cnt > 0
-        out[seen] = sums[seen] / cnt[seen]
-        return out
 
 
 class IngestStage:
@@ -180,12 +85,17 @@ class IngestStage:
             raise InputDataError(f"{topic}: missing channel(s) {', '.join(missing)} required by the design")
         self._cols = [(n, self.names.index(n)) for n in want]
         self._prev: tuple[int, float] | None = None
-        self._recon = CausalTransducerReconstruction(self.model) if source == "transducers" else None
+        self._tcols = [j for _, j in self._cols]
+        self._recon = self._new_recon()
+
+    def _new_recon(self) -> CausalReconstruction | None:
+        if self.source != "transducers":
+            return None
+        return CausalReconstruction(self.model.transducers, tuple(n for n, _ in self._cols))
 
     def reset(self) -> None:
         self._prev = None
-        if self._recon is not None:
-            self._recon = CausalTransducerReconstruction(self.model)
+        self._recon = self._new_recon()
 
     def process(self, rig: RigChunk) -> LoadChunk:
         """Loads for every sample of ``rig`` (raises InputDataError on a bad pressure)."""
@@ -199,8 +109,8 @@ class IngestStage:
         pbc = rig.pressures_pa[:, self._i_bc]
         if self._recon is not None:
             P = np.empty((len(rig), len(self.model.channels)))
-            P[:, :-1] = self._recon.pressures(rig.crank_rad, p, None if self._i_suction is None
-                                              else rig.pressures_pa[:, self._i_suction])
+            P[:, :-1] = self._recon.pressures(rig.crank_rad, rig.pressures_pa[:, self._tcols],
+                                              None if self._i_suction is None else rig.pressures_pa[:, self._i_suction])
             P[:, -1] = pbc
             ls = self.model.from_pressure_matrix(rig.crank_rad, P, om, alpha)
         else:

@@ -73,7 +73,7 @@ def node_cmd(name: str, params: dict[str, Any]) -> list[str]:
     cmd = [sys.executable, "-m", f"orbiter_ros.nodes.{name}", "--ros-args"]
     for k, v in params.items():
         val = ("true" if v else "false") if isinstance(v, bool) else str(v)
-        cmd += ["-p", f"{k}:={val}"]
+        cmd += ["-p", f"{k}:={val if val else chr(39) * 2}"]  # '' is YAML for an empty string
     return cmd
 
 
@@ -116,13 +116,29 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
                               "record": str(results) if record else ""}
     params.update(extra_replay_params or {})
     log = (out_dir / "logs" / "bag_replay.log").open("wb")
+    died: list[SuiteProcess] = []
     try:
-        rp = subprocess.run(node_cmd("bag_replay", params), stdout=log, stderr=subprocess.STDOUT, env=suite.env,
-                            timeout=timeout_s)
+        rp = subprocess.Popen(node_cmd("bag_replay", params), stdout=log, stderr=subprocess.STDOUT, env=suite.env)
+        t_end = time.monotonic() + timeout_s
+        while rp.poll() is None:
+            died = [p for p in suite.procs if p.proc.poll() is not None]
+            if died or time.monotonic() > t_end:
+                rp.send_signal(signal.SIGINT)
+                try:
+                    rp.wait(10)
+                except subprocess.TimeoutExpired:
+                    rp.kill()
+                    rp.wait()
+                break
+            time.sleep(0.05)
     finally:
         alive_before_stop = suite.alive()
         codes = suite.stop()
         log.close()
+    if died:
+        p = died[0]
+        tail = p.log.read_text(errors="replace")[-2000:]
+        raise OrbiterError(f"node {p.name} exited with code {p.proc.returncode} during the replay; log tail:\n{tail}")
     if rp.returncode != 0 or not summary_file.exists():
         tail = (out_dir / "logs" / "bag_replay.log").read_text(errors="replace")[-2000:]
         raise OrbiterError(f"bag_replay failed (exit {rp.returncode}); log tail:\n{tail}")

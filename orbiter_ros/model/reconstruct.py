@@ -1,0 +1,195 @@
+"""Causal, chunking-independent reconstruction of every chamber's pressure from the transducers.
+
+Paper §4.2: "the pressures for all compression pockets and backchamber at any given crank
+angle can be derived from these data". A pocket's pressure is a function of its *age* (crank
+angle since its suction began; ``orbiter_ros.model.loads.TransducerMap``). At each sample:
+
+- a chamber some transducer sees takes that reading (the mean of several);
+- any other chamber takes the pressure at its age on the pressure-vs-age curve of the previous
+  completed revolutions (0.5° age bins, the last reading of a bin wins), updated at every crank
+  wrap-around with that revolution's readings; before the first wrap-around, the curve of every
+  reading so far, sample by sample (and a fallback pressure, e.g. suction, while no transducer has
+  seen a chamber yet).
+
+So sample ``k``'s result depends only on samples ``<= k``: one sample per call (the ROS node) and
+thousands per call (the offline replay) give identical numbers. The per-sample work is one
+compiled kernel (numba) so a node can afford it at the rig's sample rate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from orbiter_ros.errors import InputDataError
+
+F64 = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True)
+def _ages(kind: int, off: float, th: float, theta_d: float, ncmax: int) -> float:
+    """Age (rad) of the pocket in a channel of ``kind`` (0 ordinary, 1 discharge, 2 plenum) at crank ``th``."""
+    if kind == 2:
+        return 0.0
+    if kind == 1:
+        return (TWO_PI * ncmax if th >= theta_d else TWO_PI * (ncmax + 1)) + th
+    return th + off
+
+
+@njit(cache=True)
+def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: NDArray[np.int64],
+            kind: NDArray[np.int64], off: F64, theta_d: float, ncmax: int, age_bin: float,
+            h_p: F64, h_age: F64, h_fill: NDArray[np.bool_], pend_bin: NDArray[np.int64], pend_age: F64,
+            pend_p: F64, npend: int, has_curve: bool, prev_th: float, fallback: F64, use_fallback: bool,
+            xs: F64, ys: F64, nf: int, out: F64) -> tuple[int, bool, int, int]:
+    """Fill ``out`` (n, channels); returns (pending count, has_curve, curve length, error sample or -1).
+
+    ``xs, ys, nf``: the curve (ages ascending: bins are in age order) cached across calls; rebuilt
+    whenever the history changes.
+    """
+    n, ntr = ptr.shape
+    nch = kind.size
+    nb = h_p.size
+    s = np.zeros(nch)
+    c = np.zeros(nch)
+    for k in range(n):
+        dirty = False
+        t = th[k]
+        if abs(t - prev_th) > math.pi:  # wrap-around: a revolution completed
+            for j in range(npend):
+                b = pend_bin[j]
+                h_p[b] = pend_p[j]
+                h_age[b] = pend_age[j]
+                h_fill[b] = True
+            npend = 0
+            has_curve = True  # from now on: the frozen curve of the completed revolutions
+            dirty = True
+        prev_th = t
+        tm = t % TWO_PI
+        s[:] = 0.0
+        c[:] = 0.0
+        for i in range(ntr):
+            m = nstarts[i]
+            lo = 0
+            hi = m  # searchsorted right - 1 over starts[i, :m]
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if starts[i, mid] <= tm:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            ch = index[i, lo - 1]
+            if ch < 0:
+                continue
+            p = ptr[k, i]
+            s[ch] += p
+            c[ch] += 1.0
+            a = _ages(kind[ch], off[ch], tm, theta_d, ncmax)
+            b = min(int(a / age_bin), nb - 1)
+            if npend >= pend_bin.size:
+                return npend, has_curve, nf, -2
+            pend_bin[npend] = b
+            pend_age[npend] = a
+            pend_p[npend] = p
+            npend += 1
+            if not has_curve:  # first revolution: the curve of every reading so far
+                h_p[b] = p
+                h_age[b] = a
+                h_fill[b] = True
+                dirty = True
+        if dirty:
+            nf = 0
+            for b in range(nb):
+                if h_fill[b]:
+                    xs[nf] = h_age[b]
+                    ys[nf] = h_p[b]
+                    nf += 1
+        if nf == 0:
+            if not use_fallback:
+                return npend, has_curve, nf, k
+            for j in range(nch):
+                out[k, j] = fallback[k]
+        else:
+            for j in range(nch):
+                out[k, j] = np.interp(_ages(kind[j], off[j], tm, theta_d, ncmax), xs[:nf], ys[:nf])
+        for j in range(nch):
+            if c[j] > 0:
+                out[k, j] = s[j] / c[j]
+    return npend, has_curve, nf, -1
+
+
+class CausalReconstruction:
+    """Streaming reconstruction of every chamber's pressure (module docstring).
+
+    ``tmap``: the design's ``orbiter_ros.model.loads.TransducerMap`` (``LoadModel.transducers``);
+    ``transducers``: the transducer names in the column order of the pressures passed to
+    :meth:`pressures`.
+    """
+
+    def __init__(self, tmap: object, transducers: tuple[str, ...]) -> None:
+        from orbiter_ros.model.loads import _AGE_BIN
+
+        tm = tmap
+        self.channels: tuple[str, ...] = tm.channels  # type: ignore[attr-defined]
+        names: tuple[str, ...] = tm.names  # type: ignore[attr-defined]
+        self.transducers = tuple(transducers)
+        ix = [names.index(t) for t in self.transducers]
+        st = [tm.starts[i] for i in ix]  # type: ignore[attr-defined]
+        idx = [tm.index[i] for i in ix]  # type: ignore[attr-defined]
+        m = max(len(a) for a in st)
+        self._starts = np.full((len(ix), m), np.inf)
+        self._index = np.full((len(ix), m), -1, dtype=np.int64)
+        self._nstarts = np.array([len(a) for a in st], dtype=np.int64)
+        for r, (a, b) in enumerate(zip(st, idx, strict=True)):
+            self._starts[r, :len(a)] = a
+            self._index[r, :len(b)] = b
+        self._kind = np.asarray(tm._kind, dtype=np.int64)  # type: ignore[attr-defined]
+        self._off = np.asarray(tm._off, dtype=np.float64)  # type: ignore[attr-defined]
+        g = tm.geometry  # type: ignore[attr-defined]
+        self._theta_d, self._ncmax = float(g.theta_d), int(g.n_c_max)
+        self._bin = float(_AGE_BIN)
+        nb = int(tm.n_bins)  # type: ignore[attr-defined]
+        self.h_p = np.zeros(nb)
+        self.h_age = np.zeros(nb)
+        self.h_fill = np.zeros(nb, dtype=bool)
+        self._xs = np.zeros(nb)
+        self._ys = np.zeros(nb)
+        self._nf = 0
+        self._pend_bin = np.zeros(4096, dtype=np.int64)
+        self._pend_age = np.zeros(4096)
+        self._pend_p = np.zeros(4096)
+        self._npend = 0
+        self.has_curve = False
+        self._prev = math.nan
+
+    def pressures(self, crank_rad: F64, p_transducers_pa: F64, fallback_pa: F64 | None = None) -> F64:
+        """(n, channels) pressures (Pa, ``TransducerMap.channels`` order) from (n, transducers) readings."""
+        th = np.ascontiguousarray(crank_rad, dtype=np.float64)
+        ptr = np.ascontiguousarray(p_transducers_pa, dtype=np.float64)
+        n = th.size
+        need = self._npend + n * ptr.shape[1]
+        if need > self._pend_bin.size:  # a slow shaft: one revolution spans many samples
+            size = max(need, 2 * self._pend_bin.size)
+            for name in ("_pend_bin", "_pend_age", "_pend_p"):
+                old = getattr(self, name)
+                new = np.zeros(size, dtype=old.dtype)
+                new[:old.size] = old
+                setattr(self, name, new)
+        out = np.empty((n, len(self.channels)))
+        prev = th[0] if math.isnan(self._prev) else self._prev
+        fb = np.zeros(n) if fallback_pa is None else np.ascontiguousarray(fallback_pa, dtype=np.float64)
+        self._npend, self.has_curve, self._nf, err = _kernel(
+            th, ptr, self._starts, self._nstarts, self._index, self._kind, self._off, self._theta_d, self._ncmax,
+            self._bin, self.h_p, self.h_age, self.h_fill, self._pend_bin, self._pend_age, self._pend_p, self._npend,
+            self.has_curve, prev, fb, fallback_pa is not None, self._xs, self._ys, self._nf, out)
+        if err == -2:
+            raise InputDataError("transducer reconstruction: internal buffer overflow")
+        if err >= 0:
+            raise InputDataError(f"sample {err} of this chunk: no transducer has seen a chamber yet (all covered by "
+                                 "wrap tips) and there is no 'suction' channel to fall back on")
+        self._prev = float(th[-1])
+        return out
