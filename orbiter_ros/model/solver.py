@@ -739,7 +739,7 @@ class OrbiterSolver:
         self.M = mass_matrix(design)
         self.C = damping_matrix(design)
         self.K = stiffness_matrix(design)
-        self._Minv = np.linalg.inv(self.M)
+        self._Minv: F64 = np.ascontiguousarray(np.linalg.inv(self.M), dtype=np.float64)
         rbp = design.body.baseplate_radius_m
         self._JM = np.zeros((3, 3))
         dd = np.array([1.0, 1 / rbp, 1 / rbp])
