@@ -17,7 +17,7 @@ from orbiter_ros.model.solver import SCHEMES, BatchResult, OrbiterSolver
 
 LOAD_COLUMNS = ("crank_rad", "Fz_N", "Mx_Nm", "My_Nm")
 OUT_COLUMNS = ("t_s", "crank_rad", "z_m", "theta_x_rad", "theta_y_rad", "z_dot_m_s", "theta_x_dot_rad_s",
-               "theta_y_dot_rad_s") + tuple(f"lambda_{f}_N" for f in FAMILIES)
+               "theta_y_dot_rad_s", *(f"lambda_{f}_N" for f in FAMILIES))
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
