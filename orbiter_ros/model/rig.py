@@ -656,7 +656,7 @@ def simulate_rig(s: Scenario, design: Design | None = None, *, duration_s: float
                   transducer_names=tnames, transducer_true_pa=ttrue, pressure_names=pressure_channels(d),
                   pressures_pa=pm, probe_names=probe_channels(d), q_true=q, probes_true_m=dtrue, probes_m=dmeas,
                   timelines=tls, motion_source=source, port_timeline=ptl,
-                  extra={"open_ratio": cm.open_ratio, "alpha_d_rad": cm.alpha_d, "v0_m3": cm.v0_m3,
+                  extra={"seed": sd, "open_ratio": cm.open_ratio, "alpha_d_rad": cm.alpha_d, "v0_m3": cm.v0_m3,
                          "p_suc_steady_pa": b.suction.p_pa, "p_dis_steady_pa": b.p_dis_pa})
 
 
