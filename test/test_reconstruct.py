@@ -1,0 +1,77 @@
+"""Causal transducer reconstruction: direct readings, the age curve, chunking independence."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from orbiter_ros.model.design import Design
+from orbiter_ros.model.loads import LoadModel, synthetic_chamber_pressures
+from orbiter_ros.model.reconstruct import CausalReconstruction
+
+
+@pytest.fixture(scope="module")
+def setup(reference_design: Design):
+    lm = LoadModel(reference_design)
+    tm = lm.transducers
+    n_rev, per_rev = 4, 180
+    th = (np.arange(n_rev * per_rev) * (2 * math.pi / per_rev)) % (2 * math.pi)
+    true = synthetic_chamber_pressures(reference_design, th, 8.0e5, 3.0e6, 1.1)
+    names = tm.names
+    P = np.zeros((th.size, len(tm.channels)))
+    for j, c in enumerate(tm.channels):
+        P[:, j] = true.get(c, np.nan)
+    # each transducer reads the true pressure of the chamber over it (suction where covered)
+    ptr = np.empty((th.size, len(names)))
+    for i in range(len(names)):
+        ix = tm.chamber_index(i, th)
+        ptr[:, i] = np.where(ix >= 0, P[np.arange(th.size), np.maximum(ix, 0)], 8.0e5)
+    areas = tm.geometry.chamber_areas_m2(th)
+    present = np.column_stack([areas[c] > 0 if c in areas else np.zeros(th.size, bool) for c in tm.channels])
+    return tm, th, P, ptr, per_rev, present
+
+
+def test_direct_readings_are_exact(setup) -> None:
+    tm, th, _P, ptr, _, _ = setup
+    out = CausalReconstruction(tm, tm.names).pressures(th, ptr, np.full(th.size, 8.0e5))
+    for i in range(len(tm.names)):
+        ix = tm.chamber_index(i, th)
+        ok = ix >= 0
+        np.testing.assert_array_equal(out[np.flatnonzero(ok), ix[ok]], ptr[ok, i])
+
+
+def test_reconstructed_chambers_follow_the_compression_curve(setup) -> None:
+    """After one revolution every chamber is within 0.1 % of the discharge pressure of the truth."""
+    tm, th, P, ptr, per_rev, present = setup
+    out = CausalReconstruction(tm, tm.names).pressures(th, ptr, np.full(th.size, 8.0e5))
+    later = slice(2 * per_rev, None)
+    m = present[later] & np.isfinite(P[later])
+    err = np.abs(out[later] - P[later])[m]
+    assert m.sum() > 1000 and err.max() <= 1e-3 * 3.0e6, err.max()
+    # and the non-causal whole-record reconstruction of TransducerMap agrees to the same level
+    ref = tm.chamber_pressures(th[later], {n: ptr[later, i] for i, n in enumerate(tm.names)})
+    assert np.abs(out[later] - ref)[m].max() <= 0.03 * 3.0e6
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 1000])
+def test_independent_of_chunking(setup, chunk: int) -> None:
+    tm, th, _, ptr, _, _ = setup
+    fb = np.full(th.size, 8.0e5)
+    whole = CausalReconstruction(tm, tm.names).pressures(th, ptr, fb)
+    r = CausalReconstruction(tm, tm.names)
+    parts = [r.pressures(th[a:a + chunk], ptr[a:a + chunk], fb[a:a + chunk]) for a in range(0, th.size, chunk)]
+    np.testing.assert_array_equal(np.concatenate(parts), whole)
+
+
+def test_causal(setup) -> None:
+    """Changing a later reading never changes an earlier result."""
+    tm, th, _, ptr, per_rev, _ = setup
+    fb = np.full(th.size, 8.0e5)
+    a = CausalReconstruction(tm, tm.names).pressures(th, ptr, fb)
+    p2 = ptr.copy()
+    p2[per_rev * 2 + 5:] *= 1.5
+    b = CausalReconstruction(tm, tm.names).pressures(th, p2, fb)
+    np.testing.assert_array_equal(a[:per_rev * 2 + 5], b[:per_rev * 2 + 5])
+    assert not np.array_equal(a[per_rev * 2 + 5:], b[per_rev * 2 + 5:])
