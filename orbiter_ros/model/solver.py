@@ -369,7 +369,7 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
             wmax = max(abs(w0), abs(w1))
             if wmax > 0.0:
                 hnom = min(hnom, P[_P_STEP] / wmax)
-            nsub = int(np.ceil(dt / hnom * (1.0 - 1e-12)))
+            nsub = int(np.ceil(dt / hnom - 1e-9))
             if nsub < 1:
                 nsub = 1
             if nsub > P[_P_MAXSUB]:

@@ -1,0 +1,54 @@
+"""Solver throughput (compile time excluded). Prints one figure per line as ``name: value``.
+
+Machine: the project's 2-core VM (other jobs may share it; take the best of 3 repeats).
+- solver_steps_per_s_8_families: one constraint row per family (the paper's eq. 15 form),
+- solver_steps_per_s_100_points: the reference design's point sets (~100 rows),
+- solver_realtime_factor_1deg: simulated time / wall time at 1° steps, 60 Hz, full point sets.
+Both with the default (stabilised) scheme, reference design, a realistic load that keeps contacts active.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+
+from orbiter_ros.model.constraints import build_constraints, one_point_per_family
+from orbiter_ros.model.design import load_design
+from orbiter_ros.model.solver import OrbiterSolver
+
+
+def run(s: OrbiterSolver, revs: int) -> tuple[float, int, float]:
+    w = 2 * math.pi * 60
+    n = 360 * revs
+    t = np.arange(1, n + 1) / (360 * 60)
+    th = np.mod(w * t, 2 * math.pi)
+    L = np.column_stack([300 + 80 * np.sin(th), 3 * np.cos(th), 3 * np.sin(th)])
+    s.reset(0.0, 0.0, w)
+    s.advance_many(t[:10], th[:10], np.full(10, w), L[:10])  # compile / load cache
+    best = math.inf
+    steps = 0
+    for _ in range(3):
+        s.reset(0.0, 0.0, w)
+        t0 = time.perf_counter()
+        r = s.advance_many(t, th, np.full(n, w), L)
+        best = min(best, time.perf_counter() - t0)
+        steps = int(r.n_substeps.sum())
+    return best, steps, float(t[-1])
+
+
+def main() -> None:
+    d = load_design()
+    cs = build_constraints(d)
+    print(f"machine: {os.cpu_count()} cores; reference design, {len(cs)} constraint points")
+    dt8, n8, _ = run(OrbiterSolver(d, constraints=one_point_per_family(cs)), 100)
+    print(f"solver_steps_per_s_8_families: {n8 / dt8:.0f}")
+    dt, n, sim_t = run(OrbiterSolver(d), 100)
+    print(f"solver_steps_per_s_100_points: {n / dt:.0f}")
+    print(f"solver_realtime_factor_1deg: {sim_t / dt:.1f}")
+
+
+if __name__ == "__main__":
+    main()
