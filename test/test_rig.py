@@ -189,7 +189,8 @@ def test_startup_lifts_off_crank_case_and_seats(reference_design):
     cs = build_constraints(reference_design)
     fam = np.asarray(cs.family)
     psi = reference_design.wrap.phi_ie_rad - math.pi / 2 - run.crank_rad
-    cc = np.array([cs.gaps_m(q, p)[fam == FAMILIES.index("crank_case")].min() for q, p in zip(run.q_true, psi, strict=True)])
+    is_cc = fam == FAMILIES.index("crank_case")
+    cc = np.array([cs.gaps_m(q, p)[is_cc].min() for q, p in zip(run.q_true, psi, strict=True)])
     on_cc = cc < 1e-9
     assert on_cc.any(), "the orbiter never reaches the crank case"
     i_on = int(np.flatnonzero(on_cc)[0])
