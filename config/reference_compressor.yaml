@@ -54,7 +54,7 @@ contacts:                          # paper §2.2-2.3; q = 0 is the orbiter seate
   crank_case:                      # lambda_7: orbiter baseplate bottom vs the crank case thrust face
     radius_m: 0.060
     points: 24
-    clearance_m: 25.0e-6           # z_ac - z_bp: crank-case clearance when seated on the thrust pad
+    clearance_m: 60.0e-6           # z_ac - z_bp: crank-case clearance when seated on the thrust pad
   hub:                             # lambda_8: hub vs the drive bearing (radial, at the hub's lower end)
     radius_m: 0.015
     points: 24

@@ -1,11 +1,14 @@
 """The test-rig topic contract, as data: the single source of truth for nodes, bag-info and replay.
 
 The rig's data acquisition (DAQ) samples every channel at one fixed **time** rate,
-:data:`SAMPLE_RATE_HZ` = 2160 Hz (one sample per 10° of crank at 60 Hz; time-based so a stopped
+:data:`SAMPLE_RATE_HZ` = 1080 Hz (one sample per 20° of crank at 60 Hz; time-based so a stopped
 shaft and a start-up from rest are still sampled). All channels of one sample share the same
 ``header.stamp`` (the acquisition time). Each signal group of one sample is **one** multi-channel
-stamped message, because one message per channel per sample (9+ channels × 2160 Hz) would exceed
-the measured DDS ceiling of ~3–4k msgs/s per subscriber (SingleThreadedExecutor).
+stamped message, because one message per channel per sample (9+ channels × 1080 Hz) would exceed
+the measured DDS ceiling of ~3–4k msgs/s per subscriber (SingleThreadedExecutor); and 1080 Hz, not
+more, because every sample costs ~15–20 rclpy message operations across the suite (publish ~17 µs,
+take ~27 µs each, measured) plus the stages' work, and the whole suite must replay at >= 2x real
+time on 2 cores.
 
 Standard messages only (common_interfaces). A multi-channel stamped sample is a
 ``sensor_msgs/msg/JointState`` used as a *stamped named-channel array*: ``name[i]`` is the channel,
@@ -23,8 +26,8 @@ from dataclasses import dataclass, field
 
 from orbiter_ros.model.design import Design
 
-#: DAQ sample rate (Hz): a fixed time rate, 2160 Hz = one sample per 10° of crank at 60 Hz.
-SAMPLE_RATE_HZ = 2160.0
+#: DAQ sample rate (Hz): a fixed time rate, 1080 Hz = one sample per 20° of crank at 60 Hz.
+SAMPLE_RATE_HZ = 1080.0
 #: Sample period (ns) at :data:`SAMPLE_RATE_HZ`; stamps of sample ``k`` are ``t0 + k * SAMPLE_PERIOD_NS``
 #: rounded to the nearest ns.
 SAMPLE_PERIOD_NS = 1e9 / SAMPLE_RATE_HZ

@@ -38,7 +38,7 @@ class ReplayOptions:
     connect_url: str | None = None
     report: bool = True
     results_bag: bool = True
-    chunk_samples: int = 2160
+    chunk_samples: int = 4096
     progress: bool = True
     scheme: str | None = None
     max_samples: int = 0

@@ -46,7 +46,7 @@ COORDS = ("z_o_m", "theta_x_rad", "theta_y_rad")
 class CrankCounter:
     """Unwraps a crank-angle stream (wrapped to ``[0, 2π)`` or already continuous) across chunks.
 
-    Assumes less than half a turn between consecutive samples (true at the rig's 2160 Hz up to
+    Assumes less than half a turn between consecutive samples (true at the rig's 1080 Hz up to
     1080 Hz shaft speed). The cumulative angle starts at the first sample's angle, so revolution
     ``floor(θ_cum / 2π)`` changes when the crank passes 0.
     """

@@ -14,7 +14,7 @@ Timelines
   sample index, because the paper's figures and an engineer's questions are "vs crank angle": the
   time-series x axis then reads directly in crank degrees, a window of 720 on it is two
   revolutions whatever the shaft speed, and a start-up ramp is not stretched by its slow first
-  turns. 1° resolution suffices: the rig samples every 10° at 60 Hz; at lower speeds several
+  turns. 1° resolution suffices: the rig samples every 20° at 60 Hz; at lower speeds several
   samples share a degree and are all kept (rows at the same index).
 
 Entities (stable; SI units, the unit in each name)

@@ -27,7 +27,7 @@ examples:
   orbiter rig-sim --all --out-dir bags --force                          # regenerate the bundled bags (make bags)
 
 The data are SYNTHETIC (a simulated rig): the bag's metadata (custom_data) and the sidecar JSON say
-so. Topics (all sensor_msgs/msg/JointState at 2160 Hz, one header stamp per sample): /rig/crank
+so. Topics (all sensor_msgs/msg/JointState at 1080 Hz, one header stamp per sample): /rig/crank
 (rad, rad/s), /rig/pressures (Pa abs), /rig/probes (m), optionally /rig/chamber_pressures (Pa abs).
 Scenarios and every rig effect: config/scenarios.yaml, docs/rig.md.
 """

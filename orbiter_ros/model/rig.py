@@ -36,6 +36,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
+from orbiter_ros.contract import SAMPLE_RATE_HZ  # the DAQ rate is part of the topic contract
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design, config_path
 from orbiter_ros.model.thermo import (
@@ -478,10 +479,9 @@ def probe_runout_m(x_m: ArrayLike, y_m: ArrayLike, sp: SensorParams, radius_m: f
 # --------------------------------------------------------------------------------------------
 # The whole rig
 # --------------------------------------------------------------------------------------------
-SAMPLE_RATE_HZ = 2160.0
-PHYSICS_OVERSAMPLE = 16
-"""The loads and the motion are computed at 16 × the DAQ rate (34.56 kHz: 0.625° of crank at 60 Hz;
-the solver sub-steps further, to ``Scenario.max_step_s``) and the DAQ samples every 16th point."""
+PHYSICS_OVERSAMPLE = 32
+"""The loads and the motion are computed at 32 × the DAQ rate (34.56 kHz: 0.625° of crank at 60 Hz;
+the solver sub-steps further, to ``Scenario.max_step_s``) and the DAQ samples every 32nd point."""
 
 
 def sample_stamps_ns(n: int, t0_ns: int, rate_hz: float = SAMPLE_RATE_HZ) -> NDArray[np.int64]:

@@ -1,0 +1,85 @@
+"""The node suite over real DDS: lossless, and the same numbers as the offline pipeline.
+
+Starts pressure_ingest, dynamics and monitor as separate processes, plays a bundled bag into
+them with bag_replay (flow control), records their outputs, and compares every published
+message with the offline replay of the same bag.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosutil import isolated_domain, numeric, read_topics, stamp
+
+from orbiter_ros import outputs
+from orbiter_ros.cli._common import bundled_bags_dir
+from orbiter_ros.model.design import load_design
+from orbiter_ros.replay import ReplayOptions, replay
+from orbiter_ros.suite import run_replay
+
+BAG = "steady-high-load-a"
+COMPARED = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    bag = bundled_bags_dir() / BAG
+    base = tmp_path_factory.mktemp("suite")
+    off = replay(bag, load_design(), ReplayOptions(out_dir=base / "offline", rrd=False, report=False,
+                                                    progress=False))
+    ros = run_replay(bag, base / "ros", domain_id=isolated_domain())
+    return {"bag": bag, "offline": off, "ros": ros, "off_bag": base / "offline" / "results",
+            "ros_bag": base / "ros" / "results"}
+
+
+def test_lossless_and_nodes_alive(runs: dict) -> None:
+    ros = runs["ros"]
+    off = runs["offline"]
+    assert ros["messages_lost"] == 0
+    assert ros["samples_published"] == off["samples"] == ros["samples_acknowledged"]
+    assert all(ros["nodes_alive_at_end"].values()), ros["nodes_alive_at_end"]
+    assert ros["latency_median_ms"] is not None and ros["latency_p99_ms"] >= ros["latency_median_ms"]
+
+
+def test_ros_outputs_identical_to_offline(runs: dict) -> None:
+    a = read_topics(runs["off_bag"])
+    b = read_topics(runs["ros_bag"])
+    n = runs["offline"]["samples"]
+    for topic in COMPARED:
+        ma, mb = a[topic], b[topic]
+        assert len(ma) == len(mb) == n, (topic, len(ma), len(mb), n)
+        sa = np.array([stamp(m) for _, m in ma])
+        sb = np.array([stamp(m) for _, m in mb])
+        np.testing.assert_array_equal(sa, sb)
+        va = np.array([numeric(m) for _, m in ma])
+        vb = np.array([numeric(m) for _, m in mb])
+        assert np.isfinite(va).all()
+        scale = np.maximum(np.abs(va).max(axis=0), 1e-300)
+        err = np.abs(va - vb) / scale
+        assert err.max() <= 1e-12, (topic, float(err.max()))
+        if hasattr(ma[0][1], "name"):
+            assert list(ma[0][1].name) == list(mb[0][1].name)
+
+
+def test_events_match(runs: dict) -> None:
+    """Every contact episode the ROS monitor reported is one the offline run reported too."""
+    def episodes(bag: Path) -> set[tuple[str, ...]]:
+        out = set()
+        for _, arr in read_topics(bag).get(outputs.EVENTS_TOPIC, []):
+            for st in arr.status:
+                kv = {k.key: k.value for k in st.values}
+                out.add((kv["family"], kv["onset_t_s"], kv["release_t_s"], kv["peak_force_N"]))
+        return out
+
+    ea, eb = episodes(runs["off_bag"]), episodes(runs["ros_bag"])
+    assert eb, "the reference bag has contact episodes"
+    assert eb <= ea
+    assert len(ea) - len(eb) <= 8  # the offline run also closes the episodes still open at the end
+
+
+def test_summary_is_json(runs: dict) -> None:
+    json.dumps(runs["ros"])
+    assert runs["ros"]["realtime_factor"] > 0
