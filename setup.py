@@ -1,10 +1,21 @@
 """ament_python package orbiter_ros: scroll-compressor orbiter axial dynamics for ROS 2."""
 
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 PACKAGE = "orbiter_ros"
+
+
+def bag_files() -> list[tuple[str, list[str]]]:
+    """The bundled bags (directories with metadata.yaml) and their sidecars, for share/orbiter_ros/bags."""
+    out = [(f"share/{PACKAGE}/bags", sorted(glob("bags/*.json")))]
+    for meta in sorted(Path("bags").glob("*/metadata.yaml")):
+        d = meta.parent
+        out.append((f"share/{PACKAGE}/bags/{d.name}", sorted(str(f) for f in d.iterdir() if f.is_file())))
+    return out
+
 
 setup(
     name=PACKAGE,
@@ -14,7 +25,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
-        (f"share/{PACKAGE}/bags", glob("bags/*.json")),
+        *bag_files(),
     ],
     include_package_data=True,
     install_requires=["setuptools", "numpy", "scipy", "numba", "pyyaml", "rosbags", "rerun-sdk",
