@@ -128,8 +128,29 @@ class StampSync:
         self.last_emitted = -1
 
 
+def data_qos(depth: int = QUEUE_DEPTH) -> QoSProfile:
+    """The data-topic QoS with another queue depth (node parameter ``queue_depth``)."""
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def declare_queue_depth(node: Node) -> QoSProfile:
+    """Declare ``queue_depth`` (samples kept per input topic) and return the data QoS for it."""
+    from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+
+    node.declare_parameter("queue_depth", QUEUE_DEPTH, ParameterDescriptor(
+        description="reliable keep-last queue depth of every data topic (samples); the bag replayer's "
+        "flow-control window must stay below it", read_only=True,
+        integer_range=[IntegerRange(from_value=1, to_value=100_000)]))
+    return data_qos(int(node.get_parameter("queue_depth").value))
+
+
 class Health:
-    """Counters a node publishes on ``/diagnostics`` about once a second, plus immediate problems."""
+    """Counters a node publishes on ``/diagnostics`` about once a second, plus immediate problems.
+
+    :meth:`watch_inputs` also checks the ROS graph every few seconds: an input topic with no
+    publisher, or published with another message type, is reported by name.
+    """
 
     def __init__(self, node: Node, name: str) -> None:
         self.node = node
@@ -138,7 +159,30 @@ class Health:
         self.counters: dict[str, int] = {}
         self.last_problem = ""
         self.level = OK
+        self._inputs: dict[str, str] = {}
+        self._reported: set[str] = set()
         node.create_timer(1.0, self.publish)
+
+    def watch_inputs(self, topics: dict[str, str], period_s: float = 2.0) -> None:
+        """Watch input topics: ``{topic: 'pkg/msg/Type'}``."""
+        self._inputs.update(topics)
+        self.node.create_timer(period_s, self._check_graph)
+
+    def _check_graph(self) -> None:
+        graph = dict(self.node.get_topic_names_and_types())
+        for topic, want in self._inputs.items():
+            types = graph.get(topic, [])
+            key = ""
+            if types and want not in types:
+                key = f"{topic}: published with type {', '.join(types)}, but this node expects {want}"
+            elif self.node.count_publishers(topic) == 0:
+                key = f"{topic}: no publisher (missing topic)"
+            if key and key not in self._reported:
+                self._reported.add(key)
+                self.count("input_topic_problems")
+                self.problem(key, ERROR if "type" in key else WARN)
+            elif not key:
+                self._reported = {k for k in self._reported if not k.startswith(topic + ":")}
 
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n

@@ -79,6 +79,9 @@ class BagReplay(Node):
         p("window", 200, ParameterDescriptor(
             description="max samples in flight (published, not yet seen on /orbiter/wobble); must stay below the "
             f"queue depth {QUEUE_DEPTH}", integer_range=[IntegerRange(from_value=1, to_value=QUEUE_DEPTH // 2)]))
+        p("flow_control", True, ParameterDescriptor(
+            description="keep at most 'window' samples in flight (lossless); false = publish on schedule like a "
+            "live rig (needs rate > 0), and count what the suite drops"))
         p("record", "", ParameterDescriptor(description="results bag to write (MCAP directory); empty = none"))
         p("summary_file", "", ParameterDescriptor(description="write the JSON summary here; empty = stdout only"))
         p("wait_for_nodes_s", 30.0, ParameterDescriptor(description="how long to wait for the suite's nodes (s)"))
@@ -90,6 +93,9 @@ class BagReplay(Node):
         self.bag = Path(str(g("bag").value))
         self.rate = float(g("rate").value)
         self.window = int(g("window").value)
+        self.flow_control = bool(g("flow_control").value)
+        if not self.flow_control and self.rate <= 0:
+            raise OrbiterError("flow_control:=false needs a playback rate > 0 (a live rig has a schedule)")
         self.record = str(g("record").value)
         self.summary_file = str(g("summary_file").value)
         self.wait_for_nodes_s = float(g("wait_for_nodes_s").value)
@@ -158,7 +164,7 @@ class BagReplay(Node):
 
         def flush(ns: int) -> None:
             nonlocal n_pub
-            while n_pub - self._acked_samples() >= self.window:
+            while self.flow_control and n_pub - self._acked_samples() >= self.window:
                 executor.spin_once(timeout_sec=0.05)
                 if time.monotonic() - self.last_ack_wall > self.stall_timeout_s:
                     raise OrbiterError(f"suite stalled: no /orbiter/wobble for {self.stall_timeout_s:g} s after "

@@ -23,7 +23,16 @@ from std_srvs.srv import Trigger
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import RunClock, declare_design
-from orbiter_ros.nodes._ros import DATA_QOS, ERROR, WARN, Health, StampSync, joint_state, spin, stamp_ns
+from orbiter_ros.nodes._ros import (
+    ERROR,
+    WARN,
+    Health,
+    StampSync,
+    declare_queue_depth,
+    joint_state,
+    spin,
+    stamp_ns,
+)
 from orbiter_ros.pipeline import DynamicsStage
 from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, LoadChunk
 
@@ -41,10 +50,12 @@ class Dynamics(Node):
         self.health = Health(self, "dynamics")
         self.clock = RunClock()
         self.sync = StampSync(2)
-        self.pub_state = self.create_publisher(JointState, outputs.STATE_TOPIC, DATA_QOS)
-        self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, DATA_QOS)
-        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), DATA_QOS)
-        self.create_subscription(WrenchStamped, outputs.LOADS_TOPIC, lambda m: self._put(1, m), DATA_QOS)
+        qos = declare_queue_depth(self)
+        self.pub_state = self.create_publisher(JointState, outputs.STATE_TOPIC, qos)
+        self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, qos)
+        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), qos)
+        self.create_subscription(WrenchStamped, outputs.LOADS_TOPIC, lambda m: self._put(1, m), qos)
+        self.health.watch_inputs({contract.CRANK_TOPIC: contract.JOINT_STATE, outputs.LOADS_TOPIC: outputs.WRENCH})
         self.create_service(Trigger, "~/reset", self._reset)
         self.health.publish("started: solver at rest, waiting for the first crank sample", WARN)
 

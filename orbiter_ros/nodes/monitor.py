@@ -24,11 +24,11 @@ from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import RunClock, declare_design
 from orbiter_ros.nodes._ros import (
-    DATA_QOS,
     ERROR,
     Health,
     StampSync,
     channel_values,
+    declare_queue_depth,
     joint_state,
     spin,
     stamp_ns,
@@ -36,6 +36,63 @@ from orbiter_ros.nodes._ros import (
 )
 from orbiter_ros.pipeline import MonitorStage
 from orbiter_ros.records import FAMILIES, ContactEvent, StateChunk
+
+
+class LiveRerun:
+    """Buffers a node's samples and logs them to Rerun in small chunks (columnar logging is per chunk)."""
+
+    def __init__(self, design: Any, target: str, probe_names: tuple[str, ...], every: int = 54) -> None:
+        from pathlib import Path
+
+        from orbiter_ros.adapters.rerun_log import RerunLogger
+
+        self.log = RerunLogger(design, application_id="orbiter_ros_monitor")
+        if target == "spawn":
+            self.log.start(spawn=True)
+        elif target == "connect":
+            self.log.start(connect_url="rerun+http://127.0.0.1:9876/proxy")
+        elif target.startswith("connect:"):
+            self.log.start(connect_url=target[len("connect:"):])
+        elif target.endswith(".rrd"):
+            self.log.start(path=Path(target))
+        else:
+            raise OrbiterError(f"parameter 'rerun' must be '', 'spawn', 'connect', 'connect:URL' or a .rrd path; "
+                               f"got {target!r}")
+        self.log.log_static((), probe_names)
+        self.every = every
+        self.buf: list[tuple[StateChunk, Any]] = []
+
+    def add(self, st: StateChunk, mon: Any) -> None:
+        self.buf.append((st, mon))
+        if len(self.buf) >= self.every:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.buf:
+            return
+        from dataclasses import fields
+
+        def cat(items: list[Any]) -> Any:
+            first = items[0]
+            kw: dict[str, Any] = {}
+            for f in fields(first):
+                vals = [getattr(x, f.name) for x in items]
+                if isinstance(vals[0], np.ndarray):
+                    kw[f.name] = np.concatenate(vals)
+                elif isinstance(vals[0], list):
+                    kw[f.name] = [e for v in vals for e in v]
+                else:
+                    kw[f.name] = vals[0]
+            return type(first)(**kw)
+
+        st = cat([b[0] for b in self.buf])
+        mon = cat([b[1] for b in self.buf])
+        self.buf = []
+        self.log.log_chunk(None, None, st, mon)
+
+    def close(self) -> None:
+        self.flush()
+        self.log.close()
 
 
 class Monitor(Node):
@@ -57,19 +114,21 @@ class Monitor(Node):
         self.health = Health(self, "monitor")
         self.clock = RunClock()
         self.sync = StampSync(3 if self.stage.has_probes else 2)
-        self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, DATA_QOS)
-        self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, DATA_QOS)
+        qos = declare_queue_depth(self)
+        self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, qos)
+        self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, qos)
         self.wobble_names = outputs.wobble_names(self.stage.has_probes)
-        self.create_subscription(JointState, outputs.STATE_TOPIC, lambda m: self._put(0, m), DATA_QOS)
-        self.create_subscription(JointState, outputs.CONTACT_TOPIC, lambda m: self._put(1, m), DATA_QOS)
+        self.create_subscription(JointState, outputs.STATE_TOPIC, lambda m: self._put(0, m), qos)
+        self.create_subscription(JointState, outputs.CONTACT_TOPIC, lambda m: self._put(1, m), qos)
+        inputs = {outputs.STATE_TOPIC: outputs.JOINT_STATE, outputs.CONTACT_TOPIC: outputs.JOINT_STATE}
         if self.stage.has_probes:
-            self.create_subscription(JointState, contract.PROBES_TOPIC, lambda m: self._put(2, m), DATA_QOS)
+            self.create_subscription(JointState, contract.PROBES_TOPIC, lambda m: self._put(2, m), qos)
+            inputs[contract.PROBES_TOPIC] = contract.JOINT_STATE
+        self.health.watch_inputs(inputs)
         self.rerun: Any = None
         target = str(self.get_parameter("rerun").value)
         if target:
-            from orbiter_ros.adapters.rerun_log import LiveRerun
-
-            self.rerun = LiveRerun.from_target(design, target)
+            self.rerun = LiveRerun(design, target, probes)
 
     def _put(self, i: int, msg: JointState) -> None:
         lost = self.sync.lost

@@ -21,7 +21,16 @@ from sensor_msgs.msg import JointState
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import RunClock, declare_design
-from orbiter_ros.nodes._ros import DATA_QOS, ERROR, Health, StampSync, channel_values, spin, stamp_ns, wrench
+from orbiter_ros.nodes._ros import (
+    ERROR,
+    Health,
+    StampSync,
+    channel_values,
+    declare_queue_depth,
+    spin,
+    stamp_ns,
+    wrench,
+)
 from orbiter_ros.pipeline import IngestStage
 from orbiter_ros.records import RigChunk
 
@@ -39,18 +48,21 @@ class PressureIngest(Node):
         if source == "transducers":
             self.topic, names = contract.PRESSURES_TOPIC, contract.pressure_channels(design)
         elif source == "chambers":
-            from orbiter_ros.model.geometry import CHAMBER_NAMES
+            from orbiter_ros.model.geometry import geometry_of
 
-            self.topic, names = contract.CHAMBER_PRESSURES_TOPIC, contract.chamber_pressure_channels(CHAMBER_NAMES)
+            self.topic = contract.CHAMBER_PRESSURES_TOPIC
+            names = contract.chamber_pressure_channels(geometry_of(design).names)
         else:
             raise OrbiterError(f"parameter 'source' must be 'transducers' or 'chambers', got {source!r}")
         self.stage = IngestStage(design, names, source, self.topic)
         self.health = Health(self, "pressure_ingest")
         self.clock = RunClock()
         self.sync = StampSync(2)
-        self.pub = self.create_publisher(WrenchStamped, outputs.LOADS_TOPIC, DATA_QOS)
-        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), DATA_QOS)
-        self.create_subscription(JointState, self.topic, lambda m: self._put(1, m), DATA_QOS)
+        qos = declare_queue_depth(self)
+        self.pub = self.create_publisher(WrenchStamped, outputs.LOADS_TOPIC, qos)
+        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), qos)
+        self.create_subscription(JointState, self.topic, lambda m: self._put(1, m), qos)
+        self.health.watch_inputs({contract.CRANK_TOPIC: contract.JOINT_STATE, self.topic: contract.JOINT_STATE})
 
     def _put(self, i: int, msg: JointState) -> None:
         lost = self.sync.lost
