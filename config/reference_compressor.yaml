@@ -78,6 +78,10 @@ instrumentation:                   # positions in the fixed-scroll frame (m)
     - {name: p2, x_m: -0.0275, y_m: 0.04763}
     - {name: p3, x_m: -0.0275, y_m: -0.04763}
 
+# gas_loads:                      # optional (docs/model.md, gas loads): pressure on the baseplate bottom
+#   inside_inner_seal: discharge   # discharge | suction | backchamber (default: discharge with >= 2 seals)
+#   outside_outer_seal: suction    # suction (low-side shell) | discharge | backchamber
+
 solver:
   scheme: stabilised               # or 'paper' (position-level Newmark, for comparison only)
   step_deg: 1.0                    # nominal step: 1 degree of crank at the current speed
