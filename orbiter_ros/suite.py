@@ -78,13 +78,14 @@ def node_cmd(name: str, params: dict[str, Any]) -> list[str]:
 
 
 def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, domain_id: int | None = None,
-                monitor_params: dict[str, Any] | None = None, nodes: tuple[str, ...] = NODES) -> Suite:
+                monitor_params: dict[str, Any] | None = None, nodes: tuple[str, ...] = NODES,
+                node_params: dict[str, Any] | None = None) -> Suite:
     """Start the processing nodes; their stdout/stderr go to ``log_dir/<node>.log``."""
     log_dir.mkdir(parents=True, exist_ok=True)
     env = ros_env(domain_id)
     suite = Suite(env=env)
     for name in nodes:
-        params: dict[str, Any] = {"design_file": design_file}
+        params: dict[str, Any] = {"design_file": design_file, **(node_params or {})}
         if name == "monitor":
             params["use_probes"] = use_probes
             params.update(monitor_params or {})
@@ -97,7 +98,8 @@ def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, d
 
 def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "", window: int = 200,
                domain_id: int | None = None, record: bool = True, timeout_s: float = 1800.0,
-               extra_replay_params: dict[str, Any] | None = None) -> dict[str, Any]:
+               extra_replay_params: dict[str, Any] | None = None,
+               node_params: dict[str, Any] | None = None) -> dict[str, Any]:
     """Start the suite, replay ``bag`` through it, stop it; returns the replayer's summary.
 
     The results bag goes to ``out_dir/results`` (when ``record``), node logs to ``out_dir/logs``.
@@ -110,7 +112,8 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     results = out_dir / "results"
     if record and results.exists():
         raise OrbiterError(f"{results} exists already; not overwriting (choose another --out)")
-    suite = start_nodes(out_dir / "logs", design_file, PROBES_TOPIC in summ.topics, domain_id)
+    suite = start_nodes(out_dir / "logs", design_file, PROBES_TOPIC in summ.topics, domain_id,
+                        node_params=node_params)
     summary_file = out_dir / "suite_summary.json"
     params: dict[str, Any] = {"bag": str(bag), "rate": rate, "window": window, "summary_file": str(summary_file),
                               "record": str(results) if record else ""}

@@ -169,13 +169,13 @@ class Health:
         self.node.create_timer(period_s, self._check_graph)
 
     def _check_graph(self) -> None:
-        graph = dict(self.node.get_topic_names_and_types())
         for topic, want in self._inputs.items():
-            types = graph.get(topic, [])
+            types = sorted({i.topic_type for i in self.node.get_publishers_info_by_topic(topic)})
+            wrong = [t for t in types if t != want]
             key = ""
-            if types and want not in types:
-                key = f"{topic}: published with type {', '.join(types)}, but this node expects {want}"
-            elif self.node.count_publishers(topic) == 0:
+            if wrong:
+                key = f"{topic}: published with type {', '.join(wrong)}, but this node expects {want}"
+            elif not types:
                 key = f"{topic}: no publisher (missing topic)"
             if key and key not in self._reported:
                 self._reported.add(key)

@@ -113,6 +113,8 @@ class BagReplay(Node):
         self.due_wall: deque[tuple[int, float]] = deque()
         self.late = 0
         self._inflight: deque[int] = deque()  # stamps published, output not yet seen
+        self.stalls = 0
+        self.max_stalls = 3
         self._done = 0
         self.recorder: ResultsRecorder | None = None
         if self.record:
@@ -131,6 +133,7 @@ class BagReplay(Node):
                 if ns > self.acked_ns:
                     self.acked_ns = ns
                 self.acked += 1
+                self.stalls = 0
                 self.last_ack_wall = time.monotonic()
                 while self.due_wall and self.due_wall[0][0] <= ns:
                     s, due = self.due_wall.popleft()
@@ -167,8 +170,7 @@ class BagReplay(Node):
             while self.flow_control and n_pub - self._acked_samples() >= self.window:
                 executor.spin_once(timeout_sec=0.05)
                 if time.monotonic() - self.last_ack_wall > self.stall_timeout_s:
-                    raise OrbiterError(f"suite stalled: no /orbiter/wobble for {self.stall_timeout_s:g} s after "
-                                       f"sample {n_pub} (stamp {ns})")
+                    self._stall(n_pub, ns)
             if self.rate > 0 and t0_bag is not None:
                 due = wall0 + (ns - t0_bag) * 1e-9 / self.rate
                 while (dt := due - time.monotonic()) > 0:
@@ -226,6 +228,20 @@ class BagReplay(Node):
             self.recorder.close()
             self.recorder = None
         return summary
+
+    def _stall(self, n_pub: int, ns: int) -> None:
+        """No output for ``stall_timeout_s``: declare the in-flight samples lost and go on (a node restart)."""
+        self.stalls += 1
+        if self.stalls > self.max_stalls:
+            raise OrbiterError(f"suite stalled: no {outputs.WOBBLE_TOPIC} for {self.stall_timeout_s:g} s, "
+                               f"{self.stalls} times in a row, after sample {n_pub} (stamp {ns})")
+        n = len(self._inflight)
+        self._done += n
+        self._inflight.clear()
+        self.health.count("samples_given_up", n)
+        self.health.problem(f"no {outputs.WOBBLE_TOPIC} for {self.stall_timeout_s:g} s: {n} samples in flight "
+                            f"declared lost (a node down or restarting?); continuing at sample {n_pub}")
+        self.last_ack_wall = time.monotonic()
 
     def _acked_samples(self) -> int:
         """How many published samples are done (stamps <= the newest acknowledged output)."""

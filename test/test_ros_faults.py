@@ -1,0 +1,197 @@
+"""Faults around the real nodes over DDS: bad data, missing and mistyped topics, a killed node, overload.
+
+Each test starts the node(s) as separate processes on a domain of its own and drives them from
+an rclpy node in the test process.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from rosutil import isolated_domain
+
+from orbiter_ros import contract, outputs
+from orbiter_ros.cli._common import bundled_bags_dir
+from orbiter_ros.model.design import load_design
+from orbiter_ros.suite import node_cmd, ros_env, run_replay, start_nodes
+
+rclpy = pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rclpy.experimental import EventsExecutor  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from orbiter_ros.nodes._ros import DATA_QOS, DIAG_QOS, joint_state  # noqa: E402
+
+_DOMAIN = [isolated_domain() + 40]
+
+
+def _next_domain() -> int:
+    _DOMAIN[0] += 1
+    return _DOMAIN[0]
+
+
+class Driver:
+    """An rclpy node in the test process that publishes rig messages and collects outputs."""
+
+    def __init__(self, domain: int) -> None:
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("test_driver", context=self.ctx)
+        self.ex = EventsExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.diags: list[tuple[str, int, str]] = []
+        self.loads: list[WrenchStamped] = []
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._diag, DIAG_QOS)
+        self.node.create_subscription(WrenchStamped, outputs.LOADS_TOPIC, self.loads.append, DATA_QOS)
+        self.wobble = 0
+        self.node.create_subscription(JointState, outputs.WOBBLE_TOPIC, self._wob, DATA_QOS)
+
+    def _wob(self, _m: JointState) -> None:
+        self.wobble += 1
+
+    def _diag(self, m: DiagnosticArray) -> None:
+        for st in m.status:
+            self.diags.append((st.name, int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
+                               else int(st.level), st.message))
+
+    def spin_until(self, cond: Callable[[], bool], timeout_s: float) -> bool:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if cond():
+                return True
+            self.ex.spin_once(timeout_sec=0.05)
+        return cond()
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+    def messages(self, needle: str) -> list[str]:
+        return [m for _, _, m in self.diags if needle in m]
+
+
+@pytest.fixture
+def ingest(tmp_path: Path) -> Iterator[tuple[Driver, subprocess.Popen[bytes]]]:
+    """pressure_ingest alone, plus a driver on the same domain."""
+    dom = _next_domain()
+    log = (tmp_path / "ingest.log").open("wb")
+    proc = subprocess.Popen(node_cmd("pressure_ingest", {}), stdout=log, stderr=subprocess.STDOUT,
+                            env=ros_env(dom))
+    drv = Driver(dom)
+    assert drv.spin_until(lambda: drv.node.count_subscribers(contract.PRESSURES_TOPIC) > 0, 60), \
+        (tmp_path / "ingest.log").read_text()
+    yield drv, proc
+    drv.close()
+    proc.send_signal(signal.SIGINT)
+    proc.wait(20)
+    log.close()
+
+
+def _pressures(design: Any, p_pa: float) -> tuple[tuple[str, ...], list[float]]:
+    names = contract.pressure_channels(design)
+    return names, [p_pa] * len(names)
+
+
+def test_nan_pressure_gives_diagnostic_and_no_output(ingest: tuple[Driver, Any]) -> None:
+    drv, proc = ingest
+    d = load_design()
+    pub_c = drv.node.create_publisher(JointState, contract.CRANK_TOPIC, DATA_QOS)
+    pub_p = drv.node.create_publisher(JointState, contract.PRESSURES_TOPIC, DATA_QOS)
+    drv.spin_until(lambda: drv.node.count_publishers(outputs.LOADS_TOPIC) > 0, 30)
+    time.sleep(0.5)
+    names, vals = _pressures(d, 1.5e6)
+    t0 = contract.SYNTHETIC_EPOCH_NS
+    for k in range(3):
+        ns = t0 + k * 1_000_000
+        v = list(vals)
+        if k == 1:
+            v[names.index("t2")] = math.nan
+        pub_c.publish(joint_state(ns, "crank_case", ("crank",), [0.1 * k], [2 * math.pi * 60]))
+        pub_p.publish(joint_state(ns, "fixed_scroll", names, v))
+    assert drv.spin_until(lambda: len(drv.loads) >= 2 and drv.messages("not finite"), 30), drv.diags
+    stamps = [m.header.stamp.nanosec for m in drv.loads]
+    assert (t0 + 1_000_000) % 1_000_000_000 not in stamps  # nothing published from the bad sample
+    assert len(drv.loads) == 2
+    msg = drv.messages("not finite")[0]
+    assert "/rig/pressures" in msg and "'t2'" in msg
+    for m in drv.loads:
+        f = m.wrench.force
+        assert all(math.isfinite(x) for x in (f.x, f.y, f.z))
+    assert proc.poll() is None  # no crash
+
+
+def test_wrong_type_and_missing_topic_are_reported(ingest: tuple[Driver, Any]) -> None:
+    drv, proc = ingest
+    drv.node.create_publisher(Float64MultiArray, contract.PRESSURES_TOPIC, DATA_QOS)
+    ok = drv.spin_until(lambda: bool(drv.messages("published with type")), 30)
+    assert ok, drv.diags
+    m = drv.messages("published with type")[0]
+    assert contract.PRESSURES_TOPIC in m and "std_msgs/msg/Float64MultiArray" in m
+    # /rig/crank has no publisher at all
+    assert drv.spin_until(lambda: bool(drv.messages(f"{contract.CRANK_TOPIC}: no publisher")), 30), drv.diags
+    assert proc.poll() is None
+
+
+def _suite_bag() -> Path:
+    return bundled_bags_dir() / "steady-high-load-a"
+
+
+def test_dynamics_killed_and_restarted_mid_replay(tmp_path: Path) -> None:
+    """The replay goes on, the loss is reported, the restarted dynamics node resumes from a clean state."""
+    dom = _next_domain()
+    suite = start_nodes(tmp_path / "logs", domain_id=dom)
+    drv = Driver(dom)
+    try:
+        assert drv.spin_until(lambda: drv.node.count_publishers(outputs.WOBBLE_TOPIC) > 0
+                              and drv.node.count_subscribers(contract.CRANK_TOPIC) >= 2, 60)
+        rp = subprocess.Popen(node_cmd("bag_replay", {"bag": str(_suite_bag()), "rate": 1.0,
+                                                      "summary_file": str(tmp_path / "s.json"),
+                                                      "stall_timeout_s": 8.0}),
+                              stdout=(tmp_path / "replay.log").open("wb"), stderr=subprocess.STDOUT, env=suite.env)
+        dyn = next(p for p in suite.procs if p.name == "dynamics")
+        assert drv.spin_until(lambda: drv.wobble > 200, 60), (tmp_path / "replay.log").read_text()
+        dyn.proc.send_signal(signal.SIGKILL)
+        dyn.proc.wait(10)
+        new = subprocess.Popen(node_cmd("dynamics", {"design_file": ""}),
+                               stdout=(tmp_path / "dyn2.log").open("wb"), stderr=subprocess.STDOUT, env=suite.env)
+        dyn.proc = new
+        rc = None
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end and (rc := rp.poll()) is None:
+            drv.ex.spin_once(timeout_sec=0.1)
+        assert rc == 0, (tmp_path / "replay.log").read_text()
+        import json
+
+        s = json.loads((tmp_path / "s.json").read_text())
+        assert s["messages_lost"] > 0  # reported, not silently absorbed
+        assert s["samples_acknowledged"] > 0
+        alive = suite.alive()
+        assert all(alive.values()), alive
+        # the restarted node said it starts from rest; someone downstream said samples were lost
+        assert any("solver at rest" in m and "dynamics" in n for n, _, m in drv.diags), drv.diags[-5:]
+        assert any("lost" in m for _, _, m in drv.diags), drv.diags[-5:]
+    finally:
+        drv.close()
+        suite.stop()
+
+
+def test_live_stream_that_outruns_the_suite_is_reported(tmp_path: Path) -> None:
+    """A paced replay without flow control into tiny queues: drops are counted, not absorbed."""
+    dom = _next_domain()
+    s = run_replay(_suite_bag(), tmp_path / "out", rate=50.0, domain_id=dom, record=False,
+                   extra_replay_params={"flow_control": False, "stall_timeout_s": 5.0},
+                   node_params={"queue_depth": 2})
+    assert s["messages_lost"] > 0
+    assert s["late_samples"] > 0 or s["messages_lost"] > 0
+    logs = "".join(p.read_text(errors="replace") for p in (tmp_path / "out" / "logs").glob("*.log"))
+    assert "lost" in logs  # the nodes said so on /diagnostics (and in their logs)
