@@ -5,7 +5,7 @@ rosbag2_bagfile_information:
     design: reference-residential-scroll
     generator: orbiter_ros rig-sim
     generator_version: 0.1.0
-    sample_rate_hz: '2160'
+    sample_rate_hz: '1080'
     scenario: steady-high-load-b
     seed: '1'
     synthetic: 'true'
@@ -14,11 +14,11 @@ rosbag2_bagfile_information:
   files:
   - duration:
       nanoseconds: 2000000000
-    message_count: 12963
+    message_count: 6483
     path: steady-high-load-b.mcap
     starting_time:
       nanoseconds_since_epoch: 1704067200000000000
-  message_count: 12963
+  message_count: 6483
   relative_file_paths:
   - steady-high-load-b.mcap
   ros_distro: rosbags
@@ -26,7 +26,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1704067200000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 4321
+  - message_count: 2161
     topic_metadata:
       name: /rig/crank
       offered_qos_profiles: []
@@ -34,7 +34,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 4321
+  - message_count: 2161
     topic_metadata:
       name: /rig/pressures
       offered_qos_profiles: []
@@ -42,7 +42,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 4321
+  - message_count: 2161
     topic_metadata:
       name: /rig/probes
       offered_qos_profiles: []
