@@ -24,6 +24,7 @@ import numpy as np
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.reconstruct import CausalReconstruction
+from orbiter_ros.model.statics import static_equilibrium
 from orbiter_ros.model.wobble import ContactEventDetector, tilt
 from orbiter_ros.records import (
     FAMILIES,
@@ -138,19 +139,22 @@ class DynamicsStage:
 
     Each sample advances the solver exactly to that sample's time (sub-stepping internally), with
     the loads of that sample. The first sample after construction or :meth:`reset` starts the
-    solver at rest in the seated position.
+    solver at rest in the static equilibrium under that sample's loads (``orbiter_ros.model.statics``;
+    ``start_from_equilibrium=False``: at ``q = 0``), so a replay does not begin with an artificial impact.
     """
 
     GAP_SAMPLES = 20
     """A sample interval longer than this many nominal periods is noted as a gap (and bridged)."""
 
-    def __init__(self, design: Design, scheme: str | None = None, sample_rate_hz: float | None = None) -> None:
+    def __init__(self, design: Design, scheme: str | None = None, sample_rate_hz: float | None = None,
+                 start_from_equilibrium: bool = True) -> None:
         from orbiter_ros.contract import SAMPLE_RATE_HZ
         from orbiter_ros.model.solver import OrbiterSolver
 
         self.design = design
         self.solver = OrbiterSolver(design, scheme=scheme or design.solver.scheme)
         self.period_s = 1.0 / (sample_rate_hz or SAMPLE_RATE_HZ)
+        self.start_from_equilibrium = start_from_equilibrium
         self.notes: list[str] = []
         self._started = False
         self._last_ns = -1
@@ -176,7 +180,12 @@ class DynamicsStage:
             i = int(np.flatnonzero(~np.isfinite(F).all(axis=1))[0])
             raise InputDataError(f"/orbiter/loads: {_stamp(int(st[i]))}: non-finite load")
         if not self._started:
-            self.solver.reset(float(loads.t_s[0]), float(loads.crank_rad[0]), float(loads.omega_rad_s[0]))
+            th0, om0 = float(loads.crank_rad[0]), float(loads.omega_rad_s[0])
+            q0 = None
+            if self.start_from_equilibrium:
+                q0, _ = static_equilibrium(self.design, self.solver.constraints, th0, om0,
+                                           float(F[0, 0]), float(F[0, 1]), float(F[0, 2]))
+            self.solver.reset(float(loads.t_s[0]), th0, om0, q=q0)
             self._started = True
         dt_s = (st - prev).astype(np.float64) * 1e-9
         for i in (int(k) for k in np.flatnonzero(dt_s > self.GAP_SAMPLES * self.period_s)):
