@@ -27,6 +27,7 @@ sysdeps:
 
 demo: venv
 	$(VENV)/bin/orbiter modes
+	$(VENV)/bin/orbiter replay --out $(OUT)/replay/steady-high-load-a --force
 
 lint: venv
 	$(VENV)/bin/ruff check orbiter_ros test bench

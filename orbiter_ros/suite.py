@@ -24,6 +24,16 @@ from orbiter_ros.errors import OrbiterError
 NODES = ("pressure_ingest", "dynamics", "monitor")
 
 
+def default_params_file() -> Path | None:
+    """The bundled config/nodes.yaml, if found."""
+    from orbiter_ros.model.design import config_path
+
+    try:
+        return config_path("nodes.yaml")
+    except OrbiterError:
+        return None
+
+
 @dataclass
 class SuiteProcess:
     """One node process and its log file."""
@@ -68,9 +78,12 @@ def ros_env(domain_id: int | None = None) -> dict[str, str]:
     return env
 
 
-def node_cmd(name: str, params: dict[str, Any]) -> list[str]:
-    """The command line of one node with its parameters."""
+def node_cmd(name: str, params: dict[str, Any], params_file: Path | None = None) -> list[str]:
+    """The command line of one node: the parameter file (default config/nodes.yaml), then overrides."""
     cmd = [sys.executable, "-m", f"orbiter_ros.nodes.{name}", "--ros-args"]
+    pf = params_file if params_file is not None else default_params_file()
+    if pf is not None:
+        cmd += ["--params-file", str(pf)]
     for k, v in params.items():
         val = ("true" if v else "false") if isinstance(v, bool) else str(v)
         cmd += ["-p", f"{k}:={val if val else chr(39) * 2}"]  # '' is YAML for an empty string

@@ -195,3 +195,13 @@ def test_live_stream_that_outruns_the_suite_is_reported(tmp_path: Path) -> None:
     assert s["late_samples"] > 0 or s["messages_lost"] > 0
     logs = "".join(p.read_text(errors="replace") for p in (tmp_path / "out" / "logs").glob("*.log"))
     assert "lost" in logs  # the nodes said so on /diagnostics (and in their logs)
+
+
+def test_params_file_is_loaded_and_bad_values_named(tmp_path: Path) -> None:
+    """--params-file reaches the node: a bad value in it is rejected with the parameter's name."""
+    f = tmp_path / "p.yaml"
+    f.write_text("pressure_ingest:\n  ros__parameters:\n    source: bogus\n")
+    p = subprocess.run(node_cmd("pressure_ingest", {}, params_file=f), capture_output=True, text=True,
+                       env=ros_env(_next_domain()), timeout=120)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "'source'" in p.stderr and "bogus" in p.stderr and "Traceback" not in p.stderr

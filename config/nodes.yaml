@@ -1,0 +1,36 @@
+# Parameters of the orbiter_ros node suite, for
+#   <node> --ros-args --params-file config/nodes.yaml
+# (orbiter suite passes this file to every node it starts). Units are SI; every parameter is
+# declared with a descriptor (ros2 param describe shows the text and ranges).
+pressure_ingest:
+  ros__parameters:
+    design_file: ""            # compressor design YAML; "" = bundled config/reference_compressor.yaml
+    source: transducers        # transducers (/rig/pressures) | chambers (/rig/chamber_pressures)
+    queue_depth: 5000          # reliable keep-last depth of every data topic (samples)
+
+dynamics:
+  ros__parameters:
+    design_file: ""
+    scheme: stabilised         # stabilised (default) | paper (position-level Newmark, comparison only)
+    queue_depth: 5000
+
+monitor:
+  ros__parameters:
+    design_file: ""
+    use_probes: true           # pair samples with /rig/probes and publish the measured wobble
+    rerun: ""                  # "" off | spawn | connect | connect:URL | path/to/file.rrd
+    event_threshold_N: 0.001   # a contact family is "in contact" above this resultant force (N)
+    queue_depth: 5000
+
+bag_replay:
+  ros__parameters:
+    bag: ""                    # rig bag to play (required)
+    rate: 0.0                  # 1.0 real time, 2.0 twice as fast, 0.0 as fast as lossless lock-step allows
+    window: 200                # samples in flight (flow control); must stay below queue_depth
+    flow_control: true         # false: publish on schedule like a live rig (needs rate > 0)
+    record: ""                 # results bag (MCAP) to write; "" = none
+    summary_file: ""
+    wait_for_nodes_s: 30.0
+    stall_timeout_s: 10.0
+    late_ms: 50.0
+    max_samples: 0
