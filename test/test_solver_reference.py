@@ -85,7 +85,11 @@ def test_isolated_impact_converges(reference_design):
 
     Measured order at a fixed impact phase: 1.0 (state and impact loss; see docs/model.md); the
     test requires first-order convergence, not the ≈ 2 stated in SPEC §2 for the prototype.
+    The crank-case clearance is pinned (25 µm) so that the impact happens within the window.
     """
+    c = reference_design.contacts
+    reference_design = replace(reference_design, contacts=replace(c, crank_case=replace(c.crank_case,
+                                                                                        clearance_m=25e-6)))
     cs = build_constraints(reference_design)
     keep = np.zeros(len(cs), dtype=bool)
     keep[np.flatnonzero(cs.family == FAMILIES.index("crank_case"))[0]] = True

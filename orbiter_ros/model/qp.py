@@ -41,7 +41,18 @@ DEP_TOL = 1e-12
 def chol_inv_t(G: NDArray[np.float64], J: NDArray[np.float64]) -> bool:
     """Write ``J = L⁻ᵀ`` for ``G = L Lᵀ`` (Cholesky); False if ``G`` is not positive definite."""
     n = G.shape[0]
-    L = np.zeros((n, n))
+    return chol_inv_t_into(G, J, np.zeros((n, n)), np.zeros((n, n)))
+
+
+@njit(cache=True)
+def chol_inv_t_into(G: NDArray[np.float64], J: NDArray[np.float64], L: NDArray[np.float64],
+                    Li: NDArray[np.float64]) -> bool:
+    """:func:`chol_inv_t` with caller-provided ``n×n`` work arrays ``L``, ``Li`` (no allocation)."""
+    n = G.shape[0]
+    for i in range(n):
+        for j in range(n):
+            L[i, j] = 0.0
+            Li[i, j] = 0.0
     for j in range(n):
         s = G[j, j]
         for k in range(j):
@@ -55,7 +66,6 @@ def chol_inv_t(G: NDArray[np.float64], J: NDArray[np.float64]) -> bool:
                 t -= L[i, k] * L[j, k]
             L[i, j] = t / L[j, j]
     # inverse of lower-triangular L, then transpose
-    Li = np.zeros((n, n))
     for i in range(n):
         Li[i, i] = 1.0 / L[i, i]
         for j in range(i):

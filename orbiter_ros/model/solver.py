@@ -47,7 +47,7 @@ from orbiter_ros.errors import SolverError
 from orbiter_ros.model.constraints import FAMILIES, ConstraintSet, build_constraints
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.eom import damping_matrix, mass_matrix, stiffness_matrix
-from orbiter_ros.model.qp import chol_inv_t, gi_solve
+from orbiter_ros.model.qp import chol_inv_t, chol_inv_t_into, gi_solve
 
 F64 = NDArray[np.float64]
 SCHEMES = ("stabilised", "paper")
@@ -55,15 +55,43 @@ ENERGY_COLUMNS = ("kinetic_J", "seal_potential_J", "work_loads_J", "seal_dissipa
                   "contact_work_J", "residual_J")
 """Columns of the cumulative energy terms (J); residual = balance error of the discrete identity."""
 NF = len(FAMILIES)
+SCREEN_MARGIN = 0.05
+"""Row screening: a row enters the position QP when its gap at the unconstrained minimiser is below
+this fraction of the clearance scale ℓ (or it was closed or active); speed only, never the answer."""
 
 # parameter vector layout
 _P_M, _P_ECX, _P_ECY, _P_ECZ, _P_GX, _P_GY, _P_GZ, _P_RO, _P_PHIE, _P_RBP, _P_ELL = range(11)
-_P_STEP, _P_HMAX, _P_PEN, _P_SCHEME, _P_DIV, _P_MAXSUB = range(11, 17)
-# state vector layout
+_P_STEP, _P_HMAX, _P_PEN, _P_SCHEME, _P_DIV, _P_MAXSUB, _P_SCREEN, _P_MARGIN = range(11, 19)
+_P_LEN = 19
+# state vector layout (persistent between calls)
 _S_T, _S_TH, _S_W = 0, 1, 2
 _S_L, _S_Q, _S_V, _S_A, _S_F, _S_GC = 3, 6, 9, 12, 15, 18
 _S_WL, _S_DS, _S_IMP, _S_WC, _S_E0, _S_INIT, _S_HAVEL = 21, 22, 23, 24, 25, 26, 27
-_S_LEN = 28
+_S_HC, _S_NFULL, _S_NQP = 28, 29, 30  # cached step h of MT[_MT_KEFF..]; full-set re-solves; position QPs
+_S_ERR, _S_ERRI, _S_ERRT, _S_ERRTH = 31, 32, 33, 34  # error code, sample, time (s), crank (rad)
+_S_LEN = 35
+# matrices MT (k, 3, 3)
+_MT_M, _MT_C, _MT_K, _MT_MINV, _MT_JM, _MT_KEFF, _MT_JK, _MT_KINV, _MT_WJ, _MT_WR, _MT_L, _MT_LI, _MT_H = range(13)
+_MT_LEN = 13
+# constant rows RW (6, m): row k of A(t) is (a00, a01 − κ c_y, a02 + κ c_x); gap b; b / ℓ
+_R_A0, _R_A1, _R_A2, _R_KAP, _R_B, _R_BPOS = range(6)
+_R_LEN = 6
+# float work WF (rows, width): persistent multipliers, row-sized work, backups, 3-vectors
+(_F_LAM, _F_A1, _F_A2, _F_GS, _F_G1, _F_BB, _F_MU, _F_LC, _F_LIMP, _F_RC, _F_LAMB, _F_SB, _F_FAM, _F_FSUM,
+ _F_VEC) = range(15)
+(_V_Q0, _V_V0, _V_A0, _V_F0, _V_GC0, _V_Q1, _V_V1, _V_A1, _V_F1, _V_GC1, _V_FEFF, _V_QS, _V_TMP, _V_TMP2, _V_LC,
+ _V_XS, _V_XO, _V_D, _V_Z, _V_R, _V_U, _V_RN, _V_AF, _V_T3) = range(_F_VEC, _F_VEC + 24)
+_F_LEN = _F_VEC + 24
+# int work WI (rows, width): constants (family, family starts) and index lists
+_I_FAM, _I_FST, _I_CAND, _I_CL, _I_JL, _I_ACT, _I_SUP = range(7)
+_I_LEN = 7
+# bool work WB (rows, width): persistent closed / warm sets, constants, work
+_B_CLOSED, _B_WP, _B_WV, _B_WA, _B_TRUE, _B_WC, _B_EXCL, _B_JUST, _B_CLB = range(9)
+_B_LEN = 9
+# packed per-sample outputs OF (N, _O_LEN)
+_O_Q, _O_V, _O_A, _O_LAM, _O_GF, _O_GAP, _O_PEAK, _O_IMP, _O_EN = 0, 3, 6, 9, 9 + NF, 9 + 4 * NF, 9 + 5 * NF, \
+    9 + 6 * NF, 9 + 7 * NF
+_O_LEN = _O_EN + len(ENERGY_COLUMNS)
 # error codes
 ERR_NONE, ERR_NONFINITE, ERR_BACKWARDS, ERR_QP, ERR_PENETRATION, ERR_DIVERGED, ERR_GAP = range(7)
 _ERR_TEXT = {
@@ -96,25 +124,40 @@ def gen_force(P: F64, Fz: float, Mx: float, My: float, psi: float, psid: float, 
 
 
 @njit(cache=True)
-def _rows(A0: F64, kap: F64, cx: float, cy: float, A: F64) -> None:
-    for k in range(A0.shape[0]):
-        A[k, 0] = A0[k, 0]
-        A[k, 1] = A0[k, 1] - kap[k] * cy
-        A[k, 2] = A0[k, 2] + kap[k] * cx
+def _rows(RW: F64, m: int, cx: float, cy: float, A1: F64, A2: F64) -> None:
+    """Tilt columns of ``A(t)`` at orbit centre ``(cx, cy)`` (the z column is ``RW[_R_A0]``)."""
+    a1 = RW[_R_A1]
+    a2 = RW[_R_A2]
+    kap = RW[_R_KAP]
+    for k in range(m):
+        A1[k] = a1[k] - kap[k] * cy
+        A2[k] = a2[k] + kap[k] * cx
 
 
 @njit(cache=True)
-def _rows2(A0: F64, kap: F64, irb: float, cx: float, cy: float, A: F64, Ab: F64) -> None:
-    """Rows ``A`` and their scaled copy ``Ab = A diag(1, 1/r_bp, 1/r_bp)``."""
-    for k in range(A0.shape[0]):
-        a1 = A0[k, 1] - kap[k] * cy
-        a2 = A0[k, 2] + kap[k] * cx
-        A[k, 0] = A0[k, 0]
-        A[k, 1] = a1
-        A[k, 2] = a2
-        Ab[k, 0] = A0[k, 0]
-        Ab[k, 1] = a1 * irb
-        Ab[k, 2] = a2 * irb
+def _gaps(RW: F64, m: int, A1: F64, A2: F64, q: F64, out: F64) -> None:
+    """Gaps ``b − A q`` (m) of every row."""
+    a0 = RW[_R_A0]
+    b = RW[_R_B]
+    q0, q1, q2 = q[0], q[1], q[2]
+    for k in range(m):
+        out[k] = b[k] - (a0[k] * q0 + A1[k] * q1 + A2[k] * q2)
+
+
+@njit(cache=True)
+def _count_le(g: F64, m: int, thr: float) -> int:
+    n = 0
+    for k in range(m):
+        n += g[k] <= thr
+    return n
+
+
+@njit(cache=True)
+def _count_lt(g: F64, m: int, thr: float) -> int:
+    n = 0
+    for k in range(m):
+        n += g[k] < thr
+    return n
 
 
 @njit(cache=True)
@@ -133,44 +176,15 @@ def _quad(Mx: F64, v: F64) -> float:
 
 
 @njit(cache=True)
-def _scaled_metric(G: F64, rbp: float, JH: F64) -> bool:
-    H = np.empty((3, 3))
-    dd = np.array([1.0, 1.0 / rbp, 1.0 / rbp])
-    for i in range(3):
-        for j in range(3):
-            H[i, j] = dd[i] * G[i, j] * dd[j] / G[0, 0]
-    return chol_inv_t(H, JH)
-
-
-@njit(cache=True)
-def _project(JH: F64, G00: float, sigma: float, rbp: float, ystar: F64, A: F64, rhs: F64, use: NDArray[np.bool_],
-             warm: NDArray[np.bool_], y: F64, lam: F64, Ab: F64, bb: F64, xs: F64, xo: F64, mu: F64,
-             wJ: F64, wR: F64, wd: F64, wz: F64, wr: F64, wu: F64, wact: NDArray[np.int64],
-             wexcl: NDArray[np.bool_], wrn: F64, prebuilt: bool = False) -> int:
-    """Mass/stiffness-metric projection ``min ½|y − y*|²_G s.t. A y <= rhs`` in scaled variables.
-
-    ``prebuilt``: ``Ab``/``bb`` already hold the scaled rows and right-hand sides.
-    """
-    m = A.shape[0]
-    isig = 1.0 / sigma
+def _scaled_metric(G: F64, rbp: float, JH: F64, H: F64, L: F64, Li: F64) -> bool:
+    """``JH = L⁻ᵀ`` of the scaled metric ``D G D / G₀₀``, ``D = diag(1, 1/r_bp, 1/r_bp)`` (eq. 18–19)."""
     irb = 1.0 / rbp
-    xs[0] = ystar[0] * isig
-    xs[1] = ystar[1] * rbp * isig
-    xs[2] = ystar[2] * rbp * isig
-    for k in range(m):
-        if use[k] and not prebuilt:
-            Ab[k, 0] = A[k, 0]
-            Ab[k, 1] = A[k, 1] * irb
-            Ab[k, 2] = A[k, 2] * irb
-            bb[k] = rhs[k] * isig
-    st = gi_solve(JH, xs, Ab[:m], bb[:m], use, warm, xo, mu[:m], wJ, wR, wd, wz, wr, wu, wact, wexcl[:m], wrn)
-    y[0] = sigma * xo[0]
-    y[1] = sigma * xo[1] / rbp
-    y[2] = sigma * xo[2] / rbp
-    f = sigma * G00
-    for k in range(m):
-        lam[k] = f * mu[k]
-    return st
+    for i in range(3):
+        di = 1.0 if i == 0 else irb
+        for j in range(3):
+            dj = 1.0 if j == 0 else irb
+            H[i, j] = di * G[i, j] * dj / G[0, 0]
+    return chol_inv_t_into(H, JH, L, Li)
 
 
 @njit(cache=True)
@@ -179,127 +193,223 @@ def _finite3(v: F64) -> bool:
 
 
 @njit(cache=True)
-def _acc_lcp(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A: F64, Ad: F64, Add: F64, b: F64,
-             q: F64, v: F64, F: F64, h: float, closed: NDArray[np.bool_], warm: NDArray[np.bool_], acc: F64,
-             lam: F64, gc: F64, use: NDArray[np.bool_], rhs: F64, tmp3: F64, afree: F64,
-             Ab: F64, bb: F64, xs: F64, xo: F64, mu: F64, wJ: F64, wR: F64, wd: F64, wz: F64, wr: F64, wu: F64,
-             wact: NDArray[np.int64], wexcl: NDArray[np.bool_], wrn: F64) -> int:
-    """Step (3): acceleration and contact forces from the acceleration-level LCP on closed contacts."""
-    m = A.shape[0]
-    ell = P[_P_ELL]
-    for i in range(3):
-        tmp3[i] = F[i] - (Cm[i, 0] * v[0] + Cm[i, 1] * v[1] + Cm[i, 2] * v[2]) \
-            - (Km[i, 0] * q[0] + Km[i, 1] * q[1] + Km[i, 2] * q[2])
-    _mv(Minv, tmp3, afree)
-    tol_v = 1e-9 * ell / h
-    any_use = False
-    for k in range(m):
-        u = False
-        if closed[k]:
-            rate = -(Ad[k, 0] * q[0] + Ad[k, 1] * q[1] + Ad[k, 2] * q[2]) \
-                - (A[k, 0] * v[0] + A[k, 1] * v[1] + A[k, 2] * v[2])
-            if rate <= tol_v:
-                u = True
-                rhs[k] = -(Add[k, 0] * q[0] + Add[k, 1] * q[1] + Add[k, 2] * q[2]) \
-                    - 2.0 * (Ad[k, 0] * v[0] + Ad[k, 1] * v[1] + Ad[k, 2] * v[2])
-        use[k] = u
-        any_use = any_use or u
-        lam[k] = 0.0
-    st = 0
-    if any_use:
-        st = _project(JM, Mm[0, 0], ell / (h * h), P[_P_RBP], afree, A, rhs, use, warm, acc, lam, Ab, bb, xs, xo,
-                      mu, wJ, wR, wd, wz, wr, wu, wact, wexcl, wrn)
-    else:
-        for i in range(3):
-            acc[i] = afree[i]
-    for i in range(3):
-        s = 0.0
-        for k in range(m):
-            s += lam[k] * A[k, i]
-        gc[i] = s
+def _project(MT: F64, jh: int, G00: float, sigma: float, rbp: float, ystar: F64, Ab: F64, bb: F64, nc: int,
+             WB: NDArray[np.bool_], warm: NDArray[np.bool_], y: F64, lam: F64, WF: F64,
+             act: NDArray[np.int64]) -> int:
+    """Metric projection ``min ½|y − y*|²_G s.t. Ab ŷ <= bb`` in scaled variables ``ŷ`` on ``nc`` compact rows.
+
+    ``MT[jh]`` is ``L⁻ᵀ`` of the scaled metric, ``G00`` its scale; ``Ab``/``bb`` the scaled rows (``a·D``,
+    ``rhs/σ``); ``warm`` their warm-start flags (updated); ``lam`` the multipliers in physical units.
+    """
+    isig = 1.0 / sigma
+    xs = WF[_V_XS, :3]
+    xo = WF[_V_XO, :3]
+    xs[0] = ystar[0] * isig
+    xs[1] = ystar[1] * rbp * isig
+    xs[2] = ystar[2] * rbp * isig
+    mu = WF[_F_MU]
+    st = gi_solve(MT[jh], xs, Ab[:nc], bb[:nc], WB[_B_TRUE, :nc], warm[:nc], xo, mu[:nc], MT[_MT_WJ], MT[_MT_WR],
+                  WF[_V_D, :3], WF[_V_Z, :3], WF[_V_R, :3], WF[_V_U, :4], act, WB[_B_EXCL, :nc], WF[_V_RN, :1])
+    y[0] = sigma * xo[0]
+    y[1] = sigma * xo[1] / rbp
+    y[2] = sigma * xo[2] / rbp
+    f = sigma * G00
+    for j in range(nc):
+        lam[j] = f * mu[j]
     return st
 
 
 @njit(cache=True)
-def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F64, kap: F64, b: F64,
-                   fam: NDArray[np.int64], S: F64, lam: F64, closed: NDArray[np.bool_],
-                   warm_p: NDArray[np.bool_], warm_v: NDArray[np.bool_], warm_a: NDArray[np.bool_],
-                   ts: F64, crank: F64, omega: F64, loads: F64,
-                   o_q: F64, o_v: F64, o_a: F64, o_lam: F64, o_gf: F64, o_gap: F64, o_nact: NDArray[np.int64],
-                   o_peak: F64, o_imp: F64, o_en: F64, o_nsub: NDArray[np.int64], o_mask: NDArray[np.bool_],
-                   err: NDArray[np.int64], errf: F64) -> None:
-    """Advance the state ``S`` through the samples ``ts`` (see :class:`OrbiterSolver`); outputs per sample."""
-    m = A0.shape[0]
+def _acc_lcp(P: F64, MT: F64, RW: F64, WF: F64, WA: F64, WI: NDArray[np.int64], WB: NDArray[np.bool_], m: int,
+             ncl: int, cdx: float, cdy: float, cddx: float, cddy: float, q: F64, v: F64, F: F64, h: float,
+             acc: F64, gc: F64) -> tuple[int, int]:
+    """Step (3): acceleration and contact forces from the acceleration-level LCP on the ``ncl`` closed rows
+    ``WI[_I_CL]``; writes the multipliers ``WF[_F_LAM]`` (all rows) and their support ``WI[_I_SUP]``.
+
+    Returns ``(status, support size)``.
+    """
+    Cm = MT[_MT_C]
+    Km = MT[_MT_K]
+    ell = P[_P_ELL]
+    irb = 1.0 / P[_P_RBP]
+    lam = WF[_F_LAM]
+    A1 = WF[_F_A1]
+    A2 = WF[_F_A2]
+    a0r = RW[_R_A0]
+    kap = RW[_R_KAP]
+    cl = WI[_I_CL]
+    sup = WI[_I_SUP]
+    tmp3 = WF[_V_T3, :3]
+    afree = WF[_V_AF, :3]
+    rc = WF[_F_RC]
+    bb = WF[_F_BB]
+    warm_a = WB[_B_WA]
+    wc = WB[_B_WC]
+    for i in range(3):
+        tmp3[i] = F[i] - (Cm[i, 0] * v[0] + Cm[i, 1] * v[1] + Cm[i, 2] * v[2]) \
+            - (Km[i, 0] * q[0] + Km[i, 1] * q[1] + Km[i, 2] * q[2])
+    _mv(MT[_MT_MINV], tmp3, afree)
+    tol_v = 1e-9 * ell / h
+    for k in range(m):
+        lam[k] = 0.0
+    nu = 0
+    for j in range(ncl):
+        k = cl[j]
+        ad1 = -kap[k] * cdy
+        ad2 = kap[k] * cdx
+        rate = -(0.0 * q[0] + ad1 * q[1] + ad2 * q[2]) - (a0r[k] * v[0] + A1[k] * v[1] + A2[k] * v[2])
+        if rate <= tol_v:
+            add1 = -kap[k] * cddy
+            add2 = kap[k] * cddx
+            rc[nu] = -(0.0 * q[0] + add1 * q[1] + add2 * q[2]) - 2.0 * (0.0 * v[0] + ad1 * v[1] + ad2 * v[2])
+            sup[nu] = k
+            nu += 1
+    st = 0
+    if nu > 0:
+        sigma = ell / (h * h)
+        isig = 1.0 / sigma
+        for j in range(nu):
+            k = sup[j]
+            WA[j, 0] = a0r[k]
+            WA[j, 1] = A1[k] * irb
+            WA[j, 2] = A2[k] * irb
+            bb[j] = rc[j] * isig
+            wc[j] = warm_a[k]
+        lc = WF[_F_LC]
+        st = _project(MT, _MT_JM, MT[_MT_M][0, 0], sigma, P[_P_RBP], afree, WA, bb, nu, WB, wc, acc, lc, WF,
+                      WI[_I_ACT, :4])
+        for k in range(m):
+            warm_a[k] = False
+        for j in range(nu):
+            k = sup[j]
+            lam[k] = lc[j]
+            warm_a[k] = wc[j]
+    else:
+        for i in range(3):
+            acc[i] = afree[i]
+    for i in range(3):
+        gc[i] = 0.0
+    for j in range(nu):
+        k = sup[j]
+        lk = lam[k]
+        gc[0] += lk * a0r[k]
+        gc[1] += lk * A1[k]
+        gc[2] += lk * A2[k]
+    return st, nu
+
+
+@njit(cache=True)
+def _closed_list(WF: F64, WI: NDArray[np.int64], WB: NDArray[np.bool_], m: int, rows: NDArray[np.int64], nr: int,
+                 thr: float) -> tuple[int, int]:
+    """Update closed / just-closed flags of the rows ``rows[:nr]`` from the gaps ``WF[_F_G1]``; list them."""
+    g1 = WF[_F_G1]
+    closed = WB[_B_CLOSED]
+    just = WB[_B_JUST]
+    cl = WI[_I_CL]
+    ncl = 0
+    nj = 0
+    for j in range(nr):
+        k = rows[j]
+        c_now = g1[k] <= thr
+        jk = c_now and not closed[k]
+        just[k] = jk
+        closed[k] = c_now
+        if c_now:
+            cl[ncl] = k
+            ncl += 1
+            nj += jk
+    return ncl, nj
+
+
+@njit(cache=True)
+def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.int64],
+                   WB: NDArray[np.bool_], X: F64, OF: F64, OM: NDArray[np.bool_], ON: NDArray[np.int64]) -> None:
+    """Advance the state through the samples ``X`` (N×6: t, crank, speed, F_z, M_x, M_y); see :class:`OrbiterSolver`.
+
+    ``P`` parameters, ``MT`` matrices (M, C, K, M⁻¹, mass-metric factor, the cache of ``K_eff`` for the
+    current step ``h``, work), ``RW`` constant rows, ``S`` state; ``WF``/``WA``/``WI``/``WB`` preallocated
+    work (also holding the persistent multipliers, closed and warm-start sets); per-sample outputs in
+    ``OF`` (packed floats, layout ``_O_*``), ``OM`` (closed mask), ``ON`` (closed points per family,
+    substeps). Allocates nothing. Errors: ``S[_S_ERR]`` and the state restored to the last good sample.
+
+    Rows screening (``P[_P_SCREEN]``): the position QP sees only the rows whose gap at the
+    unconstrained minimiser is below ``P[_P_MARGIN]`` plus the previously closed and warm rows; the
+    step is re-solved with every row if any other row ends closed (so the answer is the unscreened one).
+    """
+    m = RW.shape[1]
     paper = P[_P_SCHEME] == 1.0
+    screen = P[_P_SCREEN] != 0.0
     rbp = P[_P_RBP]
+    irb = 1.0 / rbp
     ell = P[_P_ELL]
     r_o = P[_P_RO]
-    # work arrays
-    A = np.zeros((m, 3))
-    Ad = np.zeros((m, 3))
-    Add = np.zeros((m, 3))
-    A2 = np.zeros((2 * m, 3))
-    rhs = np.zeros(m)
-    rhs2 = np.zeros(2 * m)
-    use = np.zeros(m, dtype=np.bool_)
-    use2 = np.zeros(2 * m, dtype=np.bool_)
-    warm2 = np.zeros(2 * m, dtype=np.bool_)
-    lam2 = np.zeros(2 * m)
-    lpos = np.zeros(m)
-    limp = np.zeros(m)
-    gap = np.zeros(m)
-    just = np.zeros(m, dtype=np.bool_)
-    Ab = np.zeros((2 * m, 3))
-    bb = np.zeros(2 * m)
-    mu = np.zeros(2 * m)
-    wexcl = np.zeros(2 * m, dtype=np.bool_)
-    xs = np.zeros(3)
-    xo = np.zeros(3)
-    wJ = np.zeros((3, 3))
-    wR = np.zeros((3, 3))
-    wd = np.zeros(3)
-    wz = np.zeros(3)
-    wr = np.zeros(3)
-    wu = np.zeros(4)
-    wact = np.zeros(4, dtype=np.int64)
-    wrn = np.zeros(1)
-    JK = np.zeros((3, 3))
-    Keff = np.zeros((3, 3))
-    Kinv = np.zeros((3, 3))
-    q0 = np.zeros(3)
-    v0 = np.zeros(3)
-    a0 = np.zeros(3)
-    F0 = np.zeros(3)
-    gc0 = np.zeros(3)
-    q1 = np.zeros(3)
-    v1 = np.zeros(3)
-    a1 = np.zeros(3)
-    F1 = np.zeros(3)
-    gc1 = np.zeros(3)
-    feff = np.zeros(3)
-    qstar = np.zeros(3)
-    tmp = np.zeros(3)
-    tmp2 = np.zeros(3)
-    Lc = np.zeros(3)
-    fam_peak = np.zeros(NF)
-    fam_imp = np.zeros(NF)
-    fam_sum = np.zeros(NF)
-    bpos = b / ell
-    backup = S.copy()
-    lam_b = lam.copy()
-    closed_b = closed.copy()
-    N = ts.shape[0]
-    err[0] = ERR_NONE
+    pen = P[_P_PEN]
+    thr_c = 1e-9 * ell
+    margin = P[_P_MARGIN]
+    Mm = MT[_MT_M]
+    Cm = MT[_MT_C]
+    Km = MT[_MT_K]
+    Keff = MT[_MT_KEFF]
+    Kinv = MT[_MT_KINV]
+    a0r = RW[_R_A0]
+    bpos = RW[_R_BPOS]
+    kap = RW[_R_KAP]
+    fam = WI[_I_FAM]
+    fst = WI[_I_FST]
+    cand = WI[_I_CAND]
+    cl = WI[_I_CL]
+    jl = WI[_I_JL]
+    sup = WI[_I_SUP]
+    act = WI[_I_ACT, :4]
+    lam = WF[_F_LAM]
+    A1 = WF[_F_A1]
+    A2 = WF[_F_A2]
+    gs = WF[_F_GS]
+    g1 = WF[_F_G1]
+    bb = WF[_F_BB]
+    lc = WF[_F_LC]
+    limp = WF[_F_LIMP]
+    rc = WF[_F_RC]
+    lam_b = WF[_F_LAMB]
+    backup = WF[_F_SB]
+    fam_peak = WF[_F_FAM, :NF]
+    fam_imp = WF[_F_FAM, NF:2 * NF]
+    fam_sum = WF[_F_FSUM, :NF]
+    q0 = WF[_V_Q0, :3]
+    v0 = WF[_V_V0, :3]
+    a0 = WF[_V_A0, :3]
+    F0 = WF[_V_F0, :3]
+    gc0 = WF[_V_GC0, :3]
+    q1 = WF[_V_Q1, :3]
+    v1 = WF[_V_V1, :3]
+    a1 = WF[_V_A1, :3]
+    F1 = WF[_V_F1, :3]
+    gc1 = WF[_V_GC1, :3]
+    feff = WF[_V_FEFF, :3]
+    qstar = WF[_V_QS, :3]
+    tmp = WF[_V_TMP, :3]
+    tmp2 = WF[_V_TMP2, :3]
+    closed = WB[_B_CLOSED]
+    warm_p = WB[_B_WP]
+    warm_v = WB[_B_WV]
+    wc = WB[_B_WC]
+    just = WB[_B_JUST]
+    closed_b = WB[_B_CLB]
+    N = X.shape[0]
+    S[_S_ERR] = ERR_NONE
     for i in range(N):
-        backup[:] = S
-        lam_b[:] = lam
-        closed_b[:] = closed
+        for j in range(_S_LEN):
+            backup[j] = S[j]
+        for k in range(m):
+            lam_b[k] = lam[k]
+            closed_b[k] = closed[k]
         code = ERR_NONE
-        t1 = ts[i]
-        th1 = crank[i]
-        w1 = omega[i]
-        if not (np.isfinite(t1) and np.isfinite(th1) and np.isfinite(w1) and np.isfinite(loads[i, 0])
-                and np.isfinite(loads[i, 1]) and np.isfinite(loads[i, 2])):
+        t1 = X[i, 0]
+        th1 = X[i, 1]
+        w1 = X[i, 2]
+        L1x, L1y, L1z = X[i, 3], X[i, 4], X[i, 5]
+        if not (np.isfinite(t1) and np.isfinite(th1) and np.isfinite(w1) and np.isfinite(L1x)
+                and np.isfinite(L1y) and np.isfinite(L1z)):
             code = ERR_NONFINITE
         t0 = S[_S_T]
         th0 = S[_S_TH]
@@ -308,8 +418,7 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
         if code == ERR_NONE and dt < 0.0:
             code = ERR_BACKWARDS
         if code == ERR_NONE and S[_S_HAVEL] == 0.0:
-            for j in range(3):
-                S[_S_L + j] = loads[i, j]
+            S[_S_L], S[_S_L + 1], S[_S_L + 2] = L1x, L1y, L1z
             S[_S_HAVEL] = 1.0
         fail_t = t0
         fail_th = th0
@@ -320,8 +429,7 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
         if code == ERR_NONE and (S[_S_INIT] == 0.0 or dt == 0.0):
             # (re)initialise the acceleration at the current state with the current loads
             if dt == 0.0:
-                for j in range(3):
-                    S[_S_L + j] = loads[i, j]
+                S[_S_L], S[_S_L + 1], S[_S_L + 2] = L1x, L1y, L1z
                 S[_S_TH] = th1
                 S[_S_W] = w1
                 th0 = th1
@@ -331,30 +439,26 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
             cx, cy = r_o * np.cos(psi), r_o * np.sin(psi)
             cdx, cdy = r_o * w0 * np.sin(psi), -r_o * w0 * np.cos(psi)
             cddx, cddy = -r_o * w0 * w0 * np.cos(psi), -r_o * w0 * w0 * np.sin(psi)
-            _rows(A0, kap, cx, cy, A)
-            for k in range(m):
-                Ad[k, 0] = 0.0
-                Ad[k, 1] = -kap[k] * cdy
-                Ad[k, 2] = kap[k] * cdx
-                Add[k, 0] = 0.0
-                Add[k, 1] = -kap[k] * cddy
-                Add[k, 2] = kap[k] * cddx
+            _rows(RW, m, cx, cy, A1, A2)
             for j in range(3):
                 q0[j] = S[_S_Q + j]
                 v0[j] = S[_S_V + j]
             hnom = P[_P_HMAX]
             if w0 != 0.0:
                 hnom = min(hnom, P[_P_STEP] / abs(w0))
-            pen = P[_P_PEN]
+            _gaps(RW, m, A1, A2, q0, g1)
             for k in range(m):
-                g = b[k] - (A[k, 0] * q0[0] + A[k, 1] * q0[1] + A[k, 2] * q0[2])
-                if g < -pen:
+                if g1[k] < -pen:
                     code = ERR_PENETRATION
-                closed[k] = g <= 1e-9 * ell
+                closed[k] = g1[k] <= thr_c
+            ncl = 0
+            for k in range(m):
+                if closed[k]:
+                    cl[ncl] = k
+                    ncl += 1
             if code == ERR_NONE:
-                st = _acc_lcp(P, Mm, Cm, Km, Minv, JM, A, Ad, Add, b, q0, v0, F0, hnom, closed, warm_a, a0, lam,
-                              gc0, use, rhs, tmp, tmp2, Ab, bb, xs, xo, mu, wJ, wR, wd, wz, wr, wu, wact, wexcl,
-                              wrn)
+                st, _ = _acc_lcp(P, MT, RW, WF, WA, WI, WB, m, ncl, cdx, cdy, cddx, cddy, q0, v0, F0, hnom, a0,
+                                 gc0)
                 if st != 0:
                     code = ERR_QP
                 for j in range(3):
@@ -376,13 +480,17 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
                 code = ERR_GAP
                 nsub = 0
             h = dt / max(nsub, 1)
-            # K_eff and its scaled Cholesky factor for this interval
-            for r_ in range(3):
-                for c_ in range(3):
-                    Keff[r_, c_] = 4.0 / (h * h) * Mm[r_, c_] + 2.0 / h * Cm[r_, c_] + Km[r_, c_]
-            if code == ERR_NONE and not _scaled_metric(Keff, rbp, JK):
-                code = ERR_QP
-            _inv3(Keff, Kinv)
+            # K_eff = 4/h² M + 2/h C + K, its scaled factor and inverse: cached while h is unchanged
+            if code == ERR_NONE and S[_S_HC] != h:
+                for r_ in range(3):
+                    for c_ in range(3):
+                        Keff[r_, c_] = 4.0 / (h * h) * Mm[r_, c_] + 2.0 / h * Cm[r_, c_] + Km[r_, c_]
+                if _scaled_metric(Keff, rbp, MT[_MT_JK], MT[_MT_H], MT[_MT_L], MT[_MT_LI]):
+                    _inv3(Keff, Kinv)
+                    S[_S_HC] = h
+                else:
+                    S[_S_HC] = 0.0
+                    code = ERR_QP
             alpha = (w1 - w0) / dt
             dth = th1 - (th0 + 0.5 * (w0 + w1) * dt)
             dth = dth - 2.0 * np.pi * np.floor((dth + np.pi) / (2.0 * np.pi))
@@ -393,6 +501,9 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
                 F0[j] = S[_S_F + j]
                 gc0[j] = S[_S_GC + j]
             L0x, L0y, L0z = S[_S_L], S[_S_L + 1], S[_S_L + 2]
+            G00 = Keff[0, 0]
+            c4 = 4.0 / (h * h)
+            c2 = 2.0 / h
             for js in range(1, nsub + 1):
                 if code != ERR_NONE:
                     break
@@ -400,43 +511,87 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
                 th = th0 + w0 * tau + 0.5 * alpha * tau * tau + dth * tau / dt
                 w = w0 + alpha * tau
                 fr = tau / dt
-                Lc[0] = L0x + (loads[i, 0] - L0x) * fr
-                Lc[1] = L0y + (loads[i, 1] - L0y) * fr
-                Lc[2] = L0z + (loads[i, 2] - L0z) * fr
+                Lcx = L0x + (L1x - L0x) * fr
+                Lcy = L0y + (L1y - L0y) * fr
+                Lcz = L0z + (L1z - L0z) * fr
                 fail_t = t0 + tau
                 fail_th = th
                 psi = P[_P_PHIE] - 0.5 * np.pi - th
                 psid = -w
                 psidd = -alpha
-                gen_force(P, Lc[0], Lc[1], Lc[2], psi, psid, psidd, F1)
+                gen_force(P, Lcx, Lcy, Lcz, psi, psid, psidd, F1)
                 sn, cs = np.sin(psi), np.cos(psi)
-                _rows2(A0, kap, 1.0 / rbp, r_o * cs, r_o * sn, A, Ab)
+                _rows(RW, m, r_o * cs, r_o * sn, A1, A2)
                 # --- position QP (eq. 17 as a QP)
                 for r_ in range(3):
-                    tmp[r_] = 4.0 / (h * h) * (q0[r_] + h * v0[r_]) + a0[r_]
-                    tmp2[r_] = 2.0 / h * q0[r_] + v0[r_]
+                    tmp[r_] = c4 * (q0[r_] + h * v0[r_]) + a0[r_]
+                    tmp2[r_] = c2 * q0[r_] + v0[r_]
                 for r_ in range(3):
                     feff[r_] = F1[r_] + Mm[r_, 0] * tmp[0] + Mm[r_, 1] * tmp[1] + Mm[r_, 2] * tmp[2] \
                         + Cm[r_, 0] * tmp2[0] + Cm[r_, 1] * tmp2[1] + Cm[r_, 2] * tmp2[2]
                 _mv(Kinv, feff, qstar)  # unconstrained minimiser q* = K_eff⁻¹ f_eff
-                for k in range(m):
-                    use[k] = True
-                st = _project(JK, Keff[0, 0], ell, rbp, qstar, A, b, use, warm_p, q1, lpos, Ab, bpos, xs, xo, mu,
-                              wJ, wR, wd, wz, wr, wu, wact, wexcl, wrn, True)
-                if st != 0:
-                    code = ERR_QP
+                nc = 0
+                if screen:
+                    _gaps(RW, m, A1, A2, qstar, gs)
+                    for k in range(m):
+                        if gs[k] < margin or closed[k] or warm_p[k]:
+                            cand[nc] = k
+                            nc += 1
+                else:
+                    for k in range(m):
+                        cand[k] = k
+                    nc = m
+                full = nc == m
+                for _attempt in range(2):
+                    for j in range(nc):
+                        k = cand[j]
+                        WA[j, 0] = a0r[k]
+                        WA[j, 1] = A1[k] * irb
+                        WA[j, 2] = A2[k] * irb
+                        bb[j] = bpos[k]
+                        wc[j] = warm_p[k]
+                    S[_S_NQP] += 1.0
+                    st = _project(MT, _MT_JK, G00, ell, rbp, qstar, WA, bb, nc, WB, wc, q1, lc, WF, act)
+                    if st != 0:
+                        code = ERR_QP
+                        break
+                    _gaps(RW, m, A1, A2, q1, g1)
+                    if full:
+                        break
+                    # exactness check: every row that ends closed must have been in the QP
+                    nclose = 0
+                    for j in range(nc):
+                        nclose += g1[cand[j]] <= thr_c
+                    if _count_le(g1, m, thr_c) == nclose:
+                        break
+                    for k in range(m):
+                        cand[k] = k
+                    nc = m
+                    full = True
+                    S[_S_NFULL] += 1.0
+                if code != ERR_NONE:
                     break
+                if _count_lt(g1, m, -pen) > 0:
+                    code = ERR_PENETRATION
+                    break
+                for k in range(m):
+                    warm_p[k] = False
+                for j in range(nc):
+                    if wc[j]:
+                        warm_p[cand[j]] = True
                 for r_ in range(3):
-                    v1[r_] = 2.0 / h * (q1[r_] - q0[r_]) - v0[r_]
-                    a1[r_] = 4.0 / (h * h) * (q1[r_] - q0[r_] - h * v0[r_]) - a0[r_]
+                    v1[r_] = c2 * (q1[r_] - q0[r_]) - v0[r_]
+                    a1[r_] = c4 * (q1[r_] - q0[r_] - h * v0[r_]) - a0[r_]
                 gc1[0] = 0.0
                 gc1[1] = 0.0
                 gc1[2] = 0.0
-                for k in range(m):
-                    if lpos[k] != 0.0:
-                        gc1[0] += lpos[k] * A[k, 0]
-                        gc1[1] += lpos[k] * A[k, 1]
-                        gc1[2] += lpos[k] * A[k, 2]
+                for j in range(nc):
+                    lp = lc[j]
+                    if lp != 0.0:
+                        k = cand[j]
+                        gc1[0] += lp * a0r[k]
+                        gc1[1] += lp * A1[k]
+                        gc1[2] += lp * A2[k]
                 # energy increments of the Newmark step
                 dW = 0.0
                 dD = 0.0
@@ -450,83 +605,86 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
                 S[_S_WL] += dW
                 S[_S_DS] += dD
                 S[_S_WC] += dC
-                pen = P[_P_PEN]
-                for k in range(m):
-                    g = b[k] - (A[k, 0] * q1[0] + A[k, 1] * q1[1] + A[k, 2] * q1[2])
-                    gap[k] = g
-                    if g < -pen:
-                        code = ERR_PENETRATION
-                    c_now = g <= 1e-9 * ell
-                    just[k] = c_now and not closed[k]
-                    closed[k] = c_now
-                if code != ERR_NONE:
-                    break
+                # closed flags: every closed row is a candidate (or the set is full)
+                ncl, n_just = _closed_list(WF, WI, WB, m, cand, nc, thr_c)
                 if paper:
                     for k in range(m):
-                        lam[k] = lpos[k]
+                        lam[k] = 0.0
+                    nsup = 0
+                    for j in range(nc):
+                        if lc[j] != 0.0:
+                            lam[cand[j]] = lc[j]
+                            sup[nsup] = cand[j]
+                            nsup += 1
                 else:
                     cdx, cdy = -r_o * psid * sn, r_o * psid * cs
                     cddx = r_o * (-psidd * sn - psid * psid * cs)
                     cddy = r_o * (psidd * cs - psid * psid * sn)
-                    for k in range(m):
-                        Ad[k, 0] = 0.0
-                        Ad[k, 1] = -kap[k] * cdy
-                        Ad[k, 2] = kap[k] * cdx
-                        Add[k, 0] = 0.0
-                        Add[k, 1] = -kap[k] * cddy
-                        Add[k, 2] = kap[k] * cddx
                     T_before = _quad(Mm, v1)
-                    for k in range(m):
+                    # gap rates at zero velocity of the closed rows
+                    nj = 0
+                    for j in range(ncl):
+                        k = cl[j]
                         limp[k] = 0.0
-                    # (1) just-closed contacts: zero gap rate (two-sided), mass metric
-                    n_just = 0
-                    for k in range(m):
-                        r0 = -(Ad[k, 0] * q1[0] + Ad[k, 1] * q1[1] + Ad[k, 2] * q1[2])
-                        for c_ in range(3):
-                            A2[k, c_] = A[k, c_]
-                            A2[m + k, c_] = -A[k, c_]
-                        rhs2[k] = r0
-                        rhs2[m + k] = -r0
-                        use2[k] = just[k]
-                        use2[m + k] = just[k]
-                        warm2[k] = False
-                        warm2[m + k] = False
+                        rc[j] = -(0.0 * q1[0] + (-kap[k] * cdy) * q1[1] + (kap[k] * cdx) * q1[2])
                         if just[k]:
-                            n_just += 1
+                            jl[nj] = j
+                            nj += 1
+                    sig_v = ell / h
+                    isig_v = 1.0 / sig_v
+                    # (1) just-closed contacts: zero gap rate (two-sided), mass metric
                     if n_just > 0:
+                        for jj in range(nj):
+                            j = jl[jj]
+                            k = cl[j]
+                            WA[jj, 0] = a0r[k]
+                            WA[jj, 1] = A1[k] * irb
+                            WA[jj, 2] = A2[k] * irb
+                            WA[nj + jj, 0] = -a0r[k]
+                            WA[nj + jj, 1] = -A1[k] * irb
+                            WA[nj + jj, 2] = -A2[k] * irb
+                            bb[jj] = rc[j] * isig_v
+                            bb[nj + jj] = -rc[j] * isig_v
+                            wc[jj] = False
+                            wc[nj + jj] = False
                         for c_ in range(3):
                             tmp[c_] = v1[c_]
-                        st = _project(JM, Mm[0, 0], ell / h, rbp, tmp, A2, rhs2, use2, warm2, v1, lam2, Ab, bb, xs,
-                                      xo, mu, wJ, wR, wd, wz, wr, wu, wact, wexcl, wrn)
+                        st = _project(MT, _MT_JM, Mm[0, 0], sig_v, rbp, tmp, WA, bb, 2 * nj, WB, wc, v1, lc, WF,
+                                      act)
                         if st != 0:
                             code = ERR_QP
                             break
-                        for k in range(m):
-                            limp[k] += lam2[k] - lam2[m + k]
+                        for jj in range(nj):
+                            k = cl[jl[jj]]
+                            limp[k] += lc[jj] - lc[nj + jj]
                     # (2) plastic impact LCP on all closed contacts
-                    n_cl = 0
-                    for k in range(m):
-                        use[k] = closed[k]
-                        rhs[k] = rhs2[k]
-                        if closed[k]:
-                            n_cl += 1
-                    if n_cl > 0:
+                    if ncl > 0:
+                        for j in range(ncl):
+                            k = cl[j]
+                            WA[j, 0] = a0r[k]
+                            WA[j, 1] = A1[k] * irb
+                            WA[j, 2] = A2[k] * irb
+                            bb[j] = rc[j] * isig_v
+                            wc[j] = warm_v[k]
                         for c_ in range(3):
                             tmp[c_] = v1[c_]
-                        st = _project(JM, Mm[0, 0], ell / h, rbp, tmp, A, rhs, use, warm_v, v1, lam2, Ab, bb, xs,
-                                      xo, mu, wJ, wR, wd, wz, wr, wu, wact, wexcl, wrn)
+                        st = _project(MT, _MT_JM, Mm[0, 0], sig_v, rbp, tmp, WA, bb, ncl, WB, wc, v1, lc, WF, act)
                         if st != 0:
                             code = ERR_QP
                             break
                         for k in range(m):
-                            limp[k] += lam2[k]
+                            warm_v[k] = False
+                        for j in range(ncl):
+                            k = cl[j]
+                            limp[k] += lc[j]
+                            warm_v[k] = wc[j]
                     S[_S_IMP] += T_before - _quad(Mm, v1)
-                    for k in range(m):
+                    for j in range(ncl):
+                        k = cl[j]
                         fam_imp[fam[k]] += limp[k]
                     # (3) acceleration-level LCP
-                    st = _acc_lcp(P, Mm, Cm, Km, Minv, JM, A, Ad, Add, b, q1, v1, F1, h, closed, warm_a, a1, lam,
-                                  gc1, use, rhs, tmp, tmp2, Ab, bb, xs, xo, mu, wJ, wR, wd, wz, wr, wu, wact, wexcl,
-                                  wrn)
+                    st, nsup = _acc_lcp(P, MT, RW, WF, WA, WI, WB, m, ncl, cdx, cdy, cddx, cddy, q1, v1, F1, h, a1,
+                                        gc1)
                     if st != 0:
                         code = ERR_QP
                         break
@@ -537,7 +695,8 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
                 # family peak of the contact force over the interval
                 for f in range(NF):
                     fam_sum[f] = 0.0
-                for k in range(m):
+                for j in range(nsup):
+                    k = sup[j]
                     fam_sum[fam[k]] += lam[k]
                 for f in range(NF):
                     if fam_sum[f] > fam_peak[f]:
@@ -552,64 +711,72 @@ def advance_kernel(P: F64, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, A0: F6
                 S[_S_T] = t1
                 S[_S_TH] = th1
                 S[_S_W] = w1
+                S[_S_L], S[_S_L + 1], S[_S_L + 2] = L1x, L1y, L1z
                 for j in range(3):
-                    S[_S_L + j] = loads[i, j]
                     S[_S_Q + j] = q0[j]
                     S[_S_V + j] = v0[j]
                     S[_S_A + j] = a0[j]
                     S[_S_F + j] = F0[j]
                     S[_S_GC + j] = gc0[j]
         if code != ERR_NONE:
-            S[:] = backup
-            lam[:] = lam_b
-            closed[:] = closed_b
-            err[0] = code
-            err[1] = i
-            errf[0] = fail_t
-            errf[1] = fail_th
+            for j in range(_S_LEN):
+                S[j] = backup[j]
+            for k in range(m):
+                lam[k] = lam_b[k]
+                closed[k] = closed_b[k]
+            S[_S_HC] = 0.0  # the K_eff cache may hold another step
+            S[_S_ERR] = code
+            S[_S_ERRI] = i
+            S[_S_ERRT] = fail_t
+            S[_S_ERRTH] = fail_th
             return
         # ---- outputs at the sample
         psi = P[_P_PHIE] - 0.5 * np.pi - S[_S_TH]
-        _rows(A0, kap, r_o * np.cos(psi), r_o * np.sin(psi), A)
+        _rows(RW, m, r_o * np.cos(psi), r_o * np.sin(psi), A1, A2)
         for j in range(3):
-            o_q[i, j] = S[_S_Q + j]
-            o_v[i, j] = S[_S_V + j]
-            o_a[i, j] = S[_S_A + j]
+            OF[i, _O_Q + j] = S[_S_Q + j]
+            OF[i, _O_V + j] = S[_S_V + j]
+            OF[i, _O_A + j] = S[_S_A + j]
             q1[j] = S[_S_Q + j]
             v1[j] = S[_S_V + j]
-        for f in range(NF):
-            o_lam[i, f] = 0.0
-            o_gap[i, f] = np.inf
-            o_nact[i, f] = 0
-            o_gf[i, f, 0] = 0.0
-            o_gf[i, f, 1] = 0.0
-            o_gf[i, f, 2] = 0.0
+        _gaps(RW, m, A1, A2, q1, g1)
         for k in range(m):
-            f = fam[k]
-            g = b[k] - (A[k, 0] * q1[0] + A[k, 1] * q1[1] + A[k, 2] * q1[2])
-            o_lam[i, f] += lam[k]
-            for j in range(3):
-                o_gf[i, f, j] -= lam[k] * A[k, j]
-            if g < o_gap[i, f]:
-                o_gap[i, f] = g
-            o_mask[i, k] = closed[k]
-            if closed[k]:
-                o_nact[i, f] += 1
+            OM[i, k] = closed[k]
         for f in range(NF):
-            o_peak[i, f] = max(fam_peak[f], o_lam[i, f])
-            o_imp[i, f] = fam_imp[f]
-            if o_gap[i, f] == np.inf:
-                o_gap[i, f] = 0.0
+            s_l = 0.0
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            gmin = np.inf
+            na = 0
+            for k in range(fst[f], fst[f + 1]):
+                lk = lam[k]
+                if lk != 0.0:
+                    s_l += lk
+                    s0 -= lk * a0r[k]
+                    s1 -= lk * A1[k]
+                    s2 -= lk * A2[k]
+                if g1[k] < gmin:
+                    gmin = g1[k]
+                na += closed[k]
+            OF[i, _O_LAM + f] = s_l
+            OF[i, _O_GF + 3 * f] = s0
+            OF[i, _O_GF + 3 * f + 1] = s1
+            OF[i, _O_GF + 3 * f + 2] = s2
+            OF[i, _O_GAP + f] = 0.0 if gmin == np.inf else gmin
+            OF[i, _O_PEAK + f] = max(fam_peak[f], s_l)
+            OF[i, _O_IMP + f] = fam_imp[f]
+            ON[i, f] = na
         T = _quad(Mm, v1)
         V = _quad(Km, q1)
-        o_en[i, 0] = T
-        o_en[i, 1] = V
-        o_en[i, 2] = S[_S_WL]
-        o_en[i, 3] = S[_S_DS]
-        o_en[i, 4] = S[_S_IMP]
-        o_en[i, 5] = S[_S_WC]
-        o_en[i, 6] = T + V - S[_S_E0] - (S[_S_WL] - S[_S_DS] - S[_S_IMP] + S[_S_WC])
-        o_nsub[i] = nsub
+        OF[i, _O_EN] = T
+        OF[i, _O_EN + 1] = V
+        OF[i, _O_EN + 2] = S[_S_WL]
+        OF[i, _O_EN + 3] = S[_S_DS]
+        OF[i, _O_EN + 4] = S[_S_IMP]
+        OF[i, _O_EN + 5] = S[_S_WC]
+        OF[i, _O_EN + 6] = T + V - S[_S_E0] - (S[_S_WL] - S[_S_DS] - S[_S_IMP] + S[_S_WC])
+        ON[i, NF] = nsub
 
 
 @njit(cache=True)
@@ -701,7 +868,9 @@ class OrbiterSolver:
     substep (s; default ``design.solver.max_step_s``); ``step_deg``: nominal substep in crank
     degrees at the current speed (default ``design.solver.step_deg``); ``n_points``: points per
     ring for the thrust, crank-case and hub families (default: the design's); ``constraints``: a
-    ready :class:`~orbiter_ros.model.constraints.ConstraintSet` instead of the design's.
+    ready :class:`~orbiter_ros.model.constraints.ConstraintSet` instead of the design's; ``screen``:
+    give the position QP only the rows near contact (:data:`SCREEN_MARGIN`), re-solving with every
+    row whenever another row ends closed — the same answer as ``screen=False`` to round-off, faster.
 
     Contract: :meth:`reset` sets time, crank angle and speed (and optionally ``q``, ``qd``);
     :meth:`advance_to` integrates from the current sample to the next with its own substeps
@@ -715,7 +884,7 @@ class OrbiterSolver:
 
     def __init__(self, design: Design, scheme: str | None = None, max_step_s: float | None = None,
                  n_points: int | None = None, step_deg: float | None = None,
-                 constraints: ConstraintSet | None = None) -> None:
+                 constraints: ConstraintSet | None = None, screen: bool = True) -> None:
         from dataclasses import replace
 
         sv = design.solver
@@ -739,28 +908,45 @@ class OrbiterSolver:
         self.M = mass_matrix(design)
         self.C = damping_matrix(design)
         self.K = stiffness_matrix(design)
-        self._Minv: F64 = np.ascontiguousarray(np.linalg.inv(self.M), dtype=np.float64)
         rbp = design.body.baseplate_radius_m
-        self._JM = np.zeros((3, 3))
-        dd = np.array([1.0, 1 / rbp, 1 / rbp])
-        H = dd[:, None] * self.M * dd[None, :] / self.M[0, 0]
-        if not chol_inv_t(H, self._JM):
-            raise SolverError("mass matrix is not positive definite")
         mp = design.mass
         ell = float(np.clip(np.max(np.abs(cs.b_m)) if len(cs) else 1e-5, 1e-6, 1e-3))
         gx, gy, gz = design.gravity_m_s2
-        self._P = np.array([mp.m_kg, mp.e_cx_m, mp.e_cy_m, mp.e_cz_m, gx, gy, gz, design.wrap.r_o_m,
-                            design.wrap.phi_ie_rad, rbp, ell, math.radians(self.step_deg), self.max_step_s,
-                            sv.penetration_tol_m, 1.0 if self.scheme == "paper" else 0.0, 1e-3, 1e6])
-        self._A0 = np.ascontiguousarray(cs.a0, dtype=np.float64)
-        self._kap = np.ascontiguousarray(cs.kappa, dtype=np.float64)
-        self._b = np.ascontiguousarray(cs.b_m, dtype=np.float64)
-        self._fam = np.ascontiguousarray(cs.family, dtype=np.int64)
-        self._S = np.zeros(_S_LEN)
+        P = np.zeros(_P_LEN)
+        P[:_P_MARGIN + 1] = [mp.m_kg, mp.e_cx_m, mp.e_cy_m, mp.e_cz_m, gx, gy, gz, design.wrap.r_o_m,
+                             design.wrap.phi_ie_rad, rbp, ell, math.radians(self.step_deg), self.max_step_s,
+                             sv.penetration_tol_m, 1.0 if self.scheme == "paper" else 0.0, 1e-3, 1e6,
+                             1.0 if screen else 0.0, SCREEN_MARGIN * ell]
+        self._P = P
+        MT = np.zeros((_MT_LEN, 3, 3))
+        MT[_MT_M], MT[_MT_C], MT[_MT_K] = self.M, self.C, self.K
+        MT[_MT_MINV] = np.linalg.inv(self.M)
+        dd = np.array([1.0, 1 / rbp, 1 / rbp])
+        H = dd[:, None] * self.M * dd[None, :] / self.M[0, 0]
+        if not chol_inv_t(H, MT[_MT_JM]):
+            raise SolverError("mass matrix is not positive definite")
+        self._MT = MT
+        # rows in family order (the kernel sums each family over a contiguous range)
         m = len(cs)
-        self._lam = np.zeros(m)
-        self._closed = np.zeros(m, dtype=np.bool_)
-        self._warm = [np.zeros(m, dtype=np.bool_) for _ in range(3)]
+        order = np.argsort(cs.family, kind="stable")
+        self._perm: NDArray[np.int64] | None = None if np.array_equal(order, np.arange(m)) else order
+        fam = np.asarray(cs.family, dtype=np.int64)[order]
+        RW = np.zeros((_R_LEN, m))
+        RW[_R_A0], RW[_R_A1], RW[_R_A2] = (np.asarray(cs.a0, dtype=np.float64)[order, j] for j in range(3))
+        RW[_R_KAP] = np.asarray(cs.kappa, dtype=np.float64)[order]
+        RW[_R_B] = np.asarray(cs.b_m, dtype=np.float64)[order]
+        RW[_R_BPOS] = RW[_R_B] / ell
+        self._RW = RW
+        width = max(2 * m, _S_LEN, 2 * NF + 1, 4)
+        self._S = np.zeros(_S_LEN)
+        self._WF = np.zeros((_F_LEN, width))
+        self._WA = np.zeros((max(2 * m, 1), 3))
+        self._WI = np.zeros((_I_LEN, width), dtype=np.int64)
+        self._WI[_I_FAM, :m] = fam
+        self._WI[_I_FST, :NF + 1] = np.searchsorted(fam, np.arange(NF + 1))
+        self._WB = np.zeros((_B_LEN, width), dtype=np.bool_)
+        self._WB[_B_TRUE] = True
+        self._X1 = np.zeros((1, 6))
         self._ready = False
 
     @property
@@ -772,6 +958,11 @@ class OrbiterSolver:
     def t_s(self) -> float:
         """Current time (s)."""
         return float(self._S[_S_T])
+
+    @property
+    def qp_counts(self) -> tuple[int, int]:
+        """Diagnostics since :meth:`reset`: (position QPs solved, of which re-solved with every row)."""
+        return int(self._S[_S_NQP]), int(self._S[_S_NFULL])
 
     def reset(self, t_s: float, crank_rad: float, omega_rad_s: float, q: F64 | None = None,
               qd: F64 | None = None) -> None:
@@ -793,62 +984,66 @@ class OrbiterSolver:
         self._S[_S_T], self._S[_S_TH], self._S[_S_W] = float(t_s), float(crank_rad), float(omega_rad_s)
         self._S[_S_Q:_S_Q + 3] = qq
         self._S[_S_V:_S_V + 3] = vv
-        self._lam[:] = 0.0
-        self._closed[:] = False
-        for w in self._warm:
-            w[:] = False
+        self._WF[_F_LAM] = 0.0
+        self._WB[_B_CLOSED:_B_WA + 1] = False
         self._ready = True
 
-    def _run(self, t: F64, th: F64, w: F64, loads: F64) -> BatchResult:
+    def _kernel(self, X: F64) -> tuple[F64, NDArray[np.bool_], NDArray[np.int64]]:
+        """Run the compiled kernel over the samples ``X`` (N×6); packed outputs or :class:`SolverError`."""
         if not self._ready:
             raise SolverError("call reset(t_s, crank_rad, omega_rad_s) before advancing the solver")
-        N = t.shape[0]
-        m = self.n_constraints
-        o_q, o_v, o_a = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
-        o_lam, o_gf, o_gap = np.zeros((N, NF)), np.zeros((N, NF, 3)), np.zeros((N, NF))
-        o_nact = np.zeros((N, NF), dtype=np.int64)
-        o_peak, o_imp = np.zeros((N, NF)), np.zeros((N, NF))
-        o_en = np.zeros((N, len(ENERGY_COLUMNS)))
-        o_nsub = np.zeros(N, dtype=np.int64)
-        o_mask = np.zeros((N, m), dtype=np.bool_)
-        err = np.zeros(2, dtype=np.int64)
-        errf = np.zeros(2)
-        advance_kernel(self._P, self.M, self.C, self.K, self._Minv, self._JM, self._A0, self._kap, self._b,
-                       self._fam, self._S, self._lam, self._closed, self._warm[0], self._warm[1], self._warm[2],
-                       t, th, w, loads, o_q, o_v, o_a, o_lam, o_gf, o_gap, o_nact, o_peak, o_imp, o_en, o_nsub,
-                       o_mask, err, errf)
-        if err[0] != ERR_NONE:
-            i = int(err[1])
-            e = SolverError(f"sample {i} (t = {t[i]:.9g} s, crank = {th[i]:.6g} rad): {_ERR_TEXT[int(err[0])]} "
-                            f"at t = {errf[0]:.9g} s, crank = {errf[1]:.6g} rad")
+        N = X.shape[0]
+        OF = np.empty((N, _O_LEN))
+        OM = np.empty((N, self._RW.shape[1]), dtype=np.bool_)
+        ON = np.empty((N, NF + 1), dtype=np.int64)
+        S = self._S
+        advance_kernel(self._P, self._MT, self._RW, S, self._WF, self._WA, self._WI, self._WB, X, OF, OM, ON)
+        if S[_S_ERR] != ERR_NONE:
+            i = int(S[_S_ERRI])
+            e = SolverError(f"sample {i} (t = {X[i, 0]:.9g} s, crank = {X[i, 1]:.6g} rad): "
+                            f"{_ERR_TEXT[int(S[_S_ERR])]} at t = {S[_S_ERRT]:.9g} s, crank = {S[_S_ERRTH]:.6g} rad")
             e.sample = i  # type: ignore[attr-defined]
-            e.t_s = float(errf[0])  # type: ignore[attr-defined]
-            e.crank_rad = float(errf[1])  # type: ignore[attr-defined]
+            e.t_s = float(S[_S_ERRT])  # type: ignore[attr-defined]
+            e.crank_rad = float(S[_S_ERRTH])  # type: ignore[attr-defined]
             raise e
-        return BatchResult(t.copy(), th.copy(), w.copy(), o_q, o_v, o_a, o_lam, o_gf, o_peak, o_imp, o_gap, o_nact,
-                           o_mask, o_en, o_nsub)
+        if self._perm is not None:
+            OM[:, self._perm] = OM.copy()
+        return OF, OM, ON
 
     def advance_to(self, t_s: float, crank_rad: float, omega_rad_s: float, Fz_N: float, Mx_Nm: float,
                    My_Nm: float) -> StepResult:
         """Integrate to the sample at ``t_s`` (s) with its crank angle (rad), speed (rad/s) and loads
         ``F_z`` (N), ``M_x``, ``M_y`` (N m) about ``O_o`` (the paper's forcing functions)."""
-        r = self._run(np.array([float(t_s)]), np.array([float(crank_rad)]), np.array([float(omega_rad_s)]),
-                      np.array([[float(Fz_N), float(Mx_Nm), float(My_Nm)]]))
-        return StepResult(float(r.t_s[0]), float(r.crank_rad[0]), float(r.omega_rad_s[0]), r.q[0], r.qd[0],
-                          r.qdd[0], r.contact_force_N[0], r.contact_wrench[0], r.peak_force_N[0], r.impulse_Ns[0],
-                          r.min_gap_m[0], r.active_points[0], r.active_mask[0], r.energy_J[0], int(r.n_substeps[0]))
+        X = self._X1
+        X[0] = (t_s, crank_rad, omega_rad_s, Fz_N, Mx_Nm, My_Nm)
+        OF, OM, ON = self._kernel(X)
+        o = OF[0]
+        return StepResult(float(X[0, 0]), float(X[0, 1]), float(X[0, 2]), o[_O_Q:_O_Q + 3], o[_O_V:_O_V + 3],
+                          o[_O_A:_O_A + 3], o[_O_LAM:_O_LAM + NF], o[_O_GF:_O_GAP].reshape(NF, 3),
+                          o[_O_PEAK:_O_PEAK + NF], o[_O_IMP:_O_IMP + NF], o[_O_GAP:_O_GAP + NF], ON[0, :NF], OM[0],
+                          o[_O_EN:_O_LEN], int(ON[0, NF]))
 
     def advance_many(self, t_s: F64, crank_rad: F64, omega_rad_s: F64, loads: F64) -> BatchResult:
         """:meth:`advance_to` over ``N`` samples in one compiled call; ``loads`` is ``(N, 3)`` of
         ``(F_z [N], M_x [N m], M_y [N m])``. Bit-identical to ``N`` single calls."""
-        t = np.ascontiguousarray(t_s, dtype=np.float64).reshape(-1)
-        th = np.ascontiguousarray(crank_rad, dtype=np.float64).reshape(-1)
-        w = np.ascontiguousarray(omega_rad_s, dtype=np.float64).reshape(-1)
-        L = np.ascontiguousarray(loads, dtype=np.float64).reshape(-1, 3)
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        th = np.asarray(crank_rad, dtype=np.float64).reshape(-1)
+        w = np.asarray(omega_rad_s, dtype=np.float64).reshape(-1)
+        L = np.asarray(loads, dtype=np.float64).reshape(-1, 3)
         if not (t.shape == th.shape == w.shape and L.shape[0] == t.shape[0]):
             raise SolverError(f"advance_many: t_s {t.shape}, crank_rad {th.shape}, omega_rad_s {w.shape} and "
                               f"loads {L.shape} must have the same number of samples")
-        return self._run(t, th, w, L)
+        X = np.empty((t.shape[0], 6))
+        X[:, 0], X[:, 1], X[:, 2], X[:, 3:] = t, th, w, L
+        OF, OM, ON = self._kernel(X)
+
+        def col(a: int, b: int) -> F64:
+            return np.ascontiguousarray(OF[:, a:b])
+
+        return BatchResult(X[:, 0].copy(), X[:, 1].copy(), X[:, 2].copy(), col(_O_Q, _O_Q + 3), col(_O_V, _O_V + 3),
+                           col(_O_A, _O_A + 3), col(_O_LAM, _O_LAM + NF), col(_O_GF, _O_GAP).reshape(-1, NF, 3),
+                           col(_O_PEAK, _O_PEAK + NF), col(_O_IMP, _O_IMP + NF), col(_O_GAP, _O_GAP + NF),
+                           np.ascontiguousarray(ON[:, :NF]), OM, col(_O_EN, _O_LEN), ON[:, NF].copy())
 
 
 def generalized_force_compiled(d: Design, Fz_N: float, Mx_Nm: float, My_Nm: float, psi_rad: float,
@@ -857,7 +1052,7 @@ def generalized_force_compiled(d: Design, Fz_N: float, Mx_Nm: float, My_Nm: floa
     s = OrbiterSolver.__new__(OrbiterSolver)
     mp = d.mass
     gx, gy, gz = d.gravity_m_s2
-    P = np.zeros(17)
+    P = np.zeros(_P_LEN)
     P[[_P_M, _P_ECX, _P_ECY, _P_ECZ, _P_GX, _P_GY, _P_GZ, _P_RO]] = [mp.m_kg, mp.e_cx_m, mp.e_cy_m, mp.e_cz_m,
                                                                        gx, gy, gz, d.wrap.r_o_m]
     del s
