@@ -10,6 +10,14 @@ Streams the bag in chunks (memory bounded by the chunk size, not the bag length)
 SIGINT/SIGTERM stop it at the next chunk boundary; everything written so far is closed
 properly (a readable results bag and ``.rrd`` up to the last processed sample) and the summary
 says where it stopped.
+
+Timing (``summary["timings"]``, wall-clock s): ``setup_s`` (opening the bag, building the
+pipeline: LoadModel tables, TransducerMap, static equilibrium set-up; the sinks), ``stream_s``
+(the streaming loop: ``read_s`` + ``pipeline_s`` + ``results_bag_s`` + ``rerun_s`` + ``report_s``,
+including closing the results bag and flushing the ``.rrd``) and ``plots_s`` (the PNGs).
+``stream_realtime_factor`` = data duration / ``stream_s``; ``realtime_factor`` = data duration /
+``run_time_s`` (end to end inside :func:`replay`; the process's imports are not in it). In a fresh
+process the first chunk's ``pipeline_s`` also holds numba's cache load (~0.1 s).
 """
 
 from __future__ import annotations
@@ -79,7 +87,9 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     for name in ("results", "recording.rrd"):
         if (out / name).exists():
             raise OrbiterError(f"{out / name} exists already; not overwriting (remove it or choose another --out)")
-    t_wall0 = time.perf_counter()
+    clock = time.perf_counter
+    t_wall0 = clock()
+    tm = dict.fromkeys(("setup_s", "read_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s", "plots_s"), 0.0)
     stream0 = RigBagStream(bag, probes=False, chunk_samples=1)
     summ = stream0.summary
     source = "transducers" if PRESSURES_TOPIC in summ.topics else (
@@ -102,10 +112,18 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         from tqdm import tqdm
 
         bar = tqdm(total=n_total, unit="sample", desc=f"replay {bag.name}", leave=False, dynamic_ncols=True)
+    tm["setup_s"] = clock() - t_wall0
     try:
         with _Stop() as stop:
-            for rig in stream:
+            chunks = iter(stream)
+            while True:
+                t0 = clock()
+                rig = next(chunks, None)
+                tm["read_s"] += clock() - t0
+                if rig is None:
+                    break
                 if pipe is None:
+                    t0 = clock()
                     probes = rig.probe_names if rig.probes_m is not None else ()
                     if probes and tuple(probes) != probe_channels(design):
                         raise OrbiterError(f"{bag}: /rig/probes channels {', '.join(probes)} do not match the "
@@ -116,16 +134,25 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                                              {"producer": "orbiter replay", "source_bag": str(bag)})
                     rr = _start_rerun(design, opts, rig.pressure_names, probes)
                     acc = _start_report(design, opts)
+                    tm["setup_s"] += clock() - t0
                 if opts.max_samples and n_done + len(rig) > opts.max_samples:
                     rig = rig.slice(0, opts.max_samples - n_done)
+                t0 = clock()
                 res = pipe.process(rig)
+                t1 = clock()
+                tm["pipeline_s"] += t1 - t0
                 notes += res.notes
                 if results is not None:
                     results.write(res.loads, res.state, res.monitor)
+                t0 = clock()
+                tm["results_bag_s"] += t0 - t1
                 if rr is not None:
                     rr.log_chunk(res.rig, res.loads, res.state, res.monitor)
+                t1 = clock()
+                tm["rerun_s"] += t1 - t0
                 if acc is not None:
                     acc.add(res.rig, res.loads, res.state, res.monitor)
+                tm["report_s"] += clock() - t1
                 if opts.on_chunk is not None:
                     opts.on_chunk(res)
                 n_done += len(rig)
@@ -149,11 +176,15 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     finally:
         if bar is not None:
             bar.close()
+        t0 = clock()
         if results is not None:
             results.close()
+        t1 = clock()
         if rr is not None:
             rr.close()
-    wall = time.perf_counter() - t_wall0
+        tm["results_bag_s"] += t1 - t0
+        tm["rerun_s"] += clock() - t1
+    wall = clock() - t_wall0
     if pipe is None:
         raise OrbiterError(f"{bag}: no samples to replay")
     duration = last_t + 1.0 / _rate(n_done, last_t)
@@ -168,9 +199,16 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         **opts.extra_summary,
     }
     if acc is not None:
+        t0 = clock()
         acc.write(out, run_time_s=wall, realtime_factor=summary["realtime_factor"])  # plots (+ its summary)
+        tm["plots_s"] = clock() - t0
+        wall = clock() - t_wall0
+        summary["run_time_s"], summary["realtime_factor"] = wall, duration / wall
         summary.update(acc.summary(run_time_s=wall, realtime_factor=summary["realtime_factor"]))
         summary["samples"] = n_done
+    stream_s = sum(tm[k] for k in ("read_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s"))
+    summary["timings"] = {"stream_s": stream_s, **tm, "total_s": wall}
+    summary["stream_realtime_factor"] = duration / stream_s if stream_s > 0 else None
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return summary
 
