@@ -98,6 +98,13 @@ class IngestStage:
         self._prev = None
         self._recon = self._new_recon()
 
+    def warm_up(self) -> None:
+        """Run one plausible sample through the stage and reset it: compiled kernels load now, not at sample 1."""
+        n = len(self.names)
+        p = np.full((1, n), 1.0e6)
+        self.process(RigChunk(np.zeros(1, np.int64), np.zeros(1), np.zeros(1), np.zeros(1), self.names, p))
+        self.reset()
+
     def process(self, rig: RigChunk) -> LoadChunk:
         """Loads for every sample of ``rig`` (raises InputDataError on a bad pressure)."""
         check_pressures(rig.stamp_ns, rig.pressure_names, rig.pressures_pa, self.topic)
@@ -162,6 +169,13 @@ class DynamicsStage:
     def reset(self) -> None:
         self._started = False
         self._last_ns = -1
+
+    def warm_up(self) -> None:
+        """Advance over two dummy samples and reset: the compiled solver loads now, not at sample 1."""
+        z = np.zeros((2, len(LOAD_COLUMNS)))
+        self.process(LoadChunk(np.array([1, 2], np.int64), np.array([0.0, 1e-3]), np.zeros(2), np.zeros(2), z))
+        self.reset()
+        self.notes.clear()
 
     def process(self, loads: LoadChunk) -> StateChunk:
         """States for every sample of ``loads`` (which carries each sample's crank angle and speed)."""
@@ -244,6 +258,15 @@ class MonitorStage:
     def finish(self) -> list[ContactEvent]:
         """Episodes still open at the end of the stream."""
         return self.events.flush()
+
+    def warm_up(self) -> None:
+        """One dummy sample through the stage (probe reconstruction included), then a fresh event detector."""
+        z = np.zeros((1, 3))
+        zf = np.zeros((1, len(FAMILIES)))
+        st = StateChunk(np.zeros(1, np.int64), np.zeros(1), np.zeros(1), np.zeros(1), z, z, z, zf, zf,
+                        np.zeros((1, len(FAMILIES)), np.int64))
+        self.process(st, np.zeros((1, len(self.probe_names))) if self.has_probes else None)
+        self.events = ContactEventDetector(FAMILIES, self.events.threshold_N)
 
 
 @dataclass

@@ -47,6 +47,7 @@ class Dynamics(Node):
             description="time-integration scheme: 'stabilised' (default, contact-stabilised Newmark) or 'paper' "
             "(position-level Newmark as printed, for comparison only)", read_only=True))
         self.stage = DynamicsStage(design, str(self.get_parameter("scheme").value))
+        self.stage.warm_up()  # load the compiled kernels before the first sample arrives
         self.health = Health(self, "dynamics")
         self.clock = RunClock()
         self.sync = StampSync(2)

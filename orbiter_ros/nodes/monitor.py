@@ -111,6 +111,7 @@ class Monitor(Node):
             description="a family is in contact while its resultant force exceeds this (N)", read_only=True))
         probes = contract.probe_channels(design) if self.get_parameter("use_probes").value else ()
         self.stage = MonitorStage(design, probes, float(self.get_parameter("event_threshold_N").value))
+        self.stage.warm_up()  # load the compiled kernels before the first sample arrives
         self.health = Health(self, "monitor")
         self.clock = RunClock()
         self.sync = StampSync(3 if self.stage.has_probes else 2)

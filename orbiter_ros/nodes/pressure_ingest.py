@@ -55,6 +55,7 @@ class PressureIngest(Node):
         else:
             raise OrbiterError(f"parameter 'source' must be 'transducers' or 'chambers', got {source!r}")
         self.stage = IngestStage(design, names, source, self.topic)
+        self.stage.warm_up()  # load the compiled kernels before the first sample arrives
         self.health = Health(self, "pressure_ingest")
         self.clock = RunClock()
         self.sync = StampSync(2)

@@ -1,0 +1,64 @@
+"""ROS replay benchmark: each bundled bag through the whole node suite over DDS, as fast as lossless allows.
+
+Starts pressure_ingest, dynamics and monitor as separate processes, plays the bag with bag_replay
+(rate 0 = flow-controlled lock-step, window 200 samples), records the outputs, and prints per bag and
+overall (headline figures as ``name: value``):
+
+- ``ros_replay_realtime_factor``: bag duration / wall time of the replay, the slowest bag;
+- ``ros_replay_messages_lost``: samples published without their output coming back, all bags;
+- ``ros_latency_median_ms`` / ``ros_latency_p99_ms``: crank sample published → ``/orbiter/state`` received
+  (through ingest and dynamics), over all samples of all bags; with flow control the queue of up to
+  ``window`` samples in flight is part of it — ``--window 1`` measures the bare pipeline latency;
+- ``ros_replay_messages_per_s``: rig messages published per second (3 topics per sample).
+
+Usage: ``python bench/ros_replay.py [--window N] [--bags a,b]``. Machine: 2 cores (shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--window", type=int, default=200)
+    ap.add_argument("--bags", default="")
+    args = ap.parse_args()
+    from orbiter_ros.cli._common import bundled_bags_dir
+    from orbiter_ros.suite import run_replay
+
+    bags = sorted(p for p in bundled_bags_dir().iterdir() if (p / "metadata.yaml").is_file())
+    if args.bags:
+        bags = [b for b in bags if b.name in args.bags.split(",")]
+    print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}; window {args.window} samples")
+    rows = []
+    lat_med, lat_p99 = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, bag in enumerate(bags):
+            s = run_replay(bag, Path(tmp) / bag.name, rate=0.0, window=args.window, domain_id=150 + i)
+            rows.append(s)
+            lat_med.append(s["latency_median_ms"])
+            lat_p99.append(s["latency_p99_ms"])
+            print(f"  {bag.name:22s} {s['samples_published']:6d} samples {s['bag_duration_s']:6.2f} s  "
+                  f"{s['realtime_factor']:6.2f}x real time  lost {s['messages_lost']}  late {s['late_samples']}  "
+                  f"latency median {s['latency_median_ms']:.2f} ms p99 {s['latency_p99_ms']:.2f} ms  "
+                  f"{s['messages_per_s_published']:.0f} msgs/s")
+    rtf = min(r["realtime_factor"] for r in rows)
+    print(f"ros_replay_realtime_factor: {rtf:.2f}")
+    print(f"ros_replay_messages_lost: {sum(r['messages_lost'] for r in rows)}")
+    print(f"ros_latency_median_ms: {float(np.median(lat_med)):.2f}")
+    print(f"ros_latency_p99_ms: {float(np.max(lat_p99)):.2f}")
+    print(f"ros_replay_messages_per_s: {min(r['messages_per_s_published'] for r in rows):.0f}")
+    met = rtf >= 2 and all(r["messages_lost"] == 0 for r in rows)
+    print(f"target: >= 2x real time, 0 lost  ->  {'met' if met else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
