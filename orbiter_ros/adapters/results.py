@@ -3,13 +3,21 @@
 ``orbiter replay`` writes the same topics, types, channel names and values as the ROS node suite
 publishes (``orbiter_ros.outputs``), so Foxglove/PlotJuggler users see one format either way.
 Messages are serialised in blocks from byte templates (the fixed layout of each topic), which
-is what lets the offline replay run far faster than real time; the templates are checked
-against ``rosbags``' own serialiser in ``test/test_results_bag.py``.
+is what lets the offline replay run far faster than real time; ``test/test_replay.py`` reads the
+bag back with ``rosbags``' own deserialiser and compares every value with the pipeline's.
+
+The per-sample messages of a chunk are also *written* as one block (:class:`_McapBlockWriter`):
+``rosbags``' MCAP writer has no batched path and spends ~4 µs per message building the MCAP
+Message record in Python; the block writer builds the same records with numpy and hands them to
+the writer's open chunk in one ``write``, keeping its chunk index, statistics and chunk roll-over
+exactly as the per-message path would (the files are byte-identical: checked in
+``test/test_replay.py``). It falls back to the per-message path for any other storage.
 """
 
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -66,10 +74,101 @@ class _WrenchBlock:
         return buf
 
 
+_MCAP_CHUNK_BYTES = 2**20
+"""rosbags' ``McapWriter.write`` closes its open chunk after the message that takes it past this size."""
+_MCAP_MESSAGE_OP = 0x05
+_MCAP_MSG_HEAD = 1 + 8 + 2 + 4 + 8 + 8
+"""MCAP Message record head: opcode, record length, channel id, sequence, log time, publish time."""
+
+
+class _McapBlockWriter:
+    """Blocks of serialised messages, sample-major, into rosbags' MCAP storage (same bytes as ``write``).
+
+    ``writer``: an open ``rosbags.rosbag2.Writer``. Use :meth:`supported` first: it requires the MCAP
+    storage plugin with chunk (not per-message) compression, the layout of rosbags 0.11.
+    """
+
+    def __init__(self, writer: Any) -> None:
+        self.w = writer
+        self.storage = writer.storage
+
+    @staticmethod
+    def supported(writer: Any) -> bool:
+        from rosbags.rosbag2.enums import CompressionMode
+        from rosbags.rosbag2.storage_mcap import McapWriter
+
+        st = getattr(writer, "storage", None)
+        return (type(st) is McapWriter and writer.compression_mode != CompressionMode.MESSAGE
+                and all(hasattr(st, a) for a in ("chunk", "channel_stats", "message_start_time", "close_chunk"))
+                and all(hasattr(writer, a) for a in ("counts", "min_timestamp", "max_timestamp", "connections")))
+
+    def write(self, conns: Sequence[Any], stamp_ns: NDArray[np.int64], bufs: Sequence[NDArray[np.uint8]]) -> None:
+        """Write ``len(stamp_ns)`` samples; sample ``i`` is ``bufs[k][i]`` on ``conns[k]`` for each ``k``, in order."""
+        for c in conns:
+            if c not in self.w.connections:
+                raise InputDataError(f"results bag: unknown connection {c.topic}")
+        n, nk = len(stamp_ns), len(conns)
+        if n == 0:
+            return
+        rec = [_MCAP_MSG_HEAD + b.shape[1] for b in bufs]
+        ts8 = np.ascontiguousarray(stamp_ns, dtype="<u8").view(np.uint8).reshape(n, 8)
+        R = np.empty((n, sum(rec)), dtype=np.uint8)
+        off = 0
+        for c, b, r in zip(conns, bufs, rec, strict=True):
+            R[:, off] = _MCAP_MESSAGE_OP
+            R[:, off + 1:off + 9] = np.frombuffer(struct.pack("<Q", r - 9), dtype=np.uint8)
+            R[:, off + 9:off + 11] = np.frombuffer(struct.pack("<H", c.id), dtype=np.uint8)
+            R[:, off + 11:off + 15] = 0
+            R[:, off + 15:off + 23] = ts8
+            R[:, off + 23:off + 31] = ts8
+            R[:, off + 31:off + r] = b
+            off += r
+        flat = R.reshape(-1).data
+        size = np.tile(np.asarray(rec, dtype=np.int64), n)
+        ends = np.cumsum(size)
+        starts = ends - size
+        msg_ts = np.repeat(np.asarray(stamp_ns, dtype=np.int64), nk)
+        m = n * nk
+        j = 0
+        while j < m:
+            tell = self.storage.chunk.bio.tell()
+            # the per-message writer closes the chunk after the first message ending past the limit
+            i = int(np.searchsorted(ends, _MCAP_CHUNK_BYTES - tell + starts[j], side="right"))
+            k = min(i + 1, m)
+            self._span(conns, flat, starts, ends, msg_ts, j, k, tell)
+            if i < m:
+                self.storage.close_chunk()
+            j = k
+
+    def _span(self, conns: Sequence[Any], flat: memoryview, starts: NDArray[np.int64], ends: NDArray[np.int64],
+              msg_ts: NDArray[np.int64], j: int, k: int, tell: int) -> None:
+        st, w, nk = self.storage, self.w, len(conns)
+        ch = st.chunk
+        ch.bio.write(flat[int(starts[j]):int(ends[k - 1])])
+        offs = starts[j:k] - starts[j] + tell
+        ts = msg_ts[j:k]
+        lo, hi = int(ts.min()), int(ts.max())
+        ch.message_start_time = min(lo, ch.message_start_time)
+        ch.message_end_time = max(hi, ch.message_end_time)
+        st.message_start_time = min(lo, st.message_start_time)
+        st.message_end_time = max(hi, st.message_end_time)
+        w.min_timestamp = min(lo, w.min_timestamp)
+        w.max_timestamp = max(hi, w.max_timestamp)
+        first = j % nk
+        for s0 in range(nk):  # in the order of first appearance in the chunk, as the chunk index lists them
+            c = conns[(first + s0) % nk]
+            tq, oq = ts[s0::nk], offs[s0::nk]
+            if tq.size:
+                ch.msgs[c.id].extend(zip(tq.tolist(), oq.tolist(), strict=True))
+                st.channel_stats[c.id] += int(tq.size)
+                w.counts[c.id] += int(tq.size)
+
+
 class ResultsBag:
     """Writes the output topics of the node suite for chunks of samples (sample-major order)."""
 
-    def __init__(self, path: str | Path, with_measured: bool, custom_data: dict[str, str] | None = None) -> None:
+    def __init__(self, path: str | Path, with_measured: bool, custom_data: dict[str, str] | None = None,
+                 *, batched: bool = True) -> None:
         self.path = Path(path)
         self.w = BagWriter(self.path, "mcap", custom_data=custom_data or {"producer": "orbiter replay"})
         self.w.__enter__()
@@ -84,6 +183,7 @@ class ResultsBag:
         wn = outputs.wobble_names(with_measured)
         self._wobble_tmpl, self._wobble_lay = _js_build(outputs.ORBITER_FRAME, wn, 0, 0)
         self.messages = 0
+        self._block = _McapBlockWriter(self.w._w) if batched and _McapBlockWriter.supported(self.w._w) else None
 
     def write(self, loads: LoadChunk, state: StateChunk, mon: MonitorChunk) -> None:
         """Write N samples of loads, state, contact and wobble (and their events)."""
@@ -100,18 +200,27 @@ class ResultsBag:
         b_w = np.frombuffer(self._wobble_tmpl * n, dtype=np.uint8).reshape(n, lay.size).copy()
         b_w[:, 4:8], b_w[:, 8:12] = _stamp_bytes(st)
         b_w[:, lay.pos_off:lay.pos_off + 8 * lay.n_pos] = np.ascontiguousarray(wob, "<f8").view(np.uint8).reshape(n, -1)
-        w = self.w
         cl, cs, cc, cw = (self.conn[t] for t in (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC,
                                                  outputs.WOBBLE_TOPIC))
-        for i in range(n):
+        if self._block is not None:
+            self._block.write((cl, cs, cc, cw), st, (b_l, b_s, b_c, b_w))
+        else:
+            self._write_each(st, (cl, cs, cc, cw), (b_l, b_s, b_c, b_w))
+        self.messages += 4 * n
+        if mon.events:
+            self.write_events(int(st[-1]), mon.events)
+
+    def _write_each(self, st: NDArray[np.int64], conns: tuple[Any, ...], bufs: tuple[NDArray[np.uint8], ...]) -> None:
+        """The per-message path (rosbags' ``Writer.write`` per message)."""
+        w = self.w
+        cl, cs, cc, cw = conns
+        b_l, b_s, b_c, b_w = bufs
+        for i in range(len(st)):
             t = int(st[i])
             w.write_raw(cl, t, b_l[i].tobytes())
             w.write_raw(cs, t, b_s[i].tobytes())
             w.write_raw(cc, t, b_c[i].tobytes())
             w.write_raw(cw, t, b_w[i].tobytes())
-        self.messages += 4 * n
-        if mon.events:
-            self.write_events(int(st[-1]), mon.events)
 
     def write_events(self, stamp_ns: int, events: list[ContactEvent]) -> None:
         """One DiagnosticArray with a status per finished contact episode."""
