@@ -9,6 +9,7 @@ service ``~/reset`` (std_srvs/Trigger) re-initialises the solver at the next sam
 
 from __future__ import annotations
 
+import struct
 import sys
 from typing import Any
 
@@ -23,15 +24,14 @@ from std_srvs.srv import Trigger
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import RunClock, declare_design
+from orbiter_ros.nodes._codec import JointStateDecoder, JointStateEncoder, WrenchCodec, stamp_of
 from orbiter_ros.nodes._ros import (
     ERROR,
     WARN,
     Health,
     StampSync,
     declare_queue_depth,
-    joint_state,
     spin,
-    stamp_ns,
 )
 from orbiter_ros.pipeline import DynamicsStage
 from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, LoadChunk
@@ -46,6 +46,7 @@ class Dynamics(Node):
         self.declare_parameter("scheme", design.solver.scheme, ParameterDescriptor(
             description="time-integration scheme: 'stabilised' (default, contact-stabilised Newmark) or 'paper' "
             "(position-level Newmark as printed, for comparison only)", read_only=True))
+        self._wcols = [LOAD_COLUMNS.index(c) for c in ("Fx_N", "Fy_N", "Fz_N", "Mx_Nm", "My_Nm", "Mz_Nm")]
         self.stage = DynamicsStage(design, str(self.get_parameter("scheme").value))
         self.stage.warm_up()  # load the compiled kernels before the first sample arrives
         self.health = Health(self, "dynamics")
@@ -54,8 +55,11 @@ class Dynamics(Node):
         qos = declare_queue_depth(self)
         self.pub_state = self.create_publisher(JointState, outputs.STATE_TOPIC, qos)
         self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, qos)
-        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), qos)
-        self.create_subscription(WrenchStamped, outputs.LOADS_TOPIC, lambda m: self._put(1, m), qos)
+        self.dec = JointStateDecoder()
+        self.enc_state = JointStateEncoder(outputs.ORBITER_FRAME, outputs.STATE_CHANNELS)
+        self.enc_contact = JointStateEncoder(outputs.ORBITER_FRAME, FAMILIES)
+        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), qos, raw=True)
+        self.create_subscription(WrenchStamped, outputs.LOADS_TOPIC, lambda m: self._put(1, m), qos, raw=True)
         self.health.watch_inputs({contract.CRANK_TOPIC: contract.JOINT_STATE, outputs.LOADS_TOPIC: outputs.WRENCH})
         self.create_service(Trigger, "~/reset", self._reset)
         self.health.publish("started: solver at rest, waiting for the first crank sample", WARN)
@@ -68,27 +72,27 @@ class Dynamics(Node):
         resp.success, resp.message = True, "solver reset"
         return resp
 
-    def _put(self, i: int, msg: Any) -> None:
+    def _put(self, i: int, raw: Any) -> None:  # raw=True subscriptions deliver bytes
         lost = self.sync.lost
-        for ns, (crank, w) in self.sync.put(i, stamp_ns(msg.header.stamp), msg):
+        for ns, (crank, w) in self.sync.put(i, stamp_of(raw), raw):
             self._process(ns, crank, w)
         if self.sync.lost > lost:
             self.health.count("samples_lost", self.sync.lost - lost)
             self.health.problem(f"{self.sync.lost} sample(s) lost so far: crank or loads message missing")
 
-    def _process(self, ns: int, crank: Any, w: Any) -> None:
+    def _process(self, ns: int, crank_raw: bytes, w_raw: bytes) -> None:
         self.health.count("samples_in")
         try:
+            crank = self.dec.decode(crank_raw)
             if len(crank.position) < 1 or len(crank.velocity) < 1:
                 raise ValueError(f"{contract.CRANK_TOPIC}: needs position[0] (rad) and velocity[0] (rad/s)")
-            f, m = w.wrench.force, w.wrench.torque
-            vals = dict(zip(("Fz_N", "Mx_Nm", "My_Nm", "Fx_N", "Fy_N", "Mz_Nm"), (f.z, m.x, m.y, f.x, f.y, m.z),
-                            strict=True))
-            row = np.array([[vals.get(c, 0.0) for c in LOAD_COLUMNS]])
+            _, f6 = WrenchCodec.decode(w_raw)  # Fx, Fy, Fz, Mx, My, Mz
+            row = np.zeros((1, len(LOAD_COLUMNS)))
+            row[0, self._wcols] = f6
             loads = LoadChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]),
                               np.array([crank.position[0]], float), np.array([crank.velocity[0]], float), row)
             st = self.stage.process(loads)
-        except (OrbiterError, ValueError) as e:
+        except (OrbiterError, ValueError, struct.error) as e:
             self.health.count("samples_rejected")
             self.health.problem(f"sample at stamp {ns} rejected: {e}", ERROR)
             return
@@ -96,9 +100,9 @@ class Dynamics(Node):
             self.health.problem(note, WARN)
         self.stage.notes.clear()
         pos, vel, eff = outputs.state_fields(st)
-        self.pub_state.publish(joint_state(ns, outputs.ORBITER_FRAME, outputs.STATE_CHANNELS, pos[0], vel[0], eff[0]))
+        self.pub_state.publish(self.enc_state.encode(ns, pos[0], vel[0], eff[0]))
         gp, gv, ge = outputs.contact_fields(st)
-        self.pub_contact.publish(joint_state(ns, outputs.ORBITER_FRAME, FAMILIES, gp[0], gv[0], ge[0]))
+        self.pub_contact.publish(self.enc_contact.encode(ns, gp[0], gv[0], ge[0]))
         self.health.count("samples_out")
 
 

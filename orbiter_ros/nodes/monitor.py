@@ -10,6 +10,7 @@ set (``spawn``, ``connect`` or a ``.rrd`` path) it logs the same recording layou
 
 from __future__ import annotations
 
+import struct
 import sys
 from typing import Any
 
@@ -23,15 +24,13 @@ from sensor_msgs.msg import JointState
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import RunClock, declare_design
+from orbiter_ros.nodes._codec import ChannelPicker, JointStateDecoder, JointStateEncoder, stamp_of
 from orbiter_ros.nodes._ros import (
     ERROR,
     Health,
     StampSync,
-    channel_values,
     declare_queue_depth,
-    joint_state,
     spin,
-    stamp_ns,
     to_time,
 )
 from orbiter_ros.pipeline import MonitorStage
@@ -119,11 +118,16 @@ class Monitor(Node):
         self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, qos)
         self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, qos)
         self.wobble_names = outputs.wobble_names(self.stage.has_probes)
-        self.create_subscription(JointState, outputs.STATE_TOPIC, lambda m: self._put(0, m), qos)
-        self.create_subscription(JointState, outputs.CONTACT_TOPIC, lambda m: self._put(1, m), qos)
+        self.dec = (JointStateDecoder(), JointStateDecoder(), JointStateDecoder())
+        self.pick_state = ChannelPicker(outputs.STATE_CHANNELS, outputs.STATE_TOPIC)
+        self.pick_contact = ChannelPicker(FAMILIES, outputs.CONTACT_TOPIC)
+        self.pick_probes = ChannelPicker(self.stage.probe_names, contract.PROBES_TOPIC)
+        self.enc_wobble = JointStateEncoder(outputs.ORBITER_FRAME, self.wobble_names, velocity=False, effort=False)
+        self.create_subscription(JointState, outputs.STATE_TOPIC, lambda m: self._put(0, m), qos, raw=True)
+        self.create_subscription(JointState, outputs.CONTACT_TOPIC, lambda m: self._put(1, m), qos, raw=True)
         inputs = {outputs.STATE_TOPIC: outputs.JOINT_STATE, outputs.CONTACT_TOPIC: outputs.JOINT_STATE}
         if self.stage.has_probes:
-            self.create_subscription(JointState, contract.PROBES_TOPIC, lambda m: self._put(2, m), qos)
+            self.create_subscription(JointState, contract.PROBES_TOPIC, lambda m: self._put(2, m), qos, raw=True)
             inputs[contract.PROBES_TOPIC] = contract.JOINT_STATE
         self.health.watch_inputs(inputs)
         self.rerun: Any = None
@@ -131,39 +135,37 @@ class Monitor(Node):
         if target:
             self.rerun = LiveRerun(design, target, probes)
 
-    def _put(self, i: int, msg: JointState) -> None:
+    def _put(self, i: int, raw: Any) -> None:  # raw=True subscriptions deliver bytes
         lost = self.sync.lost
-        for ns, msgs in self.sync.put(i, stamp_ns(msg.header.stamp), msg):
+        for ns, msgs in self.sync.put(i, stamp_of(raw), raw):
             self._process(ns, msgs)
         if self.sync.lost > lost:
             self.health.count("samples_lost", self.sync.lost - lost)
             self.health.problem(f"{self.sync.lost} sample(s) lost so far: state, contact or probe message missing")
 
-    def _process(self, ns: int, msgs: list[Any]) -> None:
+    def _process(self, ns: int, msgs: list[bytes]) -> None:
         self.health.count("samples_in")
         try:
-            s, c = msgs[0], msgs[1]
-            sv = channel_values(s, outputs.STATE_CHANNELS, outputs.STATE_TOPIC)
-            idx = {n: k for k, n in enumerate(s.name)}
-            vel = np.array([s.velocity[idx[n]] for n in outputs.STATE_CHANNELS])
-            acc = np.array([s.effort[idx[n]] for n in outputs.STATE_CHANNELS])
-            cidx = {n: k for k, n in enumerate(c.name)}
-            gap = np.array([c.position[cidx[f]] for f in FAMILIES])
-            act = np.array([c.velocity[cidx[f]] for f in FAMILIES])
-            force = np.array([c.effort[cidx[f]] for f in FAMILIES])
+            s = self.dec[0].decode(msgs[0])
+            c = self.dec[1].decode(msgs[1])
+            sv = self.pick_state.position(s)
+            vel = self.pick_state.field(s, s.velocity, "velocity")
+            acc = self.pick_state.field(s, s.effort, "effort")
+            gap = self.pick_contact.position(c)
+            act = self.pick_contact.field(c, c.velocity, "velocity")
+            force = self.pick_contact.field(c, c.effort, "effort")
             st = StateChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]), sv[3:4], vel[3:4],
                             sv[None, :3], vel[None, :3], acc[None, :3], force[None, :], gap[None, :],
                             act[None, :].astype(np.int64))
             probes = None
             if self.stage.has_probes:
-                probes = channel_values(msgs[2], self.stage.probe_names, contract.PROBES_TOPIC)[None, :]
+                probes = self.pick_probes.position(self.dec[2].decode(msgs[2]))[None, :]
             mon = self.stage.process(st, probes)
-        except (OrbiterError, ValueError, KeyError, IndexError) as e:
+        except (OrbiterError, ValueError, KeyError, IndexError, struct.error) as e:
             self.health.count("samples_rejected")
             self.health.problem(f"sample at stamp {ns} rejected: {e}", ERROR)
             return
-        wob = outputs.wobble_fields(mon)[0]
-        self.pub_wobble.publish(joint_state(ns, outputs.ORBITER_FRAME, self.wobble_names, wob))
+        self.pub_wobble.publish(self.enc_wobble.encode(ns, outputs.wobble_fields(mon)[0]))
         if mon.events:
             self._publish_events(ns, mon.events)
         if self.rerun is not None:

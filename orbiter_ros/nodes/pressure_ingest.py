@@ -8,6 +8,7 @@ The physics is ``orbiter_ros.pipeline.IngestStage``; this node only moves messag
 
 from __future__ import annotations
 
+import struct
 import sys
 from typing import Any
 
@@ -21,15 +22,13 @@ from sensor_msgs.msg import JointState
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import RunClock, declare_design
+from orbiter_ros.nodes._codec import ChannelPicker, JointStateDecoder, WrenchCodec, stamp_of
 from orbiter_ros.nodes._ros import (
     ERROR,
     Health,
     StampSync,
-    channel_values,
     declare_queue_depth,
     spin,
-    stamp_ns,
-    wrench,
 )
 from orbiter_ros.pipeline import IngestStage
 from orbiter_ros.records import RigChunk
@@ -61,34 +60,38 @@ class PressureIngest(Node):
         self.sync = StampSync(2)
         qos = declare_queue_depth(self)
         self.pub = self.create_publisher(WrenchStamped, outputs.LOADS_TOPIC, qos)
-        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), qos)
-        self.create_subscription(JointState, self.topic, lambda m: self._put(1, m), qos)
+        self.wrench = WrenchCodec(outputs.ORBITER_FRAME)
+        self.dec = (JointStateDecoder(), JointStateDecoder())
+        self.pick_p = ChannelPicker(self.stage.names, self.topic)
+        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), qos, raw=True)
+        self.create_subscription(JointState, self.topic, lambda m: self._put(1, m), qos, raw=True)
         self.health.watch_inputs({contract.CRANK_TOPIC: contract.JOINT_STATE, self.topic: contract.JOINT_STATE})
 
-    def _put(self, i: int, msg: JointState) -> None:
+    def _put(self, i: int, raw: Any) -> None:  # raw=True subscriptions deliver bytes
         lost = self.sync.lost
-        for ns, (crank, press) in self.sync.put(i, stamp_ns(msg.header.stamp), msg):
+        for ns, (crank, press) in self.sync.put(i, stamp_of(raw), raw):
             self._process(ns, crank, press)
         if self.sync.lost > lost:
             self.health.count("samples_lost", self.sync.lost - lost)
             self.health.problem(f"{self.sync.lost} sample(s) lost so far: crank or pressure message missing "
                                 f"(last at stamp {self.sync.lost_stamps[-1]})")
 
-    def _process(self, ns: int, crank: Any, press: Any) -> None:
+    def _process(self, ns: int, crank_raw: bytes, press_raw: bytes) -> None:
         self.health.count("samples_in")
         try:
-            p = channel_values(press, self.stage.names, self.topic)
+            crank = self.dec[0].decode(crank_raw)
+            p = self.pick_p.position(self.dec[1].decode(press_raw))
             if len(crank.position) < 1 or len(crank.velocity) < 1:
                 raise ValueError(f"{contract.CRANK_TOPIC}: needs position[0] (rad) and velocity[0] (rad/s)")
             rig = RigChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]),
                            np.array([crank.position[0]], float), np.array([crank.velocity[0]], float),
                            self.stage.names, p[None, :])
             loads = self.stage.process(rig)
-        except (OrbiterError, ValueError) as e:
+        except (OrbiterError, ValueError, struct.error) as e:
             self.health.count("samples_rejected")
             self.health.problem(f"sample at stamp {ns} rejected: {e}", ERROR)
             return
-        self.pub.publish(wrench(ns, outputs.ORBITER_FRAME, outputs.wrench_fields(loads)[0]))
+        self.pub.publish(self.wrench.encode(ns, outputs.wrench_fields(loads)[0]))
         self.health.count("samples_out")
 
 

@@ -1,0 +1,146 @@
+"""Raw CDR encode/decode of the suite's fixed-layout messages (JointState, WrenchStamped).
+
+Every sample crosses the suite as several small messages; building and parsing rclpy message
+objects costs more CPU than the DDS transfer itself. The nodes therefore subscribe with
+``raw=True`` and publish serialised bytes: a JointState whose frame and channel names do not
+change from sample to sample has a fixed byte layout (``orbiter_ros.adapters.bag``'s template),
+so decoding is one layout check plus ``numpy.frombuffer`` and encoding is a template copy. A
+message whose layout differs (other names, other counts) falls back to rclpy's deserialiser, so
+anything a standard publisher sends is still understood.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from orbiter_ros.adapters.bag import _js_build, _js_parse_layout, _JsLayout
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Joint:
+    """A decoded JointState: stamp (ns), names, position/velocity/effort (float64 arrays)."""
+
+    stamp_ns: int
+    names: tuple[str, ...]
+    position: F64
+    velocity: F64
+    effort: F64
+
+
+def stamp_of(raw: bytes) -> int:
+    """``header.stamp`` (ns) of a serialised stamped message (the header is its first field)."""
+    sec, nsec = struct.unpack_from("<iI", raw, 4)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+class JointStateDecoder:
+    """Decodes raw JointState messages of one topic, caching the byte layout of the last one."""
+
+    def __init__(self) -> None:
+        self._lay: _JsLayout | None = None
+        self._prefix = b""
+
+    def decode(self, raw: bytes) -> Joint:
+        lay = self._lay
+        if lay is None or len(raw) != lay.size or raw[12:lay.prefix_end] != self._prefix:
+            lay = _js_parse_layout(raw)
+            if lay is None:
+                return _slow(raw)
+            self._lay, self._prefix = lay, bytes(raw[12:lay.prefix_end])
+        buf = memoryview(raw)
+
+        def arr(off: int, n: int) -> F64:
+            return np.frombuffer(buf, dtype="<f8", count=n, offset=off).astype(np.float64)
+
+        return Joint(stamp_of(raw), lay.names, arr(lay.pos_off, lay.n_pos), arr(lay.vel_off, lay.n_vel),
+                     arr(lay.eff_off, lay.n_eff))
+
+
+def _slow(raw: bytes) -> Joint:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    m = deserialize_message(raw, JointState)
+    return Joint(int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec), tuple(m.name),
+                 np.asarray(m.position, float), np.asarray(m.velocity, float), np.asarray(m.effort, float))
+
+
+class JointStateEncoder:
+    """Serialises JointState samples with fixed frame and names (position, velocity, effort of equal length)."""
+
+    def __init__(self, frame_id: str, names: Sequence[str], velocity: bool = True, effort: bool = True) -> None:
+        n = len(names)
+        self.template, self.lay = _js_build(frame_id, names, n if velocity else 0, n if effort else 0)
+
+    def encode(self, ns: int, position: F64, velocity: F64 | None = None, effort: F64 | None = None) -> bytes:
+        b = bytearray(self.template)
+        lay = self.lay
+        struct.pack_into("<iI", b, 4, ns // 1_000_000_000, ns % 1_000_000_000)
+        for off, k, a in ((lay.pos_off, lay.n_pos, position), (lay.vel_off, lay.n_vel, velocity),
+                          (lay.eff_off, lay.n_eff, effort)):
+            if k:
+                b[off:off + 8 * k] = np.ascontiguousarray(a, dtype="<f8").tobytes()
+        return bytes(b)
+
+
+class WrenchCodec:
+    """WrenchStamped with a fixed frame: header, then force xyz and torque xyz (float64)."""
+
+    def __init__(self, frame_id: str = "") -> None:
+        fid = frame_id.encode() + b"\x00"
+        b = bytearray(b"\x00\x01\x00\x00") + b"\x00" * 8 + struct.pack("<I", len(fid)) + fid
+        b += b"\x00" * ((-(len(b) - 4)) % 8)
+        self.off = len(b)
+        self.template = bytes(b + b"\x00" * 48)
+
+    def encode(self, ns: int, f6: F64) -> bytes:
+        b = bytearray(self.template)
+        struct.pack_into("<iI", b, 4, ns // 1_000_000_000, ns % 1_000_000_000)
+        b[self.off:self.off + 48] = np.ascontiguousarray(f6, dtype="<f8").tobytes()
+        return bytes(b)
+
+    @staticmethod
+    def decode(raw: bytes) -> tuple[int, F64]:
+        """Stamp (ns) and ``(Fx, Fy, Fz, Mx, My, Mz)`` of any serialised WrenchStamped."""
+        (flen,) = struct.unpack_from("<I", raw, 12)
+        off = 16 + flen
+        off += (-(off - 4)) % 8
+        if len(raw) < off + 48:
+            raise ValueError("WrenchStamped too short")
+        return stamp_of(raw), np.frombuffer(raw, dtype="<f8", count=6, offset=off).astype(np.float64)
+
+
+class ChannelPicker:
+    """Picks named channels out of decoded JointStates (index arrays cached per name layout)."""
+
+    def __init__(self, want: Sequence[str], topic: str) -> None:
+        self.want = tuple(want)
+        self.topic = topic
+        self._cache: dict[tuple[str, ...], NDArray[np.intp]] = {}
+
+    def index(self, names: tuple[str, ...]) -> NDArray[np.intp]:
+        ix = self._cache.get(names)
+        if ix is None:
+            pos = {n: i for i, n in enumerate(names)}
+            missing = [n for n in self.want if n not in pos]
+            if missing:
+                raise ValueError(f"{self.topic}: missing channel(s) {', '.join(missing)}")
+            ix = self._cache[names] = np.array([pos[n] for n in self.want], dtype=np.intp)
+        return ix
+
+    def position(self, j: Joint) -> F64:
+        if j.position.size != len(j.names):
+            raise ValueError(f"{self.topic}: {len(j.names)} names but {j.position.size} positions")
+        return j.position[self.index(j.names)]
+
+    def field(self, j: Joint, values: F64, what: str) -> F64:
+        if values.size != len(j.names):
+            raise ValueError(f"{self.topic}: {len(j.names)} names but {values.size} {what} values")
+        return values[self.index(j.names)]
