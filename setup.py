@@ -44,6 +44,7 @@ setup(
             "dynamics = orbiter_ros.nodes.dynamics:main",
             "monitor = orbiter_ros.nodes.monitor:main",
             "bag_replay = orbiter_ros.nodes.bag_replay:main",
+            "orbiter_nodes = orbiter_ros.nodes.composed:main",
         ],
     },
 )

@@ -99,7 +99,7 @@ def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, d
     suite = Suite(env=env)
     for name in nodes:
         params: dict[str, Any] = {"design_file": design_file, **(node_params or {})}
-        if name == "monitor":
+        if name in ("monitor", "composed"):
             params["use_probes"] = use_probes
             params.update(monitor_params or {})
         log = log_dir / f"{name}.log"
@@ -112,10 +112,11 @@ def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, d
 def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "", window: int = 200,
                domain_id: int | None = None, record: bool = True, timeout_s: float = 1800.0,
                extra_replay_params: dict[str, Any] | None = None,
-               node_params: dict[str, Any] | None = None) -> dict[str, Any]:
+               node_params: dict[str, Any] | None = None, composed: bool = False) -> dict[str, Any]:
     """Start the suite, replay ``bag`` through it, stop it; returns the replayer's summary.
 
     The results bag goes to ``out_dir/results`` (when ``record``), node logs to ``out_dir/logs``.
+    ``composed``: the three processing nodes in one process (``orbiter_ros.nodes.composed``).
     """
     from orbiter_ros.adapters.bag import bag_summary
     from orbiter_ros.contract import PROBES_TOPIC
@@ -126,7 +127,7 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     if record and results.exists():
         raise OrbiterError(f"{results} exists already; not overwriting (choose another --out)")
     suite = start_nodes(out_dir / "logs", design_file, PROBES_TOPIC in summ.topics, domain_id,
-                        node_params=node_params)
+                        node_params=node_params, nodes=("composed",) if composed else NODES)
     summary_file = out_dir / "suite_summary.json"
     params: dict[str, Any] = {"bag": str(bag), "rate": rate, "window": window, "summary_file": str(summary_file),
                               "record": str(results) if record else ""}

@@ -29,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="playback rate factor: 1.0 real time, 0 = as fast as lossless lock-step allows (default)")
     p.add_argument("--window", type=int, default=200, help="samples in flight for flow control (default 200)")
     p.add_argument("--no-record", action="store_true", help="do not write the results bag")
+    p.add_argument("--composed", action="store_true",
+                   help="run pressure_ingest, dynamics and monitor as three nodes in ONE process (component-"
+                   "container style: less CPU on a small machine); default: three processes")
     p.set_defaults(func=run)
 
 
@@ -38,6 +41,6 @@ def run(args: argparse.Namespace) -> int:
     bag = Path(args.bag) if args.bag else default_bag()
     out = Path(args.out) if args.out else Path("out") / "suite" / bag.name
     summary = run_replay(bag, out, rate=args.rate, design_file=args.config or "", window=args.window,
-                         record=not args.no_record)
+                         record=not args.no_record, composed=args.composed)
     print(json.dumps(summary, indent=2))
     return 0 if summary["messages_lost"] == 0 else 1

@@ -1,0 +1,52 @@
+"""The three processing nodes (pressure_ingest, dynamics, monitor) composed in one process.
+
+ROS 2's component-container pattern for rclpy: one process, one EventsExecutor, three nodes. The
+nodes and their topics are exactly those of the separate processes (messages still go through
+DDS), but one process instead of three saves the context switches between them on a small
+machine. ``orbiter suite --composed`` uses it.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rclpy.experimental import EventsExecutor
+
+from orbiter_ros.errors import OrbiterError
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``orbiter_nodes [--ros-args ...]``: pressure_ingest + dynamics + monitor in one process."""
+    from orbiter_ros.nodes.dynamics import Dynamics
+    from orbiter_ros.nodes.monitor import Monitor
+    from orbiter_ros.nodes.pressure_ingest import PressureIngest
+
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    try:
+        nodes = [PressureIngest(), Dynamics(), Monitor()]
+    except OrbiterError as e:
+        print(f"orbiter_nodes: error: {e}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
+    ex = EventsExecutor()
+    for n in nodes:
+        ex.add_node(n)
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        ex.shutdown()
+        for n in nodes:
+            if isinstance(n, Monitor):
+                n.close()
+            n.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
