@@ -9,7 +9,8 @@ overall (headline figures as ``name: value``):
 - ``ros_latency_median_ms`` / ``ros_latency_p99_ms``: crank sample published → ``/orbiter/state`` received
   (through ingest and dynamics), over all samples of all bags; with flow control the queue of up to
   ``window`` samples in flight is part of it — ``--window 1`` measures the bare pipeline latency;
-- ``ros_replay_messages_per_s``: rig messages published per second (3 topics per sample).
+- ``ros_replay_messages_per_s``: rig messages published per second (3 topics per sample);
+- ``ros_replay_realtime_factor_composed``: the same with the three processing nodes in one process.
 
 Usage: ``python bench/ros_replay.py [--window N] [--bags a,b]``. Machine: 2 cores (shared).
 """
@@ -29,6 +30,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--window", type=int, default=200)
     ap.add_argument("--bags", default="")
+    ap.add_argument("--no-composed", action="store_true", help="skip the one-process (composed) run")
     args = ap.parse_args()
     from orbiter_ros.cli._common import bundled_bags_dir
     from orbiter_ros.suite import run_replay
@@ -39,7 +41,14 @@ def main() -> int:
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}; window {args.window} samples")
     rows = []
     lat_med, lat_p99 = [], []
+    composed: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
+        if not args.no_composed:
+            for i, bag in enumerate(bags):
+                c = run_replay(bag, Path(tmp) / f"c-{bag.name}", rate=0.0, window=args.window, domain_id=170 + i,
+                               composed=True)
+                composed.append(c["realtime_factor"])
+                print(f"  composed {bag.name:22s} {c['realtime_factor']:6.2f}x real time  lost {c['messages_lost']}")
         for i, bag in enumerate(bags):
             s = run_replay(bag, Path(tmp) / bag.name, rate=0.0, window=args.window, domain_id=150 + i)
             rows.append(s)
@@ -51,6 +60,8 @@ def main() -> int:
                   f"{s['messages_per_s_published']:.0f} msgs/s")
     rtf = min(r["realtime_factor"] for r in rows)
     print(f"ros_replay_realtime_factor: {rtf:.2f}")
+    if composed:
+        print(f"ros_replay_realtime_factor_composed: {min(composed):.2f}")
     print(f"ros_replay_messages_lost: {sum(r['messages_lost'] for r in rows)}")
     print(f"ros_latency_median_ms: {float(np.median(lat_med)):.2f}")
     print(f"ros_latency_p99_ms: {float(np.max(lat_p99)):.2f}")
