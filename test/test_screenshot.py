@@ -1,6 +1,7 @@
-"""A headless Rerun viewer (Vulkan software renderer, Mesa lavapipe) shows the recording laid out
-by the blueprint: every view of the blueprint is present and healthy, and the screenshot is not a
-blank page (compared with the same viewer's screenshot before anything is loaded).
+"""A headless Rerun viewer (Vulkan software renderer, Mesa lavapipe) shows the recording of
+``orbiter replay`` on a bundled bag laid out by the blueprint: every view of the blueprint is
+present and healthy, and the screenshot is not a blank page (compared with the same viewer's
+screenshot before anything is loaded).
 
 Needs Debian's ``mesa-vulkan-drivers`` (``bash tools/sysdeps.sh``, run by ``make pytest``). The
 test skips only when those packages are missing and cannot be installed (not root); as root (CI)
@@ -20,8 +21,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-from orbiter_ros.model.design import Design
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -71,18 +70,21 @@ def _wait(fn: Any, what: str, timeout_s: float = 20.0) -> Any:
         time.sleep(0.2)
 
 
-def test_headless_screenshot_shows_layout(reference_design: Design, tmp_path: Path,
-                                          monkeypatch: pytest.MonkeyPatch) -> None:
+def test_headless_screenshot_shows_layout(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     reason = _vulkan_ready()
     if reason:
         pytest.skip(reason)
     from rerun.experimental import ViewerClient
-    from test_rerun import write_run
+    from test_rerun import read_rrd, times
 
     from orbiter_ros.adapters.blueprint import VIEW_NAMES, scene_view_name
 
-    rrd = tmp_path / "recording.rrd"
-    write_run(reference_design, rrd, n_chunks=4, chunk_len=540)
+    out = tmp_path / "replay"
+    r = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", str(ROOT / "bags" / "steady-high-load-a"),
+                        "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rrd = out / "recording.rrd"
+    last_crank_deg = int(times(read_rrd(rrd)["/model/wobble/z_o_m"], "crank").max())
     if not os.environ.get("XDG_RUNTIME_DIR"):
         monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))  # the viewer warns without one
     viewer = ViewerClient.spawn(headless=True, port=_free_port(), hide_welcome_screen=True,
@@ -93,7 +95,7 @@ def test_headless_screenshot_shows_layout(reference_design: Design, tmp_path: Pa
         viewer.save_screenshot(str(blank))
         viewer.open(str(rrd))
         state = _wait(lambda: (s := viewer.get_state()) and not s.loading and s.views and s, "the recording")
-        viewer.set_time("crank", sequence=int(4 * 540 / 2160 * 60 * 360) - 1, play_state="paused")
+        viewer.set_time("crank", sequence=last_crank_deg, play_state="paused")
         time.sleep(1.0)
         state = viewer.get_state()
         names = {v.name: v for v in state.views}

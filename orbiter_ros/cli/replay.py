@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, default_bag
+from orbiter_ros.errors import OrbiterError
 
 EPILOG = f"""\
 examples:
@@ -55,6 +56,10 @@ def run(args: argparse.Namespace) -> int:
     design = load_design(args.config)
     bag = Path(args.bag) if args.bag else default_bag()
     out = Path(args.out) if args.out else Path("out") / "replay" / bag.name
+    earlier = [n for n in ("results", "recording.rrd") if (out / n).exists()]
+    if earlier and not args.force:
+        raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); "
+                           "add --force to replace them or choose another --out")
     if args.force:
         for name in ("results", "recording.rrd"):
             t = out / name

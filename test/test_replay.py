@@ -1,0 +1,367 @@
+"""``orbiter replay`` end to end: the CLI on a bundled bag, and every output read back independently.
+
+The results bag is read with ``rosbags``' deserialiser, the recording with ``rerun.chunk.RrdReader``;
+``summary.json`` is recomputed from the results bag (and the model-vs-measured error from the raw
+probe readings of the input bag, by an independent 3x3 solve per sample); the PNGs are checked to
+carry a plot. Also: the default bag, ``--out`` protection, bounded memory of the streaming loop,
+and the block-written results bag being byte-identical to rosbags' per-message writer.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import tracemalloc
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rosutil import numeric, read_topics, stamp
+from test_rerun import column, read_rrd, synthetic_run, times
+
+from orbiter_ros import outputs
+from orbiter_ros.model.design import Design
+from orbiter_ros.records import FAMILIES
+
+ROOT = Path(__file__).resolve().parent.parent
+BAG = ROOT / "bags" / "steady-high-load-a"
+PER_SAMPLE = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC)
+
+
+def orbiter(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "orbiter_ros", *args], capture_output=True, text=True,
+                          timeout=300, cwd=cwd)
+
+
+class Run:
+    """One ``orbiter replay`` output directory, read back."""
+
+    def __init__(self, out: Path, bag: Path) -> None:
+        self.out = out
+        self.summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
+        self.topics = read_topics(out / "results")
+        self.rig = read_topics(bag)
+
+    def stamps(self, topic: str) -> np.ndarray:
+        return np.array([stamp(m) for _, m in self.topics[topic]], dtype=np.int64)
+
+    def values(self, topic: str, field: str) -> np.ndarray:
+        return np.array([np.asarray(getattr(m, field), dtype=float) for _, m in self.topics[topic]])
+
+    def channel(self, topic: str, field: str, name: str) -> np.ndarray:
+        names = list(self.topics[topic][0][1].name)
+        return self.values(topic, field)[:, names.index(name)]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
+    out = tmp_path_factory.mktemp("replay") / "run"
+    r = orbiter("replay", str(BAG), "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "real time" in r.stdout and "streaming loop" in r.stdout
+    return Run(out, BAG)
+
+
+# ------------------------------------------------------------------------------------------------
+# results/
+# ------------------------------------------------------------------------------------------------
+def test_results_bag_topics_one_message_per_sample(run: Run) -> None:
+    meta = (run.out / "results" / "metadata.yaml").read_text()
+    assert "storage_identifier: mcap" in meta
+    assert list((run.out / "results").glob("*.mcap"))
+    assert set(run.topics) == {*PER_SAMPLE, outputs.EVENTS_TOPIC}
+    rig_stamps = np.array([stamp(m) for _, m in run.rig["/rig/crank"]], dtype=np.int64)
+    assert run.summary["samples"] == rig_stamps.size == 2161
+    for topic in PER_SAMPLE:
+        st = run.stamps(topic)
+        assert np.array_equal(st, rig_stamps), topic  # one message per input sample, its stamp
+        assert np.array_equal([t for t, _ in run.topics[topic]], rig_stamps), topic  # log time = stamp
+        assert all(m.header.frame_id == outputs.ORBITER_FRAME for _, m in run.topics[topic])
+    assert list(run.topics[outputs.STATE_TOPIC][0][1].name) == list(outputs.STATE_CHANNELS)
+    assert list(run.topics[outputs.CONTACT_TOPIC][0][1].name) == list(FAMILIES)
+    assert list(run.topics[outputs.WOBBLE_TOPIC][0][1].name) == list(outputs.wobble_names(True))
+    assert all(np.isfinite(numeric(m)).all() for t in PER_SAMPLE for _, m in run.topics[t])
+
+
+def test_results_bag_consistent_with_input(run: Run) -> None:
+    """State carries the input crank; wobble is the state's tilt; the measured motion is the probes'."""
+    crank = np.array([m.position[0] for _, m in run.rig["/rig/crank"]])
+    omega = np.array([m.velocity[0] for _, m in run.rig["/rig/crank"]])
+    pos, vel = run.values(outputs.STATE_TOPIC, "position"), run.values(outputs.STATE_TOPIC, "velocity")
+    np.testing.assert_array_equal(pos[:, 3], crank)
+    np.testing.assert_array_equal(vel[:, 3], omega)
+    q = pos[:, :3]
+    np.testing.assert_array_equal(run.channel(outputs.WOBBLE_TOPIC, "position", "z_o_m"), q[:, 0])
+    np.testing.assert_allclose(run.channel(outputs.WOBBLE_TOPIC, "position", "tilt_rad"), np.hypot(q[:, 1], q[:, 2]),
+                               rtol=1e-12, atol=0)
+    # the highest baseplate point: direction atan2(θx, −θy) (a point (x, y) rises by y θx − x θy)
+    d = run.channel(outputs.WOBBLE_TOPIC, "position", "tilt_direction_rad")
+    np.testing.assert_allclose(np.cos(d), np.cos(np.arctan2(q[:, 1], -q[:, 2])), atol=1e-12)
+    meas = independent_measured_q(run)
+    got = np.column_stack([run.channel(outputs.WOBBLE_TOPIC, "position", f"measured_{c}")
+                           for c in ("z_o_m", "theta_x_rad", "theta_y_rad")])
+    np.testing.assert_allclose(got[:, 0], meas[:, 0], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(got[:, 1:], meas[:, 1:], rtol=0, atol=1e-11)
+    err = np.column_stack([run.channel(outputs.WOBBLE_TOPIC, "position", f"error_{c}")
+                           for c in ("z_o_m", "theta_x_rad", "theta_y_rad")])
+    np.testing.assert_allclose(err, q - got, rtol=0, atol=1e-18)
+    force = run.values(outputs.CONTACT_TOPIC, "effort")
+    assert (force >= 0).all() and force.max() > 0
+
+
+def independent_measured_q(run: Run) -> np.ndarray:
+    """``(z_o, θx, θy)`` from the raw probe readings: ``d_i = z_o + y_i θx − x_i θy`` solved per sample.
+
+    ``(x_i, y_i)`` = probe position minus the orbit centre ``r_o (cos ψ, sin ψ)``, ``ψ = φ_ie − π/2 − θ``.
+    """
+    import yaml
+
+    cfg = yaml.safe_load((ROOT / "config" / "reference_compressor.yaml").read_text())
+    from orbiter_ros.model.design import load_design
+
+    w = load_design().wrap
+    P = {p["name"]: (p["x_m"], p["y_m"]) for p in cfg["instrumentation"]["probes"]}
+    names = list(run.rig["/rig/probes"][0][1].name)
+    xy = np.array([P[n] for n in names])
+    d = np.array([m.position for _, m in run.rig["/rig/probes"]], dtype=float)
+    th = np.array([m.position[0] for _, m in run.rig["/rig/crank"]])
+    psi = w.phi_ie_rad - math.pi / 2 - th
+    out = np.empty((len(th), 3))
+    for k in range(len(th)):
+        x = xy[:, 0] - w.r_o_m * math.cos(psi[k])
+        y = xy[:, 1] - w.r_o_m * math.sin(psi[k])
+        out[k] = np.linalg.solve(np.column_stack([np.ones(3), y, -x]), d[k])
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# recording.rrd
+# ------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def rrd(run: Run) -> dict[str, list[Any]]:
+    return read_rrd(run.out / "recording.rrd")
+
+
+def test_rrd_entity_paths_and_timelines(run: Run, rrd: dict[str, list[Any]]) -> None:
+    from orbiter_ros.adapters.rerun_log import entity_paths
+
+    expected = {"/" + p for p in entity_paths(measured=True, probes=True)}
+    expected |= {"/model/tilt_trajectory", "/model/tilt_trajectory/current", "/measured/tilt_trajectory",
+                 "/measured/tilt_trajectory/current", "/contact/events", "/scene/fixed_scroll",
+                 "/scene/orbiting_scroll", "/scene/scale", "/scene/orbiting_scroll/contacts/tip"}
+    missing = expected - set(rrd)
+    assert not missing, f"missing entities {sorted(missing)}"
+    st = run.stamps(outputs.STATE_TOPIC)
+    b = rrd["/model/wobble/z_o_m"]
+    assert np.array_equal(times(b, "time"), st)
+    crank = run.values(outputs.STATE_TOPIC, "position")[:, 3]
+    cum = np.unwrap(crank)  # starts at the first sample's angle, as the recording's crank timeline
+    assert np.array_equal(times(b, "crank"), np.floor(np.degrees(cum)).astype(np.int64))
+
+
+def test_rrd_values_equal_results_bag(run: Run, rrd: dict[str, list[Any]]) -> None:
+    def sc(entity: str) -> np.ndarray:
+        v = column(rrd[entity], "Scalars:scalars")
+        return v[:, 0] if v.shape[1] == 1 else v
+
+    pos = run.values(outputs.STATE_TOPIC, "position")
+    for k, name in enumerate(("z_o_m", "theta_x_rad", "theta_y_rad")):
+        np.testing.assert_array_equal(sc(f"/model/wobble/{name}"), pos[:, k])
+        np.testing.assert_array_equal(sc(f"/measured/wobble/{name}"),
+                                      run.channel(outputs.WOBBLE_TOPIC, "position", f"measured_{name}"))
+    np.testing.assert_array_equal(sc("/model/wobble/tilt_rad"),
+                                  run.channel(outputs.WOBBLE_TOPIC, "position", "tilt_rad"))
+    np.testing.assert_array_equal(sc("/error/q"), np.column_stack(
+        [run.channel(outputs.WOBBLE_TOPIC, "position", f"error_{c}") for c in ("z_o_m", "theta_x_rad", "theta_y_rad")]))
+    np.testing.assert_array_equal(sc("/contact/force"), run.values(outputs.CONTACT_TOPIC, "effort"))
+    np.testing.assert_array_equal(sc("/contact/min_gap"), run.values(outputs.CONTACT_TOPIC, "position"))
+    wrench = np.array([numeric(m) for _, m in run.topics[outputs.LOADS_TOPIC]])
+    np.testing.assert_array_equal(sc("/loads/Fz_N"), wrench[:, 2])
+    np.testing.assert_array_equal(sc("/loads/Mx_Nm"), wrench[:, 3])
+    np.testing.assert_array_equal(sc("/loads/My_Nm"), wrench[:, 4])
+    rig_p = np.array([m.position for _, m in run.rig["/rig/pressures"]], dtype=float)
+    np.testing.assert_array_equal(sc("/pressures"), rig_p)
+    rig_d = np.array([m.position for _, m in run.rig["/rig/probes"]], dtype=float)
+    np.testing.assert_array_equal(sc("/measured/probes"), rig_d)
+    # one text line per contact episode of the results bag's event statuses
+    n_status = sum(len(m.status) for _, m in run.topics[outputs.EVENTS_TOPIC])
+    assert len(column(rrd["/contact/events"], "TextLog:text")) == n_status > 0
+
+
+# ------------------------------------------------------------------------------------------------
+# summary.json
+# ------------------------------------------------------------------------------------------------
+def test_summary_keys(run: Run) -> None:
+    s = run.summary
+    for k in ("design_frequencies_hz", "wobble", "contacts", "model_vs_measured", "run_time_s", "realtime_factor",
+              "stream_realtime_factor", "timings", "revolutions", "samples", "duration_s"):
+        assert k in s, k
+    for k in ("max_tilt_rad", "z_o_min_m", "z_o_max_m", "complete_revolutions", "revolution_max_tilt_rad",
+              "revolution_axial_range_m"):
+        assert k in s["wobble"], k
+    for r in s["revolutions"]:
+        assert {"max_tilt_rad", "tilt_direction_at_max_rad", "axial_range_m", "contact_duty"} <= set(r)
+    assert set(s["contacts"]) == set(FAMILIES)
+    for c in s["contacts"].values():
+        assert {"duty", "events", "peak_force_N"} <= set(c)
+    for c in ("z_o_m", "theta_x_rad", "theta_y_rad"):
+        assert {"rms", "max_abs"} <= set(s["model_vs_measured"][c])
+    tm = s["timings"]
+    parts = ("read_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s")
+    assert tm["stream_s"] == pytest.approx(sum(tm[p] for p in parts), rel=1e-12)
+    assert 0 < tm["setup_s"] + tm["stream_s"] + tm["plots_s"] <= tm["total_s"] == s["run_time_s"]
+    assert s["realtime_factor"] == pytest.approx(s["duration_s"] / s["run_time_s"], rel=1e-12)
+    assert s["stream_realtime_factor"] == pytest.approx(s["duration_s"] / tm["stream_s"], rel=1e-12)
+    assert s["duration_s"] == pytest.approx(2161 / 1080.0, rel=1e-9)
+    assert not s["interrupted"]
+
+
+def test_summary_design_frequencies(run: Run, reference_design: Design) -> None:
+    """sqrt of the eigenvalues of M⁻¹K (a general eigen-solve, not the symmetric one modes() uses)."""
+    from orbiter_ros.model.eom import mass_matrix, stiffness_matrix
+
+    lam = np.linalg.eigvals(np.linalg.solve(mass_matrix(reference_design), stiffness_matrix(reference_design)))
+    f = np.sort(np.sqrt(lam.real)) / (2 * math.pi)
+    np.testing.assert_allclose(run.summary["design_frequencies_hz"], f, rtol=1e-9)
+
+
+def test_summary_recomputed_from_results_bag(run: Run) -> None:
+    s = run.summary
+    pos = run.values(outputs.STATE_TOPIC, "position")
+    q, crank = pos[:, :3], pos[:, 3]
+    tilt = np.hypot(q[:, 1], q[:, 2])
+    assert s["wobble"]["max_tilt_rad"] == pytest.approx(tilt.max(), rel=1e-12)
+    assert s["wobble"]["z_o_min_m"] == q[:, 0].min() and s["wobble"]["z_o_max_m"] == q[:, 0].max()
+    active = run.values(outputs.CONTACT_TOPIC, "velocity") > 0
+    force = run.values(outputs.CONTACT_TOPIC, "effort")
+    events: dict[str, int] = {}
+    for _, m in run.topics[outputs.EVENTS_TOPIC]:
+        for st in m.status:
+            events[st.name.rsplit("/", 1)[-1]] = events.get(st.name.rsplit("/", 1)[-1], 0) + 1
+    for f, fam in enumerate(FAMILIES):
+        c = s["contacts"][fam]
+        assert c["duty"] == pytest.approx(active[:, f].mean(), rel=1e-12, abs=0), fam
+        assert c["peak_force_N"] == force[:, f].max(), fam
+        assert c["events"] == events.get(fam, 0), fam
+    # model vs measured: from the independent probe reconstruction
+    err = q - independent_measured_q(run)
+    for k, c in enumerate(("z_o_m", "theta_x_rad", "theta_y_rad")):
+        mvm = s["model_vs_measured"][c]
+        assert mvm["rms"] == pytest.approx(np.sqrt(np.mean(err[:, k] ** 2)), rel=1e-6)
+        assert mvm["max_abs"] == pytest.approx(np.abs(err[:, k]).max(), rel=1e-6)
+    # per revolution: revolution n holds the samples with 2πn <= unwrapped crank < 2π(n+1)
+    rev = np.floor(np.unwrap(crank) / (2 * math.pi)).astype(int)
+    revs = np.unique(rev)
+    assert s["wobble"]["complete_revolutions"] == len(revs) - 2  # the first and the running one are partial
+    by_rev = {r["revolution"]: r for r in s["revolutions"]}
+    assert set(by_rev) == set(revs.tolist())
+    maxima, ranges = [], []
+    for n in revs:
+        m = rev == n
+        r = by_rev[int(n)]
+        i = int(np.flatnonzero(m)[np.argmax(tilt[m])])
+        assert r["samples"] == m.sum()
+        assert r["complete"] == (n not in (revs[0], revs[-1]))
+        assert r["max_tilt_rad"] == pytest.approx(tilt[i], rel=1e-12)
+        assert math.cos(r["tilt_direction_at_max_rad"]) == pytest.approx(math.cos(math.atan2(q[i, 1], -q[i, 2])),
+                                                                         abs=1e-12)
+        assert r["axial_range_m"] == pytest.approx(np.ptp(q[m, 0]), rel=1e-12, abs=1e-18)
+        if r["complete"]:
+            maxima.append(tilt[i])
+            ranges.append(np.ptp(q[m, 0]))
+    assert s["wobble"]["revolution_max_tilt_rad"]["mean"] == pytest.approx(np.mean(maxima), rel=1e-12)
+    assert s["wobble"]["revolution_axial_range_m"]["max"] == pytest.approx(np.max(ranges), rel=1e-12)
+
+
+def test_pngs_are_plots(run: Run) -> None:
+    import matplotlib.image as mpimg
+
+    for name in ("pressures.png", "loads.png", "wobble.png"):
+        img = np.asarray(mpimg.imread(str(run.out / name)))[..., :3]
+        assert img.shape[0] >= 400 and img.shape[1] >= 600, name
+        px = (img.reshape(-1, 3) * 255).astype(np.uint8)
+        not_white = np.any(px < 245, axis=1).mean()
+        colours = np.unique(px, axis=0).shape[0]
+        assert 0.02 < not_white < 0.9 and colours > 100, f"{name}: {not_white:.1%} ink, {colours} colours"
+
+
+# ------------------------------------------------------------------------------------------------
+# CLI behaviour
+# ------------------------------------------------------------------------------------------------
+def test_default_bag_default_out_max_samples(tmp_path: Path) -> None:
+    r = orbiter("replay", "--max-samples", "300", "--no-rrd", "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = tmp_path / "out" / "replay" / "steady-high-load-a"
+    s = json.loads((out / "summary.json").read_text())
+    assert Path(s["bag"]).resolve() == BAG.resolve()
+    assert s["samples"] == 300 and s["samples_in_bag"] == 2161
+    assert not (out / "recording.rrd").exists()
+    topics = read_topics(out / "results")
+    assert all(len(topics[t]) == 300 for t in PER_SAMPLE)
+
+
+def test_out_exists_without_force_is_a_clear_error(run: Run) -> None:
+    before = (run.out / "summary.json").read_bytes()
+    r = orbiter("replay", str(BAG), "--out", str(run.out), "--quiet")
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "earlier run" in lines[0] and "--force" in lines[0], r.stderr
+    assert (run.out / "summary.json").read_bytes() == before
+
+
+# ------------------------------------------------------------------------------------------------
+# Memory and the block writer
+# ------------------------------------------------------------------------------------------------
+def test_streaming_memory_does_not_grow(reference_design: Design, tmp_path: Path) -> None:
+    """Python/numpy memory (tracemalloc) after each 108-sample chunk of the 3 s start-up bag stays flat.
+
+    Keeping the outputs would grow it by the chunks' size; the results bag is off here because
+    rosbags buffers up to 1 MiB per MCAP chunk (bounded, but larger than this bag's growth signal).
+    """
+    from orbiter_ros.replay import ReplayOptions, replay
+
+    traced: list[int] = []
+    produced: list[int] = []
+
+    def nbytes(res: Any) -> int:
+        return sum(v.nbytes for c in (res.rig, res.loads, res.state, res.monitor) for v in vars(c).values()
+                   if isinstance(v, np.ndarray))
+
+    def on_chunk(res: Any) -> None:
+        traced.append(tracemalloc.get_traced_memory()[0])
+        produced.append(nbytes(res))
+
+    tracemalloc.start()
+    try:
+        s = replay(ROOT / "bags" / "startup", reference_design,
+                   ReplayOptions(out_dir=tmp_path / "m", results_bag=False, chunk_samples=108, progress=False,
+                                 on_chunk=on_chunk))
+    finally:
+        tracemalloc.stop()
+    assert s["samples"] == 3241 and len(traced) == 31
+    k0 = 8
+    growth = max(traced[k0:]) - traced[k0]
+    kept_if_unbounded = sum(produced[k0 + 1:])
+    assert kept_if_unbounded > 1e6
+    assert growth < 0.2 * kept_if_unbounded, f"grew {growth} B over chunks that produced {kept_if_unbounded} B"
+
+
+def test_block_written_results_bag_is_byte_identical(tmp_path: Path) -> None:
+    """The numpy block path writes exactly the bytes of rosbags' per-message ``Writer.write`` (3+ MCAP chunks)."""
+    from orbiter_ros.adapters.results import ResultsBag
+
+    files, chunks = [], []
+    for batched in (True, False):
+        rb = ResultsBag(tmp_path / str(batched) / "results", True, batched=batched)
+        assert (rb._block is not None) == batched
+        for _rig, loads, state, mon in synthetic_run(4, 1000):
+            rb.write(loads, state, mon)
+        chunks.append(len(rb.w._w.storage.chunks))  # MCAP chunks closed so far (1 MiB each)
+        rb.close()
+        files.append((tmp_path / str(batched) / "results" / "results.mcap").read_bytes())
+    assert chunks[0] == chunks[1] >= 3
+    assert files[0] == files[1]
