@@ -1,0 +1,152 @@
+"""Offline replay speed: ``orbiter replay`` (in-process ``replay()``) on each bundled bag, whole pipeline.
+
+What is timed (wall clock, ``time.perf_counter``; ``summary["timings"]`` of orbiter_ros.replay):
+
+- one-time, per process: the imports (orbiter_ros, rosbags, rerun, matplotlib, numba) and the
+  first run's numba cache load (a 200-sample warm-up replay);
+- per replay, set-up: opening the bag, building the pipeline (LoadModel tables, TransducerMap,
+  static equilibrium), opening the results bag and the ``.rrd``;
+- per replay, the **streaming loop**: reading the bag + pipeline (ingest, dynamics, monitor) +
+  results bag + Rerun recording + report accumulation, including closing the results bag and
+  flushing the ``.rrd``. This is what scales with the bag length, and the headline
+  ``replay_realtime_factor`` is its real-time factor (data duration / loop time) on the slowest bag;
+- per replay, the plots (the three PNGs), and the end-to-end figure (set-up + loop + plots);
+- once, a cold ``orbiter replay`` process on the default bag (interpreter start to exit).
+
+The results-bag write path is measured on its own (the pipeline outputs of the first bag written
+with rosbags' per-message ``Writer.write`` and with the block writer), before/after.
+
+Machine: the figures are for the 2-core machine this runs on (shared; the load average is printed).
+Prints ``figure_name: value`` lines. Run: ``python bench/replay.py [--reps N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+BAGS = ("steady-high-load-a", "steady-high-load-b", "startup")
+PARTS = ("read_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def results_bag_cost(chunks: list[Any], tmp: Path) -> dict[str, float]:
+    """µs per sample to write the pipeline outputs: rosbags per-message path vs the block writer."""
+    from orbiter_ros.adapters.results import ResultsBag
+
+    n = sum(len(c.state) for c in chunks)
+    out = {}
+    for batched in (False, True, False, True):
+        p = tmp / f"rb-{batched}" / "results"
+        shutil.rmtree(p.parent, ignore_errors=True)
+        t0 = time.perf_counter()
+        rb = ResultsBag(p, True, batched=batched)
+        for c in chunks:
+            rb.write(c.loads, c.state, c.monitor)
+        rb.close()
+        us = (time.perf_counter() - t0) / n * 1e6
+        key = "block" if batched else "per_message"
+        out[key] = min(out.get(key, float("inf")), us)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--reps", type=int, default=2, help="replays per bag (the fastest loop is reported)")
+    ap.add_argument("--no-cli", action="store_true", help="skip the cold CLI process run")
+    args = ap.parse_args()
+
+    print(f"machine: {os.cpu_count()} cores, {cpu_model()}, Python {platform.python_version()}, "
+          f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} (shared machine)")
+    t0 = time.perf_counter()
+    import matplotlib  # noqa: F401  (the plots' import, timed with the rest)
+    import rerun  # noqa: F401
+
+    from orbiter_ros.model.design import load_design
+    from orbiter_ros.replay import ReplayOptions, replay
+
+    design = load_design()
+    t_import = time.perf_counter() - t0
+    tmp = Path(tempfile.mkdtemp(prefix="bench-replay-"))
+    try:
+        t0 = time.perf_counter()
+        replay(ROOT / "bags" / BAGS[0], design, ReplayOptions(out_dir=tmp / "warm", progress=False, max_samples=200))
+        t_warm = time.perf_counter() - t0
+        print(f"one-time: imports {t_import:.2f} s; first (warm-up, 200-sample) replay {t_warm:.2f} s "
+              "(numba cache load + set-up + plots)")
+        print("per bag (fastest of the reps; per-sample costs in us/sample of the streaming loop):")
+        rows = []
+        captured: list[Any] = []
+        for name in BAGS:
+            best: dict[str, Any] | None = None
+            for rep in range(args.reps):
+                grab = captured.append if (name == BAGS[0] and rep == 0) else None
+                s = replay(ROOT / "bags" / name, design,
+                           ReplayOptions(out_dir=tmp / f"{name}-{rep}", progress=False, on_chunk=grab))
+                if best is None or s["timings"]["stream_s"] < best["timings"]["stream_s"]:
+                    best = s
+            assert best is not None
+            tm, n = best["timings"], best["samples"]
+            per = {p: tm[p] / n * 1e6 for p in PARTS}
+            rows.append((name, best))
+            print(f"  {name}: {n} samples, {best['duration_s']:.3f} s of data; streaming loop {tm['stream_s']:.3f} s "
+                  f"= {best['stream_realtime_factor']:.2f}x real time ({tm['stream_s'] / n * 1e6:.1f} us/sample: "
+                  + ", ".join(f"{p[:-2]} {v:.1f}" for p, v in per.items())
+                  + f"); set-up {tm['setup_s']:.2f} s, plots {tm['plots_s']:.2f} s; end to end {tm['total_s']:.2f} s "
+                  f"= {best['realtime_factor']:.2f}x real time")
+        cost = results_bag_cost(captured, tmp)
+        slow = min(rows, key=lambda r: r[1]["stream_realtime_factor"])
+        slow_e2e = min(rows, key=lambda r: r[1]["realtime_factor"])
+        if not args.no_cli:
+            out = tmp / "cli"
+            t0 = time.perf_counter()
+            r = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--out", str(out), "--quiet"],
+                               capture_output=True, text=True, check=False)
+            t_cli = time.perf_counter() - t0
+            if r.returncode != 0:
+                print(r.stderr, file=sys.stderr)
+                return 1
+            dur = next(b for n_, b in rows if n_ == "steady-high-load-a")["duration_s"]
+            print(f"cold CLI process `orbiter replay` (default bag, interpreter start to exit): {t_cli:.2f} s "
+                  f"= {dur / t_cli:.2f}x real time")
+        print(f"results bag write path ({BAGS[0]} outputs): rosbags per-message Writer.write "
+              f"{cost['per_message']:.1f} us/sample -> block writer {cost['block']:.1f} us/sample")
+        print("headline: replay_realtime_factor is the STREAMING LOOP's real-time factor (read + pipeline + "
+              "results bag + .rrd + report) on the slowest bundled bag; set-up and plots are one-time costs "
+              "reported separately (replay_end_to_end_realtime_factor)")
+        print(f"replay_realtime_factor: {slow[1]['stream_realtime_factor']:.2f}")
+        print(f"replay_slowest_bag: {slow[0]}")
+        print(f"replay_end_to_end_realtime_factor: {slow_e2e[1]['realtime_factor']:.2f}")
+        print(f"replay_results_bag_us_per_sample: {cost['block']:.2f}")
+        print(f"replay_peak_rss_mb: {rss_mb():.0f}")
+        print("target: replay_realtime_factor >= 50 (SPEC §6)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
