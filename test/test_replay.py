@@ -365,3 +365,28 @@ def test_block_written_results_bag_is_byte_identical(tmp_path: Path) -> None:
         files.append((tmp_path / str(batched) / "results" / "results.mcap").read_bytes())
     assert chunks[0] == chunks[1] >= 3
     assert files[0] == files[1]
+
+
+@pytest.mark.parametrize("frame_id", ["", "ab", "orbiter"])
+def test_diagnostic_array_cdr_equals_rosbags_serialiser(frame_id: str) -> None:
+    """The hand-written DiagnosticArray CDR == rosbags' ``serialize_cdr`` of the same message objects."""
+    from rosbags.typesys import Stores, get_typestore
+    from test_rerun import tip_events_released_in
+
+    from orbiter_ros.adapters.results import diagnostic_array_cdr
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    T = ts.types
+    statuses = [(0, *outputs.event_status(e)[:2], "orbiter_ros", outputs.event_status(e)[2])
+                for e in tip_events_released_in(0.0, 0.1)]
+    statuses += [(2, "x", "", "hw", []), (1, "odd name ü", "msg", "", [("k", "")])]
+    stamp_ns = 1_704_067_201_123_456_789
+    msg = T["diagnostic_msgs/msg/DiagnosticArray"](
+        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1_704_067_201, nanosec=123_456_789),
+                                        frame_id=frame_id),
+        status=[T["diagnostic_msgs/msg/DiagnosticStatus"](
+            level=lv, name=n, message=m, hardware_id=h, values=[T["diagnostic_msgs/msg/KeyValue"](key=k, value=v)
+                                                                for k, v in kv]) for lv, n, m, h, kv in statuses])
+    assert len(statuses) > 3
+    assert diagnostic_array_cdr(stamp_ns, frame_id, statuses) == bytes(
+        ts.serialize_cdr(msg, "diagnostic_msgs/msg/DiagnosticArray"))

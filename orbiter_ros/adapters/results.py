@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orbiter_ros import outputs
-from orbiter_ros.adapters.bag import BagWriter, _js_build, typestore
+from orbiter_ros.adapters.bag import BagWriter, _js_build
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.records import FAMILIES, ContactEvent, LoadChunk, MonitorChunk, StateChunk
 
@@ -34,6 +34,42 @@ def _stamp_bytes(st: NDArray[np.int64]) -> tuple[NDArray[np.uint8], NDArray[np.u
     sec = st // 1_000_000_000
     return (sec.astype("<i4").view(np.uint8).reshape(-1, 4),
             (st - sec * 1_000_000_000).astype("<u4").view(np.uint8).reshape(-1, 4))
+
+
+def diagnostic_array_cdr(stamp_ns: int, frame_id: str,
+                         statuses: Sequence[tuple[int, str, str, str, Sequence[tuple[str, str]]]]) -> bytes:
+    """CDR (little endian) of a ``diagnostic_msgs/DiagnosticArray``: header, then per status ``(level,
+    name, message, hardware_id, key-values)``; the bytes of rosbags' ``serialize_cdr`` (checked in
+    ``test/test_replay.py``), without building message objects (~1 µs instead of ~18 µs per status).
+    """
+    b = bytearray(b"\x00\x01\x00\x00")
+    pk = struct.pack
+
+    def string(t: str) -> None:
+        e = t.encode()
+        b.extend(b"\x00" * ((-(len(b) - 4)) % 4))
+        b.extend(pk("<I", len(e) + 1))
+        b.extend(e)
+        b.append(0)
+
+    def u32(v: int) -> None:
+        b.extend(b"\x00" * ((-(len(b) - 4)) % 4))
+        b.extend(pk("<I", v))
+
+    sec = stamp_ns // 1_000_000_000
+    b.extend(pk("<iI", sec, stamp_ns - sec * 1_000_000_000))
+    string(frame_id)
+    u32(len(statuses))
+    for level, name, message, hw, kv in statuses:
+        b.append(level & 0xFF)
+        string(name)
+        string(message)
+        string(hw)
+        u32(len(kv))
+        for k, v in kv:
+            string(k)
+            string(v)
+    return bytes(b)
 
 
 class _JointStateBlock:
@@ -223,21 +259,12 @@ class ResultsBag:
             w.write_raw(cw, t, b_w[i].tobytes())
 
     def write_events(self, stamp_ns: int, events: list[ContactEvent]) -> None:
-        """One DiagnosticArray with a status per finished contact episode."""
-        ts = typestore()
-        DA = ts.types["diagnostic_msgs/msg/DiagnosticArray"]
-        DS = ts.types["diagnostic_msgs/msg/DiagnosticStatus"]
-        KV = ts.types["diagnostic_msgs/msg/KeyValue"]
-        Hdr = ts.types["std_msgs/msg/Header"]
-        Time = ts.types["builtin_interfaces/msg/Time"]
-        stat: list[Any] = []
+        """One DiagnosticArray with a status per finished contact episode (CDR by :func:`diagnostic_array_cdr`)."""
+        statuses = []
         for ev in events:
             name, msg, kv = outputs.event_status(ev)
-            stat.append(DS(level=0, name=name, message=msg, hardware_id="orbiter_ros",
-                           values=[KV(key=k, value=v) for k, v in kv]))
-        arr = DA(header=Hdr(stamp=Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000),
-                            frame_id=""), status=stat)
-        self.w.write_message(self.conn[outputs.EVENTS_TOPIC], stamp_ns, arr)
+            statuses.append((0, name, msg, "orbiter_ros", kv))
+        self.w.write_raw(self.conn[outputs.EVENTS_TOPIC], stamp_ns, diagnostic_array_cdr(stamp_ns, "", statuses))
         self.messages += 1
 
     def close(self) -> None:
