@@ -3,7 +3,9 @@
 Machine: the project's 2-core VM (other jobs may share it; take the best of 3 repeats).
 - solver_steps_per_s_8_families: one constraint row per family (the paper's eq. 15 form),
 - solver_steps_per_s_100_points: the reference design's point sets (~100 rows),
-- solver_realtime_factor_1deg: simulated time / wall time at 1° steps, 60 Hz, full point sets.
+- solver_realtime_factor_1deg: simulated time / wall time at 1° steps, 60 Hz, full point sets,
+- solver_us_per_call_1080hz: wall time of one ``advance_to`` call of one 1080 Hz sample (≈ 20 substeps
+  of 1° at 60 Hz) with the full point sets — what the ROS dynamics node pays per message (target < 20).
 Both with the default (stabilised) scheme, reference design, a realistic load that keeps contacts active.
 """
 
@@ -39,6 +41,21 @@ def run(s: OrbiterSolver, revs: int) -> tuple[float, int, float]:
     return best, steps, float(t[-1])
 
 
+def per_call(s: OrbiterSolver, n: int = 1080) -> float:
+    w = 2 * math.pi * 60
+    t = np.arange(1, n + 1) / 1080
+    th = np.mod(w * t, 2 * math.pi)
+    L = np.column_stack([300 + 80 * np.sin(th), 3 * np.cos(th), 3 * np.sin(th)])
+    best = math.inf
+    for _ in range(3):
+        s.reset(0.0, 0.0, w)
+        t0 = time.perf_counter()
+        for i in range(n):
+            s.advance_to(t[i], th[i], w, L[i, 0], L[i, 1], L[i, 2])
+        best = min(best, time.perf_counter() - t0)
+    return best / n * 1e6
+
+
 def main() -> None:
     d = load_design()
     cs = build_constraints(d)
@@ -48,6 +65,7 @@ def main() -> None:
     dt, n, sim_t = run(OrbiterSolver(d), 100)
     print(f"solver_steps_per_s_100_points: {n / dt:.0f}")
     print(f"solver_realtime_factor_1deg: {sim_t / dt:.1f}")
+    print(f"solver_us_per_call_1080hz: {per_call(OrbiterSolver(d)):.1f}")
 
 
 if __name__ == "__main__":

@@ -197,3 +197,22 @@ def test_property_random_loads_and_clearances(reference_design, fz, mx, my, clea
     assert np.all(r.contact_force_N >= 0)
     assert r.min_gap_m.min() >= -d.solver.penetration_tol_m
     assert np.all((r.contact_force_N > 1e-9) <= (r.active_points > 0))
+
+
+@pytest.mark.parametrize("scheme", ["stabilised", "paper"])
+def test_row_screening_matches_unscreened(reference_design, scheme):
+    """Screening (only near-contact rows in the QP, exact fallback) must not change the answer: same contact
+    sequence, states to round-off, over a reference-design run with tip and thrust contacts."""
+    t, th, L = rig_loads(240)
+    out = []
+    for screen in (True, False):
+        s = OrbiterSolver(reference_design, scheme=scheme, screen=screen)
+        s.reset(0.0, 0.0, W60)
+        out.append(s.advance_many(t, th, np.full(t.size, W60), L))
+    a, b = out
+    n = 60 if scheme == "paper" else t.size  # the paper scheme amplifies round-off (it creates energy)
+    assert a.active_points[:n].sum() > 0
+    assert np.array_equal(a.active_mask[:n], b.active_mask[:n])
+    for f in ("q", "qd", "contact_force_N"):
+        x, y = getattr(a, f)[:n], getattr(b, f)[:n]
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12 * np.abs(y).max())

@@ -44,7 +44,7 @@ def chol_inv_t(G: NDArray[np.float64], J: NDArray[np.float64]) -> bool:
     return chol_inv_t_into(G, J, np.zeros((n, n)), np.zeros((n, n)))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def chol_inv_t_into(G: NDArray[np.float64], J: NDArray[np.float64], L: NDArray[np.float64],
                     Li: NDArray[np.float64]) -> bool:
     """:func:`chol_inv_t` with caller-provided ``n×n`` work arrays ``L``, ``Li`` (no allocation)."""
@@ -79,7 +79,7 @@ def chol_inv_t_into(G: NDArray[np.float64], J: NDArray[np.float64], L: NDArray[n
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _givens(a: float, b: float) -> tuple[float, float, float]:
     h = np.hypot(a, b)
     if h == 0.0:
@@ -91,16 +91,15 @@ def _givens(a: float, b: float) -> tuple[float, float, float]:
     return cc, ss, h
 
 
-@njit(cache=True)
-def _add_constraint(R: NDArray[np.float64], J: NDArray[np.float64], d: NDArray[np.float64], iq: int,
-                    rnorm: NDArray[np.float64]) -> bool:
+@njit(cache=True, inline="always")
+def _add_constraint(R: NDArray[np.float64], J: NDArray[np.float64], V: NDArray[np.float64], iq: int) -> bool:
     n = J.shape[0]
     for j in range(n - 1, iq, -1):
-        if d[j] == 0.0:
+        if V[0, j] == 0.0:
             continue
-        cc, ss, h = _givens(d[j - 1], d[j])
-        d[j - 1] = h
-        d[j] = 0.0
+        cc, ss, h = _givens(V[0, j - 1], V[0, j])
+        V[0, j - 1] = h
+        V[0, j] = 0.0
         xny = ss / (1.0 + cc)
         for k in range(n):
             t1 = J[k, j - 1]
@@ -108,26 +107,26 @@ def _add_constraint(R: NDArray[np.float64], J: NDArray[np.float64], d: NDArray[n
             J[k, j - 1] = t1 * cc + t2 * ss
             J[k, j] = xny * (t1 + J[k, j - 1]) - t2
     for i in range(iq + 1):
-        R[i, iq] = d[i]
-    if abs(d[iq]) <= DEP_TOL * rnorm[0]:
+        R[i, iq] = V[0, i]
+    if abs(V[0, iq]) <= DEP_TOL * V[4, 0]:
         return False
-    rnorm[0] = max(rnorm[0], abs(d[iq]))
+    V[4, 0] = max(V[4, 0], abs(V[0, iq]))
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _delete_constraint(R: NDArray[np.float64], J: NDArray[np.float64], act: NDArray[np.int64],
-                       u: NDArray[np.float64], iq: int, pos: int) -> int:
-    """Drop active constraint at position ``pos``; shifts ``u[iq]`` (the one being added) down too."""
+                       V: NDArray[np.float64], iq: int, pos: int) -> int:
+    """Drop active constraint at position ``pos``; shifts ``V[3, iq]`` (the one being added) down too."""
     n = J.shape[0]
     for i in range(pos, iq - 1):
         act[i] = act[i + 1]
-        u[i] = u[i + 1]
+        V[3, i] = V[3, i + 1]
         for j in range(n):
             R[j, i] = R[j, i + 1]
     act[iq - 1] = act[iq]
-    u[iq - 1] = u[iq]
-    u[iq] = 0.0
+    V[3, iq - 1] = V[3, iq]
+    V[3, iq] = 0.0
     for j in range(n):
         R[j, iq - 1] = 0.0
     iq -= 1
@@ -153,19 +152,19 @@ def _delete_constraint(R: NDArray[np.float64], J: NDArray[np.float64], act: NDAr
 
 @njit(cache=True)
 def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.float64], b: NDArray[np.float64],
-             use: NDArray[np.bool_], warm: NDArray[np.bool_], x: NDArray[np.float64], lam: NDArray[np.float64],
-             J: NDArray[np.float64], R: NDArray[np.float64], d: NDArray[np.float64], z: NDArray[np.float64],
-             r: NDArray[np.float64], u: NDArray[np.float64], act: NDArray[np.int64],
-             excl: NDArray[np.bool_], rnorm: NDArray[np.float64]) -> int:
-    """Goldfarb–Idnani dual active set for ``min ½xᵀGx + gᵀx, A x <= b`` (rows with ``use``).
+             m: int, use: NDArray[np.bool_], warm: NDArray[np.bool_], x: NDArray[np.float64],
+             lam: NDArray[np.float64], J: NDArray[np.float64], R: NDArray[np.float64], V: NDArray[np.float64],
+             act: NDArray[np.int64], excl: NDArray[np.bool_]) -> int:
+    """Goldfarb–Idnani dual active set for ``min ½xᵀGx + gᵀx, A x <= b`` (the first ``m`` rows, those with ``use``).
 
     ``J0 = L⁻ᵀ`` of ``G``; ``x0 = −G⁻¹ g`` the unconstrained minimiser. Writes ``x`` and ``lam``
-    (multipliers of every row, 0 for inactive/unused) and sets ``warm`` to the final active set.
-    Work arrays: ``J, R`` (n×n), ``d, z, r`` (n), ``u`` (n+1), ``act`` (n+1), ``excl`` (m), ``rnorm`` (1).
-    Returns ``OK``, ``INFEASIBLE`` or ``MAX_ITER``.
+    (multipliers of the ``m`` rows, 0 for inactive/unused) and sets ``warm`` to the final active set.
+    Work arrays: ``J, R`` (n×n), ``V`` (5×(n+1): rows ``d, z, r, u`` and ``V[4, 0]`` the norm of ``R``),
+    ``act`` (n+1), ``excl`` (m);
+    arrays may be longer than ``m`` rows (only the first ``m`` are read), so callers pass
+    preallocated buffers without slicing. Returns ``OK``, ``INFEASIBLE`` or ``MAX_ITER``.
     """
     n = J0.shape[0]
-    m = A.shape[0]
     for i in range(n):
         x[i] = x0[i]
         for j in range(n):
@@ -174,7 +173,7 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
     for k in range(m):
         lam[k] = 0.0
         excl[k] = False
-    rnorm[0] = 1.0
+    V[4, 0] = 1.0
     iq = 0
     # previously active constraints (at most n + 1 are tried first)
     nw = 0
@@ -215,7 +214,7 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
             converged = True
             break
         sp = worst
-        u[iq] = 0.0
+        V[3, iq] = 0.0
         # steps 2a-2c for constraint ip (GI form: n_p = -A[ip], s_p = n_p x + b[ip])
         inner_ok = False
         for _inner in range(2 * n + 4):
@@ -223,53 +222,53 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
                 t = 0.0
                 for k in range(n):
                     t -= J[k, i] * A[ip, k]
-                d[i] = t
+                V[0, i] = t
             for i in range(n):
                 t = 0.0
                 for j in range(iq, n):
-                    t += J[i, j] * d[j]
-                z[i] = t
+                    t += J[i, j] * V[0, j]
+                V[1, i] = t
             for i in range(iq - 1, -1, -1):
-                t = d[i]
+                t = V[0, i]
                 for j in range(i + 1, iq):
-                    t -= R[i, j] * r[j]
-                r[i] = t / R[i, i]
+                    t -= R[i, j] * V[2, j]
+                V[2, i] = t / R[i, i]
             t1 = np.inf
             pos = -1
             for k in range(iq):
-                if r[k] > 0.0:
-                    tk = u[k] / r[k]
+                if V[2, k] > 0.0:
+                    tk = V[3, k] / V[2, k]
                     if tk < t1:
                         t1 = tk
                         pos = k
             d2 = 0.0  # |J2ᵀ n_p|² = zᵀ n_p: zero when n_p depends on the active normals
             for j in range(iq, n):
-                d2 += d[j] * d[j]
-            t2 = -sp / d2 if np.sqrt(d2) > DEP_TOL * rnorm[0] else np.inf
+                d2 += V[0, j] * V[0, j]
+            t2 = -sp / d2 if np.sqrt(d2) > DEP_TOL * V[4, 0] else np.inf
             t = min(t1, t2)
             if t == np.inf:
                 status = INFEASIBLE
                 break
             if t2 == np.inf:
                 for k in range(iq):
-                    u[k] -= t * r[k]
-                u[iq] += t
-                iq = _delete_constraint(R, J, act, u, iq, pos)
+                    V[3, k] -= t * V[2, k]
+                V[3, iq] += t
+                iq = _delete_constraint(R, J, act, V, iq, pos)
                 continue
             for i in range(n):
-                x[i] += t * z[i]
+                x[i] += t * V[1, i]
             for k in range(iq):
-                u[k] -= t * r[k]
-            u[iq] += t
+                V[3, k] -= t * V[2, k]
+            V[3, iq] += t
             if t2 <= t1:
-                if _add_constraint(R, J, d, iq, rnorm):
+                if _add_constraint(R, J, V, iq):
                     act[iq] = ip
                     iq += 1
                 else:
                     excl[ip] = True  # numerically dependent: leave it out of the active set
                 inner_ok = True
                 break
-            iq = _delete_constraint(R, J, act, u, iq, pos)
+            iq = _delete_constraint(R, J, act, V, iq, pos)
             sp = b[ip]
             for i in range(n):
                 sp -= A[ip, i] * x[i]
@@ -283,7 +282,7 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
     for k in range(m):
         warm[k] = False
     for k in range(iq):
-        lam[act[k]] = u[k]
+        lam[act[k]] = V[3, k]
         warm[act[k]] = True
     return status
 
@@ -294,19 +293,14 @@ class GIWork:
 
     J: NDArray[np.float64]
     R: NDArray[np.float64]
-    d: NDArray[np.float64]
-    z: NDArray[np.float64]
-    r: NDArray[np.float64]
-    u: NDArray[np.float64]
+    V: NDArray[np.float64]
     act: NDArray[np.int64]
     excl: NDArray[np.bool_]
-    rnorm: NDArray[np.float64]
 
     @staticmethod
     def create(n: int, m: int) -> GIWork:
-        return GIWork(np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
-                      np.zeros(n + 1), np.zeros(n + 1, dtype=np.int64), np.zeros(max(m, 1), dtype=np.bool_),
-                      np.zeros(1))
+        return GIWork(np.zeros((n, n)), np.zeros((n, n)), np.zeros((5, n + 1)), np.zeros(n + 1, dtype=np.int64),
+                      np.zeros(max(m, 1), dtype=np.bool_))
 
 
 @dataclass(frozen=True)
@@ -338,6 +332,5 @@ def solve_qp(G: NDArray[np.float64], g: NDArray[np.float64], A: NDArray[np.float
     wm = np.zeros(m, dtype=np.bool_) if warm is None else np.array(warm, dtype=np.bool_)
     x = np.zeros(n)
     lam = np.zeros(m)
-    st = gi_solve(J0, x0, A, b, np.ones(m, dtype=np.bool_), wm, x, lam, w.J, w.R, w.d, w.z, w.r, w.u, w.act,
-                  w.excl, w.rnorm)
+    st = gi_solve(J0, x0, A, b, m, np.ones(m, dtype=np.bool_), wm, x, lam, w.J, w.R, w.V, w.act, w.excl)
     return QPResult(x, lam, wm, int(st))

@@ -80,8 +80,8 @@ _R_LEN = 6
 (_F_LAM, _F_A1, _F_A2, _F_GS, _F_G1, _F_BB, _F_MU, _F_LC, _F_LIMP, _F_RC, _F_LAMB, _F_SB, _F_FAM, _F_FSUM,
  _F_VEC) = range(15)
 (_V_Q0, _V_V0, _V_A0, _V_F0, _V_GC0, _V_Q1, _V_V1, _V_A1, _V_F1, _V_GC1, _V_FEFF, _V_QS, _V_TMP, _V_TMP2, _V_LC,
- _V_XS, _V_XO, _V_D, _V_Z, _V_R, _V_U, _V_RN, _V_AF, _V_T3) = range(_F_VEC, _F_VEC + 24)
-_F_LEN = _F_VEC + 24
+ _V_XS, _V_XO, _V_AF, _V_T3, _V_GI) = range(_F_VEC, _F_VEC + 20)
+_F_LEN = _F_VEC + 20 + 4  # _V_GI: 5 rows of gi_solve work
 # int work WI (rows, width): constants (family, family starts) and index lists
 _I_FAM, _I_FST, _I_CAND, _I_CL, _I_JL, _I_ACT, _I_SUP = range(7)
 _I_LEN = 7
@@ -107,7 +107,7 @@ _ERR_TEXT = {
 # --------------------------------------------------------------------------------------------
 # compiled kernel
 # --------------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def gen_force(P: F64, Fz: float, Mx: float, My: float, psi: float, psid: float, psidd: float, out: F64) -> None:
     """Generalised force (eq. 7 RHS, corrected) — same arithmetic as ``eom.generalized_force``."""
     r_o = P[_P_RO]
@@ -123,28 +123,23 @@ def gen_force(P: F64, Fz: float, Mx: float, My: float, psi: float, psid: float, 
     out[2] = m * (P[_P_ECZ] * tx - P[_P_ECX] * tz) + My
 
 
-@njit(cache=True)
-def _rows(RW: F64, m: int, cx: float, cy: float, A1: F64, A2: F64) -> None:
-    """Tilt columns of ``A(t)`` at orbit centre ``(cx, cy)`` (the z column is ``RW[_R_A0]``)."""
-    a1 = RW[_R_A1]
-    a2 = RW[_R_A2]
-    kap = RW[_R_KAP]
+@njit(cache=True, inline="always")
+def _rows(a1: F64, a2: F64, kap: F64, m: int, cx: float, cy: float, A1: F64, A2: F64) -> None:
+    """Tilt columns of ``A(t)`` at orbit centre ``(cx, cy)``: ``a1 − κ c_y``, ``a2 + κ c_x``."""
     for k in range(m):
         A1[k] = a1[k] - kap[k] * cy
         A2[k] = a2[k] + kap[k] * cx
 
 
-@njit(cache=True)
-def _gaps(RW: F64, m: int, A1: F64, A2: F64, q: F64, out: F64) -> None:
-    """Gaps ``b − A q`` (m) of every row."""
-    a0 = RW[_R_A0]
-    b = RW[_R_B]
+@njit(cache=True, inline="always")
+def _gaps(a0: F64, b: F64, m: int, A1: F64, A2: F64, q: F64, out: F64) -> None:
+    """Gaps ``b − A q`` (m) of every row (columns ``a0, A1, A2``)."""
     q0, q1, q2 = q[0], q[1], q[2]
     for k in range(m):
         out[k] = b[k] - (a0[k] * q0 + A1[k] * q1 + A2[k] * q2)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _count_le(g: F64, m: int, thr: float) -> int:
     n = 0
     for k in range(m):
@@ -152,7 +147,7 @@ def _count_le(g: F64, m: int, thr: float) -> int:
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _count_lt(g: F64, m: int, thr: float) -> int:
     n = 0
     for k in range(m):
@@ -160,13 +155,13 @@ def _count_lt(g: F64, m: int, thr: float) -> int:
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mv(Mx: F64, v: F64, out: F64) -> None:
     for i in range(3):
         out[i] = Mx[i, 0] * v[0] + Mx[i, 1] * v[1] + Mx[i, 2] * v[2]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _quad(Mx: F64, v: F64) -> float:
     s = 0.0
     for i in range(3):
@@ -175,7 +170,7 @@ def _quad(Mx: F64, v: F64) -> float:
     return 0.5 * s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _scaled_metric(G: F64, rbp: float, JH: F64, H: F64, L: F64, Li: F64) -> bool:
     """``JH = L⁻ᵀ`` of the scaled metric ``D G D / G₀₀``, ``D = diag(1, 1/r_bp, 1/r_bp)`` (eq. 18–19)."""
     irb = 1.0 / rbp
@@ -187,29 +182,27 @@ def _scaled_metric(G: F64, rbp: float, JH: F64, H: F64, L: F64, Li: F64) -> bool
     return chol_inv_t_into(H, JH, L, Li)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _finite3(v: F64) -> bool:
     return np.isfinite(v[0]) and np.isfinite(v[1]) and np.isfinite(v[2])
 
 
-@njit(cache=True)
-def _project(MT: F64, jh: int, G00: float, sigma: float, rbp: float, ystar: F64, Ab: F64, bb: F64, nc: int,
-             WB: NDArray[np.bool_], warm: NDArray[np.bool_], y: F64, lam: F64, WF: F64,
-             act: NDArray[np.int64]) -> int:
+@njit(cache=True, inline="always")
+def _project(JH: F64, G00: float, sigma: float, rbp: float, ystar: F64, Ab: F64, bb: F64, nc: int,
+             tru: NDArray[np.bool_], warm: NDArray[np.bool_], excl: NDArray[np.bool_], y: F64, lam: F64, mu: F64,
+             xs: F64, xo: F64, wJ: F64, wR: F64, V: F64, act: NDArray[np.int64]) -> int:
     """Metric projection ``min ½|y − y*|²_G s.t. Ab ŷ <= bb`` in scaled variables ``ŷ`` on ``nc`` compact rows.
 
-    ``MT[jh]`` is ``L⁻ᵀ`` of the scaled metric, ``G00`` its scale; ``Ab``/``bb`` the scaled rows (``a·D``,
+    ``JH`` is ``L⁻ᵀ`` of the scaled metric, ``G00`` its scale; ``Ab``/``bb`` the scaled rows (``a·D``,
     ``rhs/σ``); ``warm`` their warm-start flags (updated); ``lam`` the multipliers in physical units.
+    The rest are :func:`~orbiter_ros.model.qp.gi_solve` work arrays (views made once by the caller:
+    creating views here would cost two atomic reference-count updates each, per call).
     """
     isig = 1.0 / sigma
-    xs = WF[_V_XS, :3]
-    xo = WF[_V_XO, :3]
     xs[0] = ystar[0] * isig
     xs[1] = ystar[1] * rbp * isig
     xs[2] = ystar[2] * rbp * isig
-    mu = WF[_F_MU]
-    st = gi_solve(MT[jh], xs, Ab[:nc], bb[:nc], WB[_B_TRUE, :nc], warm[:nc], xo, mu[:nc], MT[_MT_WJ], MT[_MT_WR],
-                  WF[_V_D, :3], WF[_V_Z, :3], WF[_V_R, :3], WF[_V_U, :4], act, WB[_B_EXCL, :nc], WF[_V_RN, :1])
+    st = gi_solve(JH, xs, Ab, bb, nc, tru, warm, xo, mu, wJ, wR, V, act, excl)
     y[0] = sigma * xo[0]
     y[1] = sigma * xo[1] / rbp
     y[2] = sigma * xo[2] / rbp
@@ -220,35 +213,22 @@ def _project(MT: F64, jh: int, G00: float, sigma: float, rbp: float, ystar: F64,
 
 
 @njit(cache=True)
-def _acc_lcp(P: F64, MT: F64, RW: F64, WF: F64, WA: F64, WI: NDArray[np.int64], WB: NDArray[np.bool_], m: int,
-             ncl: int, cdx: float, cdy: float, cddx: float, cddy: float, q: F64, v: F64, F: F64, h: float,
-             acc: F64, gc: F64) -> tuple[int, int]:
+def _acc_lcp(ell: float, rbp: float, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F64, a0r: F64, kap: F64, A1: F64,
+             A2: F64, lam: F64, cl: NDArray[np.int64], sup: NDArray[np.int64], rc: F64, bb: F64, WA: F64,
+             warm_a: NDArray[np.bool_], wc: NDArray[np.bool_], m: int, ncl: int, cdx: float, cdy: float,
+             cddx: float, cddy: float, q: F64, v: F64, F: F64, h: float, acc: F64, gc: F64, tmp3: F64, afree: F64,
+             lc: F64, tru: NDArray[np.bool_], excl: NDArray[np.bool_], mu: F64, xs: F64, xo: F64, wJ: F64, wR: F64,
+             V: F64, act: NDArray[np.int64]) -> tuple[int, int]:
     """Step (3): acceleration and contact forces from the acceleration-level LCP on the ``ncl`` closed rows
-    ``WI[_I_CL]``; writes the multipliers ``WF[_F_LAM]`` (all rows) and their support ``WI[_I_SUP]``.
+    ``cl``; writes the multipliers ``lam`` (all ``m`` rows) and their support ``sup``.
 
     Returns ``(status, support size)``.
     """
-    Cm = MT[_MT_C]
-    Km = MT[_MT_K]
-    ell = P[_P_ELL]
-    irb = 1.0 / P[_P_RBP]
-    lam = WF[_F_LAM]
-    A1 = WF[_F_A1]
-    A2 = WF[_F_A2]
-    a0r = RW[_R_A0]
-    kap = RW[_R_KAP]
-    cl = WI[_I_CL]
-    sup = WI[_I_SUP]
-    tmp3 = WF[_V_T3, :3]
-    afree = WF[_V_AF, :3]
-    rc = WF[_F_RC]
-    bb = WF[_F_BB]
-    warm_a = WB[_B_WA]
-    wc = WB[_B_WC]
+    irb = 1.0 / rbp
     for i in range(3):
         tmp3[i] = F[i] - (Cm[i, 0] * v[0] + Cm[i, 1] * v[1] + Cm[i, 2] * v[2]) \
             - (Km[i, 0] * q[0] + Km[i, 1] * q[1] + Km[i, 2] * q[2])
-    _mv(MT[_MT_MINV], tmp3, afree)
+    _mv(Minv, tmp3, afree)
     tol_v = 1e-9 * ell / h
     for k in range(m):
         lam[k] = 0.0
@@ -275,9 +255,8 @@ def _acc_lcp(P: F64, MT: F64, RW: F64, WF: F64, WA: F64, WI: NDArray[np.int64], 
             WA[j, 2] = A2[k] * irb
             bb[j] = rc[j] * isig
             wc[j] = warm_a[k]
-        lc = WF[_F_LC]
-        st = _project(MT, _MT_JM, MT[_MT_M][0, 0], sigma, P[_P_RBP], afree, WA, bb, nu, WB, wc, acc, lc, WF,
-                      WI[_I_ACT, :4])
+        st = _project(JM, Mm[0, 0], sigma, rbp, afree, WA, bb, nu, tru, wc, excl, acc, lc, mu, xs, xo, wJ, wR, V,
+                      act)
         for k in range(m):
             warm_a[k] = False
         for j in range(nu):
@@ -298,14 +277,10 @@ def _acc_lcp(P: F64, MT: F64, RW: F64, WF: F64, WA: F64, WI: NDArray[np.int64], 
     return st, nu
 
 
-@njit(cache=True)
-def _closed_list(WF: F64, WI: NDArray[np.int64], WB: NDArray[np.bool_], m: int, rows: NDArray[np.int64], nr: int,
-                 thr: float) -> tuple[int, int]:
-    """Update closed / just-closed flags of the rows ``rows[:nr]`` from the gaps ``WF[_F_G1]``; list them."""
-    g1 = WF[_F_G1]
-    closed = WB[_B_CLOSED]
-    just = WB[_B_JUST]
-    cl = WI[_I_CL]
+@njit(cache=True, inline="always")
+def _closed_list(g1: F64, closed: NDArray[np.bool_], just: NDArray[np.bool_], cl: NDArray[np.int64],
+                 rows: NDArray[np.int64], nr: int, thr: float) -> tuple[int, int]:
+    """Update the closed / just-closed flags of the rows ``rows[:nr]`` from the gaps ``g1``; list them in ``cl``."""
     ncl = 0
     nj = 0
     for j in range(nr):
@@ -345,11 +320,15 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
     r_o = P[_P_RO]
     pen = P[_P_PEN]
     thr_c = 1e-9 * ell
+    isig_p = 1.0 / ell
     margin = P[_P_MARGIN]
     Mm = MT[_MT_M]
     Cm = MT[_MT_C]
     Km = MT[_MT_K]
     Keff = MT[_MT_KEFF]
+    Hm = MT[_MT_H]
+    Lm = MT[_MT_L]
+    Lim = MT[_MT_LI]
     Kinv = MT[_MT_KINV]
     a0r = RW[_R_A0]
     bpos = RW[_R_BPOS]
@@ -395,6 +374,23 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
     wc = WB[_B_WC]
     just = WB[_B_JUST]
     closed_b = WB[_B_CLB]
+    warm_a = WB[_B_WA]
+    tru = WB[_B_TRUE]
+    excl = WB[_B_EXCL]
+    a1r = RW[_R_A1]
+    a2r = RW[_R_A2]
+    b_r = RW[_R_B]
+    Minv = MT[_MT_MINV]
+    JM = MT[_MT_JM]
+    JK = MT[_MT_JK]
+    wJ = MT[_MT_WJ]
+    wR = MT[_MT_WR]
+    mu = WF[_F_MU]
+    xs = WF[_V_XS, :3]
+    xo = WF[_V_XO, :3]
+    GV = WF[_V_GI:_V_GI + 5, :4]
+    tmp3 = WF[_V_T3, :3]
+    afree = WF[_V_AF, :3]
     N = X.shape[0]
     S[_S_ERR] = ERR_NONE
     for i in range(N):
@@ -439,14 +435,14 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
             cx, cy = r_o * np.cos(psi), r_o * np.sin(psi)
             cdx, cdy = r_o * w0 * np.sin(psi), -r_o * w0 * np.cos(psi)
             cddx, cddy = -r_o * w0 * w0 * np.cos(psi), -r_o * w0 * w0 * np.sin(psi)
-            _rows(RW, m, cx, cy, A1, A2)
+            _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
             for j in range(3):
                 q0[j] = S[_S_Q + j]
                 v0[j] = S[_S_V + j]
             hnom = P[_P_HMAX]
             if w0 != 0.0:
                 hnom = min(hnom, P[_P_STEP] / abs(w0))
-            _gaps(RW, m, A1, A2, q0, g1)
+            _gaps(a0r, b_r, m, A1, A2, q0, g1)
             for k in range(m):
                 if g1[k] < -pen:
                     code = ERR_PENETRATION
@@ -457,8 +453,9 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     cl[ncl] = k
                     ncl += 1
             if code == ERR_NONE:
-                st, _ = _acc_lcp(P, MT, RW, WF, WA, WI, WB, m, ncl, cdx, cdy, cddx, cddy, q0, v0, F0, hnom, a0,
-                                 gc0)
+                st, _ = _acc_lcp(ell, rbp, Mm, Cm, Km, Minv, JM, a0r, kap, A1, A2, lam, cl, sup, rc, bb, WA, warm_a,
+                                 wc, m, ncl, cdx, cdy, cddx, cddy, q0, v0, F0, hnom, a0, gc0, tmp3, afree, lc, tru,
+                                 excl, mu, xs, xo, wJ, wR, GV, act)
                 if st != 0:
                     code = ERR_QP
                 for j in range(3):
@@ -485,7 +482,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 for r_ in range(3):
                     for c_ in range(3):
                         Keff[r_, c_] = 4.0 / (h * h) * Mm[r_, c_] + 2.0 / h * Cm[r_, c_] + Km[r_, c_]
-                if _scaled_metric(Keff, rbp, MT[_MT_JK], MT[_MT_H], MT[_MT_L], MT[_MT_LI]):
+                if _scaled_metric(Keff, rbp, JK, Hm, Lm, Lim):
                     _inv3(Keff, Kinv)
                     S[_S_HC] = h
                 else:
@@ -521,7 +518,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 psidd = -alpha
                 gen_force(P, Lcx, Lcy, Lcz, psi, psid, psidd, F1)
                 sn, cs = np.sin(psi), np.cos(psi)
-                _rows(RW, m, r_o * cs, r_o * sn, A1, A2)
+                _rows(a1r, a2r, kap, m, r_o * cs, r_o * sn, A1, A2)
                 # --- position QP (eq. 17 as a QP)
                 for r_ in range(3):
                     tmp[r_] = c4 * (q0[r_] + h * v0[r_]) + a0[r_]
@@ -532,7 +529,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 _mv(Kinv, feff, qstar)  # unconstrained minimiser q* = K_eff⁻¹ f_eff
                 nc = 0
                 if screen:
-                    _gaps(RW, m, A1, A2, qstar, gs)
+                    _gaps(a0r, b_r, m, A1, A2, qstar, gs)
                     for k in range(m):
                         if gs[k] < margin or closed[k] or warm_p[k]:
                             cand[nc] = k
@@ -551,11 +548,18 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         bb[j] = bpos[k]
                         wc[j] = warm_p[k]
                     S[_S_NQP] += 1.0
-                    st = _project(MT, _MT_JK, G00, ell, rbp, qstar, WA, bb, nc, WB, wc, q1, lc, WF, act)
+                    if nc == 0:  # no row near contact: q* with the QP's scaling round trip (same bits)
+                        q1[0] = ell * (qstar[0] * isig_p)
+                        q1[1] = ell * (qstar[1] * rbp * isig_p) / rbp
+                        q1[2] = ell * (qstar[2] * rbp * isig_p) / rbp
+                        st = 0
+                    else:
+                        st = _project(JK, G00, ell, rbp, qstar, WA, bb, nc, tru, wc, excl, q1, lc, mu, xs, xo, wJ,
+                                      wR, GV, act)
                     if st != 0:
                         code = ERR_QP
                         break
-                    _gaps(RW, m, A1, A2, q1, g1)
+                    _gaps(a0r, b_r, m, A1, A2, q1, g1)
                     if full:
                         break
                     # exactness check: every row that ends closed must have been in the QP
@@ -606,7 +610,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 S[_S_DS] += dD
                 S[_S_WC] += dC
                 # closed flags: every closed row is a candidate (or the set is full)
-                ncl, n_just = _closed_list(WF, WI, WB, m, cand, nc, thr_c)
+                ncl, n_just = _closed_list(g1, closed, just, cl, cand, nc, thr_c)
                 if paper:
                     for k in range(m):
                         lam[k] = 0.0
@@ -649,8 +653,8 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                             wc[nj + jj] = False
                         for c_ in range(3):
                             tmp[c_] = v1[c_]
-                        st = _project(MT, _MT_JM, Mm[0, 0], sig_v, rbp, tmp, WA, bb, 2 * nj, WB, wc, v1, lc, WF,
-                                      act)
+                        st = _project(JM, Mm[0, 0], sig_v, rbp, tmp, WA, bb, 2 * nj, tru, wc, excl, v1, lc, mu, xs,
+                                      xo, wJ, wR, GV, act)
                         if st != 0:
                             code = ERR_QP
                             break
@@ -668,7 +672,8 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                             wc[j] = warm_v[k]
                         for c_ in range(3):
                             tmp[c_] = v1[c_]
-                        st = _project(MT, _MT_JM, Mm[0, 0], sig_v, rbp, tmp, WA, bb, ncl, WB, wc, v1, lc, WF, act)
+                        st = _project(JM, Mm[0, 0], sig_v, rbp, tmp, WA, bb, ncl, tru, wc, excl, v1, lc, mu, xs, xo,
+                                      wJ, wR, GV, act)
                         if st != 0:
                             code = ERR_QP
                             break
@@ -683,8 +688,21 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         k = cl[j]
                         fam_imp[fam[k]] += limp[k]
                     # (3) acceleration-level LCP
-                    st, nsup = _acc_lcp(P, MT, RW, WF, WA, WI, WB, m, ncl, cdx, cdy, cddx, cddy, q1, v1, F1, h, a1,
-                                        gc1)
+                    if ncl == 0:  # no closed row: free acceleration (the LCP's arithmetic without the call)
+                        for r_ in range(3):
+                            tmp3[r_] = F1[r_] - (Cm[r_, 0] * v1[0] + Cm[r_, 1] * v1[1] + Cm[r_, 2] * v1[2]) \
+                                - (Km[r_, 0] * q1[0] + Km[r_, 1] * q1[1] + Km[r_, 2] * q1[2])
+                        _mv(Minv, tmp3, a1)
+                        for k in range(m):
+                            lam[k] = 0.0
+                        gc1[0] = 0.0
+                        gc1[1] = 0.0
+                        gc1[2] = 0.0
+                        st, nsup = 0, 0
+                    else:
+                        st, nsup = _acc_lcp(ell, rbp, Mm, Cm, Km, Minv, JM, a0r, kap, A1, A2, lam, cl, sup, rc, bb,
+                                            WA, warm_a, wc, m, ncl, cdx, cdy, cddx, cddy, q1, v1, F1, h, a1, gc1, tmp3,
+                                            afree, lc, tru, excl, mu, xs, xo, wJ, wR, GV, act)
                     if st != 0:
                         code = ERR_QP
                         break
@@ -732,14 +750,14 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
             return
         # ---- outputs at the sample
         psi = P[_P_PHIE] - 0.5 * np.pi - S[_S_TH]
-        _rows(RW, m, r_o * np.cos(psi), r_o * np.sin(psi), A1, A2)
+        _rows(a1r, a2r, kap, m, r_o * np.cos(psi), r_o * np.sin(psi), A1, A2)
         for j in range(3):
             OF[i, _O_Q + j] = S[_S_Q + j]
             OF[i, _O_V + j] = S[_S_V + j]
             OF[i, _O_A + j] = S[_S_A + j]
             q1[j] = S[_S_Q + j]
             v1[j] = S[_S_V + j]
-        _gaps(RW, m, A1, A2, q1, g1)
+        _gaps(a0r, b_r, m, A1, A2, q1, g1)
         for k in range(m):
             OM[i, k] = closed[k]
         for f in range(NF):
@@ -779,7 +797,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
         ON[i, NF] = nsub
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _inv3(G: F64, out: F64) -> None:
     """Inverse of a 3×3 matrix by the adjugate (used for the well-conditioned K_eff)."""
     a, b_, c = G[0, 0], G[0, 1], G[0, 2]
