@@ -53,23 +53,42 @@ def rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def results_bag_cost(chunks: list[Any], tmp: Path) -> dict[str, float]:
-    """µs per sample to write the pipeline outputs: rosbags per-message path vs the block writer."""
+def results_bag_cost(chunks: list[Any], tmp: Path) -> dict[str, dict[str, float]]:
+    """µs per sample to write the pipeline outputs, by part: rosbags per-message path vs the block writer.
+
+    Parts: ``messages`` (the four per-sample topics), ``events`` (the DiagnosticArray of contact
+    episodes), ``open_close`` (creating the bag; closing it: last chunk's zstd, summary, metadata.yaml).
+    """
     from orbiter_ros.adapters.results import ResultsBag
 
     n = sum(len(c.state) for c in chunks)
-    out = {}
+    out: dict[str, dict[str, float]] = {}
+    clock = time.perf_counter
     for batched in (False, True, False, True):
         p = tmp / f"rb-{batched}" / "results"
         shutil.rmtree(p.parent, ignore_errors=True)
-        t0 = time.perf_counter()
+        t = dict.fromkeys(("messages", "events", "open_close"), 0.0)
+        t0 = clock()
         rb = ResultsBag(p, True, batched=batched)
+        t["open_close"] += clock() - t0
         for c in chunks:
+            ev, c.monitor.events = c.monitor.events, []
+            t0 = clock()
             rb.write(c.loads, c.state, c.monitor)
+            t1 = clock()
+            if ev:
+                rb.write_events(int(c.state.stamp_ns[-1]), ev)
+            t["events"] += clock() - t1
+            t["messages"] += t1 - t0
+            c.monitor.events = ev
+        t0 = clock()
         rb.close()
-        us = (time.perf_counter() - t0) / n * 1e6
+        t["open_close"] += clock() - t0
         key = "block" if batched else "per_message"
-        out[key] = min(out.get(key, float("inf")), us)
+        us = {k: v / n * 1e6 for k, v in t.items()}
+        us["total"] = sum(us.values())
+        if key not in out or us["total"] < out[key]["total"]:
+            out[key] = us
     return out
 
 
@@ -132,15 +151,19 @@ def main() -> int:
             dur = next(b for n_, b in rows if n_ == "steady-high-load-a")["duration_s"]
             print(f"cold CLI process `orbiter replay` (default bag, interpreter start to exit): {t_cli:.2f} s "
                   f"= {dur / t_cli:.2f}x real time")
-        print(f"results bag write path ({BAGS[0]} outputs): rosbags per-message Writer.write "
-              f"{cost['per_message']:.1f} us/sample -> block writer {cost['block']:.1f} us/sample")
+        nev = sum(len(c.monitor.events) for c in captured)
+        for key, what in (("per_message", "rosbags per-message Writer.write"), ("block", "block writer")):
+            c = cost[key]
+            print(f"results bag write path, {what} ({BAGS[0]} outputs, {nev} contact events): "
+                  f"{c['total']:.1f} us/sample (messages {c['messages']:.1f}, events {c['events']:.1f}, "
+                  f"open+close {c['open_close']:.1f})")
         print("headline: replay_realtime_factor is the STREAMING LOOP's real-time factor (read + pipeline + "
               "results bag + .rrd + report) on the slowest bundled bag; set-up and plots are one-time costs "
               "reported separately (replay_end_to_end_realtime_factor)")
         print(f"replay_realtime_factor: {slow[1]['stream_realtime_factor']:.2f}")
         print(f"replay_slowest_bag: {slow[0]}")
         print(f"replay_end_to_end_realtime_factor: {slow_e2e[1]['realtime_factor']:.2f}")
-        print(f"replay_results_bag_us_per_sample: {cost['block']:.2f}")
+        print(f"replay_results_bag_us_per_sample: {cost['block']['total']:.2f}")
         print(f"replay_peak_rss_mb: {rss_mb():.0f}")
         print("target: replay_realtime_factor >= 50 (SPEC §6)")
     finally:
