@@ -52,7 +52,8 @@ def check_pressures(stamp_ns: np.ndarray, names: Sequence[str], p_pa: np.ndarray
         v = p_pa[i, j]
         why = "not finite" if not math.isfinite(v) else ("not positive (absolute pressure)" if v <= 0
                                                          else f"above {PRESSURE_MAX_PA:g} Pa")
-        raise InputDataError(f"{topic}: channel {names[j]!r}, {_stamp(int(stamp_ns[i]))}: pressure {v!r} Pa is {why}")
+        raise InputDataError(f"{topic}: channel {names[j]!r}, {_stamp(int(stamp_ns[i]))}: pressure {float(v)!r} Pa "
+                             f"is {why}")
 
 
 class IngestStage:
@@ -112,6 +113,16 @@ class IngestStage:
         if not np.isfinite(om).all() or not np.isfinite(rig.crank_rad).all():
             i = int(np.flatnonzero(~(np.isfinite(om) & np.isfinite(rig.crank_rad)))[0])
             raise InputDataError(f"/rig/crank: {_stamp(int(rig.stamp_ns[i]))}: crank angle or shaft speed not finite")
+        th = rig.crank_rad
+        out = (th < -1e-9) | (th > 2 * math.pi + 1e-9)
+        if out.any():
+            i = int(np.flatnonzero(out)[0])
+            raise InputDataError(f"/rig/crank: position[0] (crank angle), {_stamp(int(rig.stamp_ns[i]))}: "
+                                 f"{float(th[i]):g} rad is outside [0, 2 pi) (the contract's wrapped crank angle)")
+        if (om < 0).any():
+            i = int(np.flatnonzero(om < 0)[0])
+            raise InputDataError(f"/rig/crank: velocity[0] (shaft speed), {_stamp(int(rig.stamp_ns[i]))}: "
+                                 f"{float(om[i]):g} rad/s is negative (reverse rotation is outside the model)")
         alpha = self._alpha(rig.stamp_ns, om)
         p = {n: rig.pressures_pa[:, j] for n, j in self._cols}
         pbc = rig.pressures_pa[:, self._i_bc]
@@ -152,6 +163,9 @@ class DynamicsStage:
 
     GAP_SAMPLES = 20
     """A sample interval longer than this many nominal periods is noted as a gap (and bridged)."""
+    CRANK_JUMP_RAD = math.radians(20.0)
+    """A crank advance differing from the shaft speed's (trapezoidal) prediction by more than this (rad)
+    is noted as a crank-angle jump; the solver spreads the difference over the sample interval."""
 
     def __init__(self, design: Design, scheme: str | None = None, sample_rate_hz: float | None = None,
                  start_from_equilibrium: bool = True) -> None:
@@ -165,6 +179,7 @@ class DynamicsStage:
         self.notes: list[str] = []
         self._started = False
         self._last_ns = -1
+        self._last_crank = (0.0, 0.0)
 
     def reset(self) -> None:
         self._started = False
@@ -205,10 +220,28 @@ class DynamicsStage:
         for i in (int(k) for k in np.flatnonzero(dt_s > self.GAP_SAMPLES * self.period_s)):
             if prev[i] >= 0:
                 self.notes.append(f"gap of {dt_s[i] * 1e3:.1f} ms before {_stamp(int(st[i]))}: bridged")
+        self._note_crank(st, loads.crank_rad, loads.omega_rad_s, dt_s, prev >= 0)
         res = self.solver.advance_many(loads.t_s, loads.crank_rad, loads.omega_rad_s, F)
         self._last_ns = int(st[-1])
+        self._last_crank = (float(loads.crank_rad[-1]), float(loads.omega_rad_s[-1]))
         return StateChunk(st, loads.t_s, loads.crank_rad, loads.omega_rad_s, res.q, res.qd, res.qdd,
                           res.contact_force_N, res.min_gap_m, res.active_points, res.energy_J)
+
+    def _note_crank(self, st: np.ndarray, th: np.ndarray, om: np.ndarray, dt_s: np.ndarray,
+                    has_prev: np.ndarray) -> None:
+        """Notes (carry on) for crank-angle jumps and a stopped shaft (speed 0 rad/s) in a chunk."""
+        th_p = np.concatenate([[self._last_crank[0]], th[:-1]])
+        om_p = np.concatenate([[self._last_crank[1]], om[:-1]])
+        r = th - (th_p + 0.5 * (om + om_p) * dt_s)
+        r = r - 2.0 * np.pi * np.floor((r + np.pi) / (2.0 * np.pi))
+        jump = has_prev & (dt_s <= self.GAP_SAMPLES * self.period_s) & (np.abs(r) > self.CRANK_JUMP_RAD)
+        stop = (om == 0.0) & ((om_p != 0.0) | ~has_prev)
+        for i in (int(k) for k in np.flatnonzero(jump | stop)):
+            if jump[i]:
+                self.notes.append(f"crank-angle jump of {math.degrees(r[i]):+.1f} deg (beyond the shaft speed's "
+                                  f"advance) at {_stamp(int(st[i]))}: continued")
+            if stop[i]:
+                self.notes.append(f"shaft stopped (speed 0 rad/s) at {_stamp(int(st[i]))}: continued")
 
     def _empty(self) -> StateChunk:
         z = np.zeros((0, 3))

@@ -26,7 +26,7 @@ import contextlib
 import json
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -52,6 +52,13 @@ class ReplayOptions:
     max_samples: int = 0
     on_chunk: Callable[[Any], None] | None = None
     extra_summary: dict[str, Any] = field(default_factory=dict)
+    rig_chunks: Iterable[Any] | None = None
+    """Replay these :class:`orbiter_ros.records.RigChunk` s instead of reading the bag (``bag`` then only
+    names the run; e.g. data generated on the fly, ``bench/longrun.py``)."""
+    source: str = "transducers"
+    """Pressure source of ``rig_chunks``: ``"transducers"`` or ``"chambers"``."""
+    total_samples: int = 0
+    """Number of samples in ``rig_chunks`` (progress bar only; 0 = unknown)."""
 
 
 class _Stop:
@@ -90,14 +97,16 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     clock = time.perf_counter
     t_wall0 = clock()
     tm = dict.fromkeys(("setup_s", "read_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s", "plots_s"), 0.0)
-    stream0 = RigBagStream(bag, probes=False, chunk_samples=1)
-    summ = stream0.summary
-    source = "transducers" if PRESSURES_TOPIC in summ.topics else (
-        "chambers" if CHAMBER_PRESSURES_TOPIC in summ.topics else None)
-    if source is None:
-        raise OrbiterError(f"{bag}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in the bag")
-    stream = RigBagStream(bag, source=source, probes=True, chunk_samples=opts.chunk_samples)
-    n_total = summ.topics[CRANK_TOPIC].count if CRANK_TOPIC in summ.topics else 0
+    stream: Iterable[Any]
+    if opts.rig_chunks is not None:
+        source, stream, n_total = opts.source, opts.rig_chunks, opts.total_samples
+    else:
+        summ = RigBagStream(bag, probes=False, chunk_samples=1).summary
+        if PRESSURES_TOPIC not in summ.topics and CHAMBER_PRESSURES_TOPIC not in summ.topics:
+            raise OrbiterError(f"{bag}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in the bag")
+        source = "transducers" if PRESSURES_TOPIC in summ.topics else "chambers"
+        stream = RigBagStream(bag, source=source, probes=True, chunk_samples=opts.chunk_samples)
+        n_total = summ.topics[CRANK_TOPIC].count if CRANK_TOPIC in summ.topics else 0
     pipe: Pipeline | None = None
     results: ResultsBag | None = None
     rr: Any = None
@@ -173,6 +182,16 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                         rr.log_events(tail)
                     if acc is not None:
                         acc.add_events(tail)
+    except OrbiterError as e:  # bad input mid-bag: say where it stopped; the outputs so far are closed below
+        e.args = (f"{e}; stopped after {n_done}" + (f" of {n_total}" if n_total else "") + " samples" + (
+            f" (last processed: stamp {last_stamp} ns, t = {last_t:.6f} s); the results bag and recording in "
+            f"{out} hold every sample up to there" if last_stamp is not None else "; no sample was processed"),)
+        with contextlib.suppress(OSError):
+            (out / "summary.json").write_text(json.dumps(
+                {"bag": str(bag), "error": str(e), "samples": n_done, "samples_in_bag": n_total,
+                 "last_sample_stamp_ns": last_stamp, "last_sample_t_s": last_t, "notes": notes[:100],
+                 "notes_total": len(notes)}, indent=2) + "\n", encoding="utf-8")
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -690,6 +690,8 @@ class RigBagStream:
         self.t0_ns: int | None = None
 
     def __iter__(self) -> Iterator[RigChunk]:
+        from orbiter_ros.pipeline import PRESSURE_MAX_PA
+
         for c in iter_samples(self.path, self.topics, chunk_samples=self.chunk_samples, missing=self.missing,
                               channels=self.channels):
             if self.t0_ns is None:
@@ -700,9 +702,19 @@ class RigBagStream:
                 raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
                                      f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} must be > 0 "
                                      "(absolute pressure)")
+            if pr.size and not (pr <= PRESSURE_MAX_PA).all():
+                i, j = np.argwhere(~(pr <= PRESSURE_MAX_PA))[0]
+                raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
+                                     f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} is above "
+                                     f"{PRESSURE_MAX_PA:g} Pa (absurd for a compressor; a unit or scaling error?)")
             if c.velocity[CRANK_TOPIC].shape[1] < 1:
                 raise InputDataError(f"{self.path}: {CRANK_TOPIC}: no velocity (shaft speed, rad/s) in the crank "
                                      "messages")
+            om = c.velocity[CRANK_TOPIC][:, 0]
+            if (om < 0).any():
+                i = int(np.flatnonzero(om < 0)[0])
+                raise InputDataError(f"{self.path}: {CRANK_TOPIC}: sample {c.index0 + i}: shaft speed velocity[0] = "
+                                     f"{om[i]:g} rad/s is negative (reverse rotation is outside the model)")
             t_s = (c.stamp_ns - self.t0_ns).astype(np.float64) * 1e-9
             yield RigChunk(c.stamp_ns.copy(), t_s, c.crank_rad.copy(), c.omega_rad_s.copy(),
                            c.names[self.pressure_topic], pr,

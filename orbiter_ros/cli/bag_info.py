@@ -60,6 +60,12 @@ class TopicStats:
     first_nonpositive: str = ""
     crank_range: int = 0
     first_crank_range: str = ""
+    absurd: int = 0
+    first_absurd: str = ""
+    negative_speed: int = 0
+    first_negative_speed: str = ""
+    notes: list[str] = field(default_factory=list)
+    last_crank: tuple[float, float] | None = None
     stamps: list[np.ndarray] = field(default_factory=list)
 
 
@@ -103,6 +109,23 @@ def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
                     i, j = np.argwhere(nonpos)[0]
                     s.first_nonpositive = (f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = "
                                            f"{b.position[i, j]:g} Pa")
+        if b.topic in (contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC) and b.position.size:
+            from orbiter_ros.pipeline import PRESSURE_MAX_PA
+
+            hi = np.isfinite(b.position) & (b.position > PRESSURE_MAX_PA)
+            if hi.any():
+                s.absurd += int(hi.any(axis=1).sum())
+                if not s.first_absurd:
+                    i, j = np.argwhere(hi)[0]
+                    s.first_absurd = f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = {b.position[i, j]:g} Pa"
+        if b.topic == contract.CRANK_TOPIC and b.velocity.size:
+            neg = b.velocity[:, 0] < 0
+            if neg.any():
+                s.negative_speed += int(neg.sum())
+                if not s.first_negative_speed:
+                    i = int(np.flatnonzero(neg)[0])
+                    s.first_negative_speed = f"sample {b.index0 + i} ({b.velocity[i, 0]:g} rad/s)"
+            _crank_notes(s, b.index0, st, b.position[:, 0], b.velocity[:, 0])
         if b.topic == contract.CRANK_TOPIC and b.position.size:
             th = b.position[:, 0]
             out = np.isfinite(th) & ((th < 0) | (th >= 2 * math.pi))
@@ -117,6 +140,41 @@ def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
         if b.topic.startswith("/rig/"):
             s.stamps.append(st.copy())
     return stats
+
+
+def _crank_notes(s: TopicStats, index0: int, st: np.ndarray, th: np.ndarray, om: np.ndarray) -> None:
+    """Notes (not violations: the replay carries on) for gaps, crank-angle jumps and a stopped shaft,
+    with the thresholds of ``orbiter_ros.pipeline.DynamicsStage``."""
+    from orbiter_ros.pipeline import DynamicsStage
+
+    period = 1.0 / contract.SAMPLE_RATE_HZ
+    has = np.ones(len(st), bool)
+    st_p, th_p, om_p = np.empty(len(st), np.int64), np.empty(len(st)), np.empty(len(st))
+    st_p[1:], th_p[1:], om_p[1:] = st[:-1], th[:-1], om[:-1]
+    if s.last_ns is None or s.last_crank is None:
+        has[0] = False
+        st_p[0], th_p[0], om_p[0] = st[0], th[0], om[0]
+    else:
+        st_p[0], (th_p[0], om_p[0]) = s.last_ns, s.last_crank
+    s.last_crank = (float(th[-1]), float(om[-1]))
+    dt = (st - st_p).astype(np.float64) * 1e-9
+    r = th - (th_p + 0.5 * (om + om_p) * dt)
+    r = r - 2 * np.pi * np.floor((r + np.pi) / (2 * np.pi))
+    gap = has & (dt > DynamicsStage.GAP_SAMPLES * period)
+    jump = has & ~gap & (dt > 0) & (np.abs(r) > DynamicsStage.CRANK_JUMP_RAD)
+    stop = (om == 0) & (~has | (om_p != 0))
+    for i in (int(k) for k in np.flatnonzero(gap | jump | stop)):
+        if len(s.notes) >= 20:
+            break
+        if gap[i]:
+            s.notes.append(f"gap of {dt[i] * 1e3:.1f} ms ({dt[i] / period - 1:.0f} samples missing) before sample "
+                           f"{index0 + i} ({int(st[i])} ns): the replay bridges it")
+        if jump[i]:
+            s.notes.append(f"crank-angle jump of {np.degrees(r[i]):+.1f} deg at sample {index0 + i} "
+                           f"({int(st[i])} ns): the replay carries on")
+        if stop[i]:
+            s.notes.append(f"shaft stopped (speed 0 rad/s) at sample {index0 + i} ({int(st[i])} ns): the replay "
+                           "carries on")
 
 
 def check_bag(bag: str | Path, design: Any) -> dict[str, Any]:
@@ -144,6 +202,14 @@ def check_bag(bag: str | Path, design: Any) -> dict[str, Any]:
             viol.append(f"{t}: {s.nonpositive} sample(s) with pressure <= 0 Pa; first at {s.first_nonpositive}")
         if s.crank_range:
             viol.append(f"{t}: {s.crank_range} crank angle(s) outside [0, 2 pi); first at {s.first_crank_range}")
+        if s.absurd:
+            from orbiter_ros.pipeline import PRESSURE_MAX_PA
+
+            viol.append(f"{t}: {s.absurd} sample(s) with pressure above {PRESSURE_MAX_PA:g} Pa; first at "
+                        f"{s.first_absurd}")
+        if s.negative_speed:
+            viol.append(f"{t}: {s.negative_speed} sample(s) with negative shaft speed velocity[0] (reverse rotation); "
+                        f"first at {s.first_negative_speed}")
     # every /rig/* sample shares its stamp with a crank sample
     if contract.CRANK_TOPIC in stats and stats[contract.CRANK_TOPIC].stamps:
         crank = np.concatenate(stats[contract.CRANK_TOPIC].stamps)
@@ -168,7 +234,8 @@ def check_bag(bag: str | Path, design: Any) -> dict[str, Any]:
                          "channels": list(st_.names) if st_ else []}
     return {"bag": str(p), "storage": summ.storage, "messages": summ.message_count,
             "start_ns": summ.start_ns, "duration_s": summ.duration_s, "custom_data": summ.custom_data,
-            "synthetic": summ.custom_data.get("synthetic") == "true", "topics": topics_out, "violations": viol}
+            "synthetic": summ.custom_data.get("synthetic") == "true", "topics": topics_out, "violations": viol,
+            "notes": [f"{t}: {n}" for t in js for n in stats[t].notes]}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -187,6 +254,8 @@ def run(args: argparse.Namespace) -> int:
         for t, d in sorted(rep["topics"].items()):
             rate = f"{d['rate_hz']:.2f}" if d["rate_hz"] else "-"
             print(f"{t:<26} {d['type']:<30} {d['count']:>8} {rate:>10}  {', '.join(d['channels'])}")
+        for n in rep["notes"]:
+            print(f"note: {n}")
         if not rep["violations"]:
             print(f"contract: OK (design {design.name}; {contract.SAMPLE_RATE_HZ:g} Hz nominal)")
     if rep["violations"]:

@@ -1,0 +1,194 @@
+"""The bad-input corpus through the real CLI: ``orbiter replay`` and ``orbiter bag-info`` as processes.
+
+For every case of ``test/bad_inputs`` (one defect per bag): an error case exits 2 with one line on
+stderr naming the topic/channel and the sample; a continue case exits 0 and says where (a note);
+never a traceback, never a hang (subprocess timeouts), never a NaN in what was written (the
+results bag is read back with rosbags' AnyReader). A replay that fails at 60 % of a long bag
+leaves a readable results bag and ``.rrd`` holding every sample before the last chunk boundary,
+and says where it stopped. Each design-file error of ``test/test_design.py`` goes through
+``orbiter replay --config``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from bad_inputs import BAG_CASES, N_SAMPLES, BagCase, tiled_rig, write_rig_bag
+from rosutil import numeric, read_topics, stamp
+
+from orbiter_ros import outputs
+
+TIMEOUT_S = 300.0
+"""A subprocess running longer than this is a hang (a 400-sample replay takes ~10 s on a busy machine)."""
+ORBITER = [sys.executable, "-m", "orbiter_ros"]
+
+
+def run_both(cmds: list[list[str]]) -> list[subprocess.CompletedProcess[str]]:
+    """Run the commands concurrently; fail (not hang) if one outlives TIMEOUT_S."""
+    procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
+    out = []
+    for c, p in zip(cmds, procs, strict=True):
+        try:
+            so, se = p.communicate(timeout=TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            for q in procs:
+                q.kill()
+            pytest.fail(f"hang: {' '.join(c)} still running after {TIMEOUT_S:g} s")
+        out.append(subprocess.CompletedProcess(c, p.returncode, so, se))
+    return out
+
+
+def assert_clean_error(r: subprocess.CompletedProcess[str], command: str, words: tuple[str, ...]) -> str:
+    """Exit 2, no traceback, one error line on stderr holding every word; returns that line."""
+    assert "Traceback" not in r.stderr + r.stdout, r.stderr[-3000:]
+    assert r.returncode == 2, (r.returncode, r.stderr[-3000:])
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"orbiter {command}: error: ")
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
+
+
+def read_results(results: Path) -> dict[str, list[tuple[int, Any]]]:
+    """The results bag read back; asserts every number in it is finite and the contact invariants hold."""
+    msgs = read_topics(results)
+    for topic in (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC):
+        for _t, m in msgs.get(topic, []):
+            v = numeric(m)
+            assert np.isfinite(v).all(), (topic, stamp(m), v)
+    tol = 1e-6  # m: the solver's penetration tolerance is far below
+    for _t, m in msgs.get(outputs.CONTACT_TOPIC, []):
+        assert min(m.effort) >= 0.0, m.effort  # contact forces (N)
+        assert min(m.position) >= -tol, m.position  # smallest gaps (m)
+    return msgs
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("bad_inputs")
+
+
+@pytest.mark.parametrize("case", BAG_CASES, ids=[c.name for c in BAG_CASES])
+def test_bag_case(case: BagCase, corpus: Path) -> None:
+    bag = case.build(corpus / case.name)
+    out = corpus / f"out-{case.name}"
+    rep, info = run_both([[*ORBITER, "replay", str(bag), "--out", str(out), "--quiet", "--no-rrd"],
+                          [*ORBITER, "bag-info", str(bag)]])
+    # orbiter replay
+    if case.replay == "error":
+        line = assert_clean_error(rep, "replay", case.replay_words)
+        assert "stopped" in line or "cannot read bag" in line or "neither" in line
+        if (out / "results").exists():  # anything written before the error is readable and finite
+            read_results(out / "results")
+    else:
+        assert "Traceback" not in rep.stderr, rep.stderr[-3000:]
+        assert rep.returncode == 0, rep.stderr[-3000:]
+        summary = json.loads((out / "summary.json").read_text())
+        notes = " | ".join(summary["notes"])
+        for w in case.replay_words:
+            assert w in notes, (w, notes)
+        msgs = read_results(out / "results")
+        n_in = N_SAMPLES - (50 if case.name == "short-dropout" else 0)
+        assert summary["samples"] == n_in
+        assert len(msgs[outputs.STATE_TOPIC]) == n_in
+    # orbiter bag-info
+    if case.bag_info == "error":
+        assert_clean_error(info, "bag-info", case.bag_info_words[:1])
+        text = info.stdout + info.stderr
+        for w in case.bag_info_words:
+            assert w in text, (w, text)
+    else:
+        assert "Traceback" not in info.stderr, info.stderr[-3000:]
+        assert info.returncode == 0, info.stderr[-3000:]
+        notes = [ln for ln in info.stdout.splitlines() if ln.startswith("note: ")]
+        assert any(all(w in n for w in case.bag_info_words) for n in notes), info.stdout
+
+
+# ------------------------------------------------------------------------------------------------
+# a replay that fails mid-bag keeps everything written so far
+# ------------------------------------------------------------------------------------------------
+def rrd_times(path: Path, entity: str = "/model/wobble/z_o_m") -> np.ndarray:
+    """The ``time`` timeline (ns) of one entity's rows in an .rrd (rerun.chunk.RrdReader)."""
+    from rerun.chunk import RrdReader
+
+    batches = [c.to_record_batch() for c in RrdReader(path).stream().to_chunks() if c.entity_path == entity]
+    t = [b.column("time").cast("int64").to_numpy() for b in batches if "time" in b.schema.names]
+    return np.sort(np.concatenate(t)) if t else np.zeros(0, np.int64)
+
+
+def test_failure_mid_bag_keeps_outputs(corpus: Path) -> None:
+    n, bad = 10_000, 6_000
+    d = tiled_rig(n)
+    d.pressures_pa[bad, 1] = math.nan
+    bag = write_rig_bag(corpus / "nan-at-60pct", d)
+    out = corpus / "out-nan-at-60pct"
+    (r,) = run_both([[*ORBITER, "replay", str(bag), "--out", str(out), "--quiet"]])
+    line = assert_clean_error(r, "replay", ("/rig/pressures", f"sample {bad}", "'t2'", "stopped after"))
+    m = re.search(r"stopped after (\d+) of (\d+) samples \(last processed: stamp (\d+) ns", line)
+    assert m, line
+    done, total, last = (int(g) for g in m.groups())
+    assert total == n and 0 < done <= bad
+    assert last == int(d.stamp_ns[done - 1])
+    msgs = read_results(out / "results")
+    st = [stamp(m) for _t, m in msgs[outputs.STATE_TOPIC]]
+    np.testing.assert_array_equal(st, d.stamp_ns[:done])
+    t = rrd_times(out / "recording.rrd")
+    np.testing.assert_array_equal(t, d.stamp_ns[:done])
+    s = json.loads((out / "summary.json").read_text())
+    assert s["samples"] == done and s["last_sample_stamp_ns"] == last and "sample 6000" in s["error"]
+
+
+# ------------------------------------------------------------------------------------------------
+# design files with each kind of error (the catalogue of test_design.py) through orbiter replay --config
+# ------------------------------------------------------------------------------------------------
+_DRIVER = textwrap.dedent("""
+    import contextlib, io, json, sys
+    from orbiter_ros.cli import main
+    res = []
+    for f, out in json.loads(sys.argv[1]):
+        err = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(err):
+                rc = main(["replay", "--config", f, "--out", out, "--quiet"])
+        except BaseException as e:  # anything escaping main() is what a user would see as a traceback
+            rc, err = -1, io.StringIO(f"ESCAPED {type(e).__name__}: {e}")
+        res.append([rc, err.getvalue()])
+    print(json.dumps(res))
+""")
+
+
+def test_design_errors_through_replay_cli(tmp_path: Path) -> None:
+    from test_design import CASES
+
+    jobs = []
+    for i, (_what, data, _field, _words) in enumerate(CASES):
+        f = tmp_path / f"design{i}.yaml"
+        f.write_text(yaml.safe_dump(data))
+        jobs.append([str(f), str(tmp_path / f"out{i}")])
+    # every case in one process (the CLI's main(), as the console script calls it) ...
+    r = subprocess.run([sys.executable, "-c", _DRIVER, json.dumps(jobs)], capture_output=True, text=True,
+                       timeout=TIMEOUT_S)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    for (what, _data, field, words), (f, out), (rc, err) in zip(CASES, jobs, res, strict=True):
+        assert rc == 2, (what, rc, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("orbiter replay: error: "), (what, err)
+        assert f in lines[0] and f"'{field}'" in lines[0] and words in lines[0], (what, lines[0])
+        assert not Path(out).exists(), what  # nothing written for an invalid design
+    # ... and three of them as real processes (exit code and stderr end to end)
+    picks = [0, 12, 14]
+    procs = run_both([[*ORBITER, "replay", "--config", jobs[i][0], "--out", jobs[i][1], "--quiet"] for i in picks])
+    for i, p in zip(picks, procs, strict=True):
+        assert_clean_error(p, "replay", (jobs[i][0], f"'{CASES[i][2]}'", CASES[i][3]))
