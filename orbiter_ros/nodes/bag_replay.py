@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -116,6 +117,7 @@ class BagReplay(Node):
         self.stalls = 0
         self.max_stalls = 3
         self._done = 0
+        self.n_published = 0  # samples published so far (for the message when interrupted)
         self.recorder: ResultsRecorder | None = None
         if self.record:
             self.recorder = ResultsRecorder(Path(self.record), {t: _TYPES[t] for t in RECORD_TOPICS})
@@ -181,6 +183,7 @@ class BagReplay(Node):
             for topic, raw in group:
                 self.pubs[topic].publish(raw)
             n_pub += 1
+            self.n_published = n_pub
             executor.spin_once(timeout_sec=0.0)
 
         last = -1
@@ -295,8 +298,14 @@ def main(argv: list[str] | None = None) -> int:
         node.get_logger().error(str(e))
         print(f"bag_replay: error: {e}", file=sys.stderr)
         rc = 2
-    except KeyboardInterrupt:
-        rc = 130
+    except (KeyboardInterrupt, ExternalShutdownException) as e:  # SIGINT; SIGTERM (rclpy shuts the context down)
+        sigint = isinstance(e, KeyboardInterrupt)
+        rc = 130 if sigint else 143
+        print(f"bag_replay: interrupted by {'SIGINT' if sigint else 'SIGTERM (or an external shutdown)'} after "
+              f"{node.n_published} samples published, {node.acked} done (last done: stamp {node.acked_ns} ns); "
+              f"the results bag {node.record or '(none)'} is closed with the "
+              f"{node.recorder.count if node.recorder else 0} messages received up to there",
+              file=sys.stderr, flush=True)
     finally:
         if node.recorder:
             node.recorder.close()

@@ -40,8 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         ex.shutdown()
         for n in nodes:
-            if isinstance(n, Monitor):
-                n.close()
+            n.close()
             n.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

@@ -9,60 +9,44 @@ service ``~/reset`` (std_srvs/Trigger) re-initialises the solver at the next sam
 
 from __future__ import annotations
 
-import struct
 import sys
 from typing import Any
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from orbiter_ros import contract, outputs
-from orbiter_ros.errors import OrbiterError
-from orbiter_ros.nodes._base import RunClock, declare_design
-from orbiter_ros.nodes._codec import JointStateDecoder, JointStateEncoder, WrenchCodec, stamp_of
-from orbiter_ros.nodes._ros import (
-    ERROR,
-    WARN,
-    Health,
-    StampSync,
-    declare_queue_depth,
-    spin,
-)
+from orbiter_ros.nodes._base import SampleNode, run_node
+from orbiter_ros.nodes._codec import JointStateDecoder, JointStateEncoder, WrenchCodec
+from orbiter_ros.nodes._ros import WARN
 from orbiter_ros.pipeline import DynamicsStage
 from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, LoadChunk
 
+_WRENCH_COLUMNS = [LOAD_COLUMNS.index(c) for c in ("Fx_N", "Fy_N", "Fz_N", "Mx_Nm", "My_Nm", "Mz_Nm")]
 
-class Dynamics(Node):
+
+class Dynamics(SampleNode):
     """Advances the orbiter model sample by sample."""
 
     def __init__(self) -> None:
         super().__init__("dynamics")
-        design = declare_design(self)
-        self.declare_parameter("scheme", design.solver.scheme, ParameterDescriptor(
+        self.declare_parameter("scheme", self.design.solver.scheme, ParameterDescriptor(
             description="time-integration scheme: 'stabilised' (default, contact-stabilised Newmark) or 'paper' "
             "(position-level Newmark as printed, for comparison only)", read_only=True))
-        self._wcols = [LOAD_COLUMNS.index(c) for c in ("Fx_N", "Fy_N", "Fz_N", "Mx_Nm", "My_Nm", "Mz_Nm")]
-        self.stage = DynamicsStage(design, str(self.get_parameter("scheme").value))
+        self.stage = DynamicsStage(self.design, str(self.get_parameter("scheme").value))
         self.stage.warm_up()  # load the compiled kernels before the first sample arrives
-        self.health = Health(self, "dynamics")
-        self.clock = RunClock()
-        self.sync = StampSync(2)
-        qos = declare_queue_depth(self)
-        self.pub_state = self.create_publisher(JointState, outputs.STATE_TOPIC, qos)
-        self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, qos)
+        self.pub_state = self.create_publisher(JointState, outputs.STATE_TOPIC, self.qos)
+        self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, self.qos)
         self.dec = JointStateDecoder()
         self.enc_state = JointStateEncoder(outputs.ORBITER_FRAME, outputs.STATE_CHANNELS)
         self.enc_contact = JointStateEncoder(outputs.ORBITER_FRAME, FAMILIES)
-        self.create_subscription(JointState, contract.CRANK_TOPIC, lambda m: self._put(0, m), qos, raw=True)
-        self.create_subscription(WrenchStamped, outputs.LOADS_TOPIC, lambda m: self._put(1, m), qos, raw=True)
-        self.health.watch_inputs({contract.CRANK_TOPIC: contract.JOINT_STATE, outputs.LOADS_TOPIC: outputs.WRENCH})
+        self.subscribe_inputs([(JointState, contract.CRANK_TOPIC, contract.JOINT_STATE),
+                               (WrenchStamped, outputs.LOADS_TOPIC, outputs.WRENCH)])
         self.create_service(Trigger, "~/reset", self._reset)
-        self.health.publish("started: solver at rest, waiting for the first crank sample", WARN)
+        self.health.problem("started: solver at rest, waiting for the first crank sample", WARN)
 
     def _reset(self, _req: Any, resp: Any) -> Any:
         self.stage.reset()
@@ -72,30 +56,16 @@ class Dynamics(Node):
         resp.success, resp.message = True, "solver reset"
         return resp
 
-    def _put(self, i: int, raw: Any) -> None:  # raw=True subscriptions deliver bytes
-        lost = self.sync.lost
-        for ns, (crank, w) in self.sync.put(i, stamp_of(raw), raw):
-            self._process(ns, crank, w)
-        if self.sync.lost > lost:
-            self.health.count("samples_lost", self.sync.lost - lost)
-            self.health.problem(f"{self.sync.lost} sample(s) lost so far: crank or loads message missing")
-
-    def _process(self, ns: int, crank_raw: bytes, w_raw: bytes) -> None:
-        self.health.count("samples_in")
-        try:
-            crank = self.dec.decode(crank_raw)
-            if len(crank.position) < 1 or len(crank.velocity) < 1:
-                raise ValueError(f"{contract.CRANK_TOPIC}: needs position[0] (rad) and velocity[0] (rad/s)")
-            _, f6 = WrenchCodec.decode(w_raw)  # Fx, Fy, Fz, Mx, My, Mz
-            row = np.zeros((1, len(LOAD_COLUMNS)))
-            row[0, self._wcols] = f6
-            loads = LoadChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]),
-                              np.array([crank.position[0]], float), np.array([crank.velocity[0]], float), row)
-            st = self.stage.process(loads)
-        except (OrbiterError, ValueError, struct.error) as e:
-            self.health.count("samples_rejected")
-            self.health.problem(f"sample at stamp {ns} rejected: {e}", ERROR)
-            return
+    def process_sample(self, ns: int, raws: list[bytes]) -> None:
+        crank = self.dec.decode(raws[0])
+        if len(crank.position) < 1 or len(crank.velocity) < 1:
+            raise ValueError(f"{contract.CRANK_TOPIC}: needs position[0] (rad) and velocity[0] (rad/s)")
+        _, f6 = WrenchCodec.decode(raws[1])  # Fx, Fy, Fz, Mx, My, Mz
+        row = np.zeros((1, len(LOAD_COLUMNS)))
+        row[0, _WRENCH_COLUMNS] = f6
+        loads = LoadChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]),
+                          np.array([crank.position[0]], float), np.array([crank.velocity[0]], float), row)
+        st = self.stage.process(loads)
         for note in self.stage.notes:
             self.health.problem(note, WARN)
         self.stage.notes.clear()
@@ -103,23 +73,11 @@ class Dynamics(Node):
         self.pub_state.publish(self.enc_state.encode(ns, pos[0], vel[0], eff[0]))
         gp, gv, ge = outputs.contact_fields(st)
         self.pub_contact.publish(self.enc_contact.encode(ns, gp[0], gv[0], ge[0]))
-        self.health.count("samples_out")
 
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``dynamics [--ros-args -p design_file:=FILE -p scheme:=stabilised]``."""
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    try:
-        node = Dynamics()
-    except OrbiterError as e:
-        print(f"dynamics: error: {e}", file=sys.stderr)
-        rclpy.shutdown()
-        return 2
-    spin(node)
-    node.destroy_node()
-    if rclpy.ok():
-        rclpy.shutdown()
-    return 0
+    return run_node(Dynamics, "dynamics", argv)
 
 
 if __name__ == "__main__":

@@ -10,27 +10,19 @@ set (``spawn``, ``connect`` or a ``.rrd`` path) it logs the same recording layou
 
 from __future__ import annotations
 
-import struct
 import sys
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
-from orbiter_ros.nodes._base import RunClock, declare_design
-from orbiter_ros.nodes._codec import ChannelPicker, JointStateDecoder, JointStateEncoder, stamp_of
+from orbiter_ros.nodes._base import SampleNode, run_node
+from orbiter_ros.nodes._codec import ChannelPicker, JointStateDecoder, JointStateEncoder
 from orbiter_ros.nodes._ros import (
-    ERROR,
-    Health,
-    StampSync,
-    declare_queue_depth,
-    spin,
     to_time,
 )
 from orbiter_ros.pipeline import MonitorStage
@@ -94,12 +86,11 @@ class LiveRerun:
         self.log.close()
 
 
-class Monitor(Node):
+class Monitor(SampleNode):
     """Turns the model state into wobble, events and model-vs-measured."""
 
     def __init__(self) -> None:
         super().__init__("monitor")
-        design = declare_design(self)
         self.declare_parameter("use_probes", True, ParameterDescriptor(
             description="pair each sample with /rig/probes and publish the measured wobble (needs >= 3 probes "
             "in the design)", read_only=True))
@@ -108,69 +99,48 @@ class Monitor(Node):
             "'connect:URL', or a path ending in .rrd", read_only=True))
         self.declare_parameter("event_threshold_N", 1e-3, ParameterDescriptor(
             description="a family is in contact while its resultant force exceeds this (N)", read_only=True))
-        probes = contract.probe_channels(design) if self.get_parameter("use_probes").value else ()
-        self.stage = MonitorStage(design, probes, float(self.get_parameter("event_threshold_N").value))
+        probes = contract.probe_channels(self.design) if self.get_parameter("use_probes").value else ()
+        self.stage = MonitorStage(self.design, probes, float(self.get_parameter("event_threshold_N").value))
         self.stage.warm_up()  # load the compiled kernels before the first sample arrives
-        self.health = Health(self, "monitor")
-        self.clock = RunClock()
-        self.sync = StampSync(3 if self.stage.has_probes else 2)
-        qos = declare_queue_depth(self)
-        self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, qos)
-        self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, qos)
+        self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, self.qos)
+        self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, self.qos)
         self.wobble_names = outputs.wobble_names(self.stage.has_probes)
         self.dec = (JointStateDecoder(), JointStateDecoder(), JointStateDecoder())
         self.pick_state = ChannelPicker(outputs.STATE_CHANNELS, outputs.STATE_TOPIC)
         self.pick_contact = ChannelPicker(FAMILIES, outputs.CONTACT_TOPIC)
         self.pick_probes = ChannelPicker(self.stage.probe_names, contract.PROBES_TOPIC)
         self.enc_wobble = JointStateEncoder(outputs.ORBITER_FRAME, self.wobble_names, velocity=False, effort=False)
-        self.create_subscription(JointState, outputs.STATE_TOPIC, lambda m: self._put(0, m), qos, raw=True)
-        self.create_subscription(JointState, outputs.CONTACT_TOPIC, lambda m: self._put(1, m), qos, raw=True)
-        inputs = {outputs.STATE_TOPIC: outputs.JOINT_STATE, outputs.CONTACT_TOPIC: outputs.JOINT_STATE}
+        inputs = [(JointState, outputs.STATE_TOPIC, outputs.JOINT_STATE),
+                  (JointState, outputs.CONTACT_TOPIC, outputs.JOINT_STATE)]
         if self.stage.has_probes:
-            self.create_subscription(JointState, contract.PROBES_TOPIC, lambda m: self._put(2, m), qos, raw=True)
-            inputs[contract.PROBES_TOPIC] = contract.JOINT_STATE
-        self.health.watch_inputs(inputs)
-        self.rerun: Any = None
+            inputs.append((JointState, contract.PROBES_TOPIC, contract.JOINT_STATE))
+        self.subscribe_inputs(inputs)
+        self.rerun: LiveRerun | None = None
         target = str(self.get_parameter("rerun").value)
         if target:
-            self.rerun = LiveRerun(design, target, probes)
+            self.rerun = LiveRerun(self.design, target, probes)
 
-    def _put(self, i: int, raw: Any) -> None:  # raw=True subscriptions deliver bytes
-        lost = self.sync.lost
-        for ns, msgs in self.sync.put(i, stamp_of(raw), raw):
-            self._process(ns, msgs)
-        if self.sync.lost > lost:
-            self.health.count("samples_lost", self.sync.lost - lost)
-            self.health.problem(f"{self.sync.lost} sample(s) lost so far: state, contact or probe message missing")
-
-    def _process(self, ns: int, msgs: list[bytes]) -> None:
-        self.health.count("samples_in")
-        try:
-            s = self.dec[0].decode(msgs[0])
-            c = self.dec[1].decode(msgs[1])
-            sv = self.pick_state.position(s)
-            vel = self.pick_state.field(s, s.velocity, "velocity")
-            acc = self.pick_state.field(s, s.effort, "effort")
-            gap = self.pick_contact.position(c)
-            act = self.pick_contact.field(c, c.velocity, "velocity")
-            force = self.pick_contact.field(c, c.effort, "effort")
-            st = StateChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]), sv[3:4], vel[3:4],
-                            sv[None, :3], vel[None, :3], acc[None, :3], force[None, :], gap[None, :],
-                            act[None, :].astype(np.int64))
-            probes = None
-            if self.stage.has_probes:
-                probes = self.pick_probes.position(self.dec[2].decode(msgs[2]))[None, :]
-            mon = self.stage.process(st, probes)
-        except (OrbiterError, ValueError, KeyError, IndexError, struct.error) as e:
-            self.health.count("samples_rejected")
-            self.health.problem(f"sample at stamp {ns} rejected: {e}", ERROR)
-            return
+    def process_sample(self, ns: int, raws: list[bytes]) -> None:
+        s = self.dec[0].decode(raws[0])
+        c = self.dec[1].decode(raws[1])
+        sv = self.pick_state.position(s)
+        vel = self.pick_state.field(s, s.velocity, "velocity")
+        acc = self.pick_state.field(s, s.effort, "effort")
+        gap = self.pick_contact.position(c)
+        act = self.pick_contact.field(c, c.velocity, "velocity")
+        force = self.pick_contact.field(c, c.effort, "effort")
+        st = StateChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]), sv[3:4], vel[3:4],
+                        sv[None, :3], vel[None, :3], acc[None, :3], force[None, :], gap[None, :],
+                        act[None, :].astype(np.int64))
+        probes = None
+        if self.stage.has_probes:
+            probes = self.pick_probes.position(self.dec[2].decode(raws[2]))[None, :]
+        mon = self.stage.process(st, probes)
         self.pub_wobble.publish(self.enc_wobble.encode(ns, outputs.wobble_fields(mon)[0]))
         if mon.events:
             self._publish_events(ns, mon.events)
         if self.rerun is not None:
             self.rerun.add(st, mon)
-        self.health.count("samples_out")
 
     def _publish_events(self, ns: int, events: list[ContactEvent]) -> None:
         arr = DiagnosticArray()
@@ -190,21 +160,7 @@ class Monitor(Node):
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``monitor [--ros-args -p design_file:=FILE -p rerun:=spawn]``."""
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    try:
-        node = Monitor()
-    except OrbiterError as e:
-        print(f"monitor: error: {e}", file=sys.stderr)
-        rclpy.shutdown()
-        return 2
-    try:
-        spin(node)
-    finally:
-        node.close()
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_node(Monitor, "monitor", argv)
 
 
 if __name__ == "__main__":
