@@ -113,6 +113,7 @@ class BagReplay(Node):
         self.latency_s: list[float] = []
         self.due_wall: deque[tuple[int, float]] = deque()
         self.late = 0
+        self._late_reported = 0.0
         self._inflight: deque[int] = deque()  # stamps published, output not yet seen
         self.stalls = 0
         self.max_stalls = 3
@@ -141,6 +142,11 @@ class BagReplay(Node):
                     s, due = self.due_wall.popleft()
                     if s == ns and time.monotonic() - due > self.late_s:
                         self.late += 1
+                        self.health.count("late_samples")
+                        if time.monotonic() - self._late_reported > 1.0:
+                            self._late_reported = time.monotonic()
+                            self.health.problem(f"the suite is behind the replay schedule: {self.late} sample(s) "
+                                                f"acknowledged more than {self.late_s * 1e3:g} ms late")
             elif topic == outputs.STATE_TOPIC:
                 t_sent = self.sent_wall.pop(header_stamp_ns(raw), None)
                 if t_sent is not None:
