@@ -1,0 +1,145 @@
+"""Interruption: SIGINT/SIGTERM mid-run leaves a readable results bag and ``.rrd`` and says where it stopped.
+
+``orbiter replay`` (offline): the signal is sent once the progress bar shows the first chunk done;
+the replay stops at the next chunk boundary, closes its outputs, exits 130 and prints the
+number of samples and the stamp of the last one. The results bag (rosbags AnyReader) and the
+``.rrd`` (rerun.chunk.RrdReader) hold exactly the bag's first N samples, N and the stamp as printed.
+
+The node suite: the signal goes to the ``bag_replay`` node (which records the results bag) while
+the suite is mid-replay; rclpy turns SIGINT into KeyboardInterrupt and SIGTERM into a context
+shutdown (ExternalShutdownException) — both must close the results bag, print where it stopped
+and exit 130 / 143. Every output topic in the bag then holds the first samples of the input, in
+order, without a hole; the acknowledged topic ends at the stamp printed.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bad_inputs import RigData, tiled_rig, write_rig_bag
+from rosutil import isolated_domain, read_topics, stamp
+from test_bad_inputs import read_results, rrd_times
+
+from orbiter_ros import outputs
+
+N_OFFLINE = 60_000
+"""Samples of the offline bag (55.6 s of rig data at 1080 Hz)."""
+N_SUITE = 20_000
+"""Samples of the node-suite bag (18.5 s)."""
+
+
+@pytest.fixture(scope="module")
+def long_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, RigData]:
+    d = tiled_rig(N_OFFLINE)
+    return write_rig_bag(tmp_path_factory.mktemp("long") / "long", d), d
+
+
+class StderrReader(threading.Thread):
+    """Collects a process's stderr (tqdm's progress bar writes '\\r'-separated updates)."""
+
+    def __init__(self, proc: subprocess.Popen[bytes]) -> None:
+        super().__init__(daemon=True)
+        self.proc, self.buf = proc, bytearray()
+
+    def run(self) -> None:
+        assert self.proc.stderr is not None
+        while chunk := self.proc.stderr.read1(4096):  # type: ignore[attr-defined]
+            self.buf += chunk
+
+    def progress(self) -> int:
+        done = [int(m.group(1)) for m in re.finditer(rb"(\d+)/\d+ \[", bytes(self.buf))]
+        return max(done, default=0)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_replay_interrupted(sig: signal.Signals, long_bag: tuple[Path, RigData], tmp_path: Path) -> None:
+    bag, d = long_bag
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "orbiter_ros", "replay", str(bag), "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    err = StderrReader(p)
+    err.start()
+    t_end = time.monotonic() + 240
+    while err.progress() < 4096 and p.poll() is None and time.monotonic() < t_end:
+        time.sleep(0.05)
+    assert p.poll() is None, "the replay ended before it could be interrupted"
+    p.send_signal(sig)
+    try:
+        so, _ = p.communicate(timeout=240)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        pytest.fail("hang: the replay did not stop after the signal")
+    err.join(5)
+    stdout = so.decode()
+    assert b"Traceback" not in err.buf, err.buf.decode(errors="replace")[-3000:]
+    assert p.returncode == 130, (p.returncode, stdout, err.buf[-2000:])
+    m = re.search(rf"INTERRUPTED by {sig.name} after (\d+) samples", stdout)
+    assert m, stdout
+    n = int(m.group(1))
+    assert 4096 <= n < N_OFFLINE and n % 4096 == 0  # at a chunk boundary, mid-bag
+    last = int(d.stamp_ns[n - 1])
+    assert f"stopped at sample stamp {last}" in stdout, stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] and s["stopped_by"] == sig.name and s["samples"] == n
+    assert s["last_sample_stamp_ns"] == last
+    msgs = read_results(out / "results")  # readable, finite, contact invariants
+    for topic in (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC):
+        np.testing.assert_array_equal([stamp(x) for _t, x in msgs[topic]], d.stamp_ns[:n], err_msg=topic)
+    np.testing.assert_array_equal(rrd_times(out / "recording.rrd"), d.stamp_ns[:n])
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
+def test_suite_bag_replay_interrupted(sig: signal.Signals, code: int, tmp_path: Path) -> None:
+    pytest.importorskip("rclpy")
+    from orbiter_ros.suite import node_cmd, start_nodes
+
+    d = tiled_rig(N_SUITE)
+    bag = write_rig_bag(tmp_path / "bag", d)
+    results = tmp_path / "results"
+    suite = start_nodes(tmp_path / "logs", domain_id=10 + (isolated_domain() + 100 + int(sig)) % 220)  # <= 232
+    log = tmp_path / "bag_replay.log"
+    try:
+        with log.open("wb") as f:
+            rp = subprocess.Popen(node_cmd("bag_replay", {"bag": str(bag), "rate": 0.0, "record": str(results)}),
+                                  stdout=f, stderr=subprocess.STDOUT, env=suite.env)
+
+            def size() -> int:
+                return sum(x.stat().st_size for x in results.glob("*.mcap")) if results.exists() else 0
+
+            t_end = time.monotonic() + 180
+            while size() < 300_000 and rp.poll() is None and time.monotonic() < t_end:
+                time.sleep(0.1)
+            assert rp.poll() is None, log.read_text()[-3000:]
+            rp.send_signal(sig)
+            try:
+                rc = rp.wait(60)
+            except subprocess.TimeoutExpired:
+                rp.kill()
+                pytest.fail("hang: bag_replay did not stop after the signal")
+    finally:
+        suite.stop()
+    text = log.read_text(errors="replace")
+    assert "Traceback" not in text, text[-3000:]
+    assert rc == code, text[-3000:]
+    m = re.search(rf"interrupted by {sig.name}.* after (\d+) samples published, (\d+) done \(last done: stamp "
+                  r"(-?\d+) ns\)", text)
+    assert m, text[-3000:]
+    n_pub, n_done, last = (int(g) for g in m.groups())
+    assert 0 < n_done <= n_pub < N_SUITE
+    msgs = read_results(results)
+    wob = [stamp(x) for _t, x in msgs[outputs.WOBBLE_TOPIC]]
+    assert len(wob) == n_done and wob[-1] == last
+    for topic in (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC):
+        st = np.array([stamp(x) for _t, x in msgs[topic]])
+        assert len(st) >= n_done, topic
+        np.testing.assert_array_equal(np.sort(st), d.stamp_ns[:len(st)], err_msg=topic)  # a prefix, no hole
+    assert read_topics(results)  # the events topic too: the whole bag deserialises
