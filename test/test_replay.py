@@ -317,10 +317,13 @@ def test_out_exists_without_force_is_a_clear_error(run: Run) -> None:
 # Memory and the block writer
 # ------------------------------------------------------------------------------------------------
 def test_streaming_memory_does_not_grow(reference_design: Design, tmp_path: Path) -> None:
-    """Python/numpy memory (tracemalloc) after each 108-sample chunk of the 3 s start-up bag stays flat.
+    """Python/numpy memory (tracemalloc) over the 108-sample chunks of the 3 s start-up bag stays flat.
 
-    Keeping the outputs would grow it by the chunks' size; the results bag is off here because
-    rosbags buffers up to 1 MiB per MCAP chunk (bounded, but larger than this bag's growth signal).
+    The peak over the last half of the chunks is no higher than over the chunks before; keeping
+    the outputs would raise it by the size of the later chunks. Bounded buffers cycle (rosbags'
+    reader holds one decompressed MCAP chunk of the input, ~1 MiB), so peaks are compared, with
+    tracing from the start. The results bag is off: its writer's 1 MiB chunk buffer fills once
+    over this short bag, which is bounded but the size of the signal.
     """
     from orbiter_ros.replay import ReplayOptions, replay
 
@@ -334,20 +337,25 @@ def test_streaming_memory_does_not_grow(reference_design: Design, tmp_path: Path
     def on_chunk(res: Any) -> None:
         traced.append(tracemalloc.get_traced_memory()[0])
         produced.append(nbytes(res))
+        if len(traced) == 31:  # the last chunk: the plots need not be traced (slow under tracemalloc)
+            tracemalloc.stop()
 
+    bag = ROOT / "bags" / "startup"
+    # imports and numba's cache load untraced (slow under tracemalloc)
+    replay(bag, reference_design, ReplayOptions(out_dir=tmp_path / "warm", results_bag=False, rrd=False, report=False,
+                                                progress=False, max_samples=20))
     tracemalloc.start()
     try:
-        s = replay(ROOT / "bags" / "startup", reference_design,
-                   ReplayOptions(out_dir=tmp_path / "m", results_bag=False, chunk_samples=108, progress=False,
-                                 on_chunk=on_chunk))
+        s = replay(bag, reference_design, ReplayOptions(out_dir=tmp_path / "m", results_bag=False, chunk_samples=108,
+                                                        progress=False, on_chunk=on_chunk))
     finally:
         tracemalloc.stop()
     assert s["samples"] == 3241 and len(traced) == 31
-    k0 = 8
-    growth = max(traced[k0:]) - traced[k0]
-    kept_if_unbounded = sum(produced[k0 + 1:])
-    assert kept_if_unbounded > 1e6
-    assert growth < 0.2 * kept_if_unbounded, f"grew {growth} B over chunks that produced {kept_if_unbounded} B"
+    k0, k1 = 4, 16
+    growth = max(traced[k1:]) - max(traced[k0:k1])
+    kept_if_unbounded = sum(produced[k1:])
+    assert kept_if_unbounded > 7e5
+    assert growth < 0.2 * kept_if_unbounded, f"peak grew {growth} B over chunks that produced {kept_if_unbounded} B"
 
 
 def test_block_written_results_bag_is_byte_identical(tmp_path: Path) -> None:
