@@ -92,8 +92,7 @@ def _givens(a: float, b: float) -> tuple[float, float, float]:
 
 
 @njit(cache=True, inline="always")
-def _add_constraint(R: NDArray[np.float64], J: NDArray[np.float64], V: NDArray[np.float64], iq: int) -> bool:
-    n = J.shape[0]
+def _add_constraint(R: NDArray[np.float64], J: NDArray[np.float64], V: NDArray[np.float64], iq: int, n: int) -> bool:
     for j in range(n - 1, iq, -1):
         if V[0, j] == 0.0:
             continue
@@ -116,9 +115,8 @@ def _add_constraint(R: NDArray[np.float64], J: NDArray[np.float64], V: NDArray[n
 
 @njit(cache=True, inline="always")
 def _delete_constraint(R: NDArray[np.float64], J: NDArray[np.float64], act: NDArray[np.int64],
-                       V: NDArray[np.float64], iq: int, pos: int) -> int:
+                       V: NDArray[np.float64], iq: int, pos: int, n: int) -> int:
     """Drop active constraint at position ``pos``; shifts ``V[3, iq]`` (the one being added) down too."""
-    n = J.shape[0]
     for i in range(pos, iq - 1):
         act[i] = act[i + 1]
         V[3, i] = V[3, i + 1]
@@ -164,7 +162,25 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
     arrays may be longer than ``m`` rows (only the first ``m`` are read), so callers pass
     preallocated buffers without slicing. Returns ``OK``, ``INFEASIBLE`` or ``MAX_ITER``.
     """
-    n = J0.shape[0]
+    return _gi_core(J0.shape[0], J0, x0, A, b, m, use, warm, x, lam, J, R, V, act, excl)
+
+
+@njit(cache=True)
+def gi_solve3(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.float64], b: NDArray[np.float64],
+              m: int, use: NDArray[np.bool_], warm: NDArray[np.bool_], x: NDArray[np.float64],
+              lam: NDArray[np.float64], J: NDArray[np.float64], R: NDArray[np.float64], V: NDArray[np.float64],
+              act: NDArray[np.int64], excl: NDArray[np.bool_]) -> int:
+    """:func:`gi_solve` for ``n = 3`` variables (the orbiter's ``z, θx, θy``) with ``n`` a compile-time
+    constant, so the inner loops unroll: the same operations in the same order, so the same bits, faster."""
+    return _gi_core(3, J0, x0, A, b, m, use, warm, x, lam, J, R, V, act, excl)
+
+
+@njit(cache=True, inline="always")
+def _gi_core(n: int, J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.float64],
+             b: NDArray[np.float64], m: int, use: NDArray[np.bool_], warm: NDArray[np.bool_],
+             x: NDArray[np.float64], lam: NDArray[np.float64], J: NDArray[np.float64], R: NDArray[np.float64],
+             V: NDArray[np.float64], act: NDArray[np.int64], excl: NDArray[np.bool_]) -> int:
+    """The body of :func:`gi_solve` with the number of variables ``n`` given."""
     for i in range(n):
         x[i] = x0[i]
         for j in range(n):
@@ -253,7 +269,7 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
                 for k in range(iq):
                     V[3, k] -= t * V[2, k]
                 V[3, iq] += t
-                iq = _delete_constraint(R, J, act, V, iq, pos)
+                iq = _delete_constraint(R, J, act, V, iq, pos, n)
                 continue
             for i in range(n):
                 x[i] += t * V[1, i]
@@ -261,14 +277,14 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
                 V[3, k] -= t * V[2, k]
             V[3, iq] += t
             if t2 <= t1:
-                if _add_constraint(R, J, V, iq):
+                if _add_constraint(R, J, V, iq, n):
                     act[iq] = ip
                     iq += 1
                 else:
                     excl[ip] = True  # numerically dependent: leave it out of the active set
                 inner_ok = True
                 break
-            iq = _delete_constraint(R, J, act, V, iq, pos)
+            iq = _delete_constraint(R, J, act, V, iq, pos, n)
             sp = b[ip]
             for i in range(n):
                 sp -= A[ip, i] * x[i]

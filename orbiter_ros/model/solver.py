@@ -51,7 +51,7 @@ from orbiter_ros.errors import SolverError
 from orbiter_ros.model.constraints import FAMILIES, ConstraintSet, build_constraints
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.eom import damping_matrix, mass_matrix, stiffness_matrix
-from orbiter_ros.model.qp import chol_inv_t, chol_inv_t_into, gi_solve
+from orbiter_ros.model.qp import FEAS_TOL, OK, chol_inv_t, chol_inv_t_into, gi_solve3
 
 F64 = NDArray[np.float64]
 SCHEMES = ("stabilised", "paper")
@@ -235,7 +235,25 @@ def _project(JH: F64, G00: float, sigma: float, rbp: float, ystar: F64, Ab: F64,
     xs[0] = ystar[0] * isig
     xs[1] = ystar[1] * rbp * isig
     xs[2] = ystar[2] * rbp * isig
-    st = gi_solve(JH, xs, Ab, bb, nc, tru, warm, xo, mu, wJ, wR, V, act, excl)
+    # the unconstrained minimiser already feasible (often so for the impact LCP): gi_solve would stop at its
+    # first scan with no active row; the same test, in its arithmetic order, and the same outputs, without the call
+    feasible = True
+    for j in range(nc):
+        sk = bb[j]
+        for i_ in range(3):
+            sk -= Ab[j, i_] * xs[i_]
+        if sk < -FEAS_TOL:
+            feasible = False
+            break
+    if feasible:
+        st = OK
+        for i_ in range(3):
+            xo[i_] = xs[i_]
+        for j in range(nc):
+            mu[j] = 0.0
+            warm[j] = False
+    else:
+        st = gi_solve3(JH, xs, Ab, bb, nc, tru, warm, xo, mu, wJ, wR, V, act, excl)
     y[0] = sigma * xo[0]
     y[1] = sigma * xo[1] / rbp
     y[2] = sigma * xo[2] / rbp
