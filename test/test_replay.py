@@ -13,7 +13,6 @@ import json
 import math
 import subprocess
 import sys
-import tracemalloc
 from pathlib import Path
 from typing import Any
 
@@ -316,41 +315,47 @@ def test_out_exists_without_force_is_a_clear_error(run: Run) -> None:
 # ------------------------------------------------------------------------------------------------
 # Memory and the block writer
 # ------------------------------------------------------------------------------------------------
-def test_streaming_memory_does_not_grow(reference_design: Design, tmp_path: Path) -> None:
+_MEMORY_RUN = """
+import json, sys, tracemalloc
+from pathlib import Path
+import numpy as np
+from orbiter_ros.model.design import load_design
+from orbiter_ros.replay import ReplayOptions, replay
+bag, out = Path(sys.argv[1]), Path(sys.argv[2])
+design = load_design()
+traced, produced = [], []
+def on_chunk(res):
+    traced.append(tracemalloc.get_traced_memory()[0])
+    produced.append(sum(v.nbytes for c in (res.rig, res.loads, res.state, res.monitor) for v in vars(c).values()
+                        if isinstance(v, np.ndarray)))
+# imports and numba's cache load untraced (slow under tracemalloc)
+replay(bag, design, ReplayOptions(out_dir=out / "warm", results_bag=False, rrd=False, report=False,
+                                  progress=False, max_samples=20))
+tracemalloc.start()
+s = replay(bag, design, ReplayOptions(out_dir=out / "m", results_bag=False, rrd=False, chunk_samples=108,
+                                      progress=False, on_chunk=on_chunk))
+tracemalloc.stop()
+print(json.dumps({"samples": s["samples"], "traced": traced, "produced": produced}))
+"""
+
+
+def test_streaming_memory_does_not_grow(tmp_path: Path) -> None:
     """Python/numpy memory (tracemalloc) over the 108-sample chunks of the 3 s start-up bag stays flat.
 
     The peak over the last half of the chunks is no higher than over the chunks before; keeping
     the outputs would raise it by the size of the later chunks. Bounded buffers cycle (rosbags'
     reader holds one decompressed MCAP chunk of the input, ~1 MiB), so peaks are compared, with
-    tracing from the start. The results bag is off: its writer's 1 MiB chunk buffer fills once
+    tracing from the start. In a separate process, with the Rerun recording off: tracemalloc
+    does not see Rerun's (Rust) memory, and starting/stopping it while Rerun's threads allocate
+    crashes CPython 3.11. The results bag is off too: its writer's 1 MiB chunk buffer fills once
     over this short bag, which is bounded but the size of the signal.
     """
-    from orbiter_ros.replay import ReplayOptions, replay
-
-    traced: list[int] = []
-    produced: list[int] = []
-
-    def nbytes(res: Any) -> int:
-        return sum(v.nbytes for c in (res.rig, res.loads, res.state, res.monitor) for v in vars(c).values()
-                   if isinstance(v, np.ndarray))
-
-    def on_chunk(res: Any) -> None:
-        traced.append(tracemalloc.get_traced_memory()[0])
-        produced.append(nbytes(res))
-        if len(traced) == 31:  # the last chunk: the plots need not be traced (slow under tracemalloc)
-            tracemalloc.stop()
-
-    bag = ROOT / "bags" / "startup"
-    # imports and numba's cache load untraced (slow under tracemalloc)
-    replay(bag, reference_design, ReplayOptions(out_dir=tmp_path / "warm", results_bag=False, rrd=False, report=False,
-                                                progress=False, max_samples=20))
-    tracemalloc.start()
-    try:
-        s = replay(bag, reference_design, ReplayOptions(out_dir=tmp_path / "m", results_bag=False, chunk_samples=108,
-                                                        progress=False, on_chunk=on_chunk))
-    finally:
-        tracemalloc.stop()
-    assert s["samples"] == 3241 and len(traced) == 31
+    r = subprocess.run([sys.executable, "-c", _MEMORY_RUN, str(ROOT / "bags" / "startup"), str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    m = json.loads(r.stdout.strip().splitlines()[-1])
+    traced, produced = m["traced"], m["produced"]
+    assert m["samples"] == 3241 and len(traced) == 31
     k0, k1 = 4, 16
     growth = max(traced[k1:]) - max(traced[k0:k1])
     kept_if_unbounded = sum(produced[k1:])
