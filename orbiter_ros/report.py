@@ -221,10 +221,11 @@ class ReportAccumulator:
     """
 
     def __init__(self, design: Design, *, keep_revolutions: int = 4, max_samples: int = 100_000,
-                 max_revolution_stats: int = 2000) -> None:
+                 max_revolution_stats: int = 2000, contact_threshold_N: float = 1e-3) -> None:
         if keep_revolutions < 1 or max_samples < 1 or max_revolution_stats < 1:
             raise ValueError("keep_revolutions, max_samples and max_revolution_stats must be >= 1")
         self.design = design
+        self.contact_threshold_N = float(contact_threshold_N)
         self.keep_revolutions = keep_revolutions
         self.max_samples = max_samples
         self._crank = CrankCounter()
@@ -271,7 +272,7 @@ class ReportAccumulator:
         q = np.asarray(state.q, dtype=np.float64)
         tilt = np.asarray(monitor.tilt_rad, dtype=np.float64)
         force = np.asarray(state.contact_force_N, dtype=np.float64)
-        active = np.asarray(state.active_points) > 0
+        active = force > self.contact_threshold_N  # loaded contact, the event detector's criterion
         mq = None if monitor.measured_q is None else np.asarray(monitor.measured_q, dtype=np.float64)
 
         # whole-run totals

@@ -234,8 +234,8 @@ def test_summary_recomputed_from_results_bag(run: Run) -> None:
     tilt = np.hypot(q[:, 1], q[:, 2])
     assert s["wobble"]["max_tilt_rad"] == pytest.approx(tilt.max(), rel=1e-12)
     assert s["wobble"]["z_o_min_m"] == q[:, 0].min() and s["wobble"]["z_o_max_m"] == q[:, 0].max()
-    active = run.values(outputs.CONTACT_TOPIC, "velocity") > 0
     force = run.values(outputs.CONTACT_TOPIC, "effort")
+    active = force > 1e-3  # loaded contact: the monitor's event criterion
     events: dict[str, int] = {}
     for _, m in run.topics[outputs.EVENTS_TOPIC]:
         for st in m.status:

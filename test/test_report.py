@@ -46,10 +46,10 @@ def test_summary_against_inputs(run: tuple[ReportAccumulator, dict[str, np.ndarr
     # wobble over the run
     assert s["wobble"]["max_tilt_rad"] == ref["tilt"].max()
     assert s["wobble"]["z_o_max_m"] == ref["q"][:, 0].max()
-    # contacts: duty = fraction of samples in contact, peak force, event counts
+    # contacts: duty = fraction of samples with a loaded contact (force above 1e-3 N), peak force, events
     for f, fam in enumerate(FAMILIES):
         c = s["contacts"][fam]
-        assert c["duty"] == pytest.approx(float((ref["active"][:, f] > 0).mean()), abs=1e-15)
+        assert c["duty"] == pytest.approx(float((ref["force"][:, f] > 1e-3).mean()), abs=1e-15)
         assert c["peak_force_N"] == ref["force"][:, f].max()
     ev = tip_events_released_in(0.0, n / FS_HZ)
     assert s["contacts"]["tip"]["events"] == len(ev) > 10
