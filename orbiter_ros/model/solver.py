@@ -173,22 +173,6 @@ def _gaps(a0: F64, b: F64, m: int, A1: F64, A2: F64, q: F64, out: F64) -> None:
 
 
 @njit(cache=True, inline="always")
-def _count_le(g: F64, m: int, thr: float) -> int:
-    n = 0
-    for k in range(m):
-        n += g[k] <= thr
-    return n
-
-
-@njit(cache=True, inline="always")
-def _count_lt(g: F64, m: int, thr: float) -> int:
-    n = 0
-    for k in range(m):
-        n += g[k] < thr
-    return n
-
-
-@njit(cache=True, inline="always")
 def _mv(Mx: F64, v: F64, out: F64) -> None:
     for i in range(3):
         out[i] = Mx[i, 0] * v[0] + Mx[i, 1] * v[1] + Mx[i, 2] * v[2]
@@ -402,7 +386,6 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
     lam = WF[_F_LAM]
     A1 = WF[_F_A1]
     A2 = WF[_F_A2]
-    gs = WF[_F_GS]
     g1 = WF[_F_G1]
     bb = WF[_F_BB]
     lc = WF[_F_LC]
@@ -577,7 +560,8 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                 psidd = -alpha
                 gen_force(P, Lcx, Lcy, Lcz, psi, psid, psidd, F1)
                 sn, cs = np.sin(psi), np.cos(psi)
-                _rows(a1r, a2r, kap, m, r_o * cs, r_o * sn, A1, A2)
+                cx = r_o * cs
+                cy = r_o * sn
                 # --- position QP (eq. 17 as a QP)
                 for r_ in range(3):
                     tmp[r_] = c4 * (q0[r_] + h * v0[r_]) + a0[r_]
@@ -587,17 +571,24 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         + Cm[r_, 0] * tmp2[0] + Cm[r_, 1] * tmp2[1] + Cm[r_, 2] * tmp2[2]
                 _mv(Kinv, feff, qstar)  # unconstrained minimiser q* = K_eff⁻¹ f_eff
                 nc = 0
-                if screen:
-                    _gaps(a0r, b_r, m, A1, A2, qstar, gs)
+                if screen:  # rows of A(t) (_rows), gaps at q* (_gaps) and the candidates, in one pass
+                    qs0, qs1, qs2 = qstar[0], qstar[1], qstar[2]
                     for k in range(m):
-                        if gs[k] < margin or closed[k] or warm_p[k]:
+                        A1k = a1r[k] - kap[k] * cy
+                        A2k = a2r[k] + kap[k] * cx
+                        A1[k] = A1k
+                        A2[k] = A2k
+                        gsk = b_r[k] - (a0r[k] * qs0 + A1k * qs1 + A2k * qs2)
+                        if gsk < margin or closed[k] or warm_p[k]:
                             cand[nc] = k
                             nc += 1
                 else:
+                    _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
                     for k in range(m):
                         cand[k] = k
                     nc = m
                 full = nc == m
+                n_lt = 0
                 for _attempt in range(2):
                     for j in range(nc):
                         k = cand[j]
@@ -618,14 +609,22 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                     if st != 0:
                         code = ERR_QP
                         break
-                    _gaps(a0r, b_r, m, A1, A2, q1, g1)
+                    # gaps at q1 (_gaps), with the closed and penetrating counts in the same pass
+                    n_le = 0
+                    n_lt = 0
+                    qa, qb, qc = q1[0], q1[1], q1[2]
+                    for k in range(m):
+                        gk = b_r[k] - (a0r[k] * qa + A1[k] * qb + A2[k] * qc)
+                        g1[k] = gk
+                        n_le += gk <= thr_c
+                        n_lt += gk < -pen
                     if full:
                         break
                     # exactness check: every row that ends closed must have been in the QP
                     nclose = 0
                     for j in range(nc):
                         nclose += g1[cand[j]] <= thr_c
-                    if _count_le(g1, m, thr_c) == nclose:
+                    if n_le == nclose:
                         break
                     for k in range(m):
                         cand[k] = k
@@ -634,14 +633,12 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                     S[_S_NFULL] += 1.0
                 if code != ERR_NONE:
                     break
-                if _count_lt(g1, m, -pen) > 0:
+                if n_lt > 0:
                     code = ERR_PENETRATION
                     break
-                for k in range(m):
-                    warm_p[k] = False
+                # new warm set; every previously warm row is a candidate (screening keeps them, else all rows)
                 for j in range(nc):
-                    if wc[j]:
-                        warm_p[cand[j]] = True
+                    warm_p[cand[j]] = wc[j]
                 for r_ in range(3):
                     v1[r_] = c2 * (q1[r_] - q0[r_]) - v0[r_]
                     a1[r_] = c4 * (q1[r_] - q0[r_] - h * v0[r_]) - a0[r_]
