@@ -109,13 +109,14 @@ def test_suite_bag_replay_interrupted(sig: signal.Signals, code: int, tmp_path: 
     log = tmp_path / "bag_replay.log"
     try:
         with log.open("wb") as f:
-            rp = subprocess.Popen(node_cmd("bag_replay", {"bag": str(bag), "rate": 0.0, "record": str(results)}),
-                                  stdout=f, stderr=subprocess.STDOUT, env=suite.env)
+            params = {"bag": str(bag), "rate": 0.0, "record": str(results),
+                      "wait_for_nodes_s": 180.0, "stall_timeout_s": 120.0}  # a busy machine may recompile numba
+            rp = subprocess.Popen(node_cmd("bag_replay", params), stdout=f, stderr=subprocess.STDOUT, env=suite.env)
 
             def size() -> int:
                 return sum(x.stat().st_size for x in results.glob("*.mcap")) if results.exists() else 0
 
-            t_end = time.monotonic() + 180
+            t_end = time.monotonic() + 300
             while size() < 300_000 and rp.poll() is None and time.monotonic() < t_end:
                 time.sleep(0.1)
             assert rp.poll() is None, log.read_text()[-3000:]
