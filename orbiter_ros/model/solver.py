@@ -804,19 +804,18 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
             S[_S_ERRT] = fail_t
             S[_S_ERRTH] = fail_th
             return
-        # ---- outputs at the sample
+        # ---- outputs at the sample (rows of A(t) and gaps as _rows / _gaps, fused into the family pass)
         psi = P[_P_PHIE] - 0.5 * np.pi - S[_S_TH]
-        _rows(a1r, a2r, kap, m, r_o * np.cos(psi), r_o * np.sin(psi), A1, A2)
+        cxo = r_o * np.cos(psi)
+        cyo = r_o * np.sin(psi)
         for j in range(3):
             OF[i, _O_Q + j] = S[_S_Q + j]
             OF[i, _O_V + j] = S[_S_V + j]
             OF[i, _O_A + j] = S[_S_A + j]
             q1[j] = S[_S_Q + j]
             v1[j] = S[_S_V + j]
-        _gaps(a0r, b_r, m, A1, A2, q1, g1)
-        for k in range(m):
-            OM[i, k] = closed[k]
-        for f in range(NF):
+        qa, qb, qc = q1[0], q1[1], q1[2]
+        for f in range(NF):  # rows are in family order: the ranges fst cover every row once
             s_l = 0.0
             s0 = 0.0
             s1 = 0.0
@@ -824,15 +823,20 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
             gmin = np.inf
             na = 0
             for k in range(fst[f], fst[f + 1]):
+                A1k = a1r[k] - kap[k] * cyo
+                A2k = a2r[k] + kap[k] * cxo
+                gk = b_r[k] - (a0r[k] * qa + A1k * qb + A2k * qc)
+                ck = closed[k]
+                OM[i, k] = ck
                 lk = lam[k]
                 if lk != 0.0:
                     s_l += lk
                     s0 -= lk * a0r[k]
-                    s1 -= lk * A1[k]
-                    s2 -= lk * A2[k]
-                if g1[k] < gmin:
-                    gmin = g1[k]
-                na += closed[k]
+                    s1 -= lk * A1k
+                    s2 -= lk * A2k
+                if gk < gmin:
+                    gmin = gk
+                na += ck
             OF[i, _O_LAM + f] = s_l
             OF[i, _O_GF + 3 * f] = s0
             OF[i, _O_GF + 3 * f + 1] = s1
