@@ -304,8 +304,11 @@ def main(argv: list[str] | None = None) -> int:
         node.get_logger().error(str(e))
         print(f"bag_replay: error: {e}", file=sys.stderr)
         rc = 2
-    except (KeyboardInterrupt, ExternalShutdownException) as e:  # SIGINT; SIGTERM (rclpy shuts the context down)
+    except BaseException as e:  # SIGINT: KeyboardInterrupt; SIGTERM: rclpy shuts the context down, then the next
+        # spin raises ExternalShutdownException or the next publish an RCLError ("publisher's context is invalid")
         sigint = isinstance(e, KeyboardInterrupt)
+        if not (sigint or isinstance(e, ExternalShutdownException) or not rclpy.ok()):
+            raise
         rc = 130 if sigint else 143
         print(f"bag_replay: interrupted by {'SIGINT' if sigint else 'SIGTERM (or an external shutdown)'} after "
               f"{node.n_published} samples published, {node.acked} done (last done: stamp {node.acked_ns} ns); "
