@@ -11,6 +11,7 @@ of the run, the throughput and the machine::
     python bench/longrun.py --duration 600     # ten minutes
     python bench/longrun.py --no-rrd           # without the Rerun recording (to see its share)
     python bench/longrun.py --no-results --no-report   # ... or without the results bag / report
+    python bench/longrun.py --no-rrd-footer    # the .rrd without its footer (no in-memory chunk manifest)
 
 Headline figures (``name: value`` lines): ``longrun_rss_mb_10pct``, ``longrun_rss_mb_50pct``,
 ``longrun_rss_mb_100pct`` (current RSS), ``longrun_peak_rss_mb_*`` (peak so far),
@@ -70,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=3600.0, help="seconds of rig data (default 3600)")
     ap.add_argument("--chunk", type=int, default=4096, help="samples per chunk (default 4096, as orbiter replay)")
     ap.add_argument("--no-rrd", action="store_true", help="do not write the Rerun recording")
+    ap.add_argument("--no-rrd-footer", action="store_true",
+                    help="write the .rrd without its footer (Rerun keeps the footer's chunk manifest in memory)")
     ap.add_argument("--no-results", action="store_true", help="do not write the results bag")
     ap.add_argument("--no-report", action="store_true", help="no report (summary statistics, plots)")
     ap.add_argument("--out", default=None, help="output directory (default: a temporary one, removed)")
@@ -91,6 +94,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"{peak:7.1f} MB", file=sys.stderr, flush=True)
             state["next"] += 0.05
 
+    if args.no_rrd_footer:  # the replay has no option for it: give RerunLogger the keyword here
+        import functools
+
+        from orbiter_ros.adapters import rerun_log
+
+        rerun_log.RerunLogger.__init__ = functools.partialmethod(  # type: ignore[method-assign,assignment]
+            rerun_log.RerunLogger.__init__, write_footer=False)
     design = load_design()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out) if args.out else Path(tmp) / "longrun"
@@ -107,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
           f"Python {platform.python_version()}, {platform.system()} {platform.release()}")
     print(f"data: {n} samples = {n / contract.SAMPLE_RATE_HZ:.0f} s of rig data at {contract.SAMPLE_RATE_HZ:g} Hz "
           f"(bundled steady-high-load-a tiled), chunks of {args.chunk}; rrd {'off' if args.no_rrd else 'on'}, "
-          f"results bag {'off' if args.no_results else 'on'}, report {'off' if args.no_report else 'on'}")
+          f"results bag {'off' if args.no_results else 'on'}, report {'off' if args.no_report else 'on'}"
+          f"{', rrd footer off' if args.no_rrd_footer else ''}")
     print(f"longrun_rss_mb_start: {cur0:.1f}")
     for pct in (10, 50, 100):
         cur, peak, _w = seen.get(pct, (float("nan"),) * 3)
