@@ -74,7 +74,7 @@ def ros_env(domain_id: int | None = None) -> dict[str, str]:
         env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("PYTHONUNBUFFERED", "1")
-    env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "1")
+    env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
     return env
 
 

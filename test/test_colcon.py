@@ -73,12 +73,17 @@ def test_node_runs_from_install_space(install: Path, tmp_path: Path) -> None:
     env = _env(install)
     env["ROS_DOMAIN_ID"] = str(isolated_domain() + 1)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
     exe = install / "orbiter_ros" / "lib" / "orbiter_ros" / "dynamics"
-    proc = subprocess.Popen([sys.executable, str(exe)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            env=env, cwd=tmp_path)
-    time.sleep(6.0)
-    alive = proc.poll() is None
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=30)
-    assert alive, out.decode(errors="replace")
-    assert proc.returncode == 0, out.decode(errors="replace")
+    log = tmp_path / "dynamics.log"
+    with log.open("wb") as f:
+        proc = subprocess.Popen([sys.executable, str(exe)], stdout=f, stderr=subprocess.STDOUT, env=env, cwd=tmp_path)
+        t_end = time.monotonic() + 300  # a fresh machine compiles the solver first (numba, ~1 min)
+        while time.monotonic() < t_end and proc.poll() is None and "dynamics ready" not in log.read_text():
+            time.sleep(0.5)
+        alive = proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+    out = log.read_text(errors="replace")
+    assert alive and "dynamics ready" in out, out
+    assert proc.returncode == 0, out

@@ -195,7 +195,7 @@ def test_bag_info_ok_and_violations(tmp_path, reference_design, capsys):
     _write(tmp_path / "good", reference_design)
     assert main(["bag-info", str(tmp_path / "good")]) == 0
     out = capsys.readouterr().out
-    assert "contract: OK" in out and "[SYNTHETIC" in out and "2160.00" in out
+    assert "contract: OK" in out and "[SYNTHETIC" in out and f"{contract.SAMPLE_RATE_HZ:.2f}" in out
     # out-of-order stamps
     st = contract.SYNTHETIC_EPOCH_NS + np.arange(N, dtype=np.int64) * 462963
     st[10], st[11] = st[11], st[10]

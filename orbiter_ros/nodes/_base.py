@@ -109,6 +109,11 @@ def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = No
         print(f"{name}: error: {e}", file=sys.stderr)
         rclpy.shutdown()
         return 2
+    except KeyboardInterrupt:  # stopped while starting (e.g. during the first numba compile)
+        if rclpy.ok():
+            rclpy.shutdown()
+        return 130
+    node.get_logger().info(f"{name} ready")
     try:
         spin(node)
     finally:
