@@ -34,7 +34,7 @@ lint: venv
 	$(VENV)/bin/mypy orbiter_ros
 
 pytest: venv sysdeps
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q --durations=15 test
 
 # pytest exits 5 when it collects no test: make then fails, and so does CI.
 test: lint pytest
