@@ -7,14 +7,16 @@ import json
 import shutil
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from orbiter_ros import __version__, contract
 from orbiter_ros.cli._common import add_config_arg
 from orbiter_ros.errors import InputDataError
-from orbiter_ros.model.rig import RigRun, Scenario, load_scenarios, simulate_rig
+
+if TYPE_CHECKING:  # the simulator (CoolProp, ~2.5 s to import) loads only when rig-sim runs
+    from orbiter_ros.model.rig import RigRun, Scenario
 
 GENERATOR = "orbiter_ros rig-sim"
 BUNDLED = ("steady-high-load-a", "steady-high-load-b", "startup")
@@ -131,6 +133,8 @@ def generate(s: Scenario, out: Path, *, duration: float | None, seed: int | None
     design = load_design(config) if config else None
     _prepare(out, force)
     t0 = time.perf_counter()
+    from orbiter_ros.model.rig import simulate_rig
+
     run = simulate_rig(s, design, duration_s=duration, seed=seed, t0_ns=contract.SYNTHETIC_EPOCH_NS)
     run.extra["seed"] = s.seed if seed is None else seed
     t1 = time.perf_counter()
@@ -148,6 +152,8 @@ def generate(s: Scenario, out: Path, *, duration: float | None, seed: int | None
 
 
 def run(args: argparse.Namespace) -> int:
+    from orbiter_ros.model.rig import load_scenarios
+
     sc = load_scenarios(args.scenarios)
     if args.all:
         outdir = Path(args.out_dir)
