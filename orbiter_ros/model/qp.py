@@ -162,7 +162,127 @@ def gi_solve(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.flo
     arrays may be longer than ``m`` rows (only the first ``m`` are read), so callers pass
     preallocated buffers without slicing. Returns ``OK``, ``INFEASIBLE`` or ``MAX_ITER``.
     """
-    return _gi_core(J0.shape[0], J0, x0, A, b, m, use, warm, x, lam, J, R, V, act, excl)
+    n = J0.shape[0]
+    for i in range(n):
+        x[i] = x0[i]
+        for j in range(n):
+            J[i, j] = J0[i, j]
+            R[i, j] = 0.0
+    for k in range(m):
+        lam[k] = 0.0
+        excl[k] = False
+    V[4, 0] = 1.0
+    iq = 0
+    # previously active constraints (at most n + 1 are tried first)
+    nw = 0
+    for k in range(m):
+        if warm[k] and use[k] and nw <= n:
+            act[nw] = k  # act doubles as the warm list until the first constraint is added
+            nw += 1
+    wl0 = act[0] if nw > 0 else -1
+    wl1 = act[1] if nw > 1 else -1
+    wl2 = act[2] if nw > 2 else -1
+    wl3 = act[3] if nw > 3 else -1
+    status = OK
+    max_outer = 4 * (m + n) + 20
+    converged = False
+    for _outer in range(max_outer):
+        # step 1: the most violated constraint, previously active ones first
+        ip = -1
+        worst = -FEAS_TOL
+        for jw in range(nw):
+            k = wl0 if jw == 0 else (wl1 if jw == 1 else (wl2 if jw == 2 else wl3))
+            if not excl[k]:
+                sk = b[k]
+                for i in range(n):
+                    sk -= A[k, i] * x[i]
+                if sk < worst:
+                    worst = sk
+                    ip = k
+        if ip < 0:
+            for k in range(m):
+                if use[k] and not excl[k]:
+                    sk = b[k]
+                    for i in range(n):
+                        sk -= A[k, i] * x[i]
+                    if sk < worst:
+                        worst = sk
+                        ip = k
+        if ip < 0:
+            converged = True
+            break
+        sp = worst
+        V[3, iq] = 0.0
+        # steps 2a-2c for constraint ip (GI form: n_p = -A[ip], s_p = n_p x + b[ip])
+        inner_ok = False
+        for _inner in range(2 * n + 4):
+            for i in range(n):
+                t = 0.0
+                for k in range(n):
+                    t -= J[k, i] * A[ip, k]
+                V[0, i] = t
+            for i in range(n):
+                t = 0.0
+                for j in range(iq, n):
+                    t += J[i, j] * V[0, j]
+                V[1, i] = t
+            for i in range(iq - 1, -1, -1):
+                t = V[0, i]
+                for j in range(i + 1, iq):
+                    t -= R[i, j] * V[2, j]
+                V[2, i] = t / R[i, i]
+            t1 = np.inf
+            pos = -1
+            for k in range(iq):
+                if V[2, k] > 0.0:
+                    tk = V[3, k] / V[2, k]
+                    if tk < t1:
+                        t1 = tk
+                        pos = k
+            d2 = 0.0  # |J2ᵀ n_p|² = zᵀ n_p: zero when n_p depends on the active normals
+            for j in range(iq, n):
+                d2 += V[0, j] * V[0, j]
+            t2 = -sp / d2 if np.sqrt(d2) > DEP_TOL * V[4, 0] else np.inf
+            t = min(t1, t2)
+            if t == np.inf:
+                status = INFEASIBLE
+                break
+            if t2 == np.inf:
+                for k in range(iq):
+                    V[3, k] -= t * V[2, k]
+                V[3, iq] += t
+                iq = _delete_constraint(R, J, act, V, iq, pos, n)
+                continue
+            for i in range(n):
+                x[i] += t * V[1, i]
+            for k in range(iq):
+                V[3, k] -= t * V[2, k]
+            V[3, iq] += t
+            if t2 <= t1:
+                if _add_constraint(R, J, V, iq, n):
+                    act[iq] = ip
+                    iq += 1
+                else:
+                    excl[ip] = True  # numerically dependent: leave it out of the active set
+                inner_ok = True
+                break
+            iq = _delete_constraint(R, J, act, V, iq, pos, n)
+            sp = b[ip]
+            for i in range(n):
+                sp -= A[ip, i] * x[i]
+        if status != OK:
+            break
+        if not inner_ok:
+            status = MAX_ITER
+            break
+    if status == OK and not converged:
+        status = MAX_ITER
+    for k in range(m):
+        warm[k] = False
+    for k in range(iq):
+        lam[act[k]] = V[3, k]
+        warm[act[k]] = True
+    return status
 
 
 @njit(cache=True)
@@ -170,17 +290,11 @@ def gi_solve3(J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.fl
               m: int, use: NDArray[np.bool_], warm: NDArray[np.bool_], x: NDArray[np.float64],
               lam: NDArray[np.float64], J: NDArray[np.float64], R: NDArray[np.float64], V: NDArray[np.float64],
               act: NDArray[np.int64], excl: NDArray[np.bool_]) -> int:
-    """:func:`gi_solve` for ``n = 3`` variables (the orbiter's ``z, θx, θy``) with ``n`` a compile-time
-    constant, so the inner loops unroll: the same operations in the same order, so the same bits, faster."""
-    return _gi_core(3, J0, x0, A, b, m, use, warm, x, lam, J, R, V, act, excl)
-
-
-@njit(cache=True, inline="always")
-def _gi_core(n: int, J0: NDArray[np.float64], x0: NDArray[np.float64], A: NDArray[np.float64],
-             b: NDArray[np.float64], m: int, use: NDArray[np.bool_], warm: NDArray[np.bool_],
-             x: NDArray[np.float64], lam: NDArray[np.float64], J: NDArray[np.float64], R: NDArray[np.float64],
-             V: NDArray[np.float64], act: NDArray[np.int64], excl: NDArray[np.bool_]) -> int:
-    """The body of :func:`gi_solve` with the number of variables ``n`` given."""
+    """:func:`gi_solve` for ``n = 3`` variables (the orbiter's ``z, θx, θy``), ``n`` a compile-time constant so
+    the loops unroll: a copy of its body with ``n = 3`` — the same operations in the same order, the same bits
+    (``test_qp_n3.py`` checks both agree bit for bit). A copy rather than a shared ``inline="always"`` core:
+    numba's IR inlining of the body cost ≈ 8 s of first compile."""
+    n = 3
     for i in range(n):
         x[i] = x0[i]
         for j in range(n):
