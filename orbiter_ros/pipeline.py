@@ -331,5 +331,35 @@ class Pipeline:
         notes, self.dynamics.notes = self.dynamics.notes, []
         return PipelineOutput(rig, loads, state, mon, notes)
 
+    def split_valid(self, rig: RigChunk) -> tuple[RigChunk | None, InputDataError | None]:
+        """The samples before the first bad one, and that sample's error (``None`` when all are good).
+
+        The stages check their input before they change any state, so a chunk that fails can be cut at
+        its first bad sample and the good prefix processed: a replay that stops on bad input keeps every
+        sample before it. Found by bisection over the stages' own checks on a throw-away copy.
+        """
+        import copy
+
+        def fails(chunk: RigChunk) -> InputDataError | None:
+            probe = copy.deepcopy(self)
+            try:
+                probe.process(chunk)
+            except InputDataError as e:
+                return e
+            return None
+
+        err = fails(rig)
+        if err is None:
+            return rig, None
+        lo, hi = 0, len(rig)  # rig[:lo] passes, rig[:hi] fails with err
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            e = fails(rig.slice(0, mid))
+            if e is None:
+                lo = mid
+            else:
+                hi, err = mid, e
+        return (rig.slice(0, lo) if lo > 0 else None), err
+
     def finish(self) -> list[ContactEvent]:
         return self.monitor.finish()

@@ -32,7 +32,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from orbiter_ros.errors import OrbiterError
+from orbiter_ros.errors import InputDataError, OrbiterError
 from orbiter_ros.model.design import Design
 
 
@@ -105,7 +105,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         if PRESSURES_TOPIC not in summ.topics and CHAMBER_PRESSURES_TOPIC not in summ.topics:
             raise OrbiterError(f"{bag}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in the bag")
         source = "transducers" if PRESSURES_TOPIC in summ.topics else "chambers"
-        stream = RigBagStream(bag, source=source, probes=True, chunk_samples=opts.chunk_samples)
+        stream = RigBagStream(bag, source=source, probes=True, chunk_samples=opts.chunk_samples,
+                              validate=False)  # the pipeline checks the values (and keeps the good prefix)
         n_total = summ.topics[CRANK_TOPIC].count if CRANK_TOPIC in summ.topics else 0
     pipe: Pipeline | None = None
     results: ResultsBag | None = None
@@ -123,6 +124,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         bar = tqdm(total=n_total, unit="sample", desc=f"replay {bag.name}", leave=False, dynamic_ncols=True)
     tm["setup_s"] = clock() - t_wall0
     try:
+        stop_error: InputDataError | None = None
         with _Stop() as stop:
             chunks = iter(stream)
             while True:
@@ -147,7 +149,18 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                 if opts.max_samples and n_done + len(rig) > opts.max_samples:
                     rig = rig.slice(0, opts.max_samples - n_done)
                 t0 = clock()
-                res = pipe.process(rig)
+                try:
+                    res = pipe.process(rig)
+                except InputDataError:  # keep the good samples before the bad one, then stop
+                    good, bad = pipe.split_valid(rig)
+                    if bad is None:
+                        raise
+                    first_bad = n_done + (len(good) if good is not None else 0)
+                    stop_error = InputDataError(f"{bad} [sample {first_bad} of the bag]")
+                    if good is None:
+                        raise stop_error from None
+                    rig = good
+                    res = pipe.process(rig)
                 t1 = clock()
                 tm["pipeline_s"] += t1 - t0
                 notes += res.notes
@@ -168,6 +181,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                 last_stamp, last_t = int(rig.stamp_ns[-1]), float(rig.t_s[-1])
                 if bar is not None:
                     bar.update(len(rig))
+                if stop_error is not None:
+                    raise stop_error
                 if stop.signal:
                     stopped = stop.signal
                     break

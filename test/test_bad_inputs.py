@@ -4,7 +4,7 @@ For every case of ``test/bad_inputs`` (one defect per bag): an error case exits 
 stderr naming the topic/channel and the sample; a continue case exits 0 and says where (a note);
 never a traceback, never a hang (subprocess timeouts), never a NaN in what was written (the
 results bag is read back with rosbags' AnyReader). A replay that fails at 60 % of a long bag
-leaves a readable results bag and ``.rrd`` holding every sample before the last chunk boundary,
+leaves a readable results bag and ``.rrd`` holding every sample before the bad one,
 and says where it stopped. Each design-file error of ``test/test_design.py`` goes through
 ``orbiter replay --config``.
 """
@@ -138,7 +138,7 @@ def test_failure_mid_bag_keeps_outputs(corpus: Path) -> None:
     m = re.search(r"stopped after (\d+) of (\d+) samples \(last processed: stamp (\d+) ns", line)
     assert m, line
     done, total, last = (int(g) for g in m.groups())
-    assert total == n and 0 < done <= bad
+    assert total == n and done == bad  # every sample before the bad one is kept
     assert last == int(d.stamp_ns[done - 1])
     msgs = read_results(out / "results")
     st = [stamp(m) for _t, m in msgs[outputs.STATE_TOPIC]]

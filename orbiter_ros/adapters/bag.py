@@ -533,13 +533,13 @@ def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk
         if not raws:
             return
         st, po, ve = dec[t].decode(raws, count[t])
+        d = np.diff(np.concatenate([[last_stamp[t]], st]))  # stamp order: always (rows are paired by stamp)
+        bad = np.flatnonzero(d <= 0)
+        if bad.size:
+            i = int(bad[0])
+            kind = "repeated" if d[i] == 0 else "out-of-order (decreasing)"
+            raise InputDataError(f"{p}: {t}: sample {count[t] + i}: {kind} header stamp {int(st[i])} ns")
         if validate:
-            d = np.diff(np.concatenate([[last_stamp[t]], st]))
-            bad = np.flatnonzero(d <= 0)
-            if bad.size:
-                i = int(bad[0])
-                kind = "repeated" if d[i] == 0 else "out-of-order (decreasing)"
-                raise InputDataError(f"{p}: {t}: sample {count[t] + i}: {kind} header stamp {int(st[i])} ns")
             fin = np.isfinite(po)
             if not fin.all():
                 i, j = np.argwhere(~fin)[0]
@@ -665,11 +665,13 @@ class RigBagStream:
     ``/rig/pressures`` (``source="transducers"``: transducers + backchamber, suction, discharge, in the
     contract's order) or ``/rig/chamber_pressures`` (``source="chambers"``); probes from
     ``/rig/probes`` when the bag has them (``probes=False`` skips them). ``chunk_samples`` bounds memory.
-    Validation as :func:`iter_samples` (plus: pressures must be > 0 Pa, shaft speed finite).
+    Validation as :func:`iter_samples` (plus: pressures must be > 0 Pa, shaft speed finite and >= 0);
+    ``validate=False`` leaves the values to the consumer (stamp order and pairing are always checked):
+    the replay does that so its pipeline can keep the good samples before a bad one.
     """
 
     def __init__(self, path: str | Path, *, source: str = "transducers", probes: bool = True,
-                 chunk_samples: int = 4096, missing: str = "error",
+                 chunk_samples: int = 4096, missing: str = "error", validate: bool = True,
                  pressure_channels: Sequence[str] | None = None,
                  probe_channels: Sequence[str] | None = None) -> None:
         from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
@@ -686,23 +688,23 @@ class RigBagStream:
             self.channels[self.pressure_topic] = pressure_channels
         if probe_channels is not None and self.probe_topic:
             self.channels[self.probe_topic] = probe_channels
-        self.chunk_samples, self.missing = chunk_samples, missing
+        self.chunk_samples, self.missing, self.validate = chunk_samples, missing, validate
         self.t0_ns: int | None = None
 
     def __iter__(self) -> Iterator[RigChunk]:
         from orbiter_ros.pipeline import PRESSURE_MAX_PA
 
         for c in iter_samples(self.path, self.topics, chunk_samples=self.chunk_samples, missing=self.missing,
-                              channels=self.channels):
+                              channels=self.channels, validate=self.validate):
             if self.t0_ns is None:
                 self.t0_ns = int(c.stamp_ns[0])
             pr = c.position[self.pressure_topic]
-            if pr.size and not (pr > 0).all():
+            if self.validate and pr.size and not (pr > 0).all():
                 i, j = np.argwhere(~(pr > 0))[0]
                 raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
                                      f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} must be > 0 "
                                      "(absolute pressure)")
-            if pr.size and not (pr <= PRESSURE_MAX_PA).all():
+            if self.validate and pr.size and not (pr <= PRESSURE_MAX_PA).all():
                 i, j = np.argwhere(~(pr <= PRESSURE_MAX_PA))[0]
                 raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
                                      f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} is above "
@@ -711,7 +713,7 @@ class RigBagStream:
                 raise InputDataError(f"{self.path}: {CRANK_TOPIC}: no velocity (shaft speed, rad/s) in the crank "
                                      "messages")
             om = c.velocity[CRANK_TOPIC][:, 0]
-            if (om < 0).any():
+            if self.validate and (om < 0).any():
                 i = int(np.flatnonzero(om < 0)[0])
                 raise InputDataError(f"{self.path}: {CRANK_TOPIC}: sample {c.index0 + i}: shaft speed velocity[0] = "
                                      f"{om[i]:g} rad/s is negative (reverse rotation is outside the model)")
