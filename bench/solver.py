@@ -6,7 +6,12 @@ Machine: the project's 2-core VM (other jobs may share it; take the best of 3 re
 - solver_realtime_factor_1deg: simulated time / wall time at 1° steps, 60 Hz, full point sets,
 - solver_us_per_call_1080hz: wall time of one ``advance_to`` call of one 1080 Hz sample (≈ 20 substeps
   of 1° at 60 Hz) with the full point sets — what the ROS dynamics node pays per message (target < 20).
-Both with the default (stabilised) scheme, reference design, a realistic load that keeps contacts active.
+- solver_steps_per_s_bag_replay / solver_realtime_factor_bag_replay: the dynamics stage
+  (``orbiter_ros.pipeline.DynamicsStage``, static-equilibrium start included) over the loads of the bundled
+  bag ``bags/steady-high-load-a`` (1080 Hz, reference design: persistent tip contact, intermittent
+  thrust contact — the in-contact step that matters in a replay); loads computed beforehand, not timed.
+All with the default (stabilised) scheme, reference design, a realistic load that keeps contacts active.
+Timing: wall clock, best of the repeats (other engineers' jobs share the 2 cores).
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -56,6 +62,32 @@ def per_call(s: OrbiterSolver, n: int = 1080) -> float:
     return best / n * 1e6
 
 
+def bag_replay(name: str = "steady-high-load-a", repeats: int = 3) -> tuple[float, int, float]:
+    """Best wall time (s) of the dynamics stage over a bundled bag's loads, its substeps, simulated time (s)."""
+    from orbiter_ros.adapters.bag import RigBagStream
+    from orbiter_ros.pipeline import DynamicsStage, IngestStage
+
+    d = load_design()
+    chunks = []
+    ingest = None
+    for rig in RigBagStream(Path(__file__).resolve().parents[1] / "bags" / name):
+        if ingest is None:
+            ingest = IngestStage(d, rig.pressure_names, "transducers", "/rig/pressures")
+        chunks.append(ingest.process(rig))
+    stage = DynamicsStage(d)
+    stage.warm_up()
+    best = math.inf
+    steps = 0
+    for _ in range(repeats):
+        stage.reset()
+        t0 = time.perf_counter()
+        states = [stage.process(c) for c in chunks]
+        best = min(best, time.perf_counter() - t0)
+        steps = stage.solver.qp_counts[0] - stage.solver.qp_counts[1]
+    sim_t = float(states[-1].t_s[-1] - chunks[0].t_s[0])
+    return best, steps, sim_t
+
+
 def main() -> None:
     d = load_design()
     cs = build_constraints(d)
@@ -66,6 +98,9 @@ def main() -> None:
     print(f"solver_steps_per_s_100_points: {n / dt:.0f}")
     print(f"solver_realtime_factor_1deg: {sim_t / dt:.1f}")
     print(f"solver_us_per_call_1080hz: {per_call(OrbiterSolver(d)):.1f}")
+    dtb, nb, sim_b = bag_replay()
+    print(f"solver_steps_per_s_bag_replay: {nb / dtb:.0f}")
+    print(f"solver_realtime_factor_bag_replay: {sim_b / dtb:.1f}")
 
 
 if __name__ == "__main__":
