@@ -34,7 +34,11 @@ def main() -> None:
     n = 1_000_000
     rng = np.random.default_rng(0)
     th = np.sort(rng.uniform(0, 200 * np.pi, n))
-    pres = synthetic_chamber_pressures(d, th, 1.0e6, 3.0e6)
+    # the input pressures (not timed): a polytropic cycle on a 0.1° grid, taken at the nearest grid angle
+    grid = np.arange(3600) * (2 * np.pi / 3600)
+    on_grid = synthetic_chamber_pressures(d, grid, 1.0e6, 3.0e6)
+    k = np.rint(np.mod(th, 2 * np.pi) / (2 * np.pi / 3600)).astype(np.int64) % 3600
+    pres = {name: v[k] for name, v in on_grid.items()}
     pb = np.full(n, 1.8e6)
     lm.from_chamber_pressures(th[:10], {k: v[:10] for k, v in pres.items()}, pb[:10])  # compile / warm up
     dt = _best(lambda: lm.from_chamber_pressures(th, pres, pb), 3)
