@@ -19,10 +19,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from orbiter_ros.model.constraints import FAMILIES  # the contact families (paper λ1–λ8): one source
+
 F64 = NDArray[np.float64]
 
-FAMILIES = ("tip", "flank_2", "flank_3", "flank_4", "flank_5", "thrust", "crank_case", "hub")
-"""Contact families (paper λ1–λ8): wrap tip/base, four wrap flanks, thrust surface, crank case, hub bearing."""
+__all__ = ["FAMILIES", "LOAD_COLUMNS", "ContactEvent", "LoadChunk", "MonitorChunk", "RigChunk", "StateChunk"]
 
 LOAD_COLUMNS = ("Fz_N", "Mx_Nm", "My_Nm", "Fx_N", "Fy_N", "Mz_Nm", "Fr_N", "Ft_N")
 """Load columns of :class:`LoadChunk` (about ``O_o``, fixed-frame axes; ``Fr``/``Ft`` radial/tangential)."""
