@@ -84,7 +84,7 @@ class _Stop:
 
 def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     """Replay ``bag`` through the pipeline; returns the summary (also written to summary.json)."""
-    from orbiter_ros.adapters.bag import RigBagStream
+    from orbiter_ros.adapters.bag import RigBagStream, bag_summary
     from orbiter_ros.adapters.results import ResultsBag
     from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, CRANK_TOPIC, PRESSURES_TOPIC, probe_channels
     from orbiter_ros.pipeline import Pipeline
@@ -101,7 +101,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     if opts.rig_chunks is not None:
         source, stream, n_total = opts.source, opts.rig_chunks, opts.total_samples
     else:
-        summ = RigBagStream(bag, probes=False, chunk_samples=1).summary
+        summ = bag_summary(bag)  # the index only: which pressure topic, how many samples
         if PRESSURES_TOPIC not in summ.topics and CHAMBER_PRESSURES_TOPIC not in summ.topics:
             raise OrbiterError(f"{bag}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in the bag")
         source = "transducers" if PRESSURES_TOPIC in summ.topics else "chambers"

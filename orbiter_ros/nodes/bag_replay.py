@@ -122,8 +122,10 @@ class BagReplay(Node):
         self.recorder: ResultsRecorder | None = None
         if self.record:
             self.recorder = ResultsRecorder(Path(self.record), {t: _TYPES[t] for t in RECORD_TOPICS})
+        self.subs: dict[str, Any] = {}
         for topic in RECORD_TOPICS:
-            self.create_subscription(_msg_class(topic), topic, self._make_cb(topic), DATA_QOS, raw=True)
+            self.subs[topic] = self.create_subscription(_msg_class(topic), topic, self._make_cb(topic), DATA_QOS,
+                                                        raw=True)
 
     def _make_cb(self, topic: str) -> Any:
         rec = self.recorder
@@ -264,13 +266,17 @@ class BagReplay(Node):
         while time.monotonic() < t_end:
             ready = all(self.pubs[t].get_subscription_count() > 0 for t in topics
                         if t in (contract.CRANK_TOPIC, contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC))
-            if ready and self.count_publishers(outputs.WOBBLE_TOPIC) > 0:
+            # every per-sample output must be matched to this node's subscription before sample 0 goes out,
+            # or the first samples' outputs would miss the results bag (volatile topics)
+            ready = ready and all(self.subs[t].get_publisher_count() > 0 for t in RECORD_TOPICS
+                                  if t != outputs.EVENTS_TOPIC)
+            if ready:
                 for _ in range(10):
                     executor.spin_once(timeout_sec=0.05)
                 return
             executor.spin_once(timeout_sec=0.1)
         raise OrbiterError(f"the node suite did not come up within {self.wait_for_nodes_s:g} s (no subscriber on "
-                           f"{contract.CRANK_TOPIC} or no publisher of {outputs.WOBBLE_TOPIC})")
+                           f"{contract.CRANK_TOPIC}, or an /orbiter/* output not published yet)")
 
 
 def _msg_class(topic: str) -> Any:
