@@ -264,7 +264,8 @@ class BagReplay(Node):
     def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
         t_end = time.monotonic() + self.wait_for_nodes_s
         while time.monotonic() < t_end:
-            ready = all(self.pubs[t].get_subscription_count() > 0 for t in topics
+            # every subscriber the graph knows of each rig topic is matched (crank: ingest AND dynamics) ...
+            ready = all(0 < self.pubs[t].get_subscription_count() == self.count_subscribers(t) for t in topics
                         if t in (contract.CRANK_TOPIC, contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC))
             # every per-sample output must be matched to this node's subscription before sample 0 goes out,
             # or the first samples' outputs would miss the results bag (volatile topics)

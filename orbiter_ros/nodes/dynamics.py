@@ -38,13 +38,14 @@ class Dynamics(SampleNode):
             "(position-level Newmark as printed, for comparison only)", read_only=True))
         self.stage = DynamicsStage(self.design, str(self.get_parameter("scheme").value))
         self.stage.warm_up()  # load the compiled kernels before the first sample arrives
-        self.pub_state = self.create_publisher(JointState, outputs.STATE_TOPIC, self.qos)
-        self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, self.qos)
         self.dec = JointStateDecoder()
         self.enc_state = JointStateEncoder(outputs.ORBITER_FRAME, outputs.STATE_CHANNELS)
         self.enc_contact = JointStateEncoder(outputs.ORBITER_FRAME, FAMILIES)
         self.subscribe_inputs([(JointState, contract.CRANK_TOPIC, contract.JOINT_STATE),
                                (WrenchStamped, outputs.LOADS_TOPIC, outputs.WRENCH)])
+        # outputs after inputs: once an output is visible, this node already listens
+        self.pub_state = self.create_publisher(JointState, outputs.STATE_TOPIC, self.qos)
+        self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, self.qos)
         self.create_service(Trigger, "~/reset", self._reset)
         self.health.problem("started: solver at rest, waiting for the first crank sample", WARN)
 

@@ -102,8 +102,6 @@ class Monitor(SampleNode):
         probes = contract.probe_channels(self.design) if self.get_parameter("use_probes").value else ()
         self.stage = MonitorStage(self.design, probes, float(self.get_parameter("event_threshold_N").value))
         self.stage.warm_up()  # load the compiled kernels before the first sample arrives
-        self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, self.qos)
-        self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, self.qos)
         self.wobble_names = outputs.wobble_names(self.stage.has_probes)
         self.dec = (JointStateDecoder(), JointStateDecoder(), JointStateDecoder())
         self.pick_state = ChannelPicker(outputs.STATE_CHANNELS, outputs.STATE_TOPIC)
@@ -115,6 +113,9 @@ class Monitor(SampleNode):
         if self.stage.has_probes:
             inputs.append((JointState, contract.PROBES_TOPIC, contract.JOINT_STATE))
         self.subscribe_inputs(inputs)
+        # outputs after inputs: once an output is visible, this node already listens
+        self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, self.qos)
+        self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, self.qos)
         self.rerun: LiveRerun | None = None
         target = str(self.get_parameter("rerun").value)
         if target:

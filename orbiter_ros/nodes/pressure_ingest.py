@@ -43,12 +43,13 @@ class PressureIngest(SampleNode):
             raise OrbiterError(f"parameter 'source' must be 'transducers' or 'chambers', got {source!r}")
         self.stage = IngestStage(self.design, names, source, self.topic)
         self.stage.warm_up()  # load the compiled kernels before the first sample arrives
-        self.pub = self.create_publisher(WrenchStamped, outputs.LOADS_TOPIC, self.qos)
         self.wrench = WrenchCodec(outputs.ORBITER_FRAME)
         self.dec = (JointStateDecoder(), JointStateDecoder())
         self.pick_p = ChannelPicker(self.stage.names, self.topic)
         self.subscribe_inputs([(JointState, contract.CRANK_TOPIC, contract.JOINT_STATE),
                                (JointState, self.topic, contract.JOINT_STATE)])
+        # outputs after inputs: once an output is visible, this node already listens
+        self.pub = self.create_publisher(WrenchStamped, outputs.LOADS_TOPIC, self.qos)
 
     def process_sample(self, ns: int, raws: list[bytes]) -> None:
         crank = self.dec[0].decode(raws[0])
