@@ -35,6 +35,7 @@ topic and sample.
 
 from __future__ import annotations
 
+import itertools
 import struct
 from collections import deque
 from collections.abc import Iterator, Mapping, Sequence
@@ -333,6 +334,14 @@ def bag_summary(path: str | Path) -> BagSummary:
     p = Path(path)
     r = _open_reader(p)
     try:
+        return _summary_of(r, p)
+    finally:
+        r.close()
+
+
+def _summary_of(r: Any, p: Path) -> BagSummary:
+    """:func:`bag_summary` of an open ``rosbags`` reader ``r`` of bag ``p``."""
+    try:
         topics = {name: TopicSummary(name, ti.msgtype or "?", int(ti.msgcount)) for name, ti in r.topics.items()}
         custom: dict[str, str] = {}
         md = getattr(r.storage, "metadata", None)
@@ -346,8 +355,6 @@ def bag_summary(path: str | Path) -> BagSummary:
         return BagSummary(p, storage, topics, start, end, n, custom)
     except Exception as e:
         raise _bag_error(p, e) from None
-    finally:
-        r.close()
 
 
 @dataclass
@@ -392,6 +399,7 @@ class _TopicDecoder:
         self.names: tuple[str, ...] | None = None
         self.cols: list[int] | None = None
         self.n_vel = 0
+        self._prefix_bytes: bytes | None = None
 
     def _set_names(self, names: tuple[str, ...], n_vel: int, idx: int) -> None:
         if self.names is None:
@@ -407,22 +415,26 @@ class _TopicDecoder:
             raise InputDataError(f"{self.bag}: {self.topic}: sample {idx}: channel names changed from "
                                  f"{list(self.names)} to {list(names)}")
 
-    def decode(self, raws: Sequence[bytes], idx0: int) -> tuple[NDArray[np.int64], NDArray[np.float64],
-                                                                 NDArray[np.float64]]:
-        """Stamps (ns), positions (n, k) and velocities (n, kv) of ``raws``."""
+    def decode(self, raws: Sequence[bytes] | NDArray[np.uint8], idx0: int) -> tuple[
+            NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        """Stamps (ns), positions (n, k) and velocities (n, kv) of ``raws``: serialised messages, or an
+        ``(n, size)`` uint8 block of ``n`` messages of one size (:func:`_mcap_blocks`)."""
         n = len(raws)
+        arr: NDArray[np.uint8] | None = None
+        if isinstance(raws, np.ndarray):
+            arr = raws
+        elif n and all(len(r) == len(raws[0]) for r in raws):
+            arr = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, len(raws[0]))
         if self.layout is None and n:
-            self.layout = _js_parse_layout(raws[0])
+            self.layout = _js_parse_layout(raws[0] if arr is None else arr[0].tobytes())
             if self.layout is not None:
                 self._set_names(self.layout.names, self.layout.n_vel, idx0)
         lay = self.layout
-        fast = lay is not None and all(len(r) == lay.size for r in raws)
-        if fast and lay is not None:
-            arr = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, lay.size)
+        fast = lay is not None and arr is not None and arr.shape[1] == lay.size
+        if fast and lay is not None and arr is not None and n:
             pre = arr[:, 12:lay.prefix_end]
-            if n and not (pre == np.frombuffer(raws[0], dtype=np.uint8)[12:lay.prefix_end]).all():
-                fast = False
-        if fast and lay is not None:
+            fast = bool((pre == pre[0]).all()) and pre[0].tobytes() == self._prefix(lay)
+        if fast and lay is not None and arr is not None:
             sec = np.ascontiguousarray(arr[:, 4:8]).view("<i4").reshape(n).astype(np.int64)
             nsec = np.ascontiguousarray(arr[:, 8:12]).view("<u4").reshape(n).astype(np.int64)
             pos = np.ascontiguousarray(arr[:, lay.pos_off:lay.pos_off + 8 * lay.n_pos]).view("<f8")
@@ -434,11 +446,19 @@ class _TopicDecoder:
                 vel = np.zeros((n, 0))
             stamps = sec * 1_000_000_000 + nsec
         else:
-            stamps, pos, vel = self._slow(raws, idx0)
+            rows = [r.tobytes() for r in raws] if isinstance(raws, np.ndarray) else raws
+            stamps, pos, vel = self._slow(rows, idx0)
         if self.cols is not None:
             pos = pos[:, self.cols]
             vel = vel[:, self.cols] if vel.shape[1] == len(self.names or ()) else vel
         return stamps, pos, vel
+
+    def _prefix(self, lay: _JsLayout) -> bytes:
+        """Bytes ``[12, prefix_end)`` of the topic's layout (frame id, names, position count)."""
+        if self._prefix_bytes is None:
+            tmpl, _ = _js_build(lay.frame_id, lay.names, lay.n_vel, lay.n_eff)
+            self._prefix_bytes = tmpl[12:lay.prefix_end]
+        return self._prefix_bytes
 
     def _slow(self, raws: Sequence[bytes], idx0: int) -> tuple[NDArray[np.int64], NDArray[np.float64],
                                                                NDArray[np.float64]]:
@@ -475,20 +495,113 @@ def iter_raw(path: str | Path, topics: Sequence[str]) -> Iterator[tuple[str, int
     p = Path(path)
     r = _open_reader(p)
     try:
-        conns = [c for c in r.connections if c.topic in topics]
-        it = r.messages(connections=conns) if conns else iter(())
-        while True:
-            try:
-                con, t, raw = next(it)
-            except StopIteration:
-                return
-            except InputDataError:
-                raise
-            except Exception as e:
-                raise _bag_error(p, e) from None
-            yield con.topic, t, raw
+        yield from _raw_messages(r, p, topics)
     finally:
         r.close()
+
+
+def _raw_messages(r: Any, p: Path, topics: Sequence[str]) -> Iterator[tuple[str, int, bytes]]:
+    """:func:`iter_raw` over an open reader (``rosbags``' per-message iteration)."""
+    conns = [c for c in r.connections if c.topic in topics]
+    it = r.messages(connections=conns) if conns else iter(())
+    while True:
+        try:
+            con, t, raw = next(it)
+        except StopIteration:
+            return
+        except InputDataError:
+            raise
+        except Exception as e:
+            raise _bag_error(p, e) from None
+        yield con.topic, t, raw
+
+
+def _gather(a: NDArray[np.uint8], at: NDArray[np.int64], k: int, dt: str) -> NDArray[Any]:
+    """The little-endian ``dt`` (``k`` bytes) at each byte offset ``at`` of ``a``."""
+    return np.ascontiguousarray(a[at[:, None] + np.arange(k)]).view(dt).reshape(-1)
+
+
+
+
+def _mcap_chunks_in_order(r: Any, topics: Sequence[str]) -> tuple[list[Any], dict[int, str], Any] | None:
+    """The MCAP chunks holding ``topics`` in file order, channel id -> topic and the MCAP storage, when the
+    file order of their messages is ``rosbags``' log-time order (indexed MCAP, one channel per topic, chunks
+    not overlapping in time); else None (take the per-message path)."""
+    from rosbags.rosbag2.storage_mcap import McapReader
+
+    st: Any = getattr(r, "storage", None)
+    if hasattr(st, "storages"):  # a bag directory: one .mcap file, chunk (not message) compression
+        md = getattr(st, "metadata", None)
+        if len(st.storages) != 1 or getattr(md, "compression_mode", "") == "message":
+            return None
+        st = st.storages[0]
+    if type(st) is not McapReader or not getattr(st, "chunks", None) or getattr(st, "bio", None) is None:
+        return None
+    cid: dict[int, str] = {}
+    for c in st.connections:
+        if c.topic in topics:
+            if c.topic in cid.values():
+                return None
+            cid[c.id] = c.topic
+    chunks = sorted((x for x in st.chunks if any(x.channel_count.get(k, 0) for k in cid)),
+                    key=lambda x: x.chunk_start_offset)
+    for a, b in itertools.pairwise(chunks):
+        if a.message_end_time > b.message_start_time:
+            return None
+    return chunks, cid, st
+
+
+def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str]) -> Iterator[
+        dict[str, list[bytes] | NDArray[np.uint8]]]:
+    """Per MCAP chunk: each topic's messages (log-time order) as an ``(n, size)`` uint8 block when they are
+    all of one size (the fixed-layout rig topics), else a list of bytes.
+
+    The Message records of a decompressed chunk are located with one pass over the record heads; the
+    payloads are then gathered with numpy (``rosbags`` builds a ``BytesIO`` and a tuple per message).
+    Same messages in the same order as :func:`iter_raw`; ``rosbags``' checks (chunk size, CRC) apply.
+    """
+    from rosbags.rosbag2.storage_mcap import decompress
+
+    from orbiter_ros.adapters._mcap_scan import mcap_message_offsets
+
+    for ch in chunks:
+        try:
+            bio.seek(ch.chunk_start_offset + 9 + 24)
+            (crc,) = struct.unpack("<I", bio.read(4))
+            bio.seek(ch.chunk_start_offset + 9 + 40 + len(ch.compression))
+            comp = bio.read(ch.compressed_size)
+            if len(comp) != ch.compressed_size:
+                raise ValueError(f"truncated chunk at offset {ch.chunk_start_offset}")
+            raw = decompress(comp, ch.compression, ch.uncompressed_size, crc)
+            a = np.frombuffer(raw, dtype=np.uint8)
+            o = np.empty(len(raw) // 31 + 1, dtype=np.int64)
+            nm = mcap_message_offsets(a, o)
+            if nm < 0:
+                raise ValueError(f"truncated record in the chunk at offset {ch.chunk_start_offset}")
+            o = o[:nm]
+        except InputDataError:
+            raise
+        except Exception as e:
+            raise _bag_error(p, e) from None
+        ln = _gather(a, o + 1, 8, "<u8").astype(np.int64)
+        if (ln < 22).any():
+            raise _bag_error(p, ValueError(f"invalid message record length {int(ln.min())}"))
+        chan = _gather(a, o + 9, 2, "<u2")
+        logt = _gather(a, o + 15, 8, "<u8")
+        out: dict[str, list[bytes] | NDArray[np.uint8]] = {}
+        for k, topic in cid.items():
+            sel = np.flatnonzero(chan == k)
+            if not sel.size:
+                continue
+            lt = logt[sel]
+            if (np.diff(lt.astype(np.int64)) < 0).any():  # rosbags sorts a chunk's messages by log time (stable)
+                sel = sel[np.argsort(lt, kind="stable")]
+            start, size = o[sel] + 31, ln[sel] - 22
+            if (size == size[0]).all():
+                out[topic] = a[start[:, None] + np.arange(int(size[0]))]
+            else:
+                out[topic] = [raw[int(s):int(s + z)] for s, z in zip(start, size, strict=True)]
+        yield out
 
 
 def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk_samples: int = 4096,
@@ -504,7 +617,17 @@ def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk
     p = Path(path)
     if missing not in ("error", "hold"):
         raise InputDataError(f"missing must be 'error' or 'hold', got {missing!r}")
-    summ = bag_summary(p)
+    r = _open_reader(p)  # once: the summary and the messages (metadata.yaml parsing is ~5 ms)
+    try:
+        yield from _iter_samples(r, p, _summary_of(r, p), topics, chunk_samples, missing, channels, validate)
+    finally:
+        r.close()
+
+
+def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | None, chunk_samples: int,
+                  missing: str, channels: Mapping[str, Sequence[str]] | None,
+                  validate: bool) -> Iterator[SampleChunk]:
+    """:func:`iter_samples` over an open reader ``r`` of bag ``p``."""
     if topics is None:
         rig = sorted(t for t, s in summ.topics.items() if s.msgtype == JOINT_STATE and t.startswith("/rig/")
                      and t != CRANK_TOPIC)
@@ -517,7 +640,7 @@ def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk
             raise InputDataError(f"{p}: {t}: type {summ.topics[t].msgtype}, expected {JOINT_STATE}")
     chans = channels or {}
     dec = {t: _TopicDecoder(p, t, chans.get(t)) for t in topics}
-    pend: dict[str, list[bytes]] = {t: [] for t in topics}
+    pend: dict[str, list[list[bytes] | NDArray[np.uint8]]] = {t: [] for t in topics}  # batches of messages
     # decoded but not yet emitted: per topic, deque of (stamps, pos, vel) blocks
     queues: dict[str, deque[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]] = \
         {t: deque() for t in topics}
@@ -529,8 +652,12 @@ def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk
     block = max(64, chunk_samples)
 
     def flush_topic(t: str) -> None:
-        raws = pend[t]
-        if not raws:
+        for raws in pend[t]:
+            decode_batch(t, raws)
+        pend[t] = []
+
+    def decode_batch(t: str, raws: list[bytes] | NDArray[np.uint8]) -> None:
+        if not len(raws):
             return
         st, po, ve = dec[t].decode(raws, count[t])
         d = np.diff(np.concatenate([[last_stamp[t]], st]))  # stamp order: always (rows are paired by stamp)
@@ -552,7 +679,6 @@ def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk
         if len(st):
             last_stamp[t] = int(st[-1])
         count[t] += len(raws)
-        pend[t] = []
         queues[t].append((st, po, ve))
 
     def take(t: str, upto: int | None) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
@@ -580,8 +706,16 @@ def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk
         nonlocal emitted
         for t in topics:
             flush_topic(t)
-        # rows are complete up to the smallest "latest stamp" over all topics
+        # rows are complete up to the smallest "latest stamp" over all topics; emitted in whole chunks of
+        # chunk_samples rows (the last one excepted), whatever the storage's own blocks
         upto = None if final else min(last_stamp.values())
+        if upto is not None:
+            ds = [blk[0] for blk in queues[driver]]
+            m = sum(int(np.searchsorted(s, upto, side="right")) for s in ds)
+            m -= m % chunk_samples
+            if m == 0:
+                return
+            upto = int(np.concatenate(ds)[m - 1])
         st, po, ve = take(driver, upto)
         if not len(st):
             return
@@ -630,13 +764,27 @@ def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk
                               {t: v[a:b] for t, v in vel.items()}, emitted + a)
         emitted += len(st)
 
-    n_since = 0
-    for topic, _t, raw in iter_raw(p, topics):
-        pend[topic].append(raw)
-        n_since += 1
-        if n_since >= block * len(topics):
-            n_since = 0
+    fast = _mcap_chunks_in_order(r, topics)
+    if fast is not None:  # indexed MCAP: whole chunks, payloads gathered with numpy
+        chunks, cid, mcap = fast
+        for blocks in _mcap_blocks(mcap.bio, p, chunks, cid):
+            for topic, b in blocks.items():
+                pend[topic].append(b)
             yield from emit(final=False)
+    else:
+        n_since = 0
+        raws: dict[str, list[bytes]] = {t: [] for t in topics}
+        for topic, _t, raw in _raw_messages(r, p, topics):
+            raws[topic].append(raw)
+            n_since += 1
+            if n_since >= block * len(topics):
+                n_since = 0
+                for t in topics:
+                    pend[t].append(raws[t])
+                    raws[t] = []
+                yield from emit(final=False)
+        for t in topics:
+            pend[t].append(raws[t])
     yield from emit(final=True)
     for t in topics[1:]:
         if queues[t] and missing == "error":
@@ -679,7 +827,12 @@ class RigBagStream:
         if source not in ("transducers", "chambers"):
             raise InputDataError(f"pressure source must be 'transducers' or 'chambers', got {source!r}")
         self.path = Path(path)
-        self.summary = bag_summary(self.path)
+        self._reader: Any = _open_reader(self.path)
+        try:
+            self.summary = _summary_of(self._reader, self.path)
+        except BaseException:
+            self.close()
+            raise
         self.pressure_topic = PRESSURES_TOPIC if source == "transducers" else CHAMBER_PRESSURES_TOPIC
         self.probe_topic = PROBES_TOPIC if probes and PROBES_TOPIC in self.summary.topics else None
         self.topics = [CRANK_TOPIC, self.pressure_topic] + ([self.probe_topic] if self.probe_topic else [])
@@ -694,34 +847,50 @@ class RigBagStream:
     def __iter__(self) -> Iterator[RigChunk]:
         from orbiter_ros.pipeline import PRESSURE_MAX_PA
 
-        for c in iter_samples(self.path, self.topics, chunk_samples=self.chunk_samples, missing=self.missing,
-                              channels=self.channels, validate=self.validate):
-            if self.t0_ns is None:
-                self.t0_ns = int(c.stamp_ns[0])
-            pr = c.position[self.pressure_topic]
-            if self.validate and pr.size and not (pr > 0).all():
-                i, j = np.argwhere(~(pr > 0))[0]
-                raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
-                                     f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} must be > 0 "
-                                     "(absolute pressure)")
-            if self.validate and pr.size and not (pr <= PRESSURE_MAX_PA).all():
-                i, j = np.argwhere(~(pr <= PRESSURE_MAX_PA))[0]
-                raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
-                                     f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} is above "
-                                     f"{PRESSURE_MAX_PA:g} Pa (absurd for a compressor; a unit or scaling error?)")
-            if c.velocity[CRANK_TOPIC].shape[1] < 1:
-                raise InputDataError(f"{self.path}: {CRANK_TOPIC}: no velocity (shaft speed, rad/s) in the crank "
-                                     "messages")
-            om = c.velocity[CRANK_TOPIC][:, 0]
-            if self.validate and (om < 0).any():
-                i = int(np.flatnonzero(om < 0)[0])
-                raise InputDataError(f"{self.path}: {CRANK_TOPIC}: sample {c.index0 + i}: shaft speed velocity[0] = "
-                                     f"{om[i]:g} rad/s is negative (reverse rotation is outside the model)")
-            t_s = (c.stamp_ns - self.t0_ns).astype(np.float64) * 1e-9
-            yield RigChunk(c.stamp_ns.copy(), t_s, c.crank_rad.copy(), c.omega_rad_s.copy(),
-                           c.names[self.pressure_topic], pr,
-                           c.names[self.probe_topic] if self.probe_topic else (),
-                           c.position[self.probe_topic] if self.probe_topic else None)
+        r, self._reader = self._reader, None  # the reader opened for the summary serves the first pass
+        if r is None:
+            r = _open_reader(self.path)
+        try:
+            for c in _iter_samples(r, self.path, self.summary, self.topics, self.chunk_samples, self.missing,
+                                   self.channels, self.validate):
+                yield self._rig(c, PRESSURE_MAX_PA)
+        finally:
+            r.close()
+
+    def close(self) -> None:
+        """Close the bag if it was opened and never iterated (iteration closes it at its end)."""
+        r, self._reader = self._reader, None
+        if r is not None:
+            r.close()
+
+    def _rig(self, c: SampleChunk, pressure_max_pa: float) -> RigChunk:
+        """The RigChunk of a SampleChunk (with the checks of ``validate=True``)."""
+        if self.t0_ns is None:
+            self.t0_ns = int(c.stamp_ns[0])
+        pr = c.position[self.pressure_topic]
+        if self.validate and pr.size and not (pr > 0).all():
+            i, j = np.argwhere(~(pr > 0))[0]
+            raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
+                                 f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} must be > 0 "
+                                 "(absolute pressure)")
+        if self.validate and pr.size and not (pr <= pressure_max_pa).all():
+            i, j = np.argwhere(~(pr <= pressure_max_pa))[0]
+            raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
+                                 f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} is above "
+                                 f"{pressure_max_pa:g} Pa (absurd for a compressor; a unit or scaling error?)")
+        if c.velocity[CRANK_TOPIC].shape[1] < 1:
+            raise InputDataError(f"{self.path}: {CRANK_TOPIC}: no velocity (shaft speed, rad/s) in the crank "
+                                 "messages")
+        om = c.velocity[CRANK_TOPIC][:, 0]
+        if self.validate and (om < 0).any():
+            i = int(np.flatnonzero(om < 0)[0])
+            raise InputDataError(f"{self.path}: {CRANK_TOPIC}: sample {c.index0 + i}: shaft speed velocity[0] = "
+                                 f"{om[i]:g} rad/s is negative (reverse rotation is outside the model)")
+        t_s = (c.stamp_ns - self.t0_ns).astype(np.float64) * 1e-9
+        return RigChunk(c.stamp_ns.copy(), t_s, c.crank_rad.copy(), c.omega_rad_s.copy(),
+                        c.names[self.pressure_topic], pr,
+                        c.names[self.probe_topic] if self.probe_topic else (),
+                        c.position[self.probe_topic] if self.probe_topic else None)
 
 
 @dataclass

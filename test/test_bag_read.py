@@ -1,0 +1,82 @@
+"""The rig-bag reader's raw MCAP path (whole chunks, payloads gathered with numpy) against rosbags.
+
+Reference: every message of the bag deserialised by ``rosbags``' own CDR deserialiser through its
+per-message reader, grouped by stamp here; the fast path must give the same rows bit for bit, in
+chunks of exactly ``chunk_samples`` (the last one excepted), and fall back to the per-message path
+for bags it does not handle (sqlite3).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orbiter_ros.adapters.bag import BagWriter, _mcap_chunks_in_order, _open_reader, iter_samples, typestore
+from orbiter_ros.contract import CRANK_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
+
+ROOT = Path(__file__).resolve().parent.parent
+TOPICS = (CRANK_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC)
+
+
+def _reference(bag: Path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per topic: stamps (ns), positions, velocities, from rosbags' deserialiser message by message."""
+    ts = typestore()
+    r = _open_reader(bag)
+    out: dict[str, list[tuple[int, list[float], list[float]]]] = {t: [] for t in TOPICS}
+    try:
+        conns = [c for c in r.connections if c.topic in TOPICS]
+        for con, _t, raw in r.messages(connections=conns):
+            m = ts.deserialize_cdr(raw, con.msgtype)
+            out[con.topic].append((m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
+                                   list(m.position), list(m.velocity)))
+    finally:
+        r.close()
+    return {t: (np.array([s for s, _, _ in v]), np.array([p for _, p, _ in v]), np.array([w for _, _, w in v]))
+            for t, v in out.items()}
+
+
+@pytest.mark.parametrize("name", ["steady-high-load-a", "startup"])
+def test_fast_path_equals_rosbags(name: str) -> None:
+    bag = ROOT / "bags" / name
+    r = _open_reader(bag)
+    try:
+        assert _mcap_chunks_in_order(r, TOPICS) is not None  # the bundled bags take the raw MCAP path
+    finally:
+        r.close()
+    ref = _reference(bag)
+    chunks = list(iter_samples(bag, TOPICS, chunk_samples=500))
+    assert [len(c) for c in chunks[:-1]] == [500] * (len(chunks) - 1) and 0 < len(chunks[-1]) <= 500
+    assert [c.index0 for c in chunks] == [500 * k for k in range(len(chunks))]
+    st = np.concatenate([c.stamp_ns for c in chunks])
+    for t in TOPICS:
+        s, p, v = ref[t]
+        np.testing.assert_array_equal(st, s)
+        np.testing.assert_array_equal(np.concatenate([c.position[t] for c in chunks]), p)
+        if v.size:
+            np.testing.assert_array_equal(np.concatenate([c.velocity[t] for c in chunks]), v)
+
+
+def test_sqlite_takes_the_per_message_path(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    n = 700
+    st = 1_000_000_000 + np.arange(n, dtype=np.int64) * 925_926
+    crank = rng.uniform(0, 6.28, n)
+    om = rng.uniform(300, 400, n)
+    pr = rng.uniform(1e5, 3e6, (n, 3))
+    with BagWriter(tmp_path / "b", "sqlite3") as w:
+        hc = w.add_joint_state_topic(CRANK_TOPIC, "crank", ("crank",), with_velocity=True)
+        hp = w.add_joint_state_topic(PRESSURES_TOPIC, "fixed_scroll", ("a", "b", "c"))
+        w.write_interleaved([hc, hp], st, [crank[:, None], pr], [om[:, None], None])
+    r = _open_reader(tmp_path / "b")
+    try:
+        assert _mcap_chunks_in_order(r, (CRANK_TOPIC, PRESSURES_TOPIC)) is None
+    finally:
+        r.close()
+    chunks = list(iter_samples(tmp_path / "b", (CRANK_TOPIC, PRESSURES_TOPIC), chunk_samples=256))
+    assert [len(c) for c in chunks] == [256, 256, 188]
+    np.testing.assert_array_equal(np.concatenate([c.stamp_ns for c in chunks]), st)
+    np.testing.assert_array_equal(np.concatenate([c.crank_rad for c in chunks]), crank)
+    np.testing.assert_array_equal(np.concatenate([c.omega_rad_s for c in chunks]), om)
+    np.testing.assert_array_equal(np.concatenate([c.position[PRESSURES_TOPIC] for c in chunks]), pr)
