@@ -80,12 +80,14 @@ def test_trajectory_close_to_reference_first_half_cycle(cycles):
     assert err < 0.01 * 15.56e-6
 
 
-def test_isolated_impact_converges(reference_design):
-    """One point, one plastic impact then sustained contact: error and impact loss converge as h → 0.
+@pytest.mark.parametrize("phase", [0.1, 0.5, 0.9])
+def test_isolated_impact_converges_at_second_order(reference_design, phase):
+    """One point, one plastic impact then sustained contact: state and impact loss converge at order ≈ 2.
 
-    Measured order at a fixed impact phase: 1.0 (state and impact loss; see docs/model.md); the
-    test requires first-order convergence, not the ≈ 2 stated in SPEC §2 for the prototype.
-    The crank-case clearance is pinned (25 µm) so that the impact happens within the window.
+    The impact falls at ``phase`` of a step (h = t*/(8·2^k + phase)). With impact location (the default)
+    the measured orders are 1.9-2.0 at every phase; lumping the impact at the end of the step
+    (``locate_impacts=False``) gives order 1.0, also checked here. The crank-case clearance is pinned
+    (25 µm) so that the impact happens within the window.
     """
     c = reference_design.contacts
     reference_design = replace(reference_design, contacts=replace(c, crank_case=replace(c.crank_case,
@@ -100,17 +102,27 @@ def test_isolated_impact_converges(reference_design):
     s = OrbiterSolver(reference_design, constraints=cs)
     first = simulate(s.M, s.C, s.K, cs.rows(psi), cs.b_m, lambda t: Q, np.zeros(3), v0, 3e-3, np.array([3e-3]))
     tstar = first.impact_loss_J[0][0]
-    errs, lerrs = [], []
+    errs: dict[bool, list[float]] = {True: [], False: []}
+    lerrs: dict[bool, list[float]] = {True: [], False: []}
     for k in range(4):
-        h = tstar / (8 * 2**k + 0.5)
-        s = OrbiterSolver(reference_design, constraints=cs, max_step_s=h * (1 + 1e-13))
-        s.reset(0.0, 0.0, 0.0, qd=v0)
+        h = tstar / (8 * 2**k + phase)
         T = math.ceil(2e-3 / h) * h
         ref = simulate(s.M, s.C, s.K, cs.rows(psi), cs.b_m, lambda t: Q, np.zeros(3), v0, T, np.array([T]))
-        r = s.advance_to(T, 0.0, 0.0, 0.0, 0.0, 0.0)
-        errs.append(np.abs((r.q - ref.q[0]) * np.array([1, 0.068, 0.068])).max())
-        lerrs.append(abs(r.energy("impact_loss_J") - r.energy("contact_work_J") - ref.impact_loss_J[0][1]))
-    for e in (errs, lerrs):
-        orders = np.log2(np.array(e[:-1]) / np.array(e[1:]))
-        assert np.all(orders > 0.9), orders
-    assert lerrs[-1] < 2e-3 * ref.impact_loss_J[0][1]
+        for locate in (True, False):
+            s = OrbiterSolver(reference_design, constraints=cs, max_step_s=h * (1 + 1e-13), locate_impacts=locate)
+            s.reset(0.0, 0.0, 0.0, qd=v0)
+            r = s.advance_to(T, 0.0, 0.0, 0.0, 0.0, 0.0)
+            errs[locate].append(np.abs((r.q - ref.q[0]) * np.array([1, 0.068, 0.068])).max())
+            lerrs[locate].append(abs(r.energy("impact_loss_J") - r.energy("contact_work_J")
+                                     - ref.impact_loss_J[0][1]))
+
+    def orders(e: list[float]) -> np.ndarray:
+        return np.log2(np.array(e[:-1]) / np.array(e[1:]))
+
+    for e in (errs[True], lerrs[True]):
+        o = orders(e)
+        assert np.all(o[1:] > 1.85) and o[0] > 1.7, o
+    for e in (errs[False], lerrs[False]):
+        o = orders(e)
+        assert np.all(np.abs(o[1:] - 1.0) < 0.2), o
+    assert lerrs[True][-1] < 2e-5 * ref.impact_loss_J[0][1]

@@ -62,11 +62,14 @@ NF = len(FAMILIES)
 SCREEN_MARGIN = 0.05
 """Row screening: a row enters the position QP when its gap at the unconstrained minimiser is below
 this fraction of the clearance scale ℓ (or it was closed or active); speed only, never the answer."""
+SPLIT_MIN = 1e-3
+"""Impact location: the shortest split piece, as a fraction of the step (a closing later than ``1 − SPLIT_MIN``
+of the step is not split)."""
 
 # parameter vector layout
 _P_M, _P_ECX, _P_ECY, _P_ECZ, _P_GX, _P_GY, _P_GZ, _P_RO, _P_PHIE, _P_RBP, _P_ELL = range(11)
-_P_STEP, _P_HMAX, _P_PEN, _P_SCHEME, _P_DIV, _P_MAXSUB, _P_SCREEN, _P_MARGIN = range(11, 19)
-_P_LEN = 19
+_P_STEP, _P_HMAX, _P_PEN, _P_SCHEME, _P_DIV, _P_MAXSUB, _P_SCREEN, _P_MARGIN, _P_LOCATE = range(11, 20)
+_P_LEN = 20
 # state vector layout (persistent between calls)
 _S_T, _S_TH, _S_W = 0, 1, 2
 _S_L, _S_Q, _S_V, _S_A, _S_F, _S_GC = 3, 6, 9, 12, 15, 18
@@ -87,8 +90,8 @@ _R_LEN = 6
  _V_XS, _V_XO, _V_AF, _V_T3, _V_GI) = range(_F_VEC, _F_VEC + 20)
 _F_LEN = _F_VEC + 20 + 4  # _V_GI: 5 rows of gi_solve work
 # int work WI (rows, width): constants (family, family starts) and index lists
-_I_FAM, _I_FST, _I_CAND, _I_CL, _I_JL, _I_ACT, _I_SUP = range(7)
-_I_LEN = 7
+_I_FAM, _I_FST, _I_CAND, _I_CL, _I_JL, _I_ACT, _I_SUP, _I_SPL = range(8)
+_I_LEN = 8
 # bool work WB (rows, width): persistent closed / warm sets, constants, work
 _B_CLOSED, _B_WP, _B_WV, _B_WA, _B_TRUE, _B_WC, _B_EXCL, _B_JUST, _B_CLB = range(9)
 _B_LEN = 9
@@ -205,6 +208,98 @@ def _finite3(v: F64) -> bool:
 
 
 @njit(cache=True, inline="always")
+def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool_], x: F64, mu: F64,
+              idx: NDArray[np.int64], W: F64) -> bool:
+    """Closed-form solve of ``min ½|x − xs|²_H s.t. Ab x <= bb`` on the warm set (1–3 rows), accepted only if
+    it is the KKT point (multipliers >= 0, every row feasible); False: use the active-set method.
+
+    With ``H⁻¹ = JH JHᵀ`` and ``D = JHᵀ A_Wᵀ``: ``μ_W = (DᵀD)⁻¹ (A_W xs − b_W)``, ``x = xs − JH D μ_W``.
+    The QP is strictly convex, so an accepted answer is *the* minimiser (to round-off), as from
+    :func:`~orbiter_ros.model.qp.gi_solve3`; in persistent contact the warm set is nearly always right.
+    ``idx`` (>= 3) and ``W`` (5×4) are work.
+    """
+    p = 0
+    for j in range(nc):
+        if warm[j]:
+            if p == 3:
+                return False
+            idx[p] = j
+            p += 1
+    if p == 0:
+        return False
+    # D columns (W rows 0..p-1) and residuals r = A_W xs − b_W (W[c, 3])
+    for c in range(p):
+        j = idx[c]
+        a0_, a1_, a2_ = Ab[j, 0], Ab[j, 1], Ab[j, 2]
+        for i in range(3):
+            W[c, i] = JH[0, i] * a0_ + JH[1, i] * a1_ + JH[2, i] * a2_
+        W[c, 3] = a0_ * xs[0] + a1_ * xs[1] + a2_ * xs[2] - bb[j]
+    m0 = 0.0
+    m1 = 0.0
+    m2 = 0.0
+    if p == 1:
+        s00 = W[0, 0] * W[0, 0] + W[0, 1] * W[0, 1] + W[0, 2] * W[0, 2]
+        if not s00 > 0.0:
+            return False
+        m0 = W[0, 3] / s00
+    else:
+        s00 = W[0, 0] * W[0, 0] + W[0, 1] * W[0, 1] + W[0, 2] * W[0, 2]
+        s11 = W[1, 0] * W[1, 0] + W[1, 1] * W[1, 1] + W[1, 2] * W[1, 2]
+        s01 = W[0, 0] * W[1, 0] + W[0, 1] * W[1, 1] + W[0, 2] * W[1, 2]
+        if p == 2:
+            det = s00 * s11 - s01 * s01
+            if not det > 1e-8 * s00 * s11:
+                return False
+            m0 = (s11 * W[0, 3] - s01 * W[1, 3]) / det
+            m1 = (s00 * W[1, 3] - s01 * W[0, 3]) / det
+        else:
+            s22 = W[2, 0] * W[2, 0] + W[2, 1] * W[2, 1] + W[2, 2] * W[2, 2]
+            s02 = W[0, 0] * W[2, 0] + W[0, 1] * W[2, 1] + W[0, 2] * W[2, 2]
+            s12 = W[1, 0] * W[2, 0] + W[1, 1] * W[2, 1] + W[1, 2] * W[2, 2]
+            c00 = s11 * s22 - s12 * s12
+            c01 = s02 * s12 - s01 * s22
+            c02 = s01 * s12 - s02 * s11
+            det = s00 * c00 + s01 * c01 + s02 * c02
+            if not det > 1e-8 * s00 * s11 * s22:
+                return False
+            c11 = s00 * s22 - s02 * s02
+            c12 = s01 * s02 - s00 * s12
+            c22 = s00 * s11 - s01 * s01
+            r0, r1, r2 = W[0, 3], W[1, 3], W[2, 3]
+            m0 = (c00 * r0 + c01 * r1 + c02 * r2) / det
+            m1 = (c01 * r0 + c11 * r1 + c12 * r2) / det
+            m2 = (c02 * r0 + c12 * r1 + c22 * r2) / det
+    if m0 < 0.0 or m1 < 0.0 or m2 < 0.0:
+        return False
+    # x = xs − JH (D μ)
+    u0 = m0 * W[0, 0]
+    u1 = m0 * W[0, 1]
+    u2 = m0 * W[0, 2]
+    if p > 1:
+        u0 += m1 * W[1, 0]
+        u1 += m1 * W[1, 1]
+        u2 += m1 * W[1, 2]
+    if p > 2:
+        u0 += m2 * W[2, 0]
+        u1 += m2 * W[2, 1]
+        u2 += m2 * W[2, 2]
+    for i in range(3):
+        x[i] = xs[i] - (JH[i, 0] * u0 + JH[i, 1] * u1 + JH[i, 2] * u2)
+    for j in range(nc):
+        sk = bb[j] - (Ab[j, 0] * x[0] + Ab[j, 1] * x[1] + Ab[j, 2] * x[2])
+        if sk < -FEAS_TOL:
+            return False
+    for j in range(nc):
+        mu[j] = 0.0
+    mu[idx[0]] = m0
+    if p > 1:
+        mu[idx[1]] = m1
+    if p > 2:
+        mu[idx[2]] = m2
+    return True
+
+
+@njit(cache=True, inline="always")
 def _project(JH: F64, G00: float, sigma: float, rbp: float, ystar: F64, Ab: F64, bb: F64, nc: int,
              tru: NDArray[np.bool_], warm: NDArray[np.bool_], excl: NDArray[np.bool_], y: F64, lam: F64, mu: F64,
              xs: F64, xo: F64, wJ: F64, wR: F64, V: F64, act: NDArray[np.int64]) -> int:
@@ -236,6 +331,8 @@ def _project(JH: F64, G00: float, sigma: float, rbp: float, ystar: F64, Ab: F64,
         for j in range(nc):
             mu[j] = 0.0
             warm[j] = False
+    elif _warm_kkt(JH, xs, Ab, bb, nc, warm, xo, mu, act, V):
+        st = OK
     else:
         st = gi_solve3(JH, xs, Ab, bb, nc, tru, warm, xo, mu, wJ, wR, V, act, excl)
     y[0] = sigma * xo[0]
@@ -331,7 +428,7 @@ def _closed_list(g1: F64, closed: NDArray[np.bool_], just: NDArray[np.bool_], cl
     return ncl, nj
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.int64],
                    WB: NDArray[np.bool_], X: F64, OF: F64, OM: NDArray[np.bool_], ON: NDArray[np.int64]) -> None:
     """Borrowed (meminfo-free) views of the arguments, then :func:`_advance` (no refcount atomics inside)."""
@@ -382,6 +479,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
     cl = WI[_I_CL]
     jl = WI[_I_JL]
     sup = WI[_I_SUP]
+    spl = WI[_I_SPL]
     act = WI[_I_ACT, :4]
     lam = WF[_F_LAM]
     A1 = WF[_F_A1]
@@ -519,17 +617,6 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                 code = ERR_GAP
                 nsub = 0
             h = dt / max(nsub, 1)
-            # K_eff = 4/h² M + 2/h C + K, its scaled factor and inverse: cached while h is unchanged
-            if code == ERR_NONE and S[_S_HC] != h:
-                for r_ in range(3):
-                    for c_ in range(3):
-                        Keff[r_, c_] = 4.0 / (h * h) * Mm[r_, c_] + 2.0 / h * Cm[r_, c_] + Km[r_, c_]
-                if _scaled_metric(Keff, rbp, JK, Hm, Lm, Lim):
-                    _inv3(Keff, Kinv)
-                    S[_S_HC] = h
-                else:
-                    S[_S_HC] = 0.0
-                    code = ERR_QP
             alpha = (w1 - w0) / dt
             dth = th1 - (th0 + 0.5 * (w0 + w1) * dt)
             dth = dth - 2.0 * np.pi * np.floor((dth + np.pi) / (2.0 * np.pi))
@@ -540,13 +627,48 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                 F0[j] = S[_S_F + j]
                 gc0[j] = S[_S_GC + j]
             L0x, L0y, L0z = S[_S_L], S[_S_L + 1], S[_S_L + 2]
-            G00 = Keff[0, 0]
-            c4 = 4.0 / (h * h)
-            c2 = 2.0 / h
-            for js in range(1, nsub + 1):
+            # impact location (stabilised scheme): a step in which a contact closes is re-taken as two steps
+            # that meet at the closing time (the gap interpolated linearly between the start of the step and
+            # the unconstrained minimiser), with the plastic impact applied there (mode 1: up to the impact,
+            # mode 2: the rest of the step); a closing at the end of a step is not split.
+            locate = P[_P_LOCATE] != 0.0 and not paper
+            psi_a = P[_P_PHIE] - 0.5 * np.pi - th0
+            sna = np.sin(psi_a)
+            csa = np.cos(psi_a)
+            wa = w0
+            js = 1
+            mode = 0
+            tau_a = 0.0
+            tau_t = 0.0
+            frac = 0.0
+            nspl = 0
+            while js <= nsub:
                 if code != ERR_NONE:
                     break
-                tau = dt if js == nsub else js * h
+                if mode == 0:
+                    tau = dt if js == nsub else js * h
+                    hc = h
+                elif mode == 1:
+                    hc = frac * h
+                    tau = tau_a + hc
+                else:
+                    hc = h - frac * h
+                    tau = tau_t
+                # K_eff = 4/h² M + 2/h C + K, its scaled factor and inverse: cached while the step is unchanged
+                if S[_S_HC] != hc:
+                    for r_ in range(3):
+                        for c_ in range(3):
+                            Keff[r_, c_] = 4.0 / (hc * hc) * Mm[r_, c_] + 2.0 / hc * Cm[r_, c_] + Km[r_, c_]
+                    if _scaled_metric(Keff, rbp, JK, Hm, Lm, Lim):
+                        _inv3(Keff, Kinv)
+                        S[_S_HC] = hc
+                    else:
+                        S[_S_HC] = 0.0
+                        code = ERR_QP
+                        break
+                G00 = Keff[0, 0]
+                c4 = 4.0 / (hc * hc)
+                c2 = 2.0 / hc
                 th = th0 + w0 * tau + 0.5 * alpha * tau * tau + dth * tau / dt
                 w = w0 + alpha * tau
                 fr = tau / dt
@@ -564,7 +686,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                 cy = r_o * sn
                 # --- position QP (eq. 17 as a QP)
                 for r_ in range(3):
-                    tmp[r_] = c4 * (q0[r_] + h * v0[r_]) + a0[r_]
+                    tmp[r_] = c4 * (q0[r_] + hc * v0[r_]) + a0[r_]
                     tmp2[r_] = c2 * q0[r_] + v0[r_]
                 for r_ in range(3):
                     feff[r_] = F1[r_] + Mm[r_, 0] * tmp[0] + Mm[r_, 1] * tmp[1] + Mm[r_, 2] * tmp[2] \
@@ -588,6 +710,58 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         cand[k] = k
                     nc = m
                 full = nc == m
+                if mode == 0 and locate:
+                    # rows predicted to close in this step, and when: the gap's Taylor expansion at the start
+                    cxa = r_o * csa
+                    cya = r_o * sna
+                    cdxa = r_o * wa * sna
+                    cdya = -r_o * wa * csa
+                    cddxa = r_o * (alpha * sna - wa * wa * csa)
+                    cddya = r_o * (-alpha * csa - wa * wa * sna)
+                    frac = 2.0
+                    nspl = 0
+                    for j in range(nc):
+                        k = cand[j]
+                        if not closed[k]:
+                            # gap, its rate and curvature at the start of the step (rows at the start, the
+                            # constrained acceleration a0: the other contacts' forces included)
+                            A1a = a1r[k] - kap[k] * cya
+                            A2a = a2r[k] + kap[k] * cxa
+                            g0k = b_r[k] - (a0r[k] * q0[0] + A1a * q0[1] + A2a * q0[2])
+                            gd = -(a0r[k] * v0[0] + A1a * v0[1] + A2a * v0[2]) \
+                                - kap[k] * (-cdya * q0[1] + cdxa * q0[2])
+                            gdd = -(a0r[k] * a0[0] + A1a * a0[1] + A2a * a0[2]) \
+                                - 2.0 * kap[k] * (-cdya * v0[1] + cdxa * v0[2]) \
+                                - kap[k] * (-cddya * q0[1] + cddxa * q0[2])
+                            disc = gd * gd - 2.0 * gdd * g0k
+                            # an approaching impact of a family none of whose points is closed: not the hand-over
+                            # of a contact between neighbouring points of a family already in contact
+                            fresh = g0k > 0.0 and gd < 0.0 and disc >= 0.0 and g0k + hc * (gd + 0.5 * hc * gdd) < 0.0
+                            if fresh:
+                                for kk in range(fst[fam[k]], fst[fam[k] + 1]):
+                                    if closed[kk]:
+                                        fresh = False
+                                        break
+                            if fresh:
+                                # first zero of g0 + ġ τ + ½ g̈ τ² (stable form)
+                                fk = 2.0 * g0k / (-gd + np.sqrt(disc)) / hc
+                                spl[nspl] = k
+                                rc[nspl] = fk
+                                nspl += 1
+                                if fk < frac:
+                                    frac = fk
+                    if frac < 1.0 - SPLIT_MIN:
+                        # the impact rows: the first to close (ties within round-off)
+                        ns = 0
+                        for jj in range(nspl):
+                            if rc[jj] <= frac * (1.0 + 1e-9):
+                                spl[ns] = spl[jj]
+                                ns += 1
+                        nspl = ns
+                        frac = max(frac, SPLIT_MIN)
+                        mode = 1
+                        tau_t = tau
+                        continue
                 n_lt = 0
                 for _attempt in range(2):
                     for j in range(nc):
@@ -641,7 +815,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                     warm_p[cand[j]] = wc[j]
                 for r_ in range(3):
                     v1[r_] = c2 * (q1[r_] - q0[r_]) - v0[r_]
-                    a1[r_] = c4 * (q1[r_] - q0[r_] - h * v0[r_]) - a0[r_]
+                    a1[r_] = c4 * (q1[r_] - q0[r_] - hc * v0[r_]) - a0[r_]
                 gc1[0] = 0.0
                 gc1[1] = 0.0
                 gc1[2] = 0.0
@@ -667,6 +841,15 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                 S[_S_WC] += dC
                 # closed flags: every closed row is a candidate (or the set is full)
                 ncl, n_just = _closed_list(g1, closed, just, cl, cand, nc, thr_c)
+                if mode == 1:  # the located impact: its rows close now (their gap is zero to O(h³))
+                    for jj in range(nspl):
+                        k = spl[jj]
+                        if not closed[k] and g1[k] <= 1e-3 * ell:
+                            closed[k] = True
+                            just[k] = True
+                            cl[ncl] = k
+                            ncl += 1
+                            n_just += 1
                 if paper:
                     for k in range(m):
                         lam[k] = 0.0
@@ -690,7 +873,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         if just[k]:
                             jl[nj] = j
                             nj += 1
-                    sig_v = ell / h
+                    sig_v = ell / hc
                     isig_v = 1.0 / sig_v
                     # (1) just-closed contacts: zero gap rate (two-sided), mass metric
                     if n_just > 0:
@@ -757,7 +940,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         st, nsup = 0, 0
                     else:
                         st, nsup = _acc_lcp(ell, rbp, Mm, Cm, Km, Minv, JM, a0r, kap, A1, A2, lam, cl, sup, rc, bb,
-                                            WA, warm_a, wc, m, ncl, cdx, cdy, cddx, cddy, q1, v1, F1, h, a1, gc1, tmp3,
+                                            WA, warm_a, wc, m, ncl, cdx, cdy, cddx, cddy, q1, v1, F1, hc, a1, gc1, tmp3,
                                             afree, lc, tru, excl, mu, xs, xo, wJ, wR, GV, act)
                     if st != 0:
                         code = ERR_QP
@@ -781,6 +964,15 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                     a0[r_] = a1[r_]
                     F0[r_] = F1[r_]
                     gc0[r_] = gc1[r_]
+                tau_a = tau
+                sna = sn
+                csa = cs
+                wa = w
+                if mode == 1:
+                    mode = 2
+                else:
+                    mode = 0
+                    js += 1
             if code == ERR_NONE:
                 S[_S_T] = t1
                 S[_S_TH] = th1
@@ -948,7 +1140,10 @@ class OrbiterSolver:
     ring for the thrust, crank-case and hub families (default: the design's); ``constraints``: a
     ready :class:`~orbiter_ros.model.constraints.ConstraintSet` instead of the design's; ``screen``:
     give the position QP only the rows near contact (:data:`SCREEN_MARGIN`), re-solving with every
-    row whenever another row ends closed — the same answer as ``screen=False`` to round-off, faster.
+    row whenever another row ends closed — the same answer as ``screen=False`` to round-off, faster;
+    ``locate_impacts`` (stabilised scheme): a substep in which a contact closes is split at the closing
+    time (linear interpolation of the gap) and the plastic impact applied there, which makes an isolated
+    impact converge at second order (without it: first order, the impact lumped at the end of the step).
 
     Contract: :meth:`reset` sets time, crank angle and speed (and optionally ``q``, ``qd``);
     :meth:`advance_to` integrates from the current sample to the next with its own substeps
@@ -962,7 +1157,7 @@ class OrbiterSolver:
 
     def __init__(self, design: Design, scheme: str | None = None, max_step_s: float | None = None,
                  n_points: int | None = None, step_deg: float | None = None,
-                 constraints: ConstraintSet | None = None, screen: bool = True) -> None:
+                 constraints: ConstraintSet | None = None, screen: bool = True, locate_impacts: bool = True) -> None:
         from dataclasses import replace
 
         sv = design.solver
@@ -991,10 +1186,10 @@ class OrbiterSolver:
         ell = float(np.clip(np.max(np.abs(cs.b_m)) if len(cs) else 1e-5, 1e-6, 1e-3))
         gx, gy, gz = design.gravity_m_s2
         P = np.zeros(_P_LEN)
-        P[:_P_MARGIN + 1] = [mp.m_kg, mp.e_cx_m, mp.e_cy_m, mp.e_cz_m, gx, gy, gz, design.wrap.r_o_m,
+        P[:_P_LOCATE + 1] = [mp.m_kg, mp.e_cx_m, mp.e_cy_m, mp.e_cz_m, gx, gy, gz, design.wrap.r_o_m,
                              design.wrap.phi_ie_rad, rbp, ell, math.radians(self.step_deg), self.max_step_s,
                              sv.penetration_tol_m, 1.0 if self.scheme == "paper" else 0.0, 1e-3, 1e6,
-                             1.0 if screen else 0.0, SCREEN_MARGIN * ell]
+                             1.0 if screen else 0.0, SCREEN_MARGIN * ell, 1.0 if locate_impacts else 0.0]
         self._P = P
         MT = np.zeros((_MT_LEN, 3, 3))
         MT[_MT_M], MT[_MT_C], MT[_MT_K] = self.M, self.C, self.K
