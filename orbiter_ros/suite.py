@@ -109,6 +109,19 @@ def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, d
     return suite
 
 
+def node_stats(suite: Suite) -> dict[str, Any]:
+    """The CPU reports (``orbiter-stats: {json}``) the stopped nodes printed in their logs, by node name."""
+    from orbiter_ros.nodes._ros import STATS_PREFIX
+
+    out: dict[str, Any] = {}
+    for p in suite.procs:
+        for line in p.log.read_text(errors="replace").splitlines():
+            if line.startswith(STATS_PREFIX):
+                rep = json.loads(line[len(STATS_PREFIX):])
+                out[str(rep.pop("node", p.name))] = rep
+    return out
+
+
 def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "", window: int = 200,
                domain_id: int | None = None, record: bool = True, timeout_s: float = 1800.0,
                extra_replay_params: dict[str, Any] | None = None,
@@ -160,6 +173,7 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
         tail = (out_dir / "logs" / "bag_replay.log").read_text(errors="replace")[-2000:]
         raise OrbiterError(f"bag_replay failed (exit {rp.returncode}); log tail:\n{tail}")
     summary: dict[str, Any] = json.loads(summary_file.read_text())
+    summary["node_cpu"] = node_stats(suite)
     summary["nodes_alive_at_end"] = alive_before_stop
     summary["node_exit_codes"] = codes
     return summary

@@ -22,7 +22,7 @@ from rclpy.qos import QoSProfile
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.nodes._codec import stamp_of
-from orbiter_ros.nodes._ros import ERROR, Health, StampSync, declare_queue_depth, spin
+from orbiter_ros.nodes._ros import ERROR, STATS_PREFIX, CpuMeter, Health, StampSync, declare_queue_depth, spin
 
 BAD_SAMPLE_ERRORS = (OrbiterError, ValueError, KeyError, IndexError, struct.error)
 
@@ -62,6 +62,7 @@ class SampleNode(Node):
         self.clock = RunClock()
         self.sync = StampSync(1)
         self._input_names = ""
+        self.meter = CpuMeter()
 
     def subscribe_inputs(self, inputs: Sequence[tuple[type, str, str]]) -> None:
         """Subscribe (raw CDR) to ``[(msg_class, topic, 'pkg/msg/Type'), ...]``, paired by stamp."""
@@ -73,6 +74,7 @@ class SampleNode(Node):
 
     def _make_cb(self, i: int) -> Callable[[Any], None]:
         def cb(raw: Any) -> None:  # raw=True subscriptions deliver the serialised bytes
+            self.meter.takes += 1
             lost = self.sync.lost
             for ns, raws in self.sync.put(i, stamp_of(raw), raw):
                 self._handle(ns, raws)
@@ -83,6 +85,9 @@ class SampleNode(Node):
         return cb
 
     def _handle(self, ns: int, raws: list[bytes]) -> None:
+        if self.meter.samples == 0:
+            self.meter.start()
+        self.meter.samples += 1
         self.health.count("samples_in")
         try:
             self.process_sample(ns, raws)
@@ -96,8 +101,19 @@ class SampleNode(Node):
         """Decode, compute and publish one complete sample (raise on bad data: nothing is published)."""
         raise NotImplementedError
 
+    def emit(self, pub: Any, raw: bytes) -> None:
+        """Publish serialised bytes on ``pub`` (counted for the CPU report)."""
+        self.meter.publishes += 1
+        pub.publish(raw)
+
     def close(self) -> None:
         """Release what the node holds (files, viewers) before it is destroyed."""
+
+    def print_stats(self) -> None:
+        """Print the CPU report (``orbiter-stats: {json}``) on stdout, for the suite's summary."""
+        import json
+
+        print(STATS_PREFIX + json.dumps({"node": self.get_name(), **self.meter.report()}), flush=True)
 
 
 def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = None) -> int:
@@ -119,6 +135,7 @@ def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = No
     finally:
         if isinstance(node, SampleNode):
             node.close()
+            node.print_stats()
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

@@ -208,6 +208,64 @@ class Health:
         self.pub.publish(arr)
 
 
+def thread_cpu_s() -> dict[str, float]:
+    """CPU time (user + sys, s) of this process so far, per thread name (Linux ``/proc/self/task``).
+
+    Threads of the same name are summed: ``python`` is the main (executor) thread, the others are
+    Fast DDS's (receive, event, flow-controller threads) and numba's. Empty off Linux.
+    """
+    import os
+
+    out: dict[str, float] = {}
+    tick = float(os.sysconf("SC_CLK_TCK")) if hasattr(os, "sysconf") else 100.0
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for t in tasks:
+        try:
+            with open(f"/proc/self/task/{t}/stat") as fh:
+                stat = fh.read()
+        except OSError:
+            continue
+        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        f = stat[stat.rindex(")") + 2:].split()
+        out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / tick  # utime, stime
+    return out
+
+
+class CpuMeter:
+    """Per-sample CPU of a node between its first and its last sample, per thread, plus message counts.
+
+    ``start()`` at the first sample; :meth:`report` returns ``{"samples", "cpu_us_per_sample",
+    "threads_us_per_sample", "takes_per_sample", "publishes_per_sample"}``.
+    """
+
+    def __init__(self) -> None:
+        self.t0: dict[str, float] | None = None
+        self.samples = 0
+        self.takes = 0
+        self.publishes = 0
+
+    def start(self) -> None:
+        if self.t0 is None:
+            self.t0 = thread_cpu_s()
+
+    def report(self) -> dict[str, object]:
+        if self.t0 is None or self.samples == 0:
+            return {"samples": 0}
+        now = thread_cpu_s()
+        per = {k: (v - self.t0.get(k, 0.0)) * 1e6 / self.samples for k, v in now.items()}
+        per = {k: round(v, 1) for k, v in sorted(per.items(), key=lambda kv: -kv[1]) if v > 0}
+        return {"samples": self.samples, "cpu_us_per_sample": round(sum(per.values()), 1),
+                "threads_us_per_sample": per, "takes_per_sample": round(self.takes / self.samples, 2),
+                "publishes_per_sample": round(self.publishes / self.samples, 2)}
+
+
+STATS_PREFIX = "orbiter-stats: "
+"""Log-line prefix of a node's :class:`CpuMeter` report (one JSON object) when it stops."""
+
+
 def spin(node: Node, stop: Callable[[], bool] | None = None) -> None:
     """Spin a node with the EventsExecutor (the fastest here: ~20k msgs/s) until shutdown or ``stop()``."""
     import rclpy

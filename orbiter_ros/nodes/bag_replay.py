@@ -35,7 +35,7 @@ from sensor_msgs.msg import JointState
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
-from orbiter_ros.nodes._ros import DATA_QOS, QUEUE_DEPTH, Health, to_time
+from orbiter_ros.nodes._ros import DATA_QOS, QUEUE_DEPTH, CpuMeter, Health, to_time
 
 RECORD_TOPICS = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC,
                  outputs.EVENTS_TOPIC)
@@ -80,6 +80,13 @@ class BagReplay(Node):
         p("window", 200, ParameterDescriptor(
             description="max samples in flight (published, not yet seen on /orbiter/wobble); must stay below the "
             f"queue depth {QUEUE_DEPTH}", integer_range=[IntegerRange(from_value=1, to_value=QUEUE_DEPTH // 2)]))
+        p("burst", 50, ParameterDescriptor(
+            description="flow control: once the window is full, wait until this many samples are done, then publish "
+            "them back to back (fewer wake-ups per sample in every node than one-in-one-out)",
+            integer_range=[IntegerRange(from_value=1, to_value=QUEUE_DEPTH // 2)]))
+        p("clock_rate_hz", 100.0, ParameterDescriptor(
+            description="/clock publish rate in sim time (Hz), like 'ros2 bag play --clock'; 0 = at every sample",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100_000.0)]))
         p("flow_control", True, ParameterDescriptor(
             description="keep at most 'window' samples in flight (lossless); false = publish on schedule like a "
             "live rig (needs rate > 0), and count what the suite drops"))
@@ -94,6 +101,10 @@ class BagReplay(Node):
         self.bag = Path(str(g("bag").value))
         self.rate = float(g("rate").value)
         self.window = int(g("window").value)
+        self.burst = min(int(g("burst").value), self.window)
+        rate_hz = float(g("clock_rate_hz").value)
+        self.clock_period_ns = int(1e9 / rate_hz) if rate_hz > 0 else 0
+        self._clock_ns: int | None = None
         self.flow_control = bool(g("flow_control").value)
         if not self.flow_control and self.rate <= 0:
             raise OrbiterError("flow_control:=false needs a playback rate > 0 (a live rig has a schedule)")
@@ -119,6 +130,7 @@ class BagReplay(Node):
         self.max_stalls = 3
         self._done = 0
         self.n_published = 0  # samples published so far (for the message when interrupted)
+        self.meter = CpuMeter()
         self.recorder: ResultsRecorder | None = None
         if self.record:
             self.recorder = ResultsRecorder(Path(self.record), {t: _TYPES[t] for t in RECORD_TOPICS})
@@ -131,6 +143,7 @@ class BagReplay(Node):
         rec = self.recorder
 
         def cb(raw: bytes) -> None:
+            self.meter.takes += 1
             if rec is not None:
                 rec.write(topic, raw)
             if topic == outputs.WOBBLE_TOPIC:
@@ -177,20 +190,29 @@ class BagReplay(Node):
 
         def flush(ns: int) -> None:
             nonlocal n_pub
-            while self.flow_control and n_pub - self._acked_samples() >= self.window:
-                executor.spin_once(timeout_sec=0.05)
-                if time.monotonic() - self.last_ack_wall > self.stall_timeout_s:
-                    self._stall(n_pub, ns)
+            if self.flow_control and n_pub - self._acked_samples() >= self.window:
+                # window full: wait until a burst's worth is done, then publish that many back to back
+                while n_pub - self._acked_samples() > self.window - self.burst:
+                    executor.spin_once(timeout_sec=0.05)
+                    if time.monotonic() - self.last_ack_wall > self.stall_timeout_s:
+                        self._stall(n_pub, ns)
             if self.rate > 0 and t0_bag is not None:
                 due = wall0 + (ns - t0_bag) * 1e-9 / self.rate
                 while (dt := due - time.monotonic()) > 0:
                     executor.spin_once(timeout_sec=min(dt, 0.01))
                 self.due_wall.append((ns, due))
-            self.clock_pub.publish(Clock(clock=to_time(ns)))
+            if n_pub == 0:
+                self.meter.start()
+            if self._clock_ns is None or ns - self._clock_ns >= self.clock_period_ns:
+                self._clock_ns = ns
+                self.clock_pub.publish(Clock(clock=to_time(ns)))
+                self.meter.publishes += 1
             self.sent_wall[ns] = time.perf_counter()
             for topic, raw in group:
                 self.pubs[topic].publish(raw)
+            self.meter.publishes += len(group)
             n_pub += 1
+            self.meter.samples = n_pub
             self.n_published = n_pub
             executor.spin_once(timeout_sec=0.0)
 
@@ -234,6 +256,7 @@ class BagReplay(Node):
             "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
             "recorded_messages": self.recorder.count if self.recorder else 0,
             "record": self.record or None,
+            "cpu": self.meter.report(),
         }
         if self.recorder:
             self.recorder.close()

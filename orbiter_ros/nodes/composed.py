@@ -41,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         ex.shutdown()
         for n in nodes:
             n.close()
+            n.print_stats()
             n.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

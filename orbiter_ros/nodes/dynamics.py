@@ -71,9 +71,9 @@ class Dynamics(SampleNode):
             self.health.problem(note, WARN)
         self.stage.notes.clear()
         pos, vel, eff = outputs.state_fields(st)
-        self.pub_state.publish(self.enc_state.encode(ns, pos[0], vel[0], eff[0]))
+        self.emit(self.pub_state, self.enc_state.encode(ns, pos[0], vel[0], eff[0]))
         gp, gv, ge = outputs.contact_fields(st)
-        self.pub_contact.publish(self.enc_contact.encode(ns, gp[0], gv[0], ge[0]))
+        self.emit(self.pub_contact, self.enc_contact.encode(ns, gp[0], gv[0], ge[0]))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -137,7 +137,7 @@ class Monitor(SampleNode):
         if self.stage.has_probes:
             probes = self.pick_probes.position(self.dec[2].decode(raws[2]))[None, :]
         mon = self.stage.process(st, probes)
-        self.pub_wobble.publish(self.enc_wobble.encode(ns, outputs.wobble_fields(mon)[0]))
+        self.emit(self.pub_wobble, self.enc_wobble.encode(ns, outputs.wobble_fields(mon)[0]))
         if mon.events:
             self._publish_events(ns, mon.events)
         if self.rerun is not None:
@@ -152,6 +152,7 @@ class Monitor(SampleNode):
                                                hardware_id="orbiter_ros",
                                                values=[KeyValue(key=k, value=v) for k, v in kv]))
             self.health.count(f"events_{ev.family}")
+        self.meter.publishes += 1
         self.pub_events.publish(arr)
 
     def close(self) -> None:

@@ -60,7 +60,7 @@ class PressureIngest(SampleNode):
                        np.array([crank.position[0]], float), np.array([crank.velocity[0]], float),
                        self.stage.names, p[None, :])
         loads = self.stage.process(rig)
-        self.pub.publish(self.wrench.encode(ns, outputs.wrench_fields(loads)[0]))
+        self.emit(self.pub, self.wrench.encode(ns, outputs.wrench_fields(loads)[0]))
 
 
 def main(argv: list[str] | None = None) -> int:
