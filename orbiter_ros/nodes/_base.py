@@ -21,7 +21,7 @@ from rclpy.qos import QoSProfile
 
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.model.design import Design, load_design
-from orbiter_ros.nodes._codec import stamp_of
+from orbiter_ros.nodes._codec import BlockWriter, stamp_of
 from orbiter_ros.nodes._ros import ERROR, STATS_PREFIX, CpuMeter, Health, StampSync, declare_queue_depth, spin
 
 BAD_SAMPLE_ERRORS = (OrbiterError, ValueError, KeyError, IndexError, struct.error)
@@ -63,26 +63,69 @@ class SampleNode(Node):
         self.sync = StampSync(1)
         self._input_names = ""
         self.meter = CpuMeter()
+        self.block: BlockWriter | None = None
+        self.block_pub: Any = None
+        self.block_samples = 1
 
-    def subscribe_inputs(self, inputs: Sequence[tuple[type, str, str]]) -> None:
-        """Subscribe (raw CDR) to ``[(msg_class, topic, 'pkg/msg/Type'), ...]``, paired by stamp."""
+    def subscribe_inputs(self, inputs: Sequence[tuple[Any, ...]]) -> None:
+        """Subscribe (raw CDR) to ``[(msg_class, topic, 'pkg/msg/Type'[, callback]), ...]``, paired by stamp.
+
+        Without a callback, input ``i``'s messages are its parts of the samples (by ``header.stamp``);
+        a callback of its own (a block of samples) calls :meth:`put` for each sample it carries.
+        """
         self.sync = StampSync(len(inputs))
-        self._input_names = ", ".join(t for _, t, _ in inputs)
-        for i, (cls, topic, _) in enumerate(inputs):
-            self.create_subscription(cls, topic, self._make_cb(i), self.qos, raw=True)
-        self.health.watch_inputs({topic: ty for _, topic, ty in inputs})
+        self._input_names = ", ".join(str(spec[1]) for spec in inputs)
+        for i, spec in enumerate(inputs):
+            cb = spec[3] if len(spec) > 3 else self._make_cb(i)
+            self.create_subscription(spec[0], spec[1], cb, self.qos, raw=True)
+        self.health.watch_inputs({str(spec[1]): str(spec[2]) for spec in inputs})
 
     def _make_cb(self, i: int) -> Callable[[Any], None]:
         def cb(raw: Any) -> None:  # raw=True subscriptions deliver the serialised bytes
             self.meter.takes += 1
-            lost = self.sync.lost
-            for ns, raws in self.sync.put(i, stamp_of(raw), raw):
-                self._handle(ns, raws)
-            if self.sync.lost > lost:
-                self.health.count("samples_lost", self.sync.lost - lost)
-                self.health.problem(f"{self.sync.lost} sample(s) lost so far: a message of {self._input_names} "
-                                    f"never came (last at stamp {self.sync.lost_stamps[-1]})")
+            self.put(i, stamp_of(raw), raw)
         return cb
+
+    def put(self, i: int, ns: int, payload: Any) -> None:
+        """Input ``i``'s part of the sample at stamp ``ns``: handle every sample it completes."""
+        lost = self.sync.lost
+        for s, raws in self.sync.put(i, ns, payload):
+            self._handle(s, raws)
+        if self.sync.lost > lost:
+            self.health.count("samples_lost", self.sync.lost - lost)
+            self.health.problem(f"{self.sync.lost} sample(s) lost so far: a message of {self._input_names} "
+                                f"never came (last at stamp {self.sync.lost_stamps[-1]})")
+
+    def enable_blocks(self, topic: str) -> None:
+        """Also publish every sample's records in blocks on the hidden ``topic`` (see ``_codec.BlockWriter``).
+
+        A block goes out when it holds ``block_samples`` samples, or at the next ``block_period_ms`` tick.
+        """
+        from rcl_interfaces.msg import IntegerRange
+        from std_msgs.msg import UInt8MultiArray
+
+        self.declare_parameter("block_samples", 20, ParameterDescriptor(
+            description=f"samples per message on {topic} (internal: one wake-up per block, not per message)",
+            read_only=True, integer_range=[IntegerRange(from_value=1, to_value=1000)]))
+        self.declare_parameter("block_period_ms", 5, ParameterDescriptor(
+            description=f"a partly filled block on {topic} goes out after at most this long (ms)", read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=1000)]))
+        self.block_samples = int(self.get_parameter("block_samples").value)
+        self.block = BlockWriter()
+        self.block_pub = self.create_publisher(UInt8MultiArray, topic, self.qos)
+        self.create_timer(int(self.get_parameter("block_period_ms").value) * 1e-3, self.flush_block)
+
+    def sample_done(self) -> None:
+        """A sample's records are in the block: send the block when it is full."""
+        b = self.block
+        assert b is not None, "enable_blocks() first"
+        b.samples += 1
+        if b.samples >= self.block_samples:
+            self.flush_block()
+
+    def flush_block(self) -> None:
+        if self.block is not None and self.block.samples:
+            self.emit(self.block_pub, self.block.take())
 
     def _handle(self, ns: int, raws: list[bytes]) -> None:
         if self.meter.samples == 0:

@@ -144,3 +144,65 @@ class ChannelPicker:
         if values.size != len(j.names):
             raise ValueError(f"{self.topic}: {len(j.names)} names but {values.size} {what} values")
         return values[self.index(j.names)]
+
+
+# ------------------------------------------------------------------------------------------------
+# Blocks: several samples' serialised messages in one internal message
+#
+# Every message that crosses a process costs a thread wake-up on both sides (~40-90 us of CPU on a
+# small VM, measured), far more than its bytes. The suite's internal hops that carry every output
+# of a sample (dynamics -> monitor, monitor -> the results recorder in bag_replay) therefore go as
+# blocks of samples on hidden topics, as a valid ``std_msgs/msg/UInt8MultiArray`` whose data is a
+# sequence of records ``(kind: u8, length: u32 LE, bytes)``; each record is one per-sample message
+# exactly as it is published on its documented topic (the results bag gets those very bytes).
+
+BLOCK_MSGTYPE = "std_msgs/msg/UInt8MultiArray"
+DYNAMICS_BLOCK_TOPIC = "/orbiter/_dynamics_block"
+"""dynamics -> monitor: per sample its loads, state, contact and timing records."""
+RECORD_BLOCK_TOPIC = "/orbiter/_record"
+"""monitor -> bag_replay: per sample loads, state, contact, timing, wobble (and events) records."""
+
+LOADS, STATE, CONTACT, WOBBLE, EVENTS, TIMING = 1, 2, 3, 4, 5, 6
+"""Record kinds. TIMING: ``<qq`` the sample's stamp (ns) and ``time.monotonic_ns()`` when dynamics
+published its state (the end of the crank sample -> state latency)."""
+
+_REC = struct.Struct("<BI")
+_BLOCK_HEAD = struct.Struct("<4sIII")  # encapsulation, layout.dim (empty), layout.data_offset, len(data)
+TIMING_REC = struct.Struct("<qq")
+
+
+class BlockWriter:
+    """Collects records of several samples; :meth:`take` returns them as one serialised block."""
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = []
+        self.samples = 0
+
+    def add(self, kind: int, raw: bytes) -> None:
+        self.parts.append(_REC.pack(kind, len(raw)))
+        self.parts.append(raw)
+
+    def take(self) -> bytes:
+        payload = b"".join(self.parts)
+        self.parts = []
+        self.samples = 0
+        return _BLOCK_HEAD.pack(b"\x00\x01\x00\x00", 0, 0, len(payload)) + payload
+
+
+def block_records(raw: bytes) -> list[tuple[int, bytes]]:
+    """The ``(kind, bytes)`` records of a serialised block (raises ValueError when it is not one)."""
+    if len(raw) < _BLOCK_HEAD.size:
+        raise ValueError("block message too short")
+    _, ndim, _, n = _BLOCK_HEAD.unpack_from(raw, 0)
+    if ndim != 0 or _BLOCK_HEAD.size + n > len(raw):
+        raise ValueError("not an orbiter block (UInt8MultiArray with dimensions, or truncated)")
+    out = []
+    off, end = _BLOCK_HEAD.size, _BLOCK_HEAD.size + n
+    while off < end:
+        kind, k = _REC.unpack_from(raw, off)
+        off += _REC.size
+        if off + k > end:
+            raise ValueError("truncated record in block")
+        out.append((kind, raw[off:off + k]))
+        off += k
+    return out

@@ -35,11 +35,24 @@ from sensor_msgs.msg import JointState
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
+from orbiter_ros.nodes._codec import (
+    CONTACT,
+    EVENTS,
+    LOADS,
+    RECORD_BLOCK_TOPIC,
+    STATE,
+    TIMING,
+    TIMING_REC,
+    WOBBLE,
+    block_records,
+)
 from orbiter_ros.nodes._ros import DATA_QOS, QUEUE_DEPTH, CpuMeter, Health, to_time
 
 RECORD_TOPICS = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC,
                  outputs.EVENTS_TOPIC)
 _TYPES = {t.name: t.msgtype for t in outputs.OUTPUT_TOPICS}
+_KIND_TOPIC = {LOADS: outputs.LOADS_TOPIC, STATE: outputs.STATE_TOPIC, CONTACT: outputs.CONTACT_TOPIC,
+               WOBBLE: outputs.WOBBLE_TOPIC, EVENTS: outputs.EVENTS_TOPIC}
 
 
 def header_stamp_ns(raw: bytes) -> int:
@@ -91,6 +104,10 @@ class BagReplay(Node):
             description="keep at most 'window' samples in flight (lossless); false = publish on schedule like a "
             "live rig (needs rate > 0), and count what the suite drops"))
         p("record", "", ParameterDescriptor(description="results bag to write (MCAP directory); empty = none"))
+        p("record_source", "block", ParameterDescriptor(
+            description="where the outputs come from: 'block' = the monitor's blocks of samples on /orbiter/_record "
+            "(the suite's monitor with inputs:=block; one message per block instead of ~4 per sample), 'topics' = "
+            "a subscription to every output topic (any nodes)"))
         p("summary_file", "", ParameterDescriptor(description="write the JSON summary here; empty = stdout only"))
         p("wait_for_nodes_s", 30.0, ParameterDescriptor(description="how long to wait for the suite's nodes (s)"))
         p("stall_timeout_s", 10.0, ParameterDescriptor(description="give up when nothing comes back for this long (s)"))
@@ -109,6 +126,9 @@ class BagReplay(Node):
         if not self.flow_control and self.rate <= 0:
             raise OrbiterError("flow_control:=false needs a playback rate > 0 (a live rig has a schedule)")
         self.record = str(g("record").value)
+        self.record_source = str(g("record_source").value)
+        if self.record_source not in ("block", "topics"):
+            raise OrbiterError(f"parameter 'record_source' must be 'block' or 'topics', got {self.record_source!r}")
         self.summary_file = str(g("summary_file").value)
         self.wait_for_nodes_s = float(g("wait_for_nodes_s").value)
         self.stall_timeout_s = float(g("stall_timeout_s").value)
@@ -135,38 +155,63 @@ class BagReplay(Node):
         if self.record:
             self.recorder = ResultsRecorder(Path(self.record), {t: _TYPES[t] for t in RECORD_TOPICS})
         self.subs: dict[str, Any] = {}
-        for topic in RECORD_TOPICS:
-            self.subs[topic] = self.create_subscription(_msg_class(topic), topic, self._make_cb(topic), DATA_QOS,
-                                                        raw=True)
+        if self.record_source == "block":
+            from std_msgs.msg import UInt8MultiArray
+
+            self.subs[RECORD_BLOCK_TOPIC] = self.create_subscription(UInt8MultiArray, RECORD_BLOCK_TOPIC,
+                                                                     self._on_block, DATA_QOS, raw=True)
+        else:
+            for topic in RECORD_TOPICS:
+                self.subs[topic] = self.create_subscription(_msg_class(topic), topic, self._make_cb(topic), DATA_QOS,
+                                                            raw=True)
+
+    def _on_block(self, raw: bytes) -> None:
+        """The monitor's block: each record as if it came on its own topic (timing: the state's publish time)."""
+        self.meter.takes += 1
+        try:
+            recs = block_records(raw)
+        except ValueError as e:
+            self.health.problem(f"{RECORD_BLOCK_TOPIC}: {e}")
+            return
+        for kind, rec in recs:
+            if kind == TIMING:
+                ns, t_mono = TIMING_REC.unpack(rec)
+                t_sent = self.sent_wall.pop(ns, None)
+                if t_sent is not None:
+                    self.latency_s.append((t_mono - t_sent) * 1e-9)
+            elif kind in _KIND_TOPIC:
+                self._on_output(_KIND_TOPIC[kind], rec)
 
     def _make_cb(self, topic: str) -> Any:
-        rec = self.recorder
-
         def cb(raw: bytes) -> None:
             self.meter.takes += 1
-            if rec is not None:
-                rec.write(topic, raw)
-            if topic == outputs.WOBBLE_TOPIC:
-                ns = header_stamp_ns(raw)
-                if ns > self.acked_ns:
-                    self.acked_ns = ns
-                self.acked += 1
-                self.stalls = 0
-                self.last_ack_wall = time.monotonic()
-                while self.due_wall and self.due_wall[0][0] <= ns:
-                    s, due = self.due_wall.popleft()
-                    if s == ns and time.monotonic() - due > self.late_s:
-                        self.late += 1
-                        self.health.count("late_samples")
-                        if time.monotonic() - self._late_reported > 1.0:
-                            self._late_reported = time.monotonic()
-                            self.health.problem(f"the suite is behind the replay schedule: {self.late} sample(s) "
-                                                f"acknowledged more than {self.late_s * 1e3:g} ms late")
-            elif topic == outputs.STATE_TOPIC:
+            self._on_output(topic, raw)
+            if topic == outputs.STATE_TOPIC:
                 t_sent = self.sent_wall.pop(header_stamp_ns(raw), None)
                 if t_sent is not None:
-                    self.latency_s.append(time.perf_counter() - t_sent)
+                    self.latency_s.append((time.monotonic_ns() - t_sent) * 1e-9)
         return cb
+
+    def _on_output(self, topic: str, raw: bytes) -> None:
+        """One output message: recorded; the wobble of a sample marks it done (flow control, lateness)."""
+        if self.recorder is not None:
+            self.recorder.write(topic, raw)
+        if topic == outputs.WOBBLE_TOPIC:
+            ns = header_stamp_ns(raw)
+            if ns > self.acked_ns:
+                self.acked_ns = ns
+            self.acked += 1
+            self.stalls = 0
+            self.last_ack_wall = time.monotonic()
+            while self.due_wall and self.due_wall[0][0] <= ns:
+                s, due = self.due_wall.popleft()
+                if s == ns and time.monotonic() - due > self.late_s:
+                    self.late += 1
+                    self.health.count("late_samples")
+                    if time.monotonic() - self._late_reported > 1.0:
+                        self._late_reported = time.monotonic()
+                        self.health.problem(f"the suite is behind the replay schedule: {self.late} sample(s) "
+                                            f"acknowledged more than {self.late_s * 1e3:g} ms late")
 
     # ----------------------------------------------------------------------------------------
     def run(self, executor: Any) -> dict[str, Any]:
@@ -207,7 +252,7 @@ class BagReplay(Node):
                 self._clock_ns = ns
                 self.clock_pub.publish(Clock(clock=to_time(ns)))
                 self.meter.publishes += 1
-            self.sent_wall[ns] = time.perf_counter()
+            self.sent_wall[ns] = time.monotonic_ns()
             for topic, raw in group:
                 self.pubs[topic].publish(raw)
             self.meter.publishes += len(group)
@@ -292,7 +337,7 @@ class BagReplay(Node):
                         if t in (contract.CRANK_TOPIC, contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC))
             # every per-sample output must be matched to this node's subscription before sample 0 goes out,
             # or the first samples' outputs would miss the results bag (volatile topics)
-            ready = ready and all(self.subs[t].get_publisher_count() > 0 for t in RECORD_TOPICS
+            ready = ready and all(s.get_publisher_count() > 0 for t, s in self.subs.items()
                                   if t != outputs.EVENTS_TOPIC)
             if ready:
                 for _ in range(10):

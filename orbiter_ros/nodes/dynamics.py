@@ -2,14 +2,16 @@
 
 Subscribes ``/rig/crank`` and ``/orbiter/loads``; for each crank sample it waits for that
 sample's loads, advances the solver exactly to the sample's time (sub-stepping internally) and
-publishes ``/orbiter/state`` and ``/orbiter/contact`` for that sample. Speed changes, a stopped
-shaft, angle wrap-around and gaps are handled by ``orbiter_ros.pipeline.DynamicsStage``. The
+publishes ``/orbiter/state`` and ``/orbiter/contact`` for that sample; the same messages (with the
+sample's loads) also go to the monitor in blocks of samples on the hidden ``/orbiter/_dynamics_block``.
+Speed changes, a stopped shaft, angle wrap-around and gaps are handled by ``orbiter_ros.pipeline.DynamicsStage``. The
 service ``~/reset`` (std_srvs/Trigger) re-initialises the solver at the next sample.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any
 
 import numpy as np
@@ -20,7 +22,17 @@ from std_srvs.srv import Trigger
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.nodes._base import SampleNode, run_node
-from orbiter_ros.nodes._codec import JointStateDecoder, JointStateEncoder, WrenchCodec
+from orbiter_ros.nodes._codec import (
+    CONTACT,
+    DYNAMICS_BLOCK_TOPIC,
+    LOADS,
+    STATE,
+    TIMING,
+    TIMING_REC,
+    JointStateDecoder,
+    JointStateEncoder,
+    WrenchCodec,
+)
 from orbiter_ros.nodes._ros import WARN
 from orbiter_ros.pipeline import DynamicsStage
 from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, LoadChunk
@@ -46,6 +58,7 @@ class Dynamics(SampleNode):
         # outputs after inputs: once an output is visible, this node already listens
         self.pub_state = self.create_publisher(JointState, outputs.STATE_TOPIC, self.qos)
         self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, self.qos)
+        self.enable_blocks(DYNAMICS_BLOCK_TOPIC)  # the monitor's input: loads, state, contact per sample
         self.create_service(Trigger, "~/reset", self._reset)
         self.health.problem("started: solver at rest, waiting for the first crank sample", WARN)
 
@@ -71,9 +84,19 @@ class Dynamics(SampleNode):
             self.health.problem(note, WARN)
         self.stage.notes.clear()
         pos, vel, eff = outputs.state_fields(st)
-        self.emit(self.pub_state, self.enc_state.encode(ns, pos[0], vel[0], eff[0]))
+        state = self.enc_state.encode(ns, pos[0], vel[0], eff[0])
+        self.emit(self.pub_state, state)
+        t_mono = time.monotonic_ns()
         gp, gv, ge = outputs.contact_fields(st)
-        self.emit(self.pub_contact, self.enc_contact.encode(ns, gp[0], gv[0], ge[0]))
+        contact = self.enc_contact.encode(ns, gp[0], gv[0], ge[0])
+        self.emit(self.pub_contact, contact)
+        b = self.block
+        assert b is not None
+        b.add(LOADS, raws[1])
+        b.add(STATE, state)
+        b.add(CONTACT, contact)
+        b.add(TIMING, TIMING_REC.pack(ns, t_mono))
+        self.sample_done()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,6 +1,7 @@
 """monitor: wobble, contact events and model-vs-measured, published and logged to Rerun.
 
-Subscribes ``/orbiter/state``, ``/orbiter/contact`` and (``use_probes: true``) ``/rig/probes``,
+Subscribes ``/orbiter/state`` and ``/orbiter/contact`` (``inputs: topics``; in the suite, ``inputs: block``:
+the same messages in blocks of samples from the dynamics node) and (``use_probes: true``) ``/rig/probes``,
 pairs them by stamp and publishes ``/orbiter/wobble`` (tilt magnitude and direction, ``z_o``,
 and the motion reconstructed from the proximity probes with the model-minus-measured error) and
 ``/orbiter/events`` (diagnostic_msgs: one status per finished contact episode). With ``rerun``
@@ -14,19 +15,35 @@ import sys
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt8MultiArray
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import SampleNode, run_node
-from orbiter_ros.nodes._codec import ChannelPicker, JointStateDecoder, JointStateEncoder
-from orbiter_ros.nodes._ros import (
-    to_time,
+from orbiter_ros.nodes._codec import (
+    BLOCK_MSGTYPE,
+    CONTACT,
+    DYNAMICS_BLOCK_TOPIC,
+    EVENTS,
+    LOADS,
+    RECORD_BLOCK_TOPIC,
+    STATE,
+    TIMING,
+    TIMING_REC,
+    WOBBLE,
+    ChannelPicker,
+    JointStateDecoder,
+    JointStateEncoder,
+    block_records,
 )
+from orbiter_ros.nodes._ros import ERROR
 from orbiter_ros.pipeline import MonitorStage
 from orbiter_ros.records import FAMILIES, ContactEvent, StateChunk
+
+_LEVEL_OK = int.from_bytes(DiagnosticStatus.OK, "little")  # rclpy gives byte constants as bytes
 
 
 class LiveRerun:
@@ -97,6 +114,10 @@ class Monitor(SampleNode):
         self.declare_parameter("rerun", "", ParameterDescriptor(
             description="Rerun logging: '' (off), 'spawn' (start a viewer), 'connect' (default viewer URL), "
             "'connect:URL', or a path ending in .rrd", read_only=True))
+        self.declare_parameter("inputs", "block", ParameterDescriptor(
+            description="'block': the dynamics node's samples in blocks on /orbiter/_dynamics_block (the suite: "
+            "fewer messages), and the outputs of each sample in blocks on /orbiter/_record for bag_replay's results "
+            "bag; 'topics': /orbiter/state and /orbiter/contact (any publisher of them)", read_only=True))
         self.declare_parameter("event_threshold_N", 1e-3, ParameterDescriptor(
             description="a family is in contact while its resultant force exceeds this (N)", read_only=True))
         probes = contract.probe_channels(self.design) if self.get_parameter("use_probes").value else ()
@@ -108,22 +129,47 @@ class Monitor(SampleNode):
         self.pick_contact = ChannelPicker(FAMILIES, outputs.CONTACT_TOPIC)
         self.pick_probes = ChannelPicker(self.stage.probe_names, contract.PROBES_TOPIC)
         self.enc_wobble = JointStateEncoder(outputs.ORBITER_FRAME, self.wobble_names, velocity=False, effort=False)
-        inputs = [(JointState, outputs.STATE_TOPIC, outputs.JOINT_STATE),
-                  (JointState, outputs.CONTACT_TOPIC, outputs.JOINT_STATE)]
+        mode = str(self.get_parameter("inputs").value)
+        if mode not in ("block", "topics"):
+            raise OrbiterError(f"parameter 'inputs' must be 'block' or 'topics', got {mode!r}")
+        self.blocks = mode == "block"
+        inputs: list[tuple[Any, ...]] = [(UInt8MultiArray, DYNAMICS_BLOCK_TOPIC, BLOCK_MSGTYPE, self._on_block)] \
+            if self.blocks else [(JointState, outputs.STATE_TOPIC, outputs.JOINT_STATE),
+                                 (JointState, outputs.CONTACT_TOPIC, outputs.JOINT_STATE)]
+        self._i_probes = len(inputs)
         if self.stage.has_probes:
             inputs.append((JointState, contract.PROBES_TOPIC, contract.JOINT_STATE))
         self.subscribe_inputs(inputs)
         # outputs after inputs: once an output is visible, this node already listens
         self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, self.qos)
         self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, self.qos)
+        if self.blocks:
+            self.enable_blocks(RECORD_BLOCK_TOPIC)
         self.rerun: LiveRerun | None = None
         target = str(self.get_parameter("rerun").value)
         if target:
             self.rerun = LiveRerun(self.design, target, probes)
 
-    def process_sample(self, ns: int, raws: list[bytes]) -> None:
-        s = self.dec[0].decode(raws[0])
-        c = self.dec[1].decode(raws[1])
+    def _on_block(self, raw: bytes) -> None:
+        """A block from dynamics: each sample's (loads, state, contact, timing) is this sample's input 0."""
+        self.meter.takes += 1
+        try:
+            recs = block_records(raw)
+        except ValueError as e:
+            self.health.problem(f"{DYNAMICS_BLOCK_TOPIC}: {e}", ERROR)
+            return
+        part: dict[int, bytes] = {}
+        for kind, rec in recs:
+            part[kind] = rec
+            if kind == TIMING:
+                if STATE in part and CONTACT in part:
+                    self.put(0, TIMING_REC.unpack(rec)[0], part)
+                part = {}
+
+    def process_sample(self, ns: int, raws: list[Any]) -> None:
+        rec: dict[int, bytes] = raws[0] if self.blocks else {STATE: raws[0], CONTACT: raws[1]}
+        s = self.dec[0].decode(rec[STATE])
+        c = self.dec[1].decode(rec[CONTACT])
         sv = self.pick_state.position(s)
         vel = self.pick_state.field(s, s.velocity, "velocity")
         acc = self.pick_state.field(s, s.effort, "effort")
@@ -135,25 +181,35 @@ class Monitor(SampleNode):
                         act[None, :].astype(np.int64))
         probes = None
         if self.stage.has_probes:
-            probes = self.pick_probes.position(self.dec[2].decode(raws[2]))[None, :]
+            probes = self.pick_probes.position(self.dec[2].decode(raws[self._i_probes]))[None, :]
         mon = self.stage.process(st, probes)
-        self.emit(self.pub_wobble, self.enc_wobble.encode(ns, outputs.wobble_fields(mon)[0]))
-        if mon.events:
-            self._publish_events(ns, mon.events)
+        wobble = self.enc_wobble.encode(ns, outputs.wobble_fields(mon)[0])
+        self.emit(self.pub_wobble, wobble)
+        events = self._publish_events(ns, mon.events) if mon.events else None
         if self.rerun is not None:
             self.rerun.add(st, mon)
+        b = self.block
+        if b is not None:
+            for kind in (LOADS, STATE, CONTACT, TIMING):
+                if kind in rec:
+                    b.add(kind, rec[kind])
+            b.add(WOBBLE, wobble)
+            if events is not None:
+                b.add(EVENTS, events)
+            self.sample_done()
 
-    def _publish_events(self, ns: int, events: list[ContactEvent]) -> None:
-        arr = DiagnosticArray()
-        arr.header.stamp = to_time(ns)
+    def _publish_events(self, ns: int, events: list[ContactEvent]) -> bytes:
+        """Publish the episodes that ended at this sample (one DiagnosticArray); returns its bytes."""
+        from orbiter_ros.adapters.results import diagnostic_array_cdr
+
+        statuses = []
         for ev in events:
             name, msg, kv = outputs.event_status(ev)
-            arr.status.append(DiagnosticStatus(level=DiagnosticStatus.OK, name=name, message=msg,
-                                               hardware_id="orbiter_ros",
-                                               values=[KeyValue(key=k, value=v) for k, v in kv]))
+            statuses.append((_LEVEL_OK, name, msg, "orbiter_ros", kv))
             self.health.count(f"events_{ev.family}")
-        self.meter.publishes += 1
-        self.pub_events.publish(arr)
+        raw = diagnostic_array_cdr(ns, "", statuses)
+        self.emit(self.pub_events, raw)
+        return raw
 
     def close(self) -> None:
         if self.rerun is not None:
