@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import struct
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import rclpy
@@ -88,9 +88,19 @@ class SampleNode(Node):
 
     def put(self, i: int, ns: int, payload: Any) -> None:
         """Input ``i``'s part of the sample at stamp ``ns``: handle every sample it completes."""
+        self.put_many(i, ((ns, payload),))
+
+    def put_many(self, i: int, parts: Iterable[tuple[int, Any]]) -> None:
+        """Input ``i``'s parts of several samples ``(ns, payload)`` (a block): the samples they complete
+        go to :meth:`process_batch` together."""
         lost = self.sync.lost
-        for s, raws in self.sync.put(i, ns, payload):
-            self._handle(s, raws)
+        ready: list[tuple[int, list[Any]]] = []
+        for ns, payload in parts:
+            ready += self.sync.put(i, ns, payload)
+        if len(ready) == 1:
+            self._handle(*ready[0])
+        elif ready:
+            self._handle_batch(ready)
         if self.sync.lost > lost:
             self.health.count("samples_lost", self.sync.lost - lost)
             self.health.problem(f"{self.sync.lost} sample(s) lost so far: a message of {self._input_names} "
@@ -126,6 +136,26 @@ class SampleNode(Node):
     def flush_block(self) -> None:
         if self.block is not None and self.block.samples:
             self.emit(self.block_pub, self.block.take())
+
+    def _handle_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
+        """Several complete samples in one go; any bad one: each sample on its own (stages check first)."""
+        if self.meter.samples == 0:
+            self.meter.start()
+        try:
+            self.process_batch(samples)
+        except BAD_SAMPLE_ERRORS:
+            for ns, raws in samples:
+                self._handle(ns, raws)
+            return
+        n = len(samples)
+        self.meter.samples += n
+        self.health.count("samples_in", n)
+        self.health.count("samples_out", n)
+
+    def process_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
+        """Process several samples at once (default: one at a time); raise before publishing anything
+        on bad data, so that the caller can redo them one by one."""
+        raise ValueError("no batch path")
 
     def _handle(self, ns: int, raws: list[bytes]) -> None:
         if self.meter.samples == 0:

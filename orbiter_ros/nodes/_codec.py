@@ -151,18 +151,20 @@ class ChannelPicker:
 #
 # Every message that crosses a process costs a thread wake-up on both sides (~40-90 us of CPU on a
 # small VM, measured), far more than its bytes. The suite's internal hops that carry every output
-# of a sample (dynamics -> monitor, monitor -> the results recorder in bag_replay) therefore go as
+# of a sample (ingest -> dynamics -> monitor -> the results recorder in bag_replay) therefore go as
 # blocks of samples on hidden topics, as a valid ``std_msgs/msg/UInt8MultiArray`` whose data is a
 # sequence of records ``(kind: u8, length: u32 LE, bytes)``; each record is one per-sample message
 # exactly as it is published on its documented topic (the results bag gets those very bytes).
 
 BLOCK_MSGTYPE = "std_msgs/msg/UInt8MultiArray"
+INGEST_BLOCK_TOPIC = "/orbiter/_ingest_block"
+"""pressure_ingest -> dynamics: per sample its crank and loads records."""
 DYNAMICS_BLOCK_TOPIC = "/orbiter/_dynamics_block"
 """dynamics -> monitor: per sample its loads, state, contact and timing records."""
 RECORD_BLOCK_TOPIC = "/orbiter/_record"
 """monitor -> bag_replay: per sample loads, state, contact, timing, wobble (and events) records."""
 
-LOADS, STATE, CONTACT, WOBBLE, EVENTS, TIMING = 1, 2, 3, 4, 5, 6
+LOADS, STATE, CONTACT, WOBBLE, EVENTS, TIMING, CRANK = 1, 2, 3, 4, 5, 6, 7
 """Record kinds. TIMING: ``<qq`` the sample's stamp (ns) and ``time.monotonic_ns()`` when dynamics
 published its state (the end of the crank sample -> state latency)."""
 

@@ -158,45 +158,68 @@ class Monitor(SampleNode):
         except ValueError as e:
             self.health.problem(f"{DYNAMICS_BLOCK_TOPIC}: {e}", ERROR)
             return
+        parts: list[tuple[int, dict[int, bytes]]] = []
         part: dict[int, bytes] = {}
         for kind, rec in recs:
             part[kind] = rec
             if kind == TIMING:
                 if STATE in part and CONTACT in part:
-                    self.put(0, TIMING_REC.unpack(rec)[0], part)
+                    parts.append((TIMING_REC.unpack(rec)[0], part))
                 part = {}
+        self.put_many(0, parts)
 
     def process_sample(self, ns: int, raws: list[Any]) -> None:
-        rec: dict[int, bytes] = raws[0] if self.blocks else {STATE: raws[0], CONTACT: raws[1]}
-        s = self.dec[0].decode(rec[STATE])
-        c = self.dec[1].decode(rec[CONTACT])
-        sv = self.pick_state.position(s)
-        vel = self.pick_state.field(s, s.velocity, "velocity")
-        acc = self.pick_state.field(s, s.effort, "effort")
-        gap = self.pick_contact.position(c)
-        act = self.pick_contact.field(c, c.velocity, "velocity")
-        force = self.pick_contact.field(c, c.effort, "effort")
-        st = StateChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]), sv[3:4], vel[3:4],
-                        sv[None, :3], vel[None, :3], acc[None, :3], force[None, :], gap[None, :],
-                        act[None, :].astype(np.int64))
-        probes = None
-        if self.stage.has_probes:
-            probes = self.pick_probes.position(self.dec[2].decode(raws[self._i_probes]))[None, :]
+        self.process_batch([(ns, raws)])
+
+    def process_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
+        """Wobble, events and model-vs-measured of the samples (one stage call), then each sample's outputs."""
+        n = len(samples)
+        nf = len(FAMILIES)
+        stamps, t_s, crank, omega = np.empty(n, np.int64), np.empty(n), np.empty(n), np.empty(n)
+        q, qd, qdd = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+        force, gap, act = np.empty((n, nf)), np.empty((n, nf)), np.empty((n, nf))
+        probes = np.empty((n, len(self.stage.probe_names))) if self.stage.has_probes else None
+        recs: list[dict[int, bytes]] = []
+        for i, (ns, raws) in enumerate(samples):
+            rec: dict[int, bytes] = raws[0] if self.blocks else {STATE: raws[0], CONTACT: raws[1]}
+            s = self.dec[0].decode(rec[STATE])
+            c = self.dec[1].decode(rec[CONTACT])
+            sv = self.pick_state.position(s)
+            vel = self.pick_state.field(s, s.velocity, "velocity")
+            q[i], qd[i], qdd[i] = sv[:3], vel[:3], self.pick_state.field(s, s.effort, "effort")[:3]
+            crank[i], omega[i] = sv[3], vel[3]
+            gap[i] = self.pick_contact.position(c)
+            act[i] = self.pick_contact.field(c, c.velocity, "velocity")
+            force[i] = self.pick_contact.field(c, c.effort, "effort")
+            stamps[i], t_s[i] = ns, self.clock.t_s(ns)
+            if probes is not None:
+                probes[i] = self.pick_probes.position(self.dec[2].decode(raws[self._i_probes]))
+            recs.append(rec)
+        st = StateChunk(stamps, t_s, crank, omega, q, qd, qdd, force, gap, act.astype(np.int64))
         mon = self.stage.process(st, probes)
-        wobble = self.enc_wobble.encode(ns, outputs.wobble_fields(mon)[0])
-        self.emit(self.pub_wobble, wobble)
-        events = self._publish_events(ns, mon.events) if mon.events else None
+        wob = outputs.wobble_fields(mon)
+        ended: dict[int, list[ContactEvent]] = {}
+        if mon.events:
+            at = {float(v): k for k, v in enumerate(t_s)}
+            for ev in mon.events:  # an episode is released at a sample of this batch
+                ended.setdefault(at.get(ev.release_t_s, n - 1), []).append(ev)
+        b = self.block
+        for i in range(n):
+            ns = int(stamps[i])
+            wobble = self.enc_wobble.encode(ns, wob[i])
+            self.emit(self.pub_wobble, wobble)
+            events = self._publish_events(ns, ended[i]) if i in ended else None
+            if b is not None:
+                rec = recs[i]
+                for kind in (LOADS, STATE, CONTACT, TIMING):
+                    if kind in rec:
+                        b.add(kind, rec[kind])
+                b.add(WOBBLE, wobble)
+                if events is not None:
+                    b.add(EVENTS, events)
+                self.sample_done()
         if self.rerun is not None:
             self.rerun.add(st, mon)
-        b = self.block
-        if b is not None:
-            for kind in (LOADS, STATE, CONTACT, TIMING):
-                if kind in rec:
-                    b.add(kind, rec[kind])
-            b.add(WOBBLE, wobble)
-            if events is not None:
-                b.add(EVENTS, events)
-            self.sample_done()
 
     def _publish_events(self, ns: int, events: list[ContactEvent]) -> bytes:
         """Publish the episodes that ended at this sample (one DiagnosticArray); returns its bytes."""

@@ -3,6 +3,8 @@
 Subscribes ``/rig/crank`` and ``/rig/pressures`` (or ``/rig/chamber_pressures`` with
 ``source: chambers``), pairs them by header stamp, and publishes ``/orbiter/loads``
 (geometry_msgs/WrenchStamped about ``O_o``, frame ``orbiter``) stamped with the sample's time.
+Each sample's crank and loads messages also go to the dynamics node in blocks of samples on the
+hidden ``/orbiter/_ingest_block``.
 The physics is ``orbiter_ros.pipeline.IngestStage``; this node only moves messages.
 """
 
@@ -18,7 +20,7 @@ from sensor_msgs.msg import JointState
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import SampleNode, run_node
-from orbiter_ros.nodes._codec import ChannelPicker, JointStateDecoder, WrenchCodec
+from orbiter_ros.nodes._codec import CRANK, INGEST_BLOCK_TOPIC, LOADS, ChannelPicker, JointStateDecoder, WrenchCodec
 from orbiter_ros.pipeline import IngestStage
 from orbiter_ros.records import RigChunk
 
@@ -50,6 +52,7 @@ class PressureIngest(SampleNode):
                                (JointState, self.topic, contract.JOINT_STATE)])
         # outputs after inputs: once an output is visible, this node already listens
         self.pub = self.create_publisher(WrenchStamped, outputs.LOADS_TOPIC, self.qos)
+        self.enable_blocks(INGEST_BLOCK_TOPIC)  # the dynamics node's input: crank and loads per sample
 
     def process_sample(self, ns: int, raws: list[bytes]) -> None:
         crank = self.dec[0].decode(raws[0])
@@ -60,7 +63,13 @@ class PressureIngest(SampleNode):
                        np.array([crank.position[0]], float), np.array([crank.velocity[0]], float),
                        self.stage.names, p[None, :])
         loads = self.stage.process(rig)
-        self.emit(self.pub, self.wrench.encode(ns, outputs.wrench_fields(loads)[0]))
+        raw = self.wrench.encode(ns, outputs.wrench_fields(loads)[0])
+        self.emit(self.pub, raw)
+        b = self.block
+        assert b is not None
+        b.add(CRANK, raws[0])
+        b.add(LOADS, raw)
+        self.sample_done()
 
 
 def main(argv: list[str] | None = None) -> int:
