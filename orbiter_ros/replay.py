@@ -7,14 +7,22 @@ Streams the bag in chunks (memory bounded by the chunk size, not the bag length)
 - ``recording.rrd``: the Rerun recording (and/or a live viewer);
 - ``summary.json``, ``pressures.png``, ``loads.png``, ``wobble.png``: the report.
 
-SIGINT/SIGTERM stop it at the next chunk boundary; everything written so far is closed
-properly (a readable results bag and ``.rrd`` up to the last processed sample) and the summary
-says where it stopped.
+Threaded (the default): the pipeline runs on a worker thread — its dynamics stage is a compiled
+solver call that releases the GIL — while the calling thread reads the next chunk and writes the
+previous chunk's outputs; at most two chunks are in flight (memory stays bounded) and the outputs
+are those of the sequential path (``ReplayOptions.threaded=False``) byte for byte.
+
+SIGINT/SIGTERM stop it at the next chunk boundary (the chunks already in flight are finished and
+written); everything written so far is closed properly (a readable results bag and ``.rrd`` up to
+the last processed sample) and the summary says where it stopped.
 
 Timing (``summary["timings"]``, wall-clock s): ``setup_s`` (opening the bag, building the
 pipeline: LoadModel tables, TransducerMap, static equilibrium set-up; the sinks), ``stream_s``
-(the streaming loop: ``read_s`` + ``pipeline_s`` + ``results_bag_s`` + ``rerun_s`` + ``report_s``,
-including closing the results bag and flushing the ``.rrd``) and ``plots_s`` (the PNGs).
+(the streaming loop's wall-clock time, including closing the results bag and flushing the
+``.rrd``) and ``plots_s`` (the PNGs). The loop's parts on the calling thread: ``read_s``,
+``wait_s`` (waiting for the pipeline: the part of it not overlapped; all of it when sequential),
+``results_bag_s``, ``rerun_s``, ``report_s`` (their sum is at most ``stream_s``); ``pipeline_s`` is
+the pipeline's own time on its thread (overlapped with the others when threaded).
 ``stream_realtime_factor`` = data duration / ``stream_s``; ``realtime_factor`` = data duration /
 ``run_time_s`` (end to end inside :func:`replay`; the process's imports are not in it). In a fresh
 process the first chunk's ``pipeline_s`` also holds numba's cache load (~0.1 s).
@@ -25,8 +33,11 @@ from __future__ import annotations
 import contextlib
 import json
 import signal
+import sys
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -46,7 +57,12 @@ class ReplayOptions:
     connect_url: str | None = None
     report: bool = True
     results_bag: bool = True
-    chunk_samples: int = 4096
+    chunk_samples: int = 256
+    """Samples per chunk through the pipeline (memory and the output latency scale with it)."""
+    threaded: bool = True
+    """Run the pipeline (its compiled dynamics stage releases the GIL) on a worker thread while this thread
+    reads the next chunk and writes the previous one's outputs (two chunks in flight at most); the outputs
+    are those of the sequential path (``threaded=False``), byte for byte."""
     progress: bool = True
     scheme: str | None = None
     max_samples: int = 0
@@ -96,7 +112,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
             raise OrbiterError(f"{out / name} exists already; not overwriting (remove it or choose another --out)")
     clock = time.perf_counter
     t_wall0 = clock()
-    tm = dict.fromkeys(("setup_s", "read_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s", "plots_s"), 0.0)
+    tm = dict.fromkeys(("setup_s", "read_s", "wait_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s",
+                        "plots_s"), 0.0)
     stream: Iterable[Any]
     if opts.rig_chunks is not None:
         source, stream, n_total = opts.source, opts.rig_chunks, opts.total_samples
@@ -122,48 +139,72 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         from tqdm import tqdm
 
         bar = tqdm(total=n_total, unit="sample", desc=f"replay {bag.name}", leave=False, dynamic_ncols=True)
-    tm["setup_s"] = clock() - t_wall0
+    tm["setup_s"] = setup0 = clock() - t_wall0
+    t_loop0 = clock()
+    work: ThreadPoolExecutor | None = None
+    switch = sys.getswitchinterval()
     try:
         stop_error: InputDataError | None = None
+        outstanding: deque[Future[tuple[Any, InputDataError | None, float]]] = deque()
+        read_error: BaseException | None = None
+        reading = True
+        if opts.threaded:
+            work = ThreadPoolExecutor(max_workers=1, thread_name_prefix="orbiter-dynamics")
+            sys.setswitchinterval(_SWITCH_INTERVAL_S)
         with _Stop() as stop:
             chunks = iter(stream)
+            n_read = 0
             while True:
-                t0 = clock()
-                rig = next(chunks, None)
-                tm["read_s"] += clock() - t0
-                if rig is None:
-                    break
-                if pipe is None:
+                # 1. read the next chunk and hand it to the pipeline (the worker thread runs it while this
+                #    thread writes the outputs of the previous one)
+                rig = None
+                if reading:
                     t0 = clock()
-                    probes = rig.probe_names if rig.probes_m is not None else ()
-                    if probes and tuple(probes) != probe_channels(design):
-                        raise OrbiterError(f"{bag}: /rig/probes channels {', '.join(probes)} do not match the "
-                                           f"design's probes {', '.join(probe_channels(design))}")
-                    pipe = Pipeline(design, rig.pressure_names, probes, source, opts.scheme)
-                    if opts.results_bag:
-                        results = ResultsBag(out / "results", pipe.monitor.has_probes,
-                                             {"producer": "orbiter replay", "source_bag": str(bag)})
-                    rr = _start_rerun(design, opts, rig.pressure_names, probes)
-                    acc = _start_report(design, opts)
-                    tm["setup_s"] += clock() - t0
-                if opts.max_samples and n_done + len(rig) > opts.max_samples:
-                    rig = rig.slice(0, opts.max_samples - n_done)
+                    try:
+                        rig = next(chunks, None)
+                    except OrbiterError as e:  # raised once the chunks read before it are written
+                        if pipe is None:
+                            raise
+                        read_error, rig = e, None
+                    tm["read_s"] += clock() - t0
+                    if rig is not None and pipe is None:
+                        t0 = clock()
+                        probes = rig.probe_names if rig.probes_m is not None else ()
+                        if probes and tuple(probes) != probe_channels(design):
+                            raise OrbiterError(f"{bag}: /rig/probes channels {', '.join(probes)} do not match the "
+                                               f"design's probes {', '.join(probe_channels(design))}")
+                        pipe = Pipeline(design, rig.pressure_names, probes, source, opts.scheme)
+                        if opts.results_bag:
+                            results = ResultsBag(out / "results", pipe.monitor.has_probes,
+                                                 {"producer": "orbiter replay", "source_bag": str(bag)})
+                        rr = _start_rerun(design, opts, rig.pressure_names, probes)
+                        acc = _start_report(design, opts)
+                        tm["setup_s"] += clock() - t0
+                    if rig is not None and opts.max_samples and n_read + len(rig) >= opts.max_samples:
+                        rig = rig.slice(0, opts.max_samples - n_read)
+                        reading = False
+                    if rig is None:
+                        reading = False
+                    else:
+                        assert pipe is not None
+                        n_read += len(rig)
+                        t0 = clock()
+                        if work is not None:
+                            outstanding.append(work.submit(_process, pipe, rig, n_done_before=n_read - len(rig)))
+                        else:
+                            outstanding.append(_run_now(_process, pipe, rig, n_read - len(rig)))
+                        tm["wait_s"] += clock() - t0
+                # 2. the oldest chunk in flight: wait for it (keeping one in flight while reading), write it
+                if not outstanding or (reading and len(outstanding) < (2 if work is not None else 1)):
+                    if not outstanding:
+                        break
+                    continue
                 t0 = clock()
-                try:
-                    res = pipe.process(rig)
-                except InputDataError:  # keep the good samples before the bad one, then stop
-                    good, bad = pipe.split_valid(rig)
-                    if bad is None:
-                        raise
-                    first_bad = n_done + (len(good) if good is not None else 0)
-                    stop_error = InputDataError(f"{bad} [sample {first_bad} of the bag]")
-                    if good is None:
-                        raise stop_error from None
-                    rig = good
-                    res = pipe.process(rig)
-                t1 = clock()
-                tm["pipeline_s"] += t1 - t0
+                res, stop_error, t_pipe = outstanding.popleft().result()
+                tm["wait_s"] += clock() - t0
+                tm["pipeline_s"] += t_pipe
                 notes += res.notes
+                t1 = clock()
                 if results is not None:
                     results.write(res.loads, res.state, res.monitor)
                 t0 = clock()
@@ -177,17 +218,17 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                 tm["report_s"] += clock() - t1
                 if opts.on_chunk is not None:
                     opts.on_chunk(res)
-                n_done += len(rig)
-                last_stamp, last_t = int(rig.stamp_ns[-1]), float(rig.t_s[-1])
+                n_done += len(res.rig)
+                last_stamp, last_t = int(res.rig.stamp_ns[-1]), float(res.rig.t_s[-1])
                 if bar is not None:
-                    bar.update(len(rig))
-                if stop_error is not None:
+                    bar.update(len(res.rig))
+                if stop_error is not None:  # the chunks after it (in flight) are dropped
                     raise stop_error
-                if stop.signal:
+                if stop.signal and reading:  # stop reading; the chunks in flight are written
                     stopped = stop.signal
-                    break
-                if opts.max_samples and n_done >= opts.max_samples:
-                    break
+                    reading = False
+            if read_error is not None:
+                raise read_error
             if pipe is not None:
                 tail = pipe.finish()
                 if tail:
@@ -208,6 +249,9 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                  "notes_total": len(notes)}, indent=2) + "\n", encoding="utf-8")
         raise
     finally:
+        if work is not None:
+            work.shutdown(wait=True, cancel_futures=True)
+            sys.setswitchinterval(switch)
         if bar is not None:
             bar.close()
         t0 = clock()
@@ -218,6 +262,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
             rr.close()
         tm["results_bag_s"] += t1 - t0
         tm["rerun_s"] += clock() - t1
+        t_loop = clock() - t_loop0
     wall = clock() - t_wall0
     if pipe is None:
         raise OrbiterError(f"{bag}: no samples to replay")
@@ -240,11 +285,51 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         summary["run_time_s"], summary["realtime_factor"] = wall, duration / wall
         summary.update(acc.summary(run_time_s=wall, realtime_factor=summary["realtime_factor"]))
         summary["samples"] = n_done
-    stream_s = sum(tm[k] for k in ("read_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s"))
+    stream_s = t_loop - (tm["setup_s"] - setup0)  # the loop's wall-clock time, less the set-up at its first chunk
     summary["timings"] = {"stream_s": stream_s, **tm, "total_s": wall}
     summary["stream_realtime_factor"] = duration / stream_s if stream_s > 0 else None
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return summary
+
+
+RERUN_BATCH_SAMPLES = 4096
+"""Samples gathered per Rerun logging call (the pipeline's chunks are smaller; Rerun's cost is per call)."""
+_SWITCH_INTERVAL_S = 2e-4
+"""The interpreter's thread switch interval during a threaded replay (default 5 ms): the dynamics thread
+takes the GIL back within this after each compiled (GIL-free) solver call."""
+
+
+def _process(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, InputDataError | None, float]:
+    """``pipe.process(rig)`` (on the dynamics thread): the output, the bad-input error that stops the replay
+    after this chunk's good prefix (or None) and the time taken (s).
+
+    On bad input the chunk is cut before its first bad sample (:meth:`Pipeline.split_valid`) and that prefix
+    processed; a chunk with no good prefix raises the error.
+    """
+    t0 = time.perf_counter()
+    stop_error = None
+    try:
+        res = pipe.process(rig)
+    except InputDataError:  # keep the good samples before the bad one, then stop
+        good, bad = pipe.split_valid(rig)
+        if bad is None:
+            raise
+        first_bad = n_done_before + (len(good) if good is not None else 0)
+        stop_error = InputDataError(f"{bad} [sample {first_bad} of the bag]")
+        if good is None:
+            raise stop_error from None
+        res = pipe.process(good)
+    return res, stop_error, time.perf_counter() - t0
+
+
+def _run_now(fn: Callable[..., Any], *args: Any) -> Future[Any]:
+    """``fn(*args)`` run now, its result or exception in a completed future (the sequential path)."""
+    f: Future[Any] = Future()
+    try:
+        f.set_result(fn(*args))
+    except Exception as e:
+        f.set_exception(e)
+    return f
 
 
 def _rate(n: int, last_t: float) -> float:
@@ -259,7 +344,7 @@ def _start_rerun(design: Design, opts: ReplayOptions, pressure_names: tuple[str,
         return None
     from orbiter_ros.adapters.rerun_log import RerunLogger
 
-    lg = RerunLogger(design)
+    lg = RerunLogger(design, batch_samples=RERUN_BATCH_SAMPLES)
     lg.start(path=opts.out_dir / "recording.rrd" if opts.rrd else None, spawn=opts.spawn,
              connect_url=opts.connect_url)
     lg.log_static(pressure_names, probe_names)

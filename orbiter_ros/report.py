@@ -47,30 +47,32 @@ class CrankCounter:
     """Unwraps a crank-angle stream (wrapped to ``[0, 2π)`` or already continuous) across chunks.
 
     Assumes less than half a turn between consecutive samples (true at the rig's 1080 Hz up to
-    1080 Hz shaft speed). The cumulative angle starts at the first sample's angle, so revolution
-    ``floor(θ_cum / 2π)`` changes when the crank passes 0.
+    1080 Hz shaft speed). The cumulative angle is ``numpy.unwrap`` of the whole stream (it starts at
+    the first sample's angle, so revolution ``floor(θ_cum / 2π)`` changes when the crank passes 0),
+    to the last bit whatever the chunking: numpy's corrections, summed in stream order.
     """
 
     def __init__(self) -> None:
         self._last_wrapped: float | None = None
         self._last_cum = 0.0
+        self._correction = 0.0  # the running sum of numpy.unwrap's corrections
 
     def unwrap(self, crank_rad: F64) -> F64:
         """Cumulative crank angle (rad) of the samples ``crank_rad`` (continuing from the last call)."""
         a = np.asarray(crank_rad, dtype=np.float64)
         if a.size == 0:
             return a.copy()
-        if self._last_wrapped is None:
-            first = float(a[0])
-            head = np.array([first])
-            base = first
-        else:
-            head = np.array([self._last_wrapped])
-            base = self._last_cum
-        u = np.unwrap(np.concatenate([head, a]))
-        cum = u[1:] - u[0] + base
+        head = float(a[0]) if self._last_wrapped is None else self._last_wrapped
+        dd = np.diff(np.concatenate([[head], a]))
+        ddmod = np.mod(dd + math.pi, TWO_PI) - math.pi  # numpy.unwrap (period 2π, discont π)
+        np.copyto(ddmod, math.pi, where=(ddmod == -math.pi) & (dd > 0))
+        pc = ddmod - dd
+        np.copyto(pc, 0.0, where=np.abs(dd) < math.pi)
+        corr = np.cumsum(np.concatenate([[self._correction], pc]))[1:]  # sequential, as over the whole stream
+        cum = a + corr
         self._last_wrapped = float(a[-1])
         self._last_cum = float(cum[-1])
+        self._correction = float(corr[-1])
         return cum
 
     @property

@@ -30,6 +30,7 @@ from rosutil import isolated_domain, read_topics, stamp
 from test_bad_inputs import read_results, rrd_times
 
 from orbiter_ros import outputs
+from orbiter_ros.replay import ReplayOptions
 
 N_OFFLINE = 60_000
 """Samples of the offline bag (55.6 s of rig data at 1080 Hz)."""
@@ -85,7 +86,8 @@ def test_replay_interrupted(sig: signal.Signals, long_bag: tuple[Path, RigData],
     m = re.search(rf"INTERRUPTED by {sig.name} after (\d+) samples", stdout)
     assert m, stdout
     n = int(m.group(1))
-    assert 4096 <= n < N_OFFLINE and n % 4096 == 0  # at a chunk boundary, mid-bag
+    chunk = ReplayOptions(out_dir=Path()).chunk_samples
+    assert 4096 <= n < N_OFFLINE and n % chunk == 0  # at a chunk boundary, mid-bag
     last = int(d.stamp_ns[n - 1])
     assert f"stopped at sample stamp {last}" in stdout, stdout
     s = json.loads((out / "summary.json").read_text())

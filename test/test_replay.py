@@ -209,8 +209,9 @@ def test_summary_keys(run: Run) -> None:
     for c in ("z_o_m", "theta_x_rad", "theta_y_rad"):
         assert {"rms", "max_abs"} <= set(s["model_vs_measured"][c])
     tm = s["timings"]
-    parts = ("read_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s")
-    assert tm["stream_s"] == pytest.approx(sum(tm[p] for p in parts), rel=1e-12)
+    parts = ("read_s", "wait_s", "results_bag_s", "rerun_s", "report_s")  # the replay thread's parts of the loop
+    assert 0 < sum(tm[p] for p in parts) <= tm["stream_s"]
+    assert tm["pipeline_s"] > 0
     assert 0 < tm["setup_s"] + tm["stream_s"] + tm["plots_s"] <= tm["total_s"] == s["run_time_s"]
     assert s["realtime_factor"] == pytest.approx(s["duration_s"] / s["run_time_s"], rel=1e-12)
     assert s["stream_realtime_factor"] == pytest.approx(s["duration_s"] / tm["stream_s"], rel=1e-12)
@@ -403,3 +404,23 @@ def test_diagnostic_array_cdr_equals_rosbags_serialiser(frame_id: str) -> None:
     assert len(statuses) > 3
     assert diagnostic_array_cdr(stamp_ns, frame_id, statuses) == bytes(
         ts.serialize_cdr(msg, "diagnostic_msgs/msg/DiagnosticArray"))
+
+
+def test_threaded_replay_equals_sequential(tmp_path: Path) -> None:
+    """The pipeline on its worker thread (overlapping reading and writing) gives the sequential path's bytes."""
+    from orbiter_ros.model.design import load_design
+    from orbiter_ros.replay import ReplayOptions, replay
+
+    design = load_design()
+    files, events = [], []
+    for threaded in (True, False):
+        out = tmp_path / str(threaded)
+        chunks: list[int] = []
+        s = replay(BAG, design, ReplayOptions(out_dir=out, rrd=False, report=False, progress=False, threaded=threaded,
+                                              chunk_samples=100, max_samples=1234,
+                                              on_chunk=lambda res, c=chunks: c.append(len(res.rig))))
+        assert s["samples"] == 1234 and chunks == [100] * 12 + [34]
+        files.append((out / "results" / "results.mcap").read_bytes())
+        events.append(len(read_topics(out / "results")[outputs.EVENTS_TOPIC]))
+    assert events[0] == events[1] > 0
+    assert files[0] == files[1]

@@ -27,6 +27,18 @@ def run(reference_design: Design) -> tuple[ReportAccumulator, dict[str, np.ndarr
     return acc, closed_form(np.arange(N_CHUNKS * CHUNK, dtype=float))
 
 
+def test_crank_counter_is_numpy_unwrap_whatever_the_chunking() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        n = int(rng.integers(2, 2000))
+        th = np.mod(np.cumsum(rng.uniform(0, rng.uniform(0.05, 3.0), n)) + rng.uniform(0, 6.28), 2 * math.pi)
+        cuts = np.sort(rng.choice(np.arange(1, n), size=min(6, n - 1), replace=False))
+        c = CrankCounter()
+        out = np.concatenate([c.unwrap(th[a:b]) for a, b in zip([0, *cuts], [*cuts, n], strict=True)])
+        np.testing.assert_array_equal(out, np.unwrap(th))
+        assert c.last_cum_rad == np.unwrap(th)[-1]
+
+
 def test_crank_counter_unwraps_across_chunks() -> None:
     th = 0.2 + np.linspace(0, 40 * math.pi, 3001)
     c = CrankCounter()
@@ -75,7 +87,8 @@ def test_revolution_statistics(run: tuple[ReportAccumulator, dict[str, np.ndarra
         assert r.samples == m.sum()
         assert r.max_tilt_rad == ref["tilt"][i]
         assert r.tilt_direction_at_max_rad == ref["dir"][i]
-        assert r.crank_at_max_tilt_rad == pytest.approx(ref["crank"][i], abs=1e-12)
+        # numpy.unwrap's corrections accumulate rounding over the run's (large synthetic) steps: ~1e-12 rad
+        assert r.crank_at_max_tilt_rad == pytest.approx(ref["crank"][i], abs=1e-11)
         assert r.axial_range_m == ref["q"][m, 0].max() - ref["q"][m, 0].min()
         assert r.contact_samples[0] == int((ref["active"][m, 0] > 0).sum())
         assert r.peak_force_N[5] == ref["force"][m, 5].max()

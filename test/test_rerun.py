@@ -247,6 +247,23 @@ def test_events_text_log(recording: dict[str, list[Any]]) -> None:
     assert np.all(np.abs(times(b, "crank") - crank) <= 1)
 
 
+def test_batched_logging_same_signals(reference_design: Design, recording: dict[str, list[Any]],
+                                     tmp_path: Path) -> None:
+    """Chunks gathered into batches of >= 1000 samples: the same per-sample rows, contact changes and events."""
+    path = tmp_path / "batched.rrd"
+    write_run(reference_design, path, batch_samples=1000)
+    got = read_rrd(path)
+    assert len(got["/model/wobble/z_o_m"]) < len(recording["/model/wobble/z_o_m"])  # fewer, larger chunks
+    for entity, comp in (("/model/wobble/z_o_m", "Scalars:scalars"), ("/contact/force", "Scalars:scalars"),
+                         ("/pressures", "Scalars:scalars"), ("/error/q", "Scalars:scalars"),
+                         ("/scene/orbiting_scroll", "Transform3D:translation"),
+                         ("/scene/orbiting_scroll/contacts/tip", "Points3D:radii"),
+                         ("/contact/events", "TextLog:text")):
+        np.testing.assert_array_equal(column(got[entity], comp), column(recording[entity], comp))
+        for tl in ("time", "crank"):
+            np.testing.assert_array_equal(times(got[entity], tl), times(recording[entity], tl))
+
+
 def test_no_probes_no_measured(reference_design: Design, tmp_path: Path) -> None:
     path = tmp_path / "r.rrd"
     write_run(reference_design, path, n_chunks=2, probes=False)

@@ -125,6 +125,28 @@ def _circle(r_m: float, z_m: float, n: int = 120) -> F64:
     return np.column_stack([r_m * np.cos(a), r_m * np.sin(a), np.full(n + 1, z_m)])
 
 
+def _makeup(rig: RigChunk | None, loads: LoadChunk | None, monitor: MonitorChunk) -> tuple[bool, ...]:
+    """Which optional parts a chunk has (chunks are gathered into one only when these agree)."""
+    return (rig is None, rig is None or rig.probes_m is None, loads is None, monitor.measured_q is None,
+            monitor.error_q is None)
+
+
+def _concat(chunks: Sequence[Any]) -> Any:
+    """Consecutive record chunks of one type as one (per-sample arrays concatenated, event lists joined)."""
+    c0 = chunks[0]
+    if c0 is None:
+        return None
+    kw: dict[str, Any] = {}
+    for k, v in vars(c0).items():
+        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == len(c0):
+            kw[k] = np.concatenate([getattr(c, k) for c in chunks])
+        elif isinstance(v, list):
+            kw[k] = [e for c in chunks for e in getattr(c, k)]
+        else:
+            kw[k] = v
+    return type(c0)(**kw)
+
+
 def _take(chunk: Any, sel: NDArray[np.intp]) -> Any:
     """Rows ``sel`` of a record chunk (every per-sample array field; others kept)."""
     if chunk is None:
@@ -144,7 +166,10 @@ class RerunLogger:
     the sinks (so an interrupted run leaves a readable ``.rrd``); ``write_footer``: write the
     ``.rrd`` footer (chunk manifest, kept in memory: about 100 bytes per chunk) on close;
     ``decimate``: log every ``decimate``-th sample of the per-sample signals (run-wide sample
-    index ``% decimate == 0``; contact-state changes and events are always logged exactly).
+    index ``% decimate == 0``; contact-state changes and events are always logged exactly);
+    ``batch_samples``: gather chunks until they hold this many samples and log them as one (Rerun's cost
+    is per ``send_columns`` call, about 25 per logged chunk: the offline replay's small pipeline chunks are
+    logged 4096 samples at a time; :meth:`flush`, :meth:`close` and :meth:`log_events` log what is gathered).
     Usage::
 
         log = RerunLogger(design, recording_id="run-1")
@@ -157,7 +182,7 @@ class RerunLogger:
 
     def __init__(self, design: Design, *, recording_id: str | None = None, application_id: str = "orbiter_ros",
                  exaggeration: float = 500.0, flush_every_s: float = 2.0, write_footer: bool = True,
-                 decimate: int = 1) -> None:
+                 decimate: int = 1, batch_samples: int = 1) -> None:
         import rerun as rr
 
         if not exaggeration > 0:
@@ -183,6 +208,9 @@ class RerunLogger:
         self._started = False
         self._closed = False
         self.samples = 0
+        self.batch_samples = max(1, int(batch_samples))
+        self._batch: list[tuple[RigChunk | None, LoadChunk | None, StateChunk, MonitorChunk]] = []
+        self._batch_n = 0
 
     # ------------------------------------------------------------------ sinks
     def start(self, path: str | Path | None = None, spawn: bool = False, connect_url: str | None = None, *,
@@ -292,15 +320,37 @@ class RerunLogger:
         Also logs ``monitor.events`` (do not pass them to :meth:`log_events` again). Measured wobble
         is logged when ``monitor.measured_q`` is present.
         """
-        import rerun as rr
-
         n = len(state)
         for name, c in (("rig", rig), ("loads", loads), ("monitor", monitor)):
             if c is not None and len(c) != n:
                 raise InputDataError(f"rerun: {name} chunk has {len(c)} samples, the state chunk {n}")
+        if rig is not None:
+            self._check_names("pressures", rig.pressure_names)
+            if rig.probes_m is not None:
+                self._check_names("measured/probes", rig.probe_names)
         if n == 0:
             self.log_events(monitor.events)
             return
+        if self._batch and _makeup(rig, loads, monitor) != _makeup(*self._batch[0][:2], self._batch[0][3]):
+            self._log_batch()  # a chunk of another make-up: log what is gathered first
+        self._batch.append((rig, loads, state, monitor))
+        self._batch_n += n
+        if self._batch_n >= self.batch_samples:
+            self._log_batch()
+
+    def _log_batch(self) -> None:
+        """Log the gathered chunks as one."""
+        b, self._batch, self._batch_n = self._batch, [], 0
+        if len(b) == 1:
+            self._log_chunk(*b[0])
+        elif b:
+            self._log_chunk(*(_concat([c[k] for c in b]) for k in range(4)))
+
+    def _log_chunk(self, rig: RigChunk | None, loads: LoadChunk | None, state: StateChunk,
+                   monitor: MonitorChunk) -> None:
+        import rerun as rr
+
+        n = len(state)
         cum = self._crank.unwrap(state.crank_rad)
         stamp = np.asarray(state.stamp_ns, dtype=np.int64)
         crank_deg = np.floor(np.degrees(cum)).astype(np.int64)
@@ -408,6 +458,8 @@ class RerunLogger:
         """One TextLog line per finished contact episode, at its release time and crank angle."""
         import rerun as rr
 
+        if self._batch:
+            self._log_batch()  # the events are located on the last logged chunk
         if not events:
             return
         rel_t = np.array([e.release_t_s for e in events])
@@ -449,12 +501,15 @@ class RerunLogger:
 
     def flush(self, timeout_s: float = 10.0) -> None:
         """Push everything logged so far to the sinks (blocking up to ``timeout_s``)."""
+        self._log_batch()
         self.rec.flush(timeout_sec=timeout_s)
 
     def close(self) -> None:
         """Flush and close the sinks (writes the ``.rrd`` footer). Idempotent."""
         if self._closed:
             return
+        if self._batch:
+            self._log_batch()
         self._closed = True
         if self._started:
             self.rec.flush(timeout_sec=30.0)

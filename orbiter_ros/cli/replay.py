@@ -75,9 +75,9 @@ def run(args: argparse.Namespace) -> int:
           f"{s['run_time_s']:.2f} s: {s['realtime_factor']:.1f}x real time end to end")
     tm = s["timings"]
     print(f"  streaming loop {tm['stream_s']:.2f} s ({s['stream_realtime_factor']:.1f}x real time: read "
-          f"{tm['read_s']:.2f}, pipeline {tm['pipeline_s']:.2f}, results bag {tm['results_bag_s']:.2f}, rerun "
-          f"{tm['rerun_s']:.2f}, report {tm['report_s']:.2f} s); set-up {tm['setup_s']:.2f} s, "
-          f"plots {tm['plots_s']:.2f} s")
+          f"{tm['read_s']:.2f}, waiting for the pipeline {tm['wait_s']:.2f}, results bag {tm['results_bag_s']:.2f}, "
+          f"rerun {tm['rerun_s']:.2f}, report {tm['report_s']:.2f} s; the pipeline's thread {tm['pipeline_s']:.2f} s)"
+          f"; set-up {tm['setup_s']:.2f} s, plots {tm['plots_s']:.2f} s")
     w = s.get("wobble") or {}
     if w.get("max_tilt_rad") is not None:
         print(f"  max tilt {w['max_tilt_rad'] * 1e3:.4f} mrad, z_o in [{w['z_o_min_m'] * 1e6:.2f}, "

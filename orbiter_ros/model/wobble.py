@@ -52,30 +52,38 @@ class ContactEventDetector:
         if len(t_s) == 0:
             return events
         on = force_N > self.threshold_N
+        n = len(t_s)
         for f in np.flatnonzero(self._open | on.any(axis=0)):
-            col_on = on[:, f]
-            i0 = 0
-            is_open = bool(self._open[f])
-            while i0 < len(t_s):
-                if not is_open:
-                    nxt = np.flatnonzero(col_on[i0:])
-                    if nxt.size == 0:
-                        break
-                    i = i0 + int(nxt[0])
-                    is_open = True
-                    self._onset_t[f], self._onset_crank[f], self._peak[f] = t_s[i], crank_rad[i], 0.0
-                    i0 = i
-                off = np.flatnonzero(~col_on[i0:])
-                j = i0 + int(off[0]) if off.size else len(t_s)
-                self._peak[f] = max(self._peak[f], float(force_N[i0:j, f].max()) if j > i0 else 0.0)
-                if off.size == 0:
-                    break
+            col = on[:, f]
+            was = bool(self._open[f])
+            prev = np.empty(n, dtype=bool)
+            prev[0], prev[1:] = was, col[:-1]
+            starts = np.flatnonzero(col & ~prev)  # onsets in this chunk
+            ends = np.flatnonzero(~col & prev)  # releases: the first sample at or below the threshold
+            fc = force_N[:, f]
+            if was:  # the episode open from the previous chunk
+                if ends.size == 0:
+                    self._peak[f] = max(self._peak[f], float(fc.max()))
+                    continue
+                j = int(ends[0])
+                if j:
+                    self._peak[f] = max(self._peak[f], float(fc[:j].max()))
                 events.append(ContactEvent(self.families[f], float(self._onset_t[f]), float(self._onset_crank[f]),
                                            float(t_s[j]), float(crank_rad[j]), float(self._peak[f])))
-                self.counts[f] += 1
-                is_open = False
-                i0 = j
-            self._open[f] = is_open
+                ends = ends[1:]
+            k = ends.size  # episodes opened and closed in this chunk: starts[:k] -> ends
+            if k:
+                peaks = np.maximum.reduceat(fc, np.column_stack([starts[:k], ends]).reshape(-1))[::2]
+                fam = self.families[f]
+                events.extend(ContactEvent(fam, float(t_s[a]), float(crank_rad[a]), float(t_s[b]), float(crank_rad[b]),
+                                           float(pk)) for a, b, pk in zip(starts[:k].tolist(), ends.tolist(),
+                                                                          peaks.tolist(), strict=True))
+            self.counts[f] += k + int(was)
+            if starts.size > k:  # one left open at the end of the chunk
+                a = int(starts[k])
+                self._onset_t[f], self._onset_crank[f] = t_s[a], crank_rad[a]
+                self._peak[f] = float(fc[a:].max())
+            self._open[f] = starts.size > k
         self._last_t, self._last_crank = float(t_s[-1]), float(crank_rad[-1])
         events.sort(key=lambda e: (e.release_t_s, e.family))
         return events
