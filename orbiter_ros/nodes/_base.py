@@ -66,6 +66,8 @@ class SampleNode(Node):
         self.block: BlockWriter | None = None
         self.block_pub: Any = None
         self.block_samples = 1
+        self.batch_inputs = False
+        self._pending: list[tuple[int, list[Any]]] = []
 
     def subscribe_inputs(self, inputs: Sequence[tuple[Any, ...]]) -> None:
         """Subscribe (raw CDR) to ``[(msg_class, topic, 'pkg/msg/Type'[, callback]), ...]``, paired by stamp.
@@ -97,7 +99,11 @@ class SampleNode(Node):
         ready: list[tuple[int, list[Any]]] = []
         for ns, payload in parts:
             ready += self.sync.put(i, ns, payload)
-        if len(ready) == 1:
+        if self.batch_inputs:
+            self._pending += ready
+            if len(self._pending) >= self.block_samples:
+                self.flush_pending()
+        elif len(ready) == 1:
             self._handle(*ready[0])
         elif ready:
             self._handle_batch(ready)
@@ -106,10 +112,12 @@ class SampleNode(Node):
             self.health.problem(f"{self.sync.lost} sample(s) lost so far: a message of {self._input_names} "
                                 f"never came (last at stamp {self.sync.lost_stamps[-1]})")
 
-    def enable_blocks(self, topic: str) -> None:
+    def enable_blocks(self, topic: str, batch_inputs: bool = False) -> None:
         """Also publish every sample's records in blocks on the hidden ``topic`` (see ``_codec.BlockWriter``).
 
         A block goes out when it holds ``block_samples`` samples, or at the next ``block_period_ms`` tick.
+        ``batch_inputs``: complete samples from per-sample topics wait too (up to ``block_samples`` or the
+        next tick) and go to :meth:`process_batch` together (one stage call for several samples).
         """
         from rcl_interfaces.msg import IntegerRange
         from std_msgs.msg import UInt8MultiArray
@@ -123,7 +131,20 @@ class SampleNode(Node):
         self.block_samples = int(self.get_parameter("block_samples").value)
         self.block = BlockWriter()
         self.block_pub = self.create_publisher(UInt8MultiArray, topic, self.qos)
-        self.create_timer(int(self.get_parameter("block_period_ms").value) * 1e-3, self.flush_block)
+        self.batch_inputs = batch_inputs
+        self.create_timer(int(self.get_parameter("block_period_ms").value) * 1e-3, self._tick)
+
+    def _tick(self) -> None:
+        self.flush_pending()
+        self.flush_block()
+
+    def flush_pending(self) -> None:
+        """Process the complete samples waiting for a batch."""
+        ready, self._pending = self._pending, []
+        if len(ready) == 1:
+            self._handle(*ready[0])
+        elif ready:
+            self._handle_batch(ready)
 
     def sample_done(self) -> None:
         """A sample's records are in the block: send the block when it is full."""

@@ -208,41 +208,48 @@ class Health:
         self.pub.publish(arr)
 
 
-def thread_cpu_s() -> dict[str, float]:
-    """CPU time (user + sys, s) of this process so far, per thread name (Linux ``/proc/self/task``).
+def _stat_cpu_s(path: str, tick: float) -> tuple[str, float]:
+    with open(path) as fh:
+        stat = fh.read()
+    f = stat[stat.rindex(")") + 2:].split()
+    return stat[stat.index("(") + 1:stat.rindex(")")], (int(f[11]) + int(f[12])) / tick  # comm; utime + stime
 
-    Threads of the same name are summed: ``python`` is the main (executor) thread, the others are
-    Fast DDS's (receive, event, flow-controller threads) and numba's. Empty off Linux.
+
+def thread_cpu_s() -> dict[str, tuple[str, float]]:
+    """CPU time (user + sys, s) of this process so far: ``{tid: (thread name, s)}`` and ``{"total": ...}``.
+
+    From Linux ``/proc/self/task``: ``python`` is the main (executor) thread (and threads started
+    from C++ that keep its name), the others are Fast DDS's (``dds.*``: receive, event, flow
+    controller) and numba's. ``"total"`` (``/proc/self/stat``) includes threads that ended. Empty off Linux.
     """
     import os
 
-    out: dict[str, float] = {}
+    out: dict[str, tuple[str, float]] = {}
     tick = float(os.sysconf("SC_CLK_TCK")) if hasattr(os, "sysconf") else 100.0
     try:
+        out["total"] = _stat_cpu_s("/proc/self/stat", tick)
         tasks = os.listdir("/proc/self/task")
     except OSError:
         return out
-    for t in tasks:
+    for tid in tasks:
         try:
-            with open(f"/proc/self/task/{t}/stat") as fh:
-                stat = fh.read()
+            out[tid] = _stat_cpu_s(f"/proc/self/task/{tid}/stat", tick)
         except OSError:
             continue
-        name = stat[stat.index("(") + 1:stat.rindex(")")]
-        f = stat[stat.rindex(")") + 2:].split()
-        out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / tick  # utime, stime
     return out
 
 
 class CpuMeter:
     """Per-sample CPU of a node between its first and its last sample, per thread, plus message counts.
 
-    ``start()`` at the first sample; :meth:`report` returns ``{"samples", "cpu_us_per_sample",
-    "threads_us_per_sample", "takes_per_sample", "publishes_per_sample"}``.
+    ``start()`` at the first sample; :meth:`report` returns ``{"samples", "cpu_us_per_sample"`` (the
+    whole process), ``"threads_us_per_sample"`` (by thread name), ``"takes_per_sample",
+    "publishes_per_sample"}`` (messages taken and published by this node's code). Resolution: the
+    kernel's clock tick (10 ms), i.e. ~5 us per sample over 2000 samples.
     """
 
     def __init__(self) -> None:
-        self.t0: dict[str, float] | None = None
+        self.t0: dict[str, tuple[str, float]] | None = None
         self.samples = 0
         self.takes = 0
         self.publishes = 0
@@ -255,10 +262,16 @@ class CpuMeter:
         if self.t0 is None or self.samples == 0:
             return {"samples": 0}
         now = thread_cpu_s()
-        per = {k: (v - self.t0.get(k, 0.0)) * 1e6 / self.samples for k, v in now.items()}
-        per = {k: round(v, 1) for k, v in sorted(per.items(), key=lambda kv: -kv[1]) if v > 0}
-        return {"samples": self.samples, "cpu_us_per_sample": round(sum(per.values()), 1),
-                "threads_us_per_sample": per, "takes_per_sample": round(self.takes / self.samples, 2),
+        k = 1e6 / self.samples
+        per: dict[str, float] = {}
+        for tid, (name, s) in now.items():
+            if tid != "total":
+                per[name] = per.get(name, 0.0) + (s - self.t0.get(tid, (name, 0.0))[1]) * k
+        total = (now.get("total", ("", 0.0))[1] - self.t0.get("total", ("", 0.0))[1]) * k
+        return {"samples": self.samples, "cpu_us_per_sample": round(total, 1),
+                "threads_us_per_sample": {n: round(v, 1) for n, v in sorted(per.items(), key=lambda kv: -kv[1])
+                                          if v > 0},
+                "takes_per_sample": round(self.takes / self.samples, 2),
                 "publishes_per_sample": round(self.publishes / self.samples, 2)}
 
 

@@ -37,6 +37,7 @@ from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._codec import (
     CONTACT,
+    DYNAMICS_BLOCK_TOPIC,
     EVENTS,
     LOADS,
     RECORD_BLOCK_TOPIC,
@@ -259,7 +260,8 @@ class BagReplay(Node):
             n_pub += 1
             self.meter.samples = n_pub
             self.n_published = n_pub
-            executor.spin_once(timeout_sec=0.0)
+            if n_pub % 64 == 0:  # the outputs are taken while waiting for the window or the schedule;
+                executor.spin_once(timeout_sec=0.0)  # this keeps timers going otherwise (a call costs ~20-100 us)
 
         last = -1
         for topic, _log_ns, raw in iter_raw(self.bag, topics):
@@ -339,6 +341,8 @@ class BagReplay(Node):
             # or the first samples' outputs would miss the results bag (volatile topics)
             ready = ready and all(s.get_publisher_count() > 0 for t, s in self.subs.items()
                                   if t != outputs.EVENTS_TOPIC)
+            # blocks: the dynamics node is up once it publishes its block (it subscribes its inputs first)
+            ready = ready and (self.record_source != "block" or self.count_publishers(DYNAMICS_BLOCK_TOPIC) > 0)
             if ready:
                 for _ in range(10):
                     executor.spin_once(timeout_sec=0.05)

@@ -11,6 +11,7 @@ The physics is ``orbiter_ros.pipeline.IngestStage``; this node only moves messag
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
@@ -52,25 +53,33 @@ class PressureIngest(SampleNode):
                                (JointState, self.topic, contract.JOINT_STATE)])
         # outputs after inputs: once an output is visible, this node already listens
         self.pub = self.create_publisher(WrenchStamped, outputs.LOADS_TOPIC, self.qos)
-        self.enable_blocks(INGEST_BLOCK_TOPIC)  # the dynamics node's input: crank and loads per sample
+        # the dynamics node's input: crank and loads per sample
+        self.enable_blocks(INGEST_BLOCK_TOPIC, batch_inputs=True)
 
     def process_sample(self, ns: int, raws: list[bytes]) -> None:
-        crank = self.dec[0].decode(raws[0])
-        p = self.pick_p.position(self.dec[1].decode(raws[1]))
-        if len(crank.position) < 1 or len(crank.velocity) < 1:
-            raise ValueError(f"{contract.CRANK_TOPIC}: needs position[0] (rad) and velocity[0] (rad/s)")
-        rig = RigChunk(np.array([ns], np.int64), np.array([self.clock.t_s(ns)]),
-                       np.array([crank.position[0]], float), np.array([crank.velocity[0]], float),
-                       self.stage.names, p[None, :])
-        loads = self.stage.process(rig)
-        raw = self.wrench.encode(ns, outputs.wrench_fields(loads)[0])
-        self.emit(self.pub, raw)
+        self.process_batch([(ns, raws)])
+
+    def process_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
+        """Loads of the samples (one stage call), then each sample's ``/orbiter/loads``."""
+        n = len(samples)
+        stamps, t_s, th, om = np.empty(n, np.int64), np.empty(n), np.empty(n), np.empty(n)
+        p = np.empty((n, len(self.stage.names)))
+        for i, (ns, raws) in enumerate(samples):
+            crank = self.dec[0].decode(raws[0])
+            p[i] = self.pick_p.position(self.dec[1].decode(raws[1]))
+            if len(crank.position) < 1 or len(crank.velocity) < 1:
+                raise ValueError(f"{contract.CRANK_TOPIC}: needs position[0] (rad) and velocity[0] (rad/s)")
+            stamps[i], t_s[i], th[i], om[i] = ns, self.clock.t_s(ns), crank.position[0], crank.velocity[0]
+        loads = self.stage.process(RigChunk(stamps, t_s, th, om, self.stage.names, p))
+        w = outputs.wrench_fields(loads)
         b = self.block
         assert b is not None
-        b.add(CRANK, raws[0])
-        b.add(LOADS, raw)
-        self.sample_done()
-
+        for i, (ns, raws) in enumerate(samples):
+            raw = self.wrench.encode(ns, w[i])
+            self.emit(self.pub, raw)
+            b.add(CRANK, raws[0])
+            b.add(LOADS, raw)
+            self.sample_done()
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``pressure_ingest [--ros-args -p design_file:=FILE -p source:=transducers]``."""
