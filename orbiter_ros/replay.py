@@ -34,6 +34,7 @@ import contextlib
 import json
 import signal
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -254,14 +255,20 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
             sys.setswitchinterval(switch)
         if bar is not None:
             bar.close()
+        # close both sinks at once: the results bag's close (Python: last chunk's zstd, summary, metadata.yaml)
+        # on a helper thread while Rerun flushes the .rrd (its encoder and file writer run outside the GIL)
         t0 = clock()
-        if results is not None:
+        closer = _Closer(results.close) if results is not None and rr is not None else None
+        if results is not None and closer is None:
             results.close()
         t1 = clock()
         if rr is not None:
             rr.close()
-        tm["results_bag_s"] += t1 - t0
-        tm["rerun_s"] += clock() - t1
+        t2 = clock()
+        if closer is not None:
+            closer.join()
+        tm["rerun_s"] += t2 - t1
+        tm["results_bag_s"] += (t1 - t0) + (clock() - t2)
         t_loop = clock() - t_loop0
     wall = clock() - t_wall0
     if pipe is None:
@@ -292,7 +299,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     return summary
 
 
-RERUN_BATCH_SAMPLES = 4096
+RERUN_BATCH_SAMPLES = 1024
 """Samples gathered per Rerun logging call (the pipeline's chunks are smaller; Rerun's cost is per call)."""
 _SWITCH_INTERVAL_S = 2e-4
 """The interpreter's thread switch interval during a threaded replay (default 5 ms): the dynamics thread
@@ -320,6 +327,27 @@ def _process(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, InputDataErr
             raise stop_error from None
         res = pipe.process(good)
     return res, stop_error, time.perf_counter() - t0
+
+
+class _Closer(threading.Thread):
+    """``fn()`` on a thread; :meth:`join` waits for it and re-raises its exception."""
+
+    def __init__(self, fn: Callable[[], Any]) -> None:
+        super().__init__(name="orbiter-close", daemon=True)
+        self._fn = fn
+        self._error: BaseException | None = None
+        self.start()
+
+    def run(self) -> None:
+        try:
+            self._fn()
+        except BaseException as e:  # handed to join()
+            self._error = e
+
+    def join(self, timeout: float | None = None) -> None:
+        super().join(timeout)
+        if self._error is not None:
+            raise self._error
 
 
 def _run_now(fn: Callable[..., Any], *args: Any) -> Future[Any]:

@@ -368,16 +368,21 @@ def test_block_written_results_bag_is_byte_identical(tmp_path: Path) -> None:
     """The numpy block path writes exactly the bytes of rosbags' per-message ``Writer.write`` (3+ MCAP chunks)."""
     from orbiter_ros.adapters.results import ResultsBag
 
-    files, chunks = [], []
+    files, chunks, events = [], [], []
     for batched in (True, False):
         rb = ResultsBag(tmp_path / str(batched) / "results", True, batched=batched)
         assert (rb._block is not None) == batched
+        n_ev = 0
         for _rig, loads, state, mon in synthetic_run(4, 1000):
-            rb.write(loads, state, mon)
+            rb.write(loads, state, mon)  # its events: per-message writes between the blocks
+            n_ev += len(mon.events)
         chunks.append(len(rb.w._w.storage.chunks))  # MCAP chunks closed so far (1 MiB each)
+        events.append(n_ev)
         rb.close()
-        files.append((tmp_path / str(batched) / "results" / "results.mcap").read_bytes())
+        files.append((tmp_path / str(batched) / "results" / "results.mcap").read_bytes()
+                     + (tmp_path / str(batched) / "results" / "metadata.yaml").read_bytes())
     assert chunks[0] == chunks[1] >= 3
+    assert events[0] == events[1] > 0
     assert files[0] == files[1]
 
 

@@ -17,7 +17,9 @@ exactly as the per-message path would (the files are byte-identical: checked in
 from __future__ import annotations
 
 import struct
+from collections import defaultdict
 from collections.abc import Sequence
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -42,34 +44,40 @@ def diagnostic_array_cdr(stamp_ns: int, frame_id: str,
     name, message, hardware_id, key-values)``; the bytes of rosbags' ``serialize_cdr`` (checked in
     ``test/test_replay.py``), without building message objects (~1 µs instead of ~18 µs per status).
     """
-    b = bytearray(b"\x00\x01\x00\x00")
+    parts: list[bytes] = []
+    pos = 0  # bytes after the encapsulation header (CDR alignment is relative to it)
     pk = struct.pack
 
     def string(t: str) -> None:
+        nonlocal pos
         e = t.encode()
-        b.extend(b"\x00" * ((-(len(b) - 4)) % 4))
-        b.extend(pk("<I", len(e) + 1))
-        b.extend(e)
-        b.append(0)
-
-    def u32(v: int) -> None:
-        b.extend(b"\x00" * ((-(len(b) - 4)) % 4))
-        b.extend(pk("<I", v))
+        pad = -pos % 4
+        parts.append(_ZEROS[:pad] + pk("<I", len(e) + 1) + e + b"\x00")
+        pos += pad + 5 + len(e)
 
     sec = stamp_ns // 1_000_000_000
-    b.extend(pk("<iI", sec, stamp_ns - sec * 1_000_000_000))
+    parts.append(pk("<iI", sec, stamp_ns - sec * 1_000_000_000))
+    pos = 8
     string(frame_id)
-    u32(len(statuses))
+    pad = -pos % 4
+    parts.append(_ZEROS[:pad] + pk("<I", len(statuses)))
+    pos += pad + 4
     for level, name, message, hw, kv in statuses:
-        b.append(level & 0xFF)
+        parts.append(bytes((level & 0xFF,)))
+        pos += 1
         string(name)
         string(message)
         string(hw)
-        u32(len(kv))
+        pad = -pos % 4
+        parts.append(_ZEROS[:pad] + pk("<I", len(kv)))
+        pos += pad + 4
         for k, v in kv:
             string(k)
             string(v)
-    return bytes(b)
+    return b"\x00\x01\x00\x00" + b"".join(parts)
+
+
+_ZEROS = bytes(8)
 
 
 class _JointStateBlock:
@@ -127,6 +135,7 @@ class _McapBlockWriter:
     def __init__(self, writer: Any) -> None:
         self.w = writer
         self.storage = writer.storage
+        self.storage.close_chunk = self._close_chunk  # the chunk's message index from numpy (same bytes)
 
     @staticmethod
     def supported(writer: Any) -> bool:
@@ -194,10 +203,49 @@ class _McapBlockWriter:
         for s0 in range(nk):  # in the order of first appearance in the chunk, as the chunk index lists them
             c = conns[(first + s0) % nk]
             tq, oq = ts[s0::nk], offs[s0::nk]
-            if tq.size:
-                ch.msgs[c.id].extend(zip(tq.tolist(), oq.tolist(), strict=True))
+            if tq.size:  # (log time, offset) rows, as rosbags' per-message (ts, offset) tuples
+                ch.msgs[c.id].append(np.column_stack([tq, oq]).astype("<u8"))
                 st.channel_stats[c.id] += int(tq.size)
                 w.counts[c.id] += int(tq.size)
+
+
+    def _close_chunk(self) -> None:
+        """``McapWriter.close_chunk`` (rosbags 0.11), same bytes, with the message index written by numpy.
+
+        The chunk record, then per channel (in order of first appearance) its MessageIndex record of
+        ``(log time, offset)`` pairs, then the ChunkIndex kept for the summary; ``ch.msgs`` lists hold the
+        per-message path's tuples and the block path's ``(n, 2)`` arrays, in write order.
+        """
+        from rosbags.rosbag2.storage_mcap import PendingChunk
+
+        st = self.storage
+        ch = st.chunk
+        size = ch.bio.tell()
+        compressed = st.compressor(ch.bio.getvalue())
+        comp = st.compression.encode()
+        rec = (struct.pack("<QQQI", ch.message_start_time, ch.message_end_time, size, 0)
+               + struct.pack("<I", len(comp)) + comp + struct.pack("<Q", len(compressed)) + compressed)
+        bio = st.bio
+        chunk_start = bio.tell()
+        bio.write(struct.pack("<BQ", 0x06, len(rec)))
+        bio.write(rec)
+        chunk_end = bio.tell()
+        offsets: list[tuple[int, int]] = []
+        for cid, msgs in ch.msgs.items():
+            offsets.append((cid, bio.tell()))
+            parts = [m if isinstance(m, np.ndarray) else np.array([m], dtype="<u8") for m in msgs]
+            idx = np.concatenate(parts).astype("<u8").tobytes() if parts else b""
+            bio.write(struct.pack("<BQHI", 0x07, 6 + len(idx), cid, len(idx)))
+            bio.write(idx)
+        ci = BytesIO()
+        ci.write(struct.pack("<QQQQI", ch.message_start_time, ch.message_end_time, chunk_start,
+                             chunk_end - chunk_start, len(offsets) * 10))
+        for cid, off in offsets:
+            ci.write(struct.pack("<HQ", cid, off))
+        ci.write(struct.pack("<Q", bio.tell() - chunk_end) + struct.pack("<I", len(comp)) + comp
+                 + struct.pack("<QQ", len(compressed), size))
+        st.chunks.append(ci)
+        st.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
 class ResultsBag:
