@@ -29,6 +29,7 @@ from rclpy.experimental import EventsExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
+from orbiter_ros.nodes._codec import DYNAMICS_BLOCK_TOPIC  # noqa: E402
 from orbiter_ros.nodes._ros import DATA_QOS, DIAG_QOS, joint_state  # noqa: E402
 
 _DOMAIN = [isolated_domain() + 40]
@@ -152,8 +153,10 @@ def test_dynamics_killed_and_restarted_mid_replay(tmp_path: Path) -> None:
     suite = start_nodes(tmp_path / "logs", domain_id=dom)
     drv = Driver(dom)
     try:
+        # up: the monitor publishes, the dynamics node publishes its block to the monitor (inputs first)
         assert drv.spin_until(lambda: drv.node.count_publishers(outputs.WOBBLE_TOPIC) > 0
-                              and drv.node.count_subscribers(contract.CRANK_TOPIC) >= 2, 60)
+                              and drv.node.count_publishers(DYNAMICS_BLOCK_TOPIC) > 0
+                              and drv.node.count_subscribers(contract.CRANK_TOPIC) >= 1, 60)
         rp = subprocess.Popen(node_cmd("bag_replay", {"bag": str(_suite_bag()), "rate": 1.0,
                                                       "summary_file": str(tmp_path / "s.json"),
                                                       "stall_timeout_s": 8.0}),
