@@ -6,10 +6,15 @@ What is timed (wall clock, ``time.perf_counter``; ``summary["timings"]`` of orbi
   first run's numba cache load (a 200-sample warm-up replay);
 - per replay, set-up: opening the bag, building the pipeline (LoadModel tables, TransducerMap,
   static equilibrium), opening the results bag and the ``.rrd``;
-- per replay, the **streaming loop**: reading the bag + pipeline (ingest, dynamics, monitor) +
-  results bag + Rerun recording + report accumulation, including closing the results bag and
-  flushing the ``.rrd``. This is what scales with the bag length, and the headline
+- per replay, the **streaming loop** (wall clock): reading the bag + pipeline (ingest, dynamics,
+  monitor) + results bag + Rerun recording + report accumulation, including closing the results
+  bag and flushing the ``.rrd``. The pipeline runs on its own thread (the compiled dynamics stage
+  releases the GIL) overlapped with the rest, so the loop's parts on the replay thread are printed
+  (read, wait = waiting for the pipeline, results bag, rerun, report) and the pipeline thread's own
+  time beside them. This is what scales with the bag length, and the headline
   ``replay_realtime_factor`` is its real-time factor (data duration / loop time) on the slowest bag;
+  the same replays with the pipeline on the replay thread (``threaded=False``) are printed as the
+  sequential reference;
 - per replay, the plots (the three PNGs), and the end-to-end figure (set-up + loop + plots);
 - once, a cold ``orbiter replay`` process on the default bag (interpreter start to exit).
 
@@ -36,7 +41,8 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 BAGS = ("steady-high-load-a", "steady-high-load-b", "startup")
-PARTS = ("read_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s")
+PARTS = ("read_s", "wait_s", "results_bag_s", "rerun_s", "report_s")
+"""The streaming loop's parts on the replay thread (``wait_s``: waiting for the pipeline's thread)."""
 
 
 def cpu_model() -> str:
@@ -117,25 +123,30 @@ def main() -> int:
         print(f"one-time: imports {t_import:.2f} s; first (warm-up, 200-sample) replay {t_warm:.2f} s "
               "(numba cache load + set-up + plots)")
         print("per bag (fastest of the reps; per-sample costs in us/sample of the streaming loop):")
-        rows = []
+        rows: list[tuple[str, dict[str, Any]]] = []
+        seq: list[tuple[str, dict[str, Any]]] = []
         captured: list[Any] = []
         for name in BAGS:
-            best: dict[str, Any] | None = None
-            for rep in range(args.reps):
-                grab = captured.append if (name == BAGS[0] and rep == 0) else None
-                s = replay(ROOT / "bags" / name, design,
-                           ReplayOptions(out_dir=tmp / f"{name}-{rep}", progress=False, on_chunk=grab))
-                if best is None or s["timings"]["stream_s"] < best["timings"]["stream_s"]:
-                    best = s
-            assert best is not None
-            tm, n = best["timings"], best["samples"]
-            per = {p: tm[p] / n * 1e6 for p in PARTS}
-            rows.append((name, best))
-            print(f"  {name}: {n} samples, {best['duration_s']:.3f} s of data; streaming loop {tm['stream_s']:.3f} s "
-                  f"= {best['stream_realtime_factor']:.2f}x real time ({tm['stream_s'] / n * 1e6:.1f} us/sample: "
-                  + ", ".join(f"{p[:-2]} {v:.1f}" for p, v in per.items())
-                  + f"); set-up {tm['setup_s']:.2f} s, plots {tm['plots_s']:.2f} s; end to end {tm['total_s']:.2f} s "
-                  f"= {best['realtime_factor']:.2f}x real time")
+            for threaded in (True, False):
+                best: dict[str, Any] | None = None
+                for rep in range(args.reps):
+                    grab = captured.append if (name == BAGS[0] and rep == 0 and threaded) else None
+                    s = replay(ROOT / "bags" / name, design,
+                               ReplayOptions(out_dir=tmp / f"{name}-{threaded}-{rep}", progress=False, on_chunk=grab,
+                                             threaded=threaded))
+                    if best is None or s["timings"]["stream_s"] < best["timings"]["stream_s"]:
+                        best = s
+                assert best is not None
+                tm, n = best["timings"], best["samples"]
+                per = {p: tm[p] / n * 1e6 for p in PARTS}
+                (rows if threaded else seq).append((name, best))
+                print(f"  {name} ({'pipeline thread' if threaded else 'sequential'}): {n} samples, "
+                      f"{best['duration_s']:.3f} s of data; streaming loop {tm['stream_s']:.3f} s "
+                      f"= {best['stream_realtime_factor']:.2f}x real time ({tm['stream_s'] / n * 1e6:.1f} us/sample; "
+                      "replay thread: " + ", ".join(f"{p[:-2]} {v:.1f}" for p, v in per.items())
+                      + f"; pipeline {tm['pipeline_s'] / n * 1e6:.1f}); set-up {tm['setup_s']:.2f} s, plots "
+                      f"{tm['plots_s']:.2f} s; end to end {tm['total_s']:.2f} s = "
+                      f"{best['realtime_factor']:.2f}x real time")
         cost = results_bag_cost(captured, tmp)
         slow = min(rows, key=lambda r: r[1]["stream_realtime_factor"])
         slow_e2e = min(rows, key=lambda r: r[1]["realtime_factor"])
@@ -161,6 +172,8 @@ def main() -> int:
               "results bag + .rrd + report) on the slowest bundled bag; set-up and plots are one-time costs "
               "reported separately (replay_end_to_end_realtime_factor)")
         print(f"replay_realtime_factor: {slow[1]['stream_realtime_factor']:.2f}")
+        slow_seq = min(seq, key=lambda r: r[1]["stream_realtime_factor"])
+        print(f"replay_sequential_realtime_factor: {slow_seq[1]['stream_realtime_factor']:.2f}")
         print(f"replay_slowest_bag: {slow[0]}")
         print(f"replay_end_to_end_realtime_factor: {slow_e2e[1]['realtime_factor']:.2f}")
         print(f"replay_results_bag_us_per_sample: {cost['block']['total']:.2f}")

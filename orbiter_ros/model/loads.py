@@ -240,7 +240,7 @@ def _centre(g: ScrollGeometry, th: NDArray[np.float64]) -> tuple[NDArray[np.floa
 # ------------------------------------------------------------------------------------------
 # The per-sample kernel
 # ------------------------------------------------------------------------------------------
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, nogil=True)
 def _kernel(theta: NDArray[np.float64], P: NDArray[np.float64], omega: NDArray[np.float64],
             alpha: NDArray[np.float64], tab: NDArray[np.float64], th_d: float, h0: float, n0: int, h1: float,
             n1: int, psi0: float, r_o: float, m: float, z_hub: float, out: NDArray[np.float64]) -> None:

@@ -40,7 +40,7 @@ def _ages(kind: int, off: float, th: float, theta_d: float, ncmax: int) -> float
     return th + off
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: NDArray[np.int64],
             kind: NDArray[np.int64], off: F64, theta_d: float, ncmax: int, age_bin: float,
             h_p: F64, h_age: F64, h_fill: NDArray[np.bool_], pend_bin: NDArray[np.int64], pend_age: F64,
