@@ -6,11 +6,19 @@ overall (headline figures as ``name: value``):
 
 - ``ros_replay_realtime_factor``: bag duration / wall time of the replay, the slowest bag;
 - ``ros_replay_messages_lost``: samples published without their output coming back, all bags;
-- ``ros_latency_median_ms`` / ``ros_latency_p99_ms``: crank sample published → ``/orbiter/state`` received
-  (through ingest and dynamics), over all samples of all bags; with flow control the queue of up to
-  ``window`` samples in flight is part of it — ``--window 1`` measures the bare pipeline latency;
+- ``ros_latency_median_ms`` / ``ros_latency_p99_ms``: crank sample published by bag_replay → its
+  ``/orbiter/state`` published by the dynamics node (through ingest, the ingest block of up to
+  ``block_samples`` = 20 samples or 5 ms, and dynamics; CLOCK_MONOTONIC in both processes), over all
+  samples of all bags; with flow control the queue of up to ``window`` samples in flight is part of it —
+  ``--window 1`` measures the bare pipeline latency;
 - ``ros_replay_messages_per_s``: rig messages published per second (3 topics per sample);
-- ``ros_replay_realtime_factor_composed``: the same with the three processing nodes in one process.
+- ``ros_replay_realtime_factor_composed``: the same with the three processing nodes in one process;
+- ``ros_cpu_us_per_sample_<node>`` and ``ros_cpu_us_per_sample_total``: CPU time (user + sys, every thread
+  of the process, from ``/proc``) per sample between a node's first sample and its stop, the median over the
+  bags; the CPU figures do not depend on what else runs on the machine as much as the wall-clock ones
+  (other processes share the 2 cores).
+
+Per bag it also prints each node's messages taken and published per sample.
 
 Usage: ``python bench/ros_replay.py [--window N] [--bags a,b]``. Machine: 2 cores (shared).
 """
@@ -40,6 +48,7 @@ def main() -> int:
         bags = [b for b in bags if b.name in args.bags.split(",")]
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}; window {args.window} samples")
     rows = []
+    cpu: dict[str, list[float]] = {}
     lat_med, lat_p99 = [], []
     composed: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -58,6 +67,12 @@ def main() -> int:
                   f"{s['realtime_factor']:6.2f}x real time  lost {s['messages_lost']}  late {s['late_samples']}  "
                   f"latency median {s['latency_median_ms']:.2f} ms p99 {s['latency_p99_ms']:.2f} ms  "
                   f"{s['messages_per_s_published']:.0f} msgs/s")
+            for name, rep in [("bag_replay", s.get("cpu", {})), *s.get("node_cpu", {}).items()]:
+                if rep.get("samples"):
+                    cpu.setdefault(name, []).append(rep["cpu_us_per_sample"])
+                    print(f"    {name:16s} {rep['cpu_us_per_sample']:7.1f} us CPU/sample  takes "
+                          f"{rep['takes_per_sample']:.2f}  publishes {rep['publishes_per_sample']:.2f} per sample  "
+                          f"threads {rep['threads_us_per_sample']}")
     rtf = min(r["realtime_factor"] for r in rows)
     print(f"ros_replay_realtime_factor: {rtf:.2f}")
     if composed:
@@ -66,6 +81,10 @@ def main() -> int:
     print(f"ros_latency_median_ms: {float(np.median(lat_med)):.2f}")
     print(f"ros_latency_p99_ms: {float(np.max(lat_p99)):.2f}")
     print(f"ros_replay_messages_per_s: {min(r['messages_per_s_published'] for r in rows):.0f}")
+    for name, v in cpu.items():
+        print(f"ros_cpu_us_per_sample_{name}: {float(np.median(v)):.0f}")
+    if cpu:
+        print(f"ros_cpu_us_per_sample_total: {sum(float(np.median(v)) for v in cpu.values()):.0f}")
     met = rtf >= 2 and all(r["messages_lost"] == 0 for r in rows)
     print(f"target: >= 2x real time, 0 lost  ->  {'met' if met else 'NOT met'}")
     return 0

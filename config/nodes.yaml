@@ -7,12 +7,17 @@ pressure_ingest:
     design_file: ""            # compressor design YAML; "" = bundled config/reference_compressor.yaml
     source: transducers        # transducers (/rig/pressures) | chambers (/rig/chamber_pressures)
     queue_depth: 5000          # reliable keep-last depth of every data topic (samples)
+    block_samples: 20          # samples per message to dynamics on the hidden /orbiter/_ingest_block
+    block_period_ms: 5         # a partly filled block goes out after at most this long (ms)
 
 dynamics:
   ros__parameters:
     design_file: ""
     scheme: stabilised         # stabilised (default) | paper (position-level Newmark, comparison only)
+    inputs: block              # block (crank + loads in blocks from pressure_ingest) | topics (/rig/crank, /orbiter/loads)
     queue_depth: 5000
+    block_samples: 20          # samples per message to the monitor on the hidden /orbiter/_dynamics_block
+    block_period_ms: 5
 
 monitor:
   ros__parameters:
@@ -20,7 +25,10 @@ monitor:
     use_probes: true           # pair samples with /rig/probes and publish the measured wobble
     rerun: ""                  # "" off | spawn | connect | connect:URL | path/to/file.rrd
     event_threshold_N: 0.001   # a contact family is "in contact" above this resultant force (N)
+    inputs: block              # block (from dynamics, and outputs to bag_replay in blocks) | topics (/orbiter/state, /orbiter/contact)
     queue_depth: 5000
+    block_samples: 20          # samples per message to bag_replay on the hidden /orbiter/_record
+    block_period_ms: 5
 
 bag_replay:
   ros__parameters:
@@ -31,6 +39,7 @@ bag_replay:
     clock_rate_hz: 100.0       # /clock rate in sim time (like ros2 bag play --clock); 0 = every sample
     flow_control: true         # false: publish on schedule like a live rig (needs rate > 0)
     record: ""                 # results bag (MCAP) to write; "" = none
+    record_source: block       # block (the monitor's /orbiter/_record) | topics (subscribe every output topic)
     summary_file: ""
     wait_for_nodes_s: 30.0
     stall_timeout_s: 10.0

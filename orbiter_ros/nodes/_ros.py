@@ -6,6 +6,12 @@ depth, so the bag replayer keeps at most ``window`` samples in flight (explicit 
 the monitor's output) with ``window`` well below the depth: nothing can be dropped. Samples that
 never complete (a live stream that outruns the nodes, a node restarted mid-stream) are detected
 by :class:`StampSync` and counted as lost on ``/diagnostics``.
+
+Inside the suite, ingest -> dynamics -> monitor -> bag_replay also pass every sample's messages in
+blocks on hidden topics (``_codec.BlockWriter``), same QoS: the per-sample output topics are
+published as documented, but each process takes about one message per sample instead of three to
+five (measured: a message between processes costs ~40-90 us of CPU in thread wake-ups on this
+2-core VM, more than the stages' work).
 """
 
 from __future__ import annotations

@@ -1,17 +1,23 @@
 """bag_replay: plays a rig rosbag2 (MCAP or sqlite3, read with ``rosbags``) onto the rig topics.
 
 Real time (``rate: 1.0``), at a rate factor, or as fast as lossless lock-step allows
-(``rate: 0.0``). Publishes ``/clock`` for ``use_sim_time``. Messages are published as the bag's raw
-CDR bytes (no re-serialisation). Flow control keeps at most ``window`` samples in flight: a sample
-counts as done when the monitor's ``/orbiter/wobble`` for its stamp arrives, so no queue in the
-suite can overflow (all queues are deeper than ``window``). When paced (rate > 0) and the suite
-falls behind by more than ``late_ms``, the late samples are counted and reported: a stream that
-outruns the nodes is never silently absorbed.
+(``rate: 0.0``). Publishes ``/clock`` for ``use_sim_time`` at ``clock_rate_hz`` of sim time (100 Hz,
+like ``ros2 bag play --clock``). Messages are published as the bag's raw CDR bytes (no
+re-serialisation). Flow control keeps at most ``window`` samples in flight: a sample counts as done
+when the monitor's ``/orbiter/wobble`` for its stamp arrives, so no queue in the suite can overflow
+(all queues are deeper than ``window``); once the window is full, the next ``burst`` samples go out
+together when that many are done. When paced (rate > 0) and the suite falls behind by more than
+``late_ms``, the late samples are counted and reported: a stream that outruns the nodes is never
+silently absorbed.
 
-With ``record`` set, the node also records the suite's outputs (raw, as received) to a results
-bag (MCAP) and measures the end-to-end latency from publishing a crank sample to receiving the
-``/orbiter/state`` for it. At the end it prints one JSON summary line (and writes it to
-``summary_file`` if given) and exits.
+The outputs come back in blocks of samples from the monitor on the hidden ``/orbiter/_record``
+(``record_source: block``, the suite; one message per block instead of four or five per sample: each
+message between processes costs a thread wake-up on both sides) or from a subscription to every
+output topic (``record_source: topics``, any nodes). With ``record`` set, the node writes them (the
+very bytes published on each output topic) to a results bag (MCAP), and it measures the latency
+from publishing a crank sample to the dynamics node publishing its ``/orbiter/state`` (``topics``:
+to receiving it). At the end it prints one JSON summary line (and writes it to ``summary_file`` if
+given) and exits.
 """
 
 from __future__ import annotations
