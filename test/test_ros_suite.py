@@ -2,7 +2,9 @@
 
 Starts pressure_ingest, dynamics and monitor as separate processes, plays a bundled bag into
 them with bag_replay (flow control), records their outputs, and compares every published
-message with the offline replay of the same bag.
+message with the offline replay of the same bag. Twice: with the suite's internal blocks of samples
+(ingest -> dynamics -> monitor -> bag_replay on hidden topics, the default) and with every node on
+the documented per-sample topics only (``inputs:=topics``, ``record_source:=topics``).
 """
 
 from __future__ import annotations
@@ -25,13 +27,24 @@ COMPARED = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, out
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+def offline(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, object]]:
+    base = tmp_path_factory.mktemp("offline")
+    off = replay(bundled_bags_dir() / BAG, load_design(), ReplayOptions(out_dir=base, rrd=False, report=False,
+                                                                         progress=False))
+    return base, off
+
+
+@pytest.fixture(scope="module", params=["block", "topics"])
+def runs(request: pytest.FixtureRequest, offline: tuple[Path, dict[str, object]],
+         tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     bag = bundled_bags_dir() / BAG
     base = tmp_path_factory.mktemp("suite")
-    off = replay(bag, load_design(), ReplayOptions(out_dir=base / "offline", rrd=False, report=False,
-                                                    progress=False))
-    ros = run_replay(bag, base / "ros", domain_id=isolated_domain())
-    return {"bag": bag, "offline": off, "ros": ros, "off_bag": base / "offline" / "results",
+    off_dir, off = offline
+    topics = request.param == "topics"
+    ros = run_replay(bag, base / "ros", domain_id=isolated_domain() + (1 if topics else 0),
+                     node_params={"inputs": "topics"} if topics else None,
+                     extra_replay_params={"record_source": "topics"} if topics else None)
+    return {"bag": bag, "offline": off, "ros": ros, "off_bag": off_dir / "results",
             "ros_bag": base / "ros" / "results"}
 
 
