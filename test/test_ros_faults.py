@@ -208,3 +208,32 @@ def test_params_file_is_loaded_and_bad_values_named(tmp_path: Path) -> None:
                        env=ros_env(_next_domain()), timeout=120)
     assert p.returncode == 2, p.stdout + p.stderr
     assert "'source'" in p.stderr and "bogus" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_malformed_block_is_reported_by_name(tmp_path: Path) -> None:
+    """A bad message on the monitor's internal block topic: a diagnostic naming the topic, no crash."""
+    import struct
+
+    from std_msgs.msg import UInt8MultiArray
+
+    dom = _next_domain()
+    log = (tmp_path / "monitor.log").open("wb")
+    proc = subprocess.Popen(node_cmd("monitor", {}), stdout=log, stderr=subprocess.STDOUT, env=ros_env(dom))
+    drv = Driver(dom)
+    try:
+        assert drv.spin_until(lambda: drv.node.count_subscribers(DYNAMICS_BLOCK_TOPIC) > 0, 60), \
+            (tmp_path / "monitor.log").read_text()
+        pub = drv.node.create_publisher(UInt8MultiArray, DYNAMICS_BLOCK_TOPIC, DATA_QOS)
+        drv.spin_until(lambda: pub.get_subscription_count() > 0, 30)
+        time.sleep(0.5)
+        # one record that claims 1000 bytes but carries 3
+        pub.publish(UInt8MultiArray(data=list(struct.pack("<BI", 2, 1000) + b"abc")))
+        assert drv.spin_until(lambda: bool(drv.messages(DYNAMICS_BLOCK_TOPIC)), 30), drv.diags
+        assert "truncated" in drv.messages(DYNAMICS_BLOCK_TOPIC)[0]
+        assert drv.wobble == 0  # nothing published from it
+        assert proc.poll() is None
+    finally:
+        drv.close()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(20)
+        log.close()
