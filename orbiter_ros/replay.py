@@ -101,9 +101,9 @@ class _Stop:
 
 def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     """Replay ``bag`` through the pipeline; returns the summary (also written to summary.json)."""
-    from orbiter_ros.adapters.bag import RigBagStream, bag_summary
+    from orbiter_ros.adapters.bag import RigBagStream
     from orbiter_ros.adapters.results import ResultsBag
-    from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, CRANK_TOPIC, PRESSURES_TOPIC, probe_channels
+    from orbiter_ros.contract import CRANK_TOPIC, probe_channels
     from orbiter_ros.pipeline import Pipeline
 
     out = opts.out_dir
@@ -119,12 +119,9 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     if opts.rig_chunks is not None:
         source, stream, n_total = opts.source, opts.rig_chunks, opts.total_samples
     else:
-        summ = bag_summary(bag)  # the index only: which pressure topic, how many samples
-        if PRESSURES_TOPIC not in summ.topics and CHAMBER_PRESSURES_TOPIC not in summ.topics:
-            raise OrbiterError(f"{bag}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in the bag")
-        source = "transducers" if PRESSURES_TOPIC in summ.topics else "chambers"
-        stream = RigBagStream(bag, source=source, probes=True, chunk_samples=opts.chunk_samples,
-                              validate=False)  # the pipeline checks the values (and keeps the good prefix)
+        rs = RigBagStream(bag, source="auto", probes=True, chunk_samples=opts.chunk_samples,
+                          validate=False)  # the pipeline checks the values (and keeps the good prefix)
+        source, stream, summ = rs.source, rs, rs.summary  # the index only: which pressure topic, how many samples
         n_total = summ.topics[CRANK_TOPIC].count if CRANK_TOPIC in summ.topics else 0
     pipe: Pipeline | None = None
     results: ResultsBag | None = None

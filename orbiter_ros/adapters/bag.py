@@ -811,7 +811,8 @@ class RigBagStream:
     :attr:`t0_ns`, the stamp of the bag's first sample (float64 seconds of an epoch stamp would lose
     sub-µs resolution). Pressures come from
     ``/rig/pressures`` (``source="transducers"``: transducers + backchamber, suction, discharge, in the
-    contract's order) or ``/rig/chamber_pressures`` (``source="chambers"``); probes from
+    contract's order) or ``/rig/chamber_pressures`` (``source="chambers"``; ``source="auto"``: the first of
+    the two in the bag, :attr:`source` says which); probes from
     ``/rig/probes`` when the bag has them (``probes=False`` skips them). ``chunk_samples`` bounds memory.
     Validation as :func:`iter_samples` (plus: pressures must be > 0 Pa, shaft speed finite and >= 0);
     ``validate=False`` leaves the values to the consumer (stamp order and pairing are always checked):
@@ -824,8 +825,8 @@ class RigBagStream:
                  probe_channels: Sequence[str] | None = None) -> None:
         from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
 
-        if source not in ("transducers", "chambers"):
-            raise InputDataError(f"pressure source must be 'transducers' or 'chambers', got {source!r}")
+        if source not in ("transducers", "chambers", "auto"):
+            raise InputDataError(f"pressure source must be 'transducers', 'chambers' or 'auto', got {source!r}")
         self.path = Path(path)
         self._reader: Any = _open_reader(self.path)
         try:
@@ -833,6 +834,13 @@ class RigBagStream:
         except BaseException:
             self.close()
             raise
+        if source == "auto":  # /rig/pressures (transducers) if the bag has it, else /rig/chamber_pressures
+            if PRESSURES_TOPIC not in self.summary.topics and CHAMBER_PRESSURES_TOPIC not in self.summary.topics:
+                self.close()
+                raise InputDataError(f"{self.path}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in "
+                                     "the bag")
+            source = "transducers" if PRESSURES_TOPIC in self.summary.topics else "chambers"
+        self.source = source
         self.pressure_topic = PRESSURES_TOPIC if source == "transducers" else CHAMBER_PRESSURES_TOPIC
         self.probe_topic = PROBES_TOPIC if probes and PROBES_TOPIC in self.summary.topics else None
         self.topics = [CRANK_TOPIC, self.pressure_topic] + ([self.probe_topic] if self.probe_topic else [])
