@@ -298,7 +298,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
 
 RERUN_BATCH_SAMPLES = 1024
 """Samples gathered per Rerun logging call (the pipeline's chunks are smaller; Rerun's cost is per call)."""
-_SWITCH_INTERVAL_S = 2e-4
+_SWITCH_INTERVAL_S = 1e-4
 """The interpreter's thread switch interval during a threaded replay (default 5 ms): the dynamics thread
 takes the GIL back within this after each compiled (GIL-free) solver call."""
 

@@ -55,6 +55,18 @@ def diagnostic_array_cdr(stamp_ns: int, frame_id: str,
         parts.append(_ZEROS[:pad] + pk("<I", len(e) + 1) + e + b"\x00")
         pos += pad + 5 + len(e)
 
+    def fixed(t: str) -> None:  # a recurring string (status names, hardware id, keys): its bytes cached
+        nonlocal pos
+        body = _CDR_STRINGS.get(t)
+        if body is None:
+            e = t.encode()
+            body = pk("<I", len(e) + 1) + e + b"\x00"
+            if len(_CDR_STRINGS) < 256:  # bounded (any name can come in)
+                _CDR_STRINGS[t] = body
+        pad = -pos % 4
+        parts.append(_ZEROS[:pad] + body)
+        pos += pad + len(body)
+
     sec = stamp_ns // 1_000_000_000
     parts.append(pk("<iI", sec, stamp_ns - sec * 1_000_000_000))
     pos = 8
@@ -65,19 +77,21 @@ def diagnostic_array_cdr(stamp_ns: int, frame_id: str,
     for level, name, message, hw, kv in statuses:
         parts.append(bytes((level & 0xFF,)))
         pos += 1
-        string(name)
+        fixed(name)
         string(message)
-        string(hw)
+        fixed(hw)
         pad = -pos % 4
         parts.append(_ZEROS[:pad] + pk("<I", len(kv)))
         pos += pad + 4
         for k, v in kv:
-            string(k)
+            fixed(k)
             string(v)
     return b"\x00\x01\x00\x00" + b"".join(parts)
 
 
 _ZEROS = bytes(8)
+_CDR_STRINGS: dict[str, bytes] = {}
+"""Serialised recurring strings of :func:`diagnostic_array_cdr` (length, bytes, NUL)."""
 
 
 class _JointStateBlock:
