@@ -208,25 +208,17 @@ def _finite3(v: F64) -> bool:
 
 
 @njit(cache=True, inline="always")
-def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool_], x: F64, mu: F64,
-              idx: NDArray[np.int64], W: F64) -> bool:
-    """Closed-form solve of ``min ½|x − xs|²_H s.t. Ab x <= bb`` on the warm set (1–3 rows), accepted only if
-    it is the KKT point (multipliers >= 0, every row feasible); False: use the active-set method.
+def _kkt_set(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, x: F64, mu: F64, idx: NDArray[np.int64], p: int,
+             W: F64) -> int:
+    """Closed-form solve of ``min ½|x − xs|²_H s.t. Ab x <= bb`` with the rows ``idx[:p]`` (1–3) active,
+    accepted only if it is the KKT point (multipliers >= 0, every row feasible): returns 0 (``x``, ``mu``
+    written), −1 (singular), ``1 + c`` (the most negative multiplier is ``idx[c]``'s) or ``4 + j`` (row
+    ``j`` the most violated).
 
     With ``H⁻¹ = JH JHᵀ`` and ``D = JHᵀ A_Wᵀ``: ``μ_W = (DᵀD)⁻¹ (A_W xs − b_W)``, ``x = xs − JH D μ_W``.
     The QP is strictly convex, so an accepted answer is *the* minimiser (to round-off), as from
-    :func:`~orbiter_ros.model.qp.gi_solve3`; in persistent contact the warm set is nearly always right.
-    ``idx`` (>= 3) and ``W`` (5×4) are work.
+    :func:`~orbiter_ros.model.qp.gi_solve3`. ``W`` (>= 3×4) is work.
     """
-    p = 0
-    for j in range(nc):
-        if warm[j]:
-            if p == 3:
-                return False
-            idx[p] = j
-            p += 1
-    if p == 0:
-        return False
     # D columns (W rows 0..p-1) and residuals r = A_W xs − b_W (W[c, 3])
     for c in range(p):
         j = idx[c]
@@ -240,7 +232,7 @@ def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool
     if p == 1:
         s00 = W[0, 0] * W[0, 0] + W[0, 1] * W[0, 1] + W[0, 2] * W[0, 2]
         if not s00 > 0.0:
-            return False
+            return -1
         m0 = W[0, 3] / s00
     else:
         s00 = W[0, 0] * W[0, 0] + W[0, 1] * W[0, 1] + W[0, 2] * W[0, 2]
@@ -249,7 +241,7 @@ def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool
         if p == 2:
             det = s00 * s11 - s01 * s01
             if not det > 1e-8 * s00 * s11:
-                return False
+                return -1
             m0 = (s11 * W[0, 3] - s01 * W[1, 3]) / det
             m1 = (s00 * W[1, 3] - s01 * W[0, 3]) / det
         else:
@@ -261,7 +253,7 @@ def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool
             c02 = s01 * s12 - s02 * s11
             det = s00 * c00 + s01 * c01 + s02 * c02
             if not det > 1e-8 * s00 * s11 * s22:
-                return False
+                return -1
             c11 = s00 * s22 - s02 * s02
             c12 = s01 * s02 - s00 * s12
             c22 = s00 * s11 - s01 * s01
@@ -270,7 +262,9 @@ def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool
             m1 = (c01 * r0 + c11 * r1 + c12 * r2) / det
             m2 = (c02 * r0 + c12 * r1 + c22 * r2) / det
     if m0 < 0.0 or m1 < 0.0 or m2 < 0.0:
-        return False
+        if m0 <= m1 and m0 <= m2:
+            return 1
+        return 2 if m1 <= m2 else 3
     # x = xs − JH (D μ)
     u0 = m0 * W[0, 0]
     u1 = m0 * W[0, 1]
@@ -285,10 +279,15 @@ def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool
         u2 += m2 * W[2, 2]
     for i in range(3):
         x[i] = xs[i] - (JH[i, 0] * u0 + JH[i, 1] * u1 + JH[i, 2] * u2)
+    worst = -FEAS_TOL
+    jw = -1
     for j in range(nc):
         sk = bb[j] - (Ab[j, 0] * x[0] + Ab[j, 1] * x[1] + Ab[j, 2] * x[2])
-        if sk < -FEAS_TOL:
-            return False
+        if sk < worst:
+            worst = sk
+            jw = j
+    if jw >= 0:
+        return 4 + jw
     for j in range(nc):
         mu[j] = 0.0
     mu[idx[0]] = m0
@@ -296,17 +295,69 @@ def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool
         mu[idx[1]] = m1
     if p > 2:
         mu[idx[2]] = m2
-    return True
+    return 0
+
+
+@njit(cache=True, inline="always")
+def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool_], x: F64, mu: F64,
+              idx: NDArray[np.int64], W: F64) -> bool:
+    """A few closed-form active-set guesses (:func:`_kkt_set`) before the dual active-set method: the warm set
+    (else the rows violated at ``xs``), then, while a guess fails, without its most negative multiplier or
+    with the most violated row (at most 3 rows, 4 guesses). Only a verified KKT point is accepted, so the
+    answer is the unique minimiser whatever the guesses; False: use
+    :func:`~orbiter_ros.model.qp.gi_solve3`. On success ``warm`` is the active set. In persistent contact the
+    first guess is nearly always right.
+    """
+    p = 0
+    for j in range(nc):
+        if warm[j]:
+            if p == 3:
+                return False
+            idx[p] = j
+            p += 1
+    if p == 0:
+        for j in range(nc):
+            sk = bb[j] - (Ab[j, 0] * xs[0] + Ab[j, 1] * xs[1] + Ab[j, 2] * xs[2])
+            if sk < -FEAS_TOL:
+                if p == 3:
+                    return False
+                idx[p] = j
+                p += 1
+    for _guess in range(4):
+        if p == 0:
+            return False
+        r = _kkt_set(JH, xs, Ab, bb, nc, x, mu, idx, p, W)
+        if r == 0:
+            for j in range(nc):
+                warm[j] = False
+            for c in range(p):
+                warm[idx[c]] = True
+            return True
+        if r < 0:
+            return False
+        if r <= 3:  # drop the row of the most negative multiplier
+            for c in range(r - 1, p - 1):
+                idx[c] = idx[c + 1]
+            p -= 1
+        else:  # add the most violated row
+            if p == 3:
+                return False
+            idx[p] = r - 4
+            p += 1
+    return False
 
 
 @njit(cache=True, inline="always")
 def _project(JH: F64, G00: float, sigma: float, rbp: float, ystar: F64, Ab: F64, bb: F64, nc: int,
              tru: NDArray[np.bool_], warm: NDArray[np.bool_], excl: NDArray[np.bool_], y: F64, lam: F64, mu: F64,
-             xs: F64, xo: F64, wJ: F64, wR: F64, V: F64, act: NDArray[np.int64]) -> int:
+             xs: F64, xo: F64, wJ: F64, wR: F64, V: F64, act: NDArray[np.int64], keep_warm: bool) -> int:
     """Metric projection ``min ½|y − y*|²_G s.t. Ab ŷ <= bb`` in scaled variables ``ŷ`` on ``nc`` compact rows.
 
     ``JH`` is ``L⁻ᵀ`` of the scaled metric, ``G00`` its scale; ``Ab``/``bb`` the scaled rows (``a·D``,
-    ``rhs/σ``); ``warm`` their warm-start flags (updated); ``lam`` the multipliers in physical units.
+    ``rhs/σ``); ``warm`` their warm-start flags (updated; kept when the unconstrained point is feasible and
+    ``keep_warm``: the velocity and acceleration LCPs of a persistent contact alternate between feasible and
+    not from round-off, and the warm set makes the next one a closed-form solve); ``lam`` the multipliers in
+    physical units.
     The rest are :func:`~orbiter_ros.model.qp.gi_solve` work arrays (views made once by the caller:
     creating views here would cost two atomic reference-count updates each, per call).
     """
@@ -330,7 +381,8 @@ def _project(JH: F64, G00: float, sigma: float, rbp: float, ystar: F64, Ab: F64,
             xo[i_] = xs[i_]
         for j in range(nc):
             mu[j] = 0.0
-            warm[j] = False
+            if not keep_warm:
+                warm[j] = False
     elif _warm_kkt(JH, xs, Ab, bb, nc, warm, xo, mu, act, V):
         st = OK
     else:
@@ -388,7 +440,7 @@ def _acc_lcp(ell: float, rbp: float, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F
             bb[j] = rc[j] * isig
             wc[j] = warm_a[k]
         st = _project(JM, Mm[0, 0], sigma, rbp, afree, WA, bb, nu, tru, wc, excl, acc, lc, mu, xs, xo, wJ, wR, V,
-                      act)
+                      act, True)
         for k in range(m):
             warm_a[k] = False
         for j in range(nu):
@@ -779,7 +831,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         st = 0
                     else:
                         st = _project(JK, G00, ell, rbp, qstar, WA, bb, nc, tru, wc, excl, q1, lc, mu, xs, xo, wJ,
-                                      wR, GV, act)
+                                      wR, GV, act, False)
                     if st != 0:
                         code = ERR_QP
                         break
@@ -893,7 +945,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         for c_ in range(3):
                             tmp[c_] = v1[c_]
                         st = _project(JM, Mm[0, 0], sig_v, rbp, tmp, WA, bb, 2 * nj, tru, wc, excl, v1, lc, mu, xs,
-                                      xo, wJ, wR, GV, act)
+                                      xo, wJ, wR, GV, act, False)
                         if st != 0:
                             code = ERR_QP
                             break
@@ -912,7 +964,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         for c_ in range(3):
                             tmp[c_] = v1[c_]
                         st = _project(JM, Mm[0, 0], sig_v, rbp, tmp, WA, bb, ncl, tru, wc, excl, v1, lc, mu, xs, xo,
-                                      wJ, wR, GV, act)
+                                      wJ, wR, GV, act, True)
                         if st != 0:
                             code = ERR_QP
                             break
