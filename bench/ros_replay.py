@@ -1,7 +1,7 @@
 """ROS replay benchmark: each bundled bag through the whole node suite over DDS, as fast as lossless allows.
 
 Starts pressure_ingest, dynamics and monitor as separate processes, plays the bag with bag_replay
-(rate 0 = flow-controlled lock-step, window 200 samples), records the outputs, and prints per bag and
+(rate 0 = flow-controlled lock-step, window 1000 samples), records the outputs, and prints per bag and
 overall (headline figures as ``name: value``):
 
 - ``ros_replay_realtime_factor``: bag duration / wall time of the replay, the slowest bag;
@@ -10,7 +10,7 @@ overall (headline figures as ``name: value``):
   ``/orbiter/state`` published by the dynamics node (through ingest, the ingest block of up to
   ``block_samples`` = 20 samples or 5 ms, and dynamics; CLOCK_MONOTONIC in both processes), over all
   samples of all bags; with flow control the queue of up to ``window`` samples in flight is part of it —
-  ``--window 1`` measures the bare pipeline latency;
+  ``--window 1`` measures the bare pipeline latency (with up to ``block_period_ms`` = 5 ms per internal hop);
 - ``ros_replay_messages_per_s``: rig messages published per second (3 topics per sample);
 - ``ros_replay_realtime_factor_composed``: the same with the three processing nodes in one process;
 - ``ros_cpu_us_per_sample_<node>`` and ``ros_cpu_us_per_sample_total``: CPU time (user + sys, every thread
@@ -36,7 +36,9 @@ import numpy as np
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--window", type=int, default=200)
+    ap.add_argument("--window", type=int, default=1000,
+                    help="samples in flight (default 1000: room for the scheduling delays of a shared 2-core "
+                    "machine; 200 lost a quarter or more of the rate there)")
     ap.add_argument("--bags", default="")
     ap.add_argument("--no-composed", action="store_true", help="skip the one-process (composed) run")
     args = ap.parse_args()

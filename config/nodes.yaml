@@ -34,14 +34,14 @@ bag_replay:
   ros__parameters:
     bag: ""                    # rig bag to play (required)
     rate: 0.0                  # 1.0 real time, 2.0 twice as fast, 0.0 as fast as lossless lock-step allows
-    window: 200                # samples in flight (flow control); must stay below queue_depth
+    window: 1000               # samples in flight (flow control); must stay below queue_depth
     burst: 50                  # window full: wait until this many are done, then publish them back to back
     clock_rate_hz: 100.0       # /clock rate in sim time (like ros2 bag play --clock); 0 = every sample
     flow_control: true         # false: publish on schedule like a live rig (needs rate > 0)
     record: ""                 # results bag (MCAP) to write; "" = none
     record_source: block       # block (the monitor's /orbiter/_record) | topics (subscribe every output topic)
     summary_file: ""
-    wait_for_nodes_s: 30.0
+    wait_for_nodes_s: 120.0     # a numba compile after a cache miss: 30-70 s on a busy 2-core machine
     stall_timeout_s: 10.0
     late_ms: 50.0
     max_samples: 0

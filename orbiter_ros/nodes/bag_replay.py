@@ -97,7 +97,7 @@ class BagReplay(Node):
         p("rate", 0.0, ParameterDescriptor(
             description="playback rate factor: 1.0 = real time, 2.0 = twice as fast, 0.0 = as fast as lossless "
             "lock-step allows", floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0)]))
-        p("window", 200, ParameterDescriptor(
+        p("window", 1000, ParameterDescriptor(
             description="max samples in flight (published, not yet seen on /orbiter/wobble); must stay below the "
             f"queue depth {QUEUE_DEPTH}", integer_range=[IntegerRange(from_value=1, to_value=QUEUE_DEPTH // 2)]))
         p("burst", 50, ParameterDescriptor(
@@ -116,7 +116,9 @@ class BagReplay(Node):
             "(the suite's monitor with inputs:=block; one message per block instead of ~4 per sample), 'topics' = "
             "a subscription to every output topic (any nodes)"))
         p("summary_file", "", ParameterDescriptor(description="write the JSON summary here; empty = stdout only"))
-        p("wait_for_nodes_s", 30.0, ParameterDescriptor(description="how long to wait for the suite's nodes (s)"))
+        p("wait_for_nodes_s", 120.0, ParameterDescriptor(
+            description="how long to wait for the suite's nodes (s; a numba compile after a cache miss takes "
+            "30-70 s on a busy 2-core machine)"))
         p("stall_timeout_s", 10.0, ParameterDescriptor(description="give up when nothing comes back for this long (s)"))
         p("late_ms", 50.0, ParameterDescriptor(description="paced replay: a sample acknowledged later than this "
                                                "behind schedule counts as late (ms)"))
