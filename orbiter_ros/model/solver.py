@@ -76,7 +76,8 @@ _S_L, _S_Q, _S_V, _S_A, _S_F, _S_GC = 3, 6, 9, 12, 15, 18
 _S_WL, _S_DS, _S_IMP, _S_WC, _S_E0, _S_INIT, _S_HAVEL = 21, 22, 23, 24, 25, 26, 27
 _S_HC, _S_NFULL, _S_NQP = 28, 29, 30  # cached step h of MT[_MT_KEFF..]; full-set re-solves; position QPs
 _S_ERR, _S_ERRI, _S_ERRT, _S_ERRTH = 31, 32, 33, 34  # error code, sample, time (s), crank (rad)
-_S_LEN = 35
+_S_NSTEP, _S_NSPLIT = 35, 36  # substeps taken; of which split at an impact (two steps each)
+_S_LEN = 37
 # matrices MT (k, 3, 3)
 _MT_M, _MT_C, _MT_K, _MT_MINV, _MT_JM, _MT_KEFF, _MT_JK, _MT_KINV, _MT_WJ, _MT_WR, _MT_L, _MT_LI, _MT_H = range(13)
 _MT_LEN = 13
@@ -811,6 +812,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                                 ns += 1
                         nspl = ns
                         frac = max(frac, SPLIT_MIN)
+                        S[_S_NSPLIT] += 1.0
                         mode = 1
                         tau_t = tau
                         continue
@@ -1026,6 +1028,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                     mode = 0
                     js += 1
             if code == ERR_NONE:
+                S[_S_NSTEP] += nsub
                 S[_S_T] = t1
                 S[_S_TH] = th1
                 S[_S_W] = w1
@@ -1283,6 +1286,11 @@ class OrbiterSolver:
     def t_s(self) -> float:
         """Current time (s)."""
         return float(self._S[_S_T])
+
+    @property
+    def step_counts(self) -> tuple[int, int]:
+        """Diagnostics since :meth:`reset`: (substeps taken, of which split at a located impact)."""
+        return int(self._S[_S_NSTEP]), int(self._S[_S_NSPLIT])
 
     @property
     def qp_counts(self) -> tuple[int, int]:
