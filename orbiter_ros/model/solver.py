@@ -538,6 +538,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
     A1 = WF[_F_A1]
     A2 = WF[_F_A2]
     g1 = WF[_F_G1]
+    gs = WF[_F_GS]
     bb = WF[_F_BB]
     lc = WF[_F_LC]
     limp = WF[_F_LIMP]
@@ -746,17 +747,21 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         + Cm[r_, 0] * tmp2[0] + Cm[r_, 1] * tmp2[1] + Cm[r_, 2] * tmp2[2]
                 _mv(Kinv, feff, qstar)  # unconstrained minimiser q* = K_eff⁻¹ f_eff
                 nc = 0
-                if screen:  # rows of A(t) (_rows), gaps at q* (_gaps) and the candidates, in one pass
+                if screen:
+                    # gaps at q* of every row: b − a·q + κ (c_y q₁ − c_x q₂) (the rows of A(t) unfolded: one
+                    # branch-free loop the compiler vectorises), then the candidates and their rows of A(t)
                     qs0, qs1, qs2 = qstar[0], qstar[1], qstar[2]
+                    e_s = cy * qs1 - cx * qs2
                     for k in range(m):
-                        A1k = a1r[k] - kap[k] * cy
-                        A2k = a2r[k] + kap[k] * cx
-                        A1[k] = A1k
-                        A2[k] = A2k
-                        gsk = b_r[k] - (a0r[k] * qs0 + A1k * qs1 + A2k * qs2)
-                        if gsk < margin or closed[k] or warm_p[k]:
+                        gs[k] = b_r[k] - (a0r[k] * qs0 + a1r[k] * qs1 + a2r[k] * qs2) + kap[k] * e_s
+                    for k in range(m):
+                        if gs[k] < margin or closed[k] or warm_p[k]:
                             cand[nc] = k
                             nc += 1
+                    for j in range(nc):
+                        k = cand[j]
+                        A1[k] = a1r[k] - kap[k] * cy
+                        A2[k] = a2r[k] + kap[k] * cx
                 else:
                     _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
                     for k in range(m):
@@ -837,12 +842,13 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                     if st != 0:
                         code = ERR_QP
                         break
-                    # gaps at q1 (_gaps), with the closed and penetrating counts in the same pass
+                    # gaps at q1 (as at q*), with the closed and penetrating counts in the same pass
                     n_le = 0
                     n_lt = 0
                     qa, qb, qc = q1[0], q1[1], q1[2]
+                    e_1 = cy * qb - cx * qc
                     for k in range(m):
-                        gk = b_r[k] - (a0r[k] * qa + A1[k] * qb + A2[k] * qc)
+                        gk = b_r[k] - (a0r[k] * qa + a1r[k] * qb + a2r[k] * qc) + kap[k] * e_1
                         g1[k] = gk
                         n_le += gk <= thr_c
                         n_lt += gk < -pen
@@ -858,6 +864,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         cand[k] = k
                     nc = m
                     full = True
+                    _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
                     S[_S_NFULL] += 1.0
                 if code != ERR_NONE:
                     break
