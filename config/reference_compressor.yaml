@@ -87,3 +87,4 @@ solver:
   step_deg: 1.0                    # nominal step: 1 degree of crank at the current speed
   max_step_s: 1.0e-4               # never step longer than this (slow or stopped shaft)
   penetration_tol_m: 1.0e-9
+  locate_impacts: true             # split a step at a contact family's closing time (second-order impacts)

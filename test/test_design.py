@@ -82,6 +82,8 @@ CASES = [
     ("no mass source", mutate("orbiter.density_kg_m3", ...), "orbiter.mass_properties", "density"),
     ("bad gravity", mutate("gravity.acceleration_m_s2", [0, -9.8]), "gravity.acceleration_m_s2", "3 numbers"),
     ("bad scheme", mutate("solver.scheme", "euler"), "solver.scheme", "one of"),
+    ("impact location not a boolean", mutate("solver.locate_impacts", "yes"), "solver.locate_impacts",
+     "true or false"),
     ("too few probes", mutate("instrumentation.probes", [{"name": "p1", "x_m": 0.05, "y_m": 0.0}]),
      "instrumentation.probes", "at least 3"),
     ("hub larger than baseplate", mutate("orbiter.hub_outer_radius_m", 0.1), "orbiter.hub_outer_radius_m", "smaller"),

@@ -97,6 +97,12 @@ class _Section:
             raise self.err(key, f"must be in [{lo}, {hi}], got {v}")
         return int(v)
 
+    def boolean(self, key: str, default: bool) -> bool:
+        v = self.raw(key, default)
+        if not isinstance(v, bool):
+            raise self.err(key, f"must be true or false, got {v!r}")
+        return v
+
     def string(self, key: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
         v = self.raw(key, ... if default is None else default)
         if not isinstance(v, str):
@@ -427,12 +433,14 @@ class GasLoadDesign:
 
 @dataclass(frozen=True)
 class SolverSettings:
-    """Time-integration settings: scheme, nominal step in crank degrees, hard bound in seconds."""
+    """Time-integration settings: scheme, nominal step in crank degrees, hard bound in seconds, impact location
+    (split a step at a contact family's closing time: second-order impacts, ≈ +25 % solver time on the bags)."""
 
     scheme: str = "stabilised"
     step_deg: float = 1.0
     max_step_s: float = 1.0e-4
     penetration_tol_m: float = 1.0e-9
+    locate_impacts: bool = True
 
     @staticmethod
     def read(s: _Section) -> SolverSettings:
@@ -441,6 +449,7 @@ class SolverSettings:
             step_deg=s.number("step_deg", 1.0, positive=True, hi=10.0),
             max_step_s=s.number("max_step_s", 1.0e-4, positive=True, hi=1e-2),
             penetration_tol_m=s.number("penetration_tol_m", 1.0e-9, positive=True),
+            locate_impacts=s.boolean("locate_impacts", True),
         )
         s.done()
         return st

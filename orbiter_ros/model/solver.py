@@ -1203,9 +1203,10 @@ class OrbiterSolver:
     ready :class:`~orbiter_ros.model.constraints.ConstraintSet` instead of the design's; ``screen``:
     give the position QP only the rows near contact (:data:`SCREEN_MARGIN`), re-solving with every
     row whenever another row ends closed — the same answer as ``screen=False`` to round-off, faster;
-    ``locate_impacts`` (stabilised scheme): a substep in which a contact closes is split at the closing
-    time (linear interpolation of the gap) and the plastic impact applied there, which makes an isolated
-    impact converge at second order (without it: first order, the impact lumped at the end of the step).
+    ``locate_impacts`` (stabilised scheme; default ``design.solver.locate_impacts``): a substep in which
+    a contact family closes is split at the closing time and the plastic impact applied there, which
+    makes an isolated impact converge at second order (without it: first order, the impact lumped at
+    the end of the step).
 
     Contract: :meth:`reset` sets time, crank angle and speed (and optionally ``q``, ``qd``);
     :meth:`advance_to` integrates from the current sample to the next with its own substeps
@@ -1219,7 +1220,8 @@ class OrbiterSolver:
 
     def __init__(self, design: Design, scheme: str | None = None, max_step_s: float | None = None,
                  n_points: int | None = None, step_deg: float | None = None,
-                 constraints: ConstraintSet | None = None, screen: bool = True, locate_impacts: bool = True) -> None:
+                 constraints: ConstraintSet | None = None, screen: bool = True,
+                 locate_impacts: bool | None = None) -> None:
         from dataclasses import replace
 
         sv = design.solver
@@ -1228,6 +1230,7 @@ class OrbiterSolver:
             raise SolverError(f"unknown scheme {self.scheme!r}; choose one of {', '.join(SCHEMES)}")
         self.max_step_s = float(max_step_s if max_step_s is not None else sv.max_step_s)
         self.step_deg = float(step_deg if step_deg is not None else sv.step_deg)
+        self.locate_impacts = bool(locate_impacts if locate_impacts is not None else sv.locate_impacts)
         if not (self.max_step_s > 0 and math.isfinite(self.max_step_s)):
             raise SolverError(f"max_step_s must be > 0, got {self.max_step_s!r}")
         if not (self.step_deg > 0 and math.isfinite(self.step_deg)):
@@ -1251,7 +1254,7 @@ class OrbiterSolver:
         P[:_P_LOCATE + 1] = [mp.m_kg, mp.e_cx_m, mp.e_cy_m, mp.e_cz_m, gx, gy, gz, design.wrap.r_o_m,
                              design.wrap.phi_ie_rad, rbp, ell, math.radians(self.step_deg), self.max_step_s,
                              sv.penetration_tol_m, 1.0 if self.scheme == "paper" else 0.0, 1e-3, 1e6,
-                             1.0 if screen else 0.0, SCREEN_MARGIN * ell, 1.0 if locate_impacts else 0.0]
+                             1.0 if screen else 0.0, SCREEN_MARGIN * ell, 1.0 if self.locate_impacts else 0.0]
         self._P = P
         MT = np.zeros((_MT_LEN, 3, 3))
         MT[_MT_M], MT[_MT_C], MT[_MT_K] = self.M, self.C, self.K
