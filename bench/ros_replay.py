@@ -1,7 +1,7 @@
 """ROS replay benchmark: each bundled bag through the whole node suite over DDS, as fast as lossless allows.
 
 Starts pressure_ingest, dynamics and monitor as separate processes, plays the bag with bag_replay
-(rate 0 = flow-controlled lock-step, window 1000 samples), records the outputs, and prints per bag and
+(rate 0 = flow-controlled lock-step, window 200 samples), records the outputs, and prints per bag and
 overall (headline figures as ``name: value``):
 
 - ``ros_replay_realtime_factor``: bag duration / wall time of the replay, the slowest bag;
@@ -36,9 +36,7 @@ import numpy as np
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--window", type=int, default=1000,
-                    help="samples in flight (default 1000: room for the scheduling delays of a shared 2-core "
-                    "machine; 200 lost a quarter or more of the rate there)")
+    ap.add_argument("--window", type=int, default=200, help="samples in flight (flow control)")
     ap.add_argument("--bags", default="")
     ap.add_argument("--no-composed", action="store_true", help="skip the one-process (composed) run")
     args = ap.parse_args()

@@ -34,7 +34,7 @@ bag_replay:
   ros__parameters:
     bag: ""                    # rig bag to play (required)
     rate: 0.0                  # 1.0 real time, 2.0 twice as fast, 0.0 as fast as lossless lock-step allows
-    window: 1000               # samples in flight (flow control); must stay below queue_depth
+    window: 200                # samples in flight (flow control); must stay below queue_depth
     burst: 50                  # window full: wait until this many are done, then publish them back to back
     clock_rate_hz: 100.0       # /clock rate in sim time (like ros2 bag play --clock); 0 = every sample
     flow_control: true         # false: publish on schedule like a live rig (needs rate > 0)

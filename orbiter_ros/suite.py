@@ -122,7 +122,7 @@ def node_stats(suite: Suite) -> dict[str, Any]:
     return out
 
 
-def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "", window: int = 1000,
+def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "", window: int = 200,
                domain_id: int | None = None, record: bool = True, timeout_s: float = 1800.0,
                extra_replay_params: dict[str, Any] | None = None,
                node_params: dict[str, Any] | None = None, composed: bool = False) -> dict[str, Any]:

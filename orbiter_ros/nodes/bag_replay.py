@@ -97,7 +97,7 @@ class BagReplay(Node):
         p("rate", 0.0, ParameterDescriptor(
             description="playback rate factor: 1.0 = real time, 2.0 = twice as fast, 0.0 = as fast as lossless "
             "lock-step allows", floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0)]))
-        p("window", 1000, ParameterDescriptor(
+        p("window", 200, ParameterDescriptor(
             description="max samples in flight (published, not yet seen on /orbiter/wobble); must stay below the "
             f"queue depth {QUEUE_DEPTH}", integer_range=[IntegerRange(from_value=1, to_value=QUEUE_DEPTH // 2)]))
         p("burst", 50, ParameterDescriptor(
