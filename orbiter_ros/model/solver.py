@@ -778,9 +778,22 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                     cddya = r_o * (-alpha * csa - wa * wa * sna)
                     frac = 2.0
                     nspl = 0
+                    # families with a closed point (their closings are hand-overs): fam_sum as work, found on
+                    # demand (-1 unknown, 0 none closed, 1 some)
+                    for f in range(NF):
+                        fam_sum[f] = -1.0
                     for j in range(nc):
                         k = cand[j]
-                        if not closed[k]:
+                        if closed[k]:
+                            continue
+                        f = fam[k]
+                        if fam_sum[f] < 0.0:
+                            fam_sum[f] = 0.0
+                            for kk in range(fst[f], fst[f + 1]):
+                                if closed[kk]:
+                                    fam_sum[f] = 1.0
+                                    break
+                        if fam_sum[f] == 0.0:
                             # gap, its rate and curvature at the start of the step (rows at the start, the
                             # constrained acceleration a0: the other contacts' forces included)
                             A1a = a1r[k] - kap[k] * cya
@@ -794,13 +807,7 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                             disc = gd * gd - 2.0 * gdd * g0k
                             # an approaching impact of a family none of whose points is closed: not the hand-over
                             # of a contact between neighbouring points of a family already in contact
-                            fresh = g0k > 0.0 and gd < 0.0 and disc >= 0.0 and g0k + hc * (gd + 0.5 * hc * gdd) < 0.0
-                            if fresh:
-                                for kk in range(fst[fam[k]], fst[fam[k] + 1]):
-                                    if closed[kk]:
-                                        fresh = False
-                                        break
-                            if fresh:
+                            if g0k > 0.0 and gd < 0.0 and disc >= 0.0 and g0k + hc * (gd + 0.5 * hc * gdd) < 0.0:
                                 # first zero of g0 + ġ τ + ½ g̈ τ² (stable form)
                                 fk = 2.0 * g0k / (-gd + np.sqrt(disc)) / hc
                                 spl[nspl] = k
