@@ -12,7 +12,7 @@ anything a standard publisher sends is still understood.
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -208,3 +208,19 @@ def block_records(raw: bytes) -> list[tuple[int, bytes]]:
         out.append((kind, raw[off:off + k]))
         off += k
     return out
+
+
+def split_block(raw: bytes, last: int, needs: tuple[int, ...],
+                  stamp: Callable[[bytes], int]) -> list[tuple[int, dict[int, bytes]]]:
+    """The samples of a serialised block: the records up to each record of kind ``last`` are one sample's
+    ``{kind: bytes}``, kept when it has every kind in ``needs``, keyed by ``stamp(that last record)`` (ns).
+    Raises ValueError when the message is not a block."""
+    parts: list[tuple[int, dict[int, bytes]]] = []
+    part: dict[int, bytes] = {}
+    for kind, rec in block_records(raw):
+        part[kind] = rec
+        if kind == last:
+            if all(k in part for k in needs):
+                parts.append((stamp(rec), part))
+            part = {}
+    return parts

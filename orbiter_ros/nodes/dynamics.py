@@ -38,7 +38,7 @@ from orbiter_ros.nodes._codec import (
     JointStateDecoder,
     JointStateEncoder,
     WrenchCodec,
-    block_records,
+    split_block,
     stamp_of,
 )
 from orbiter_ros.nodes._ros import ERROR, WARN
@@ -93,18 +93,10 @@ class Dynamics(SampleNode):
         """A block from pressure_ingest: each sample's crank and loads messages."""
         self.meter.takes += 1
         try:
-            recs = block_records(raw)
+            parts = split_block(raw, LOADS, (CRANK,), stamp_of)
         except ValueError as e:
             self.health.problem(f"{INGEST_BLOCK_TOPIC}: {e}", ERROR)
             return
-        parts: list[tuple[int, dict[int, bytes]]] = []
-        part: dict[int, bytes] = {}
-        for kind, rec in recs:
-            part[kind] = rec
-            if kind == LOADS:
-                if CRANK in part:
-                    parts.append((stamp_of(rec), part))
-                part = {}
         self.put_many(0, parts)
 
     def process_sample(self, ns: int, raws: list[Any]) -> None:

@@ -37,7 +37,7 @@ from orbiter_ros.nodes._codec import (
     ChannelPicker,
     JointStateDecoder,
     JointStateEncoder,
-    block_records,
+    split_block,
 )
 from orbiter_ros.nodes._ros import ERROR
 from orbiter_ros.pipeline import MonitorStage
@@ -154,18 +154,10 @@ class Monitor(SampleNode):
         """A block from dynamics: each sample's (loads, state, contact, timing) is this sample's input 0."""
         self.meter.takes += 1
         try:
-            recs = block_records(raw)
+            parts = split_block(raw, TIMING, (STATE, CONTACT), lambda rec: int(TIMING_REC.unpack(rec)[0]))
         except ValueError as e:
             self.health.problem(f"{DYNAMICS_BLOCK_TOPIC}: {e}", ERROR)
             return
-        parts: list[tuple[int, dict[int, bytes]]] = []
-        part: dict[int, bytes] = {}
-        for kind, rec in recs:
-            part[kind] = rec
-            if kind == TIMING:
-                if STATE in part and CONTACT in part:
-                    parts.append((TIMING_REC.unpack(rec)[0], part))
-                part = {}
         self.put_many(0, parts)
 
     def process_sample(self, ns: int, raws: list[Any]) -> None:
