@@ -147,7 +147,9 @@ class IngestStage:
             prev_ns[0], prev_om[0] = self._prev
         self._prev = (int(stamp_ns[-1]), float(om[-1]))
         dt = (stamp_ns - prev_ns).astype(np.float64) * 1e-9
-        with np.errstate(invalid="ignore", divide="ignore"):
+        # an absurd speed step over a tiny interval overflows to ±inf: the loads become non-finite and the
+        # dynamics stage rejects the sample by name (no warning noise here)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             a = np.where(dt > 0, (om - prev_om) / np.where(dt > 0, dt, 1.0), 0.0)
         return a
 

@@ -216,3 +216,24 @@ def test_row_screening_matches_unscreened(reference_design, scheme):
     for f in ("q", "qd", "contact_force_N"):
         x, y = getattr(a, f)[:n], getattr(b, f)[:n]
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12 * np.abs(y).max())
+
+
+def test_step_acceleration_lcp_equals_the_function(reference_design):
+    """The acceleration LCP is written out in the step (speed) and kept as ``_acc_lcp`` for (re)initialisation:
+    a repeated stamp re-initialises the acceleration at the same state, so both must agree (to round-off: the
+    step interpolates the loads, ``L0 + (L1 − L0)·1``, the re-initialisation takes ``L1``)."""
+    s = OrbiterSolver(reference_design)
+    w = 2 * math.pi * 60
+    s.reset(0.0, 0.0, w)
+    n_checked = 0
+    for i in range(1, 400):
+        t = i / 1080
+        th = math.fmod(w * t, 2 * math.pi)
+        loads = (300 + 80 * math.sin(th), 3 * math.cos(th), 3 * math.sin(th))
+        r = s.advance_to(t, th, w, *loads)
+        if i % 7 == 0 and r.active_points.sum() > 0:
+            again = s.advance_to(t, th, w, *loads)
+            np.testing.assert_allclose(again.qdd, r.qdd, rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(again.contact_force_N, r.contact_force_N, rtol=1e-12, atol=1e-9)
+            n_checked += 1
+    assert n_checked > 20

@@ -1008,7 +1008,8 @@ def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.
                         st, nsup = 0, 0
                     else:
                         # _acc_lcp's body, written out (a call with its ~45 exploded array arguments cost about as
-                        # much as the work; numba's IR inliner refuses it): same arithmetic, same order
+                        # much as the work; numba's IR inliner refuses it): same arithmetic, same order; kept equal
+                        # to the function by test_step_acceleration_lcp_equals_the_function
                         for r_ in range(3):
                             tmp3[r_] = F1[r_] - (Cm[r_, 0] * v1[0] + Cm[r_, 1] * v1[1] + Cm[r_, 2] * v1[2]) \
                                 - (Km[r_, 0] * q1[0] + Km[r_, 1] * q1[1] + Km[r_, 2] * q1[2])
