@@ -21,7 +21,7 @@ from rclpy.qos import QoSProfile
 
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.model.design import Design, load_design
-from orbiter_ros.nodes._codec import BlockWriter, stamp_of
+from orbiter_ros.nodes._codec import BlockWriter, split_block, stamp_of
 from orbiter_ros.nodes._ros import ERROR, STATS_PREFIX, CpuMeter, Health, StampSync, declare_queue_depth, spin
 
 BAD_SAMPLE_ERRORS = (OrbiterError, ValueError, KeyError, IndexError, struct.error)
@@ -192,8 +192,21 @@ class SampleNode(Node):
         self.health.count("samples_out")
 
     def process_sample(self, ns: int, raws: list[bytes]) -> None:
-        """Decode, compute and publish one complete sample (raise on bad data: nothing is published)."""
-        raise NotImplementedError
+        """Decode, compute and publish one complete sample (raise on bad data: nothing is published);
+        default: :meth:`process_batch` of that one sample."""
+        self.process_batch([(ns, raws)])
+
+    def take_block(self, raw: bytes, topic: str, last: int, needs: tuple[int, ...],
+                   stamp: Callable[[bytes], int]) -> None:
+        """A block on ``topic``: its samples (:func:`~orbiter_ros.nodes._codec.split_block`) become input 0;
+        a malformed block is a diagnostic naming the topic, nothing else."""
+        self.meter.takes += 1
+        try:
+            parts = split_block(raw, last, needs, stamp)
+        except ValueError as e:
+            self.health.problem(f"{topic}: {e}", ERROR)
+            return
+        self.put_many(0, parts)
 
     def emit(self, pub: Any, raw: bytes) -> None:
         """Publish serialised bytes on ``pub`` (counted for the CPU report)."""

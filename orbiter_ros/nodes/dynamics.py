@@ -38,10 +38,9 @@ from orbiter_ros.nodes._codec import (
     JointStateDecoder,
     JointStateEncoder,
     WrenchCodec,
-    split_block,
     stamp_of,
 )
-from orbiter_ros.nodes._ros import ERROR, WARN
+from orbiter_ros.nodes._ros import WARN
 from orbiter_ros.pipeline import DynamicsStage
 from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, LoadChunk
 
@@ -91,16 +90,7 @@ class Dynamics(SampleNode):
 
     def _on_block(self, raw: bytes) -> None:
         """A block from pressure_ingest: each sample's crank and loads messages."""
-        self.meter.takes += 1
-        try:
-            parts = split_block(raw, LOADS, (CRANK,), stamp_of)
-        except ValueError as e:
-            self.health.problem(f"{INGEST_BLOCK_TOPIC}: {e}", ERROR)
-            return
-        self.put_many(0, parts)
-
-    def process_sample(self, ns: int, raws: list[Any]) -> None:
-        self.process_batch([(ns, raws)])
+        self.take_block(raw, INGEST_BLOCK_TOPIC, LOADS, (CRANK,), stamp_of)
 
     def process_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
         """Advance over the samples (one stage call), then publish each sample's state and contact."""

@@ -37,9 +37,7 @@ from orbiter_ros.nodes._codec import (
     ChannelPicker,
     JointStateDecoder,
     JointStateEncoder,
-    split_block,
 )
-from orbiter_ros.nodes._ros import ERROR
 from orbiter_ros.pipeline import MonitorStage
 from orbiter_ros.records import FAMILIES, ContactEvent, StateChunk
 
@@ -152,16 +150,7 @@ class Monitor(SampleNode):
 
     def _on_block(self, raw: bytes) -> None:
         """A block from dynamics: each sample's (loads, state, contact, timing) is this sample's input 0."""
-        self.meter.takes += 1
-        try:
-            parts = split_block(raw, TIMING, (STATE, CONTACT), lambda rec: int(TIMING_REC.unpack(rec)[0]))
-        except ValueError as e:
-            self.health.problem(f"{DYNAMICS_BLOCK_TOPIC}: {e}", ERROR)
-            return
-        self.put_many(0, parts)
-
-    def process_sample(self, ns: int, raws: list[Any]) -> None:
-        self.process_batch([(ns, raws)])
+        self.take_block(raw, DYNAMICS_BLOCK_TOPIC, TIMING, (STATE, CONTACT), lambda rec: int(TIMING_REC.unpack(rec)[0]))
 
     def process_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
         """Wobble, events and model-vs-measured of the samples (one stage call), then each sample's outputs."""

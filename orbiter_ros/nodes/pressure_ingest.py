@@ -56,9 +56,6 @@ class PressureIngest(SampleNode):
         # the dynamics node's input: crank and loads per sample
         self.enable_blocks(INGEST_BLOCK_TOPIC, batch_inputs=True)
 
-    def process_sample(self, ns: int, raws: list[bytes]) -> None:
-        self.process_batch([(ns, raws)])
-
     def process_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
         """Loads of the samples (one stage call), then each sample's ``/orbiter/loads``."""
         n = len(samples)
