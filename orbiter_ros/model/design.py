@@ -434,7 +434,7 @@ class GasLoadDesign:
 @dataclass(frozen=True)
 class SolverSettings:
     """Time-integration settings: scheme, nominal step in crank degrees, hard bound in seconds, impact location
-    (split a step at a contact family's closing time: second-order impacts, ≈ +25 % solver time on the bags)."""
+    (split a step at a contact family's closing time: second-order impacts, 25-35 % more solver time on the bags)."""
 
     scheme: str = "stabilised"
     step_deg: float = 1.0
