@@ -106,8 +106,8 @@ class IngestStage:
         self.process(RigChunk(np.zeros(1, np.int64), np.zeros(1), np.zeros(1), np.zeros(1), self.names, p))
         self.reset()
 
-    def process(self, rig: RigChunk) -> LoadChunk:
-        """Loads for every sample of ``rig`` (raises InputDataError on a bad pressure)."""
+    def check(self, rig: RigChunk) -> None:
+        """Raise InputDataError naming the first bad pressure, crank angle or shaft speed (changes nothing)."""
         check_pressures(rig.stamp_ns, rig.pressure_names, rig.pressures_pa, self.topic)
         om = rig.omega_rad_s
         if not np.isfinite(om).all() or not np.isfinite(rig.crank_rad).all():
@@ -123,6 +123,11 @@ class IngestStage:
             i = int(np.flatnonzero(om < 0)[0])
             raise InputDataError(f"/rig/crank: velocity[0] (shaft speed), {_stamp(int(rig.stamp_ns[i]))}: "
                                  f"{float(om[i]):g} rad/s is negative (reverse rotation is outside the model)")
+
+    def process(self, rig: RigChunk) -> LoadChunk:
+        """Loads for every sample of ``rig`` (raises InputDataError on a bad pressure, crank angle or speed)."""
+        self.check(rig)
+        om = rig.omega_rad_s
         alpha = self._alpha(rig.stamp_ns, om)
         p = {n: rig.pressures_pa[:, j] for n, j in self._cols}
         pbc = rig.pressures_pa[:, self._i_bc]
@@ -194,18 +199,26 @@ class DynamicsStage:
         self.reset()
         self.notes.clear()
 
+    def check_stamps(self, stamp_ns: np.ndarray) -> None:
+        """Raise InputDataError at the first repeated or out-of-order stamp (changes nothing)."""
+        if len(stamp_ns) == 0:
+            return
+        prev = np.concatenate([[self._last_ns], stamp_ns[:-1]])
+        bad = stamp_ns <= prev
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            kind = "repeated" if stamp_ns[i] == prev[i] else "out-of-order"
+            raise InputDataError(f"/rig/crank: {_stamp(int(stamp_ns[i]))}: {kind} stamp "
+                                 f"(previous {_stamp(int(prev[i]))})")
+
     def process(self, loads: LoadChunk) -> StateChunk:
         """States for every sample of ``loads`` (which carries each sample's crank angle and speed)."""
         n = len(loads)
         st = loads.stamp_ns
         if n == 0:
             return self._empty()
+        self.check_stamps(st)
         prev = np.concatenate([[self._last_ns], st[:-1]])
-        bad = st <= prev
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            kind = "repeated" if st[i] == prev[i] else "out-of-order"
-            raise InputDataError(f"/rig/crank: {_stamp(int(st[i]))}: {kind} stamp (previous {_stamp(int(prev[i]))})")
         F = loads.values[:, :3]
         if not np.isfinite(F).all():
             i = int(np.flatnonzero(~np.isfinite(F).all(axis=1))[0])
@@ -273,14 +286,18 @@ class MonitorStage:
     def has_probes(self) -> bool:
         return len(self.probe_names) >= 3
 
+    def check_probes(self, stamp_ns: np.ndarray, probes_m: np.ndarray | None) -> None:
+        """Raise InputDataError naming the first non-finite probe reading (changes nothing)."""
+        if self.has_probes and probes_m is not None and not np.isfinite(probes_m).all():
+            i, j = (int(v) for v in np.argwhere(~np.isfinite(probes_m))[0])
+            raise InputDataError(f"/rig/probes: channel {self.probe_names[j]!r}, {_stamp(int(stamp_ns[i]))}: "
+                                 "value not finite")
+
     def process(self, state: StateChunk, probes_m: np.ndarray | None = None) -> MonitorChunk:
         mag, ang = tilt(state.q)
         meas = err = None
         if self.has_probes and probes_m is not None:
-            if not np.isfinite(probes_m).all():
-                i, j = (int(v) for v in np.argwhere(~np.isfinite(probes_m))[0])
-                raise InputDataError(f"/rig/probes: channel {self.probe_names[j]!r}, "
-                                     f"{_stamp(int(state.stamp_ns[i]))}: value not finite")
+            self.check_probes(state.stamp_ns, probes_m)
             from orbiter_ros.model.geometry import orbit_centre_m
             from orbiter_ros.model.probes import reconstruct_q
 
@@ -327,6 +344,11 @@ class Pipeline:
         self.monitor = MonitorStage(design, probe_names)
 
     def process(self, rig: RigChunk) -> PipelineOutput:
+        # every raw-input check of the three stages first, so that a bad sample raises before any stage has
+        # changed its state (split_valid relies on it)
+        self.ingest.check(rig)
+        self.dynamics.check_stamps(rig.stamp_ns)
+        self.monitor.check_probes(rig.stamp_ns, rig.probes_m)
         loads = self.ingest.process(rig)
         state = self.dynamics.process(loads)
         mon = self.monitor.process(state, rig.probes_m)
@@ -336,9 +358,11 @@ class Pipeline:
     def split_valid(self, rig: RigChunk) -> tuple[RigChunk | None, InputDataError | None]:
         """The samples before the first bad one, and that sample's error (``None`` when all are good).
 
-        The stages check their input before they change any state, so a chunk that fails can be cut at
-        its first bad sample and the good prefix processed: a replay that stops on bad input keeps every
-        sample before it. Found by bisection over the stages' own checks on a throw-away copy.
+        :meth:`process` checks the raw input of every stage before any stage changes its state, so a chunk
+        that fails on bad input can be cut at its first bad sample and the good prefix processed: a replay
+        that stops on bad input keeps every sample before it. Found by bisection over the stages' own checks
+        on a throw-away copy. (A load made non-finite from finite inputs is caught by the dynamics stage
+        after ingest has moved on: then the bisection may not find the prefix, and the error stands.)
         """
         import copy
 

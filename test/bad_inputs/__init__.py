@@ -175,6 +175,11 @@ def _set_pressure(value: float, ch: int = 1) -> Callable[[RigData], RigData]:
     return m
 
 
+def _nan_probe(d: RigData) -> RigData:
+    d.probes_m[BAD, 1] = float("nan")
+    return d
+
+
 def _repeat_stamp(d: RigData) -> RigData:
     d.log_ns = d.stamp_ns.copy()
     d.stamp_ns[BAD] = d.stamp_ns[BAD - 1]
@@ -239,6 +244,8 @@ BAG_CASES: list[BagCase] = [
             (P, "'t2'", f"sample {BAD}"), (P, "'t2'", f"sample {BAD}")),
     BagCase("absurd-pressure", _bag(_set_pressure(5.0e9)), "error", "error",
             (P, "'t2'", f"sample {BAD}"), (P, "'t2'", f"sample {BAD}")),
+    BagCase("nan-probe", _bag(_nan_probe), "error", "error", ("/rig/probes", "'p2'", f"sample {BAD}"),
+            ("/rig/probes", "'p2'", f"sample {BAD}")),
     BagCase("repeated-stamp", _bag(_repeat_stamp), "error", "error", ("repeated", f"sample {BAD}"),
             ("repeated", f"sample {BAD}")),
     BagCase("out-of-order-stamp", _bag(_swap_stamps), "error", "error", ("out-of-order", f"sample {BAD + 1}"),
