@@ -45,14 +45,14 @@ _LEVEL_OK = int.from_bytes(DiagnosticStatus.OK, "little")  # rclpy gives byte co
 
 
 class LiveRerun:
-    """Buffers a node's samples and logs them to Rerun in small chunks (columnar logging is per chunk)."""
+    """A node's samples to Rerun, gathered ``every`` samples per logging call (Rerun's cost is per call)."""
 
     def __init__(self, design: Any, target: str, probe_names: tuple[str, ...], every: int = 54) -> None:
         from pathlib import Path
 
         from orbiter_ros.adapters.rerun_log import RerunLogger
 
-        self.log = RerunLogger(design, application_id="orbiter_ros_monitor")
+        self.log = RerunLogger(design, application_id="orbiter_ros_monitor", batch_samples=every)
         if target == "spawn":
             self.log.start(spawn=True)
         elif target == "connect":
@@ -65,39 +65,11 @@ class LiveRerun:
             raise OrbiterError(f"parameter 'rerun' must be '', 'spawn', 'connect', 'connect:URL' or a .rrd path; "
                                f"got {target!r}")
         self.log.log_static((), probe_names)
-        self.every = every
-        self.buf: list[tuple[StateChunk, Any]] = []
 
     def add(self, st: StateChunk, mon: Any) -> None:
-        self.buf.append((st, mon))
-        if len(self.buf) >= self.every:
-            self.flush()
-
-    def flush(self) -> None:
-        if not self.buf:
-            return
-        from dataclasses import fields
-
-        def cat(items: list[Any]) -> Any:
-            first = items[0]
-            kw: dict[str, Any] = {}
-            for f in fields(first):
-                vals = [getattr(x, f.name) for x in items]
-                if isinstance(vals[0], np.ndarray):
-                    kw[f.name] = np.concatenate(vals)
-                elif isinstance(vals[0], list):
-                    kw[f.name] = [e for v in vals for e in v]
-                else:
-                    kw[f.name] = vals[0]
-            return type(first)(**kw)
-
-        st = cat([b[0] for b in self.buf])
-        mon = cat([b[1] for b in self.buf])
-        self.buf = []
         self.log.log_chunk(None, None, st, mon)
 
     def close(self) -> None:
-        self.flush()
         self.log.close()
 
 
