@@ -176,7 +176,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                             results = ResultsBag(out / "results", pipe.monitor.has_probes,
                                                  {"producer": "orbiter replay", "source_bag": str(bag)})
                         rr = _start_rerun(design, opts, rig.pressure_names, probes)
-                        acc = _start_report(design, opts)
+                        acc = _start_report(design, opts, pipe.monitor.events.threshold_N)
                         tm["setup_s"] += clock() - t0
                     if rig is not None and opts.max_samples and n_read + len(rig) >= opts.max_samples:
                         rig = rig.slice(0, opts.max_samples - n_read)
@@ -376,9 +376,9 @@ def _start_rerun(design: Design, opts: ReplayOptions, pressure_names: tuple[str,
     return lg
 
 
-def _start_report(design: Design, opts: ReplayOptions) -> Any:
+def _start_report(design: Design, opts: ReplayOptions, contact_threshold_N: float) -> Any:
     if not opts.report:
         return None
     from orbiter_ros.report import ReportAccumulator
 
-    return ReportAccumulator(design)
+    return ReportAccumulator(design, contact_threshold_N=contact_threshold_N)
