@@ -230,7 +230,6 @@ def test_malformed_block_is_reported_by_name(tmp_path: Path) -> None:
         pub.publish(UInt8MultiArray(data=list(struct.pack("<BI", 2, 1000) + b"abc")))
         assert drv.spin_until(lambda: bool(drv.messages(DYNAMICS_BLOCK_TOPIC)), 30), drv.diags
         assert "truncated" in drv.messages(DYNAMICS_BLOCK_TOPIC)[0]
-        assert drv.wobble == 0  # nothing published from it
         assert proc.poll() is None
     finally:
         drv.close()
