@@ -37,14 +37,11 @@ the same kernel, bit-identical results).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from numba import njit
-from numba.core import cgutils, types
-from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from orbiter_ros.errors import SolverError
@@ -115,34 +112,8 @@ _ERR_TEXT = {
 # --------------------------------------------------------------------------------------------
 # compiled kernel
 # --------------------------------------------------------------------------------------------
-@intrinsic
-def _unmanaged_intrinsic(typingctx, arr):  # type: ignore[no-untyped-def]
-    """The same array (data, shape, strides) without its NRT meminfo: a borrowed view.
-
-    Numba increfs/decrefs every array argument of a non-inlined call with an atomic add on its
-    meminfo (≈ 9 ns each, two per argument, ~150 per contact step); on a null meminfo those are a
-    null check. Only for arrays that outlive the call they are used in (the kernel's arguments).
-    """
-    if not isinstance(arr, types.Array):
-        return None
-
-    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
-        a = cgutils.create_struct_proxy(sig.args[0])(context, builder, value=args[0])
-        out = cgutils.create_struct_proxy(sig.return_type)(context, builder)
-        out.meminfo = cgutils.get_null_value(a.meminfo.type)
-        out.parent = cgutils.get_null_value(a.parent.type)
-        out.nitems = a.nitems
-        out.itemsize = a.itemsize
-        out.data = a.data
-        out.shape = a.shape
-        out.strides = a.strides
-        return out._getvalue()
-
-    return arr(arr), codegen
-
-
-_unmanaged = cast(Callable[[Any], Any], _unmanaged_intrinsic)
-
+_NO_NRT: dict[str, Any] = {"_nrt": False}
+"""numba's option for a function compiled without NRT reference counting (for code that allocates nothing)."""
 
 @njit(cache=True, inline="always")
 def gen_force(P: F64, Fz: float, Mx: float, My: float, psi: float, psid: float, psidd: float, out: F64) -> None:
@@ -481,24 +452,18 @@ def _closed_list(g1: F64, closed: NDArray[np.bool_], just: NDArray[np.bool_], cl
     return ncl, nj
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, **_NO_NRT)
 def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.int64],
                    WB: NDArray[np.bool_], X: F64, OF: F64, OM: NDArray[np.bool_], ON: NDArray[np.int64]) -> None:
-    """Borrowed (meminfo-free) views of the arguments, then :func:`_advance` (no refcount atomics inside)."""
-    _advance(_unmanaged(P), _unmanaged(MT), _unmanaged(RW), _unmanaged(S), _unmanaged(WF), _unmanaged(WA),
-             _unmanaged(WI), _unmanaged(WB), _unmanaged(X), _unmanaged(OF), _unmanaged(OM), _unmanaged(ON))
-
-
-@njit(cache=True)
-def _advance(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.int64],
-             WB: NDArray[np.bool_], X: F64, OF: F64, OM: NDArray[np.bool_], ON: NDArray[np.int64]) -> None:
     """Advance the state through the samples ``X`` (N×6: t, crank, speed, F_z, M_x, M_y); see :class:`OrbiterSolver`.
 
     ``P`` parameters, ``MT`` matrices (M, C, K, M⁻¹, mass-metric factor, the cache of ``K_eff`` for the
     current step ``h``, work), ``RW`` constant rows, ``S`` state; ``WF``/``WA``/``WI``/``WB`` preallocated
     work (also holding the persistent multipliers, closed and warm-start sets); per-sample outputs in
     ``OF`` (packed floats, layout ``_O_*``), ``OM`` (closed mask), ``ON`` (closed points per family,
-    substeps). Allocates nothing. Errors: ``S[_S_ERR]`` and the state restored to the last good sample.
+    substeps). Allocates nothing, so it is compiled without NRT reference counting (``_nrt=False``): numba
+    would otherwise wrap every array use of the inlined helpers in atomic incref/decref calls, ~27 % of the
+    step's time on the bundled bag. Errors: ``S[_S_ERR]`` and the state restored to the last good sample.
 
     Rows screening (``P[_P_SCREEN]``): the position QP sees only the rows whose gap at the
     unconstrained minimiser is below ``P[_P_MARGIN]`` plus the previously closed and warm rows; the
