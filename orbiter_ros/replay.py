@@ -296,8 +296,9 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     return summary
 
 
-RERUN_BATCH_SAMPLES = 1024
-"""Samples gathered per Rerun logging call (the pipeline's chunks are smaller; Rerun's cost is per call)."""
+RERUN_BATCH_SAMPLES = 4096
+"""Samples gathered per Rerun logging call (the pipeline's chunks are smaller; Rerun's cost is per call: on
+the bundled bag 9.5 µs/sample at 1024, 6.7 at 4096; the gathered chunks hold a few MB)."""
 _SWITCH_INTERVAL_S = 1e-4
 """The interpreter's thread switch interval during a threaded replay (default 5 ms): the dynamics thread
 takes the GIL back within this after each compiled (GIL-free) solver call."""

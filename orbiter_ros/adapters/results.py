@@ -16,6 +16,7 @@ exactly as the per-message path would (the files are byte-identical: checked in
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections import defaultdict
 from collections.abc import Sequence
@@ -42,51 +43,50 @@ def diagnostic_array_cdr(stamp_ns: int, frame_id: str,
                          statuses: Sequence[tuple[int, str, str, str, Sequence[tuple[str, str]]]]) -> bytes:
     """CDR (little endian) of a ``diagnostic_msgs/DiagnosticArray``: header, then per status ``(level,
     name, message, hardware_id, key-values)``; the bytes of rosbags' ``serialize_cdr`` (checked in
-    ``test/test_replay.py``), without building message objects (~1 µs instead of ~18 µs per status).
+    ``test/test_replay.py``), without building message objects (~0.5 µs instead of ~18 µs per string).
+
+    CDR aligns each string's uint32 length to 4 bytes, counted after the 4-byte encapsulation header.
     """
-    parts: list[bytes] = []
-    pos = 0  # bytes after the encapsulation header (CDR alignment is relative to it)
+    out = bytearray(b"\x00\x01\x00\x00")
     pk = struct.pack
-
-    def string(t: str) -> None:
-        nonlocal pos
-        e = t.encode()
-        pad = -pos % 4
-        parts.append(_ZEROS[:pad] + pk("<I", len(e) + 1) + e + b"\x00")
-        pos += pad + 5 + len(e)
-
-    def fixed(t: str) -> None:  # a recurring string (status names, hardware id, keys): its bytes cached
-        nonlocal pos
-        body = _CDR_STRINGS.get(t)
-        if body is None:
-            e = t.encode()
-            body = pk("<I", len(e) + 1) + e + b"\x00"
-            if len(_CDR_STRINGS) < 256:  # bounded (any name can come in)
-                _CDR_STRINGS[t] = body
-        pad = -pos % 4
-        parts.append(_ZEROS[:pad] + body)
-        pos += pad + len(body)
-
+    cache = _CDR_STRINGS
+    zeros = _ZEROS
     sec = stamp_ns // 1_000_000_000
-    parts.append(pk("<iI", sec, stamp_ns - sec * 1_000_000_000))
-    pos = 8
-    string(frame_id)
-    pad = -pos % 4
-    parts.append(_ZEROS[:pad] + pk("<I", len(statuses)))
-    pos += pad + 4
+    out += pk("<iI", sec, stamp_ns - sec * 1_000_000_000)
+    e = frame_id.encode()
+    out += pk("<I", len(e) + 1)
+    out += e
+    out += b"\x00"
+    out += zeros[:-(len(out) - 4) % 4]
+    out += pk("<I", len(statuses))
     for level, name, message, hw, kv in statuses:
-        parts.append(bytes((level & 0xFF,)))
-        pos += 1
-        fixed(name)
-        string(message)
-        fixed(hw)
-        pad = -pos % 4
-        parts.append(_ZEROS[:pad] + pk("<I", len(kv)))
-        pos += pad + 4
+        out.append(level & 0xFF)
+        for t in (name, message, hw):
+            out += zeros[:-(len(out) - 4) % 4]
+            body = cache.get(t)
+            if body is None:
+                e = t.encode()
+                body = pk("<I", len(e) + 1) + e + b"\x00"
+                if t is not message and len(cache) < 256:  # recurring strings (names, hardware id): bounded
+                    cache[t] = body
+            out += body
+        out += zeros[:-(len(out) - 4) % 4]
+        out += pk("<I", len(kv))
         for k, v in kv:
-            fixed(k)
-            string(v)
-    return b"\x00\x01\x00\x00" + b"".join(parts)
+            out += zeros[:-(len(out) - 4) % 4]
+            body = cache.get(k)
+            if body is None:
+                ek = k.encode()
+                body = pk("<I", len(ek) + 1) + ek + b"\x00"
+                if len(cache) < 256:
+                    cache[k] = body
+            out += body
+            out += zeros[:-(len(out) - 4) % 4]
+            ev = v.encode()
+            out += pk("<I", len(ev) + 1)
+            out += ev
+            out += b"\x00"
+    return bytes(out)
 
 
 _ZEROS = bytes(8)
@@ -262,6 +262,11 @@ class _McapBlockWriter:
         st.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
+RESULTS_ZSTD_LEVEL = 1
+"""zstd level of the results bag's MCAP chunks (rosbags' default is 3): 1.3 ms/MB instead of 2.2 on the
+replay's messages, compression ratio 3.7 instead of 3.9."""
+
+
 class ResultsBag:
     """Writes the output topics of the node suite for chunks of samples (sample-major order)."""
 
@@ -270,6 +275,9 @@ class ResultsBag:
         self.path = Path(path)
         self.w = BagWriter(self.path, "mcap", custom_data=custom_data or {"producer": "orbiter replay"})
         self.w.__enter__()
+        st: Any = getattr(self.w._w, "storage", None)
+        if st is not None and getattr(st, "compression", "") == "zstd":  # 1.3 ms/MB at level 1, 2.2 at 3
+            st.compressor = functools.partial(st.compressor, level=RESULTS_ZSTD_LEVEL)
         self.with_measured = with_measured
         ty = {t.name: t.msgtype for t in outputs.OUTPUT_TOPICS}
         self.conn = {t: self.w.add_topic(t, ty[t]) for t in (outputs.LOADS_TOPIC, outputs.STATE_TOPIC,
