@@ -75,3 +75,21 @@ def test_causal(setup) -> None:
     b = CausalReconstruction(tm, tm.names).pressures(th, p2, fb)
     np.testing.assert_array_equal(a[:per_rev * 2 + 5], b[:per_rev * 2 + 5])
     assert not np.array_equal(a[per_rev * 2 + 5:], b[per_rev * 2 + 5:])
+
+
+def test_interp1_equals_numpy_interp() -> None:
+    """The kernel's allocation-free scalar interpolation gives np.interp's bits (ends, knots, NaN, flat runs)."""
+    from orbiter_ros.model.reconstruct import _interp1
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for trial in range(2000):
+        n = int(rng.integers(1, 25))
+        xp = np.sort(rng.uniform(0.0, 10.0, n))
+        fp = np.full(n, 3.0) if trial % 7 == 0 else rng.normal(size=n)
+        pad_x, pad_f = np.append(xp, 99.0), np.append(fp, 7.0)  # the kernel passes longer buffers and n
+        for x in [*rng.uniform(-1.0, 11.0, 4), *xp[:2], xp[-1], np.nan]:
+            want, got = np.interp(x, xp, fp), _interp1(float(x), pad_x, pad_f, n)
+            assert got == want or (np.isnan(got) and np.isnan(want)), (x, n)
+            checked += 1
+    assert checked > 10000

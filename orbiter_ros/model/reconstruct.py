@@ -40,6 +40,38 @@ def _ages(kind: int, off: float, th: float, theta_d: float, ncmax: int) -> float
     return th + off
 
 
+@njit(cache=True, inline="always")
+def _interp1(x: float, xp: F64, fp: F64, n: int) -> float:
+    """``np.interp(x, xp[:n], fp[:n])`` for a scalar ``x`` (``xp`` ascending, ``n >= 1``), the same arithmetic
+    as numba's (NumPy's) without its two array allocations per call (which were most of the kernel's time)."""
+    if n == 1:
+        return fp[0]
+    if x != x:
+        return x
+    if x > xp[n - 1]:
+        return fp[n - 1]
+    if x < xp[0]:
+        return fp[0]
+    lo = 0
+    hi = n  # the last j with xp[j] <= x
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if x >= xp[mid]:
+            lo = mid + 1
+        else:
+            hi = mid
+    j = lo - 1
+    if j == n - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    r = slope * (x - xp[j]) + fp[j]
+    if r != r:
+        r = slope * (x - xp[j + 1]) + fp[j + 1]
+        if r != r and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r
+
+
 @njit(cache=True, nogil=True)
 def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: NDArray[np.int64],
             kind: NDArray[np.int64], off: F64, theta_d: float, ncmax: int, age_bin: float,
@@ -115,7 +147,7 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
                 out[k, j] = fallback[k]
         else:
             for j in range(nch):
-                out[k, j] = np.interp(_ages(kind[j], off[j], tm, theta_d, ncmax), xs[:nf], ys[:nf])
+                out[k, j] = _interp1(_ages(kind[j], off[j], tm, theta_d, ncmax), xs, ys, nf)
         for j in range(nch):
             if c[j] > 0:
                 out[k, j] = s[j] / c[j]
