@@ -8,12 +8,13 @@ What is timed (wall clock, ``time.perf_counter``; ``summary["timings"]`` of orbi
   static equilibrium), opening the results bag and the ``.rrd``;
 - per replay, the **streaming loop** (wall clock): reading the bag + pipeline (ingest, dynamics,
   monitor) + results bag + Rerun recording + report accumulation, including closing the results
-  bag and flushing the ``.rrd``. The pipeline runs on its own thread (the compiled dynamics stage
+  bag and flushing the ``.rrd``. The dynamics stage runs on its own thread (a compiled solver call that
   releases the GIL) overlapped with the rest, so the loop's parts on the replay thread are printed
-  (read, wait = waiting for the pipeline, results bag, rerun, report) and the pipeline thread's own
-  time beside them. This is what scales with the bag length, and the headline
-  ``replay_realtime_factor`` is its real-time factor (data duration / loop time) on the slowest bag;
-  the same replays with the pipeline on the replay thread (``threaded=False``) are printed as the
+  (read, wait = waiting for the dynamics thread, pipeline_main = checks + ingest + monitor, results
+  bag, rerun, report) and the dynamics thread's own time beside them. This is what scales with the
+  bag length, and the headline ``replay_realtime_factor`` is its real-time factor (data duration /
+  loop time) on the slowest bag;
+  the same replays with the dynamics on the replay thread (``threaded=False``) are printed as the
   sequential reference;
 - per replay, the plots (the three PNGs), and the end-to-end figure (set-up + loop + plots);
 - once, a cold ``orbiter replay`` process on the default bag (interpreter start to exit).
@@ -41,8 +42,8 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 BAGS = ("steady-high-load-a", "steady-high-load-b", "startup")
-PARTS = ("read_s", "wait_s", "results_bag_s", "rerun_s", "report_s")
-"""The streaming loop's parts on the replay thread (``wait_s``: waiting for the pipeline's thread)."""
+PARTS = ("read_s", "wait_s", "pipeline_main_s", "results_bag_s", "rerun_s", "report_s")
+"""The streaming loop's parts on the replay thread (``wait_s``: waiting for the dynamics thread)."""
 
 
 def cpu_model() -> str:
@@ -140,11 +141,11 @@ def main() -> int:
                 tm, n = best["timings"], best["samples"]
                 per = {p: tm[p] / n * 1e6 for p in PARTS}
                 (rows if threaded else seq).append((name, best))
-                print(f"  {name} ({'pipeline thread' if threaded else 'sequential'}): {n} samples, "
+                print(f"  {name} ({'dynamics thread' if threaded else 'sequential'}): {n} samples, "
                       f"{best['duration_s']:.3f} s of data; streaming loop {tm['stream_s']:.3f} s "
                       f"= {best['stream_realtime_factor']:.2f}x real time ({tm['stream_s'] / n * 1e6:.1f} us/sample; "
                       "replay thread: " + ", ".join(f"{p[:-2]} {v:.1f}" for p, v in per.items())
-                      + f"; pipeline {tm['pipeline_s'] / n * 1e6:.1f}); set-up {tm['setup_s']:.2f} s, plots "
+                      + f"; dynamics thread {tm['pipeline_s'] / n * 1e6:.1f}); set-up {tm['setup_s']:.2f} s, plots "
                       f"{tm['plots_s']:.2f} s; end to end {tm['total_s']:.2f} s = "
                       f"{best['realtime_factor']:.2f}x real time")
         cost = results_bag_cost(captured, tmp)

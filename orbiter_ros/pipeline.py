@@ -199,11 +199,12 @@ class DynamicsStage:
         self.reset()
         self.notes.clear()
 
-    def check_stamps(self, stamp_ns: np.ndarray) -> None:
-        """Raise InputDataError at the first repeated or out-of-order stamp (changes nothing)."""
+    def check_stamps(self, stamp_ns: np.ndarray, last_ns: int | None = None) -> None:
+        """Raise InputDataError at the first repeated or out-of-order stamp (changes nothing); ``last_ns``: the
+        stamp before the chunk (default: the last one this stage processed)."""
         if len(stamp_ns) == 0:
             return
-        prev = np.concatenate([[self._last_ns], stamp_ns[:-1]])
+        prev = np.concatenate([[self._last_ns if last_ns is None else last_ns], stamp_ns[:-1]])
         bad = stamp_ns <= prev
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
@@ -333,7 +334,13 @@ class PipelineOutput:
 
 
 class Pipeline:
-    """ingest → dynamics → monitor over a stream of :class:`RigChunk`."""
+    """ingest → dynamics → monitor over a stream of :class:`RigChunk`.
+
+    :meth:`process` runs a chunk through all three. The offline replay runs the same steps split across two
+    threads: :meth:`front` (every stage's raw-input checks, then ingest) and :meth:`back` (monitor) on its
+    own thread and the dynamics stage (a compiled solver call that releases the GIL) on a worker thread,
+    chunks in sample order; the numbers are those of :meth:`process`.
+    """
 
     def __init__(self, design: Design, pressure_names: Sequence[str], probe_names: Sequence[str] = (),
                  source: str = "transducers", scheme: str | None = None) -> None:
@@ -342,34 +349,54 @@ class Pipeline:
         self.ingest = IngestStage(design, pressure_names, source, topic)
         self.dynamics = DynamicsStage(design, scheme)
         self.monitor = MonitorStage(design, probe_names)
+        self._front_ns = -1  # the last stamp through front()
 
-    def process(self, rig: RigChunk) -> PipelineOutput:
-        # every raw-input check of the three stages first, so that a bad sample raises before any stage has
-        # changed its state (split_valid relies on it)
+    def front(self, rig: RigChunk) -> LoadChunk:
+        """Every stage's raw-input checks (pressures, crank, stamps, probes), then ingest: the loads.
+
+        The checks come first, so a bad sample raises before any stage has changed its state
+        (:meth:`split_front` relies on it).
+        """
         self.ingest.check(rig)
-        self.dynamics.check_stamps(rig.stamp_ns)
+        self.dynamics.check_stamps(rig.stamp_ns, self._front_ns)
         self.monitor.check_probes(rig.stamp_ns, rig.probes_m)
         loads = self.ingest.process(rig)
-        state = self.dynamics.process(loads)
-        mon = self.monitor.process(state, rig.probes_m)
-        notes, self.dynamics.notes = self.dynamics.notes, []
-        return PipelineOutput(rig, loads, state, mon, notes)
+        if len(rig):
+            self._front_ns = int(rig.stamp_ns[-1])
+        return loads
 
-    def split_valid(self, rig: RigChunk) -> tuple[RigChunk | None, InputDataError | None]:
+    def dynamics_step(self, loads: LoadChunk) -> tuple[StateChunk, list[str]]:
+        """The dynamics stage on ``loads``: the states and the notes it made (gaps, jumps, stops)."""
+        state = self.dynamics.process(loads)
+        notes, self.dynamics.notes = self.dynamics.notes, []
+        return state, notes
+
+    def back(self, rig: RigChunk, loads: LoadChunk, state: StateChunk, notes: list[str]) -> PipelineOutput:
+        """The monitor stage: the chunk's whole output."""
+        return PipelineOutput(rig, loads, state, self.monitor.process(state, rig.probes_m), notes)
+
+    def process(self, rig: RigChunk) -> PipelineOutput:
+        loads = self.front(rig)
+        state, notes = self.dynamics_step(loads)
+        return self.back(rig, loads, state, notes)
+
+    def split_front(self, rig: RigChunk) -> tuple[RigChunk | None, InputDataError | None]:
         """The samples before the first bad one, and that sample's error (``None`` when all are good).
 
-        :meth:`process` checks the raw input of every stage before any stage changes its state, so a chunk
-        that fails on bad input can be cut at its first bad sample and the good prefix processed: a replay
-        that stops on bad input keeps every sample before it. Found by bisection over the stages' own checks
-        on a throw-away copy. (A load made non-finite from finite inputs is caught by the dynamics stage
-        after ingest has moved on: then the bisection may not find the prefix, and the error stands.)
+        :meth:`front` checks the raw input of every stage before it changes any state, so a chunk that fails
+        on bad input can be cut at its first bad sample and the good prefix processed: a replay that stops on
+        bad input keeps every sample before it. Found by bisection over :meth:`front` on a throw-away copy of
+        the ingest stage (the dynamics and monitor stages are only read, so this can run while the dynamics
+        stage works on an earlier chunk). A load made non-finite from finite inputs is rejected later, by the
+        dynamics stage, and stops the replay with that chunk.
         """
         import copy
 
         def fails(chunk: RigChunk) -> InputDataError | None:
-            probe = copy.deepcopy(self)
+            probe = copy.copy(self)
+            probe.ingest = copy.deepcopy(self.ingest)
             try:
-                probe.process(chunk)
+                probe.front(chunk)
             except InputDataError as e:
                 return e
             return None

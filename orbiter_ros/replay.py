@@ -7,10 +7,12 @@ Streams the bag in chunks (memory bounded by the chunk size, not the bag length)
 - ``recording.rrd``: the Rerun recording (and/or a live viewer);
 - ``summary.json``, ``pressures.png``, ``loads.png``, ``wobble.png``: the report.
 
-Threaded (the default): the pipeline runs on a worker thread — its dynamics stage is a compiled
-solver call that releases the GIL — while the calling thread reads the next chunk and writes the
-previous chunk's outputs; at most two chunks are in flight (memory stays bounded) and the outputs
-are those of the sequential path (``ReplayOptions.threaded=False``) byte for byte.
+Threaded (the default): the dynamics stage — a compiled solver call that releases the GIL — runs on
+a worker thread while the calling thread reads the next chunk, checks it and runs ingest on it
+(:meth:`~orbiter_ros.pipeline.Pipeline.front`), and runs the monitor on the previous chunk
+(:meth:`~orbiter_ros.pipeline.Pipeline.back`) and writes its outputs; at most two chunks are in flight
+(memory stays bounded) and the outputs are those of the sequential path
+(``ReplayOptions.threaded=False``) byte for byte.
 
 SIGINT/SIGTERM stop it at the next chunk boundary (the chunks already in flight are finished and
 written); everything written so far is closed properly (a readable results bag and ``.rrd`` up to
@@ -20,9 +22,10 @@ Timing (``summary["timings"]``, wall-clock s): ``setup_s`` (opening the bag, bui
 pipeline: LoadModel tables, TransducerMap, static equilibrium set-up; the sinks), ``stream_s``
 (the streaming loop's wall-clock time, including closing the results bag and flushing the
 ``.rrd``) and ``plots_s`` (the PNGs). The loop's parts on the calling thread: ``read_s``,
-``wait_s`` (waiting for the pipeline: the part of it not overlapped; all of it when sequential),
-``results_bag_s``, ``rerun_s``, ``report_s`` (their sum is at most ``stream_s``); ``pipeline_s`` is
-the pipeline's own time on its thread (overlapped with the others when threaded).
+``wait_s`` (waiting for the dynamics thread: the part of it not overlapped; all of it when
+sequential), ``pipeline_main_s`` (checks, ingest and monitor), ``results_bag_s``, ``rerun_s``,
+``report_s`` (their sum is at most ``stream_s``); ``pipeline_s`` is the dynamics stage's own time on its
+thread (overlapped with the others when threaded).
 ``stream_realtime_factor`` = data duration / ``stream_s``; ``realtime_factor`` = data duration /
 ``run_time_s`` (end to end inside :func:`replay`; the process's imports are not in it). In a fresh
 process the first chunk's ``pipeline_s`` also holds numba's cache load (~0.1 s).
@@ -113,8 +116,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
             raise OrbiterError(f"{out / name} exists already; not overwriting (remove it or choose another --out)")
     clock = time.perf_counter
     t_wall0 = clock()
-    tm = dict.fromkeys(("setup_s", "read_s", "wait_s", "pipeline_s", "results_bag_s", "rerun_s", "report_s",
-                        "plots_s"), 0.0)
+    tm = dict.fromkeys(("setup_s", "read_s", "wait_s", "pipeline_s", "pipeline_main_s", "results_bag_s", "rerun_s",
+                        "report_s", "plots_s"), 0.0)
     stream: Iterable[Any]
     if opts.rig_chunks is not None:
         source, stream, n_total = opts.source, opts.rig_chunks, opts.total_samples
@@ -143,7 +146,9 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     switch = sys.getswitchinterval()
     try:
         stop_error: InputDataError | None = None
-        outstanding: deque[Future[tuple[Any, InputDataError | None, float]]] = deque()
+        # chunks in flight: (rig, loads, the stop error of its cut, the dynamics' future), in sample order
+        outstanding: deque[tuple[Any, Any, InputDataError | None, Future[tuple[Any, list[str], float]] | None]] = \
+            deque()
         read_error: BaseException | None = None
         reading = True
         if opts.threaded:
@@ -186,21 +191,34 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                     else:
                         assert pipe is not None
                         n_read += len(rig)
+                        # the checks and ingest here, the dynamics on the worker (in sample order)
                         t0 = clock()
-                        if work is not None:
-                            outstanding.append(work.submit(_process, pipe, rig, n_done_before=n_read - len(rig)))
-                        else:
-                            outstanding.append(_run_now(_process, pipe, rig, n_read - len(rig)))
-                        tm["wait_s"] += clock() - t0
+                        cut, loads, cut_error = _front(pipe, rig, n_read - len(rig))
+                        fut = None
+                        if cut is not None:
+                            fut = (work.submit(_dynamics, pipe, loads) if work is not None
+                                   else _run_now(_dynamics, pipe, loads))
+                        outstanding.append((cut, loads, cut_error, fut))
+                        if cut_error is not None:  # nothing after the first bad sample is read
+                            reading = False
+                        tm["pipeline_main_s"] += clock() - t0
                 # 2. the oldest chunk in flight: wait for it (keeping one in flight while reading), write it
                 if not outstanding or (reading and len(outstanding) < (2 if work is not None else 1)):
                     if not outstanding:
                         break
                     continue
+                rig, loads, stop_error, fut = outstanding.popleft()
+                if fut is None:  # a chunk bad from its first sample: the chunks before it are written
+                    assert stop_error is not None
+                    raise stop_error
                 t0 = clock()
-                res, stop_error, t_pipe = outstanding.popleft().result()
-                tm["wait_s"] += clock() - t0
+                state, dyn_notes, t_pipe = fut.result()
+                t1 = clock()
+                tm["wait_s"] += t1 - t0
                 tm["pipeline_s"] += t_pipe
+                assert pipe is not None
+                res = pipe.back(rig, loads, state, dyn_notes)
+                tm["pipeline_main_s"] += clock() - t1
                 notes += res.notes
                 t1 = clock()
                 if results is not None:
@@ -304,27 +322,29 @@ _SWITCH_INTERVAL_S = 1e-4
 takes the GIL back within this after each compiled (GIL-free) solver call."""
 
 
-def _process(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, InputDataError | None, float]:
-    """``pipe.process(rig)`` (on the dynamics thread): the output, the bad-input error that stops the replay
-    after this chunk's good prefix (or None) and the time taken (s).
-
-    On bad input the chunk is cut before its first bad sample (:meth:`Pipeline.split_valid`) and that prefix
-    processed; a chunk with no good prefix raises the error.
+def _front(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, Any, InputDataError | None]:
+    """``pipe.front(rig)`` (checks and ingest, on the replay thread): ``(rig, loads, None)``; on bad input the
+    chunk cut before its first bad sample (:meth:`Pipeline.split_front`), its loads and the error that stops
+    the replay once that prefix is written; ``(None, None, error)`` when the first sample is bad.
     """
-    t0 = time.perf_counter()
-    stop_error = None
     try:
-        res = pipe.process(rig)
-    except InputDataError:  # keep the good samples before the bad one, then stop
-        good, bad = pipe.split_valid(rig)
+        return rig, pipe.front(rig), None
+    except InputDataError:
+        good, bad = pipe.split_front(rig)
         if bad is None:
             raise
         first_bad = n_done_before + (len(good) if good is not None else 0)
         stop_error = InputDataError(f"{bad} [sample {first_bad} of the bag]")
         if good is None:
-            raise stop_error from None
-        res = pipe.process(good)
-    return res, stop_error, time.perf_counter() - t0
+            return None, None, stop_error
+        return good, pipe.front(good), stop_error
+
+
+def _dynamics(pipe: Any, loads: Any) -> tuple[Any, list[str], float]:
+    """``pipe.dynamics_step(loads)`` (on the dynamics thread): the states, the stage's notes, the time taken (s)."""
+    t0 = time.perf_counter()
+    state, notes = pipe.dynamics_step(loads)
+    return state, notes, time.perf_counter() - t0
 
 
 class _Closer(threading.Thread):

@@ -210,7 +210,8 @@ def test_summary_keys(run: Run) -> None:
         assert {"rms", "max_abs"} <= set(s["model_vs_measured"][c])
     tm = s["timings"]
     # the replay thread's parts of the loop and the pipeline thread's time are all reported (values: bench/)
-    assert {"read_s", "wait_s", "results_bag_s", "rerun_s", "report_s", "pipeline_s", "stream_s"} <= set(tm)
+    assert {"read_s", "wait_s", "pipeline_main_s", "results_bag_s", "rerun_s", "report_s", "pipeline_s",
+            "stream_s"} <= set(tm)
     assert 0 < tm["setup_s"] + tm["stream_s"] + tm["plots_s"] <= tm["total_s"] == s["run_time_s"]
     assert s["realtime_factor"] == pytest.approx(s["duration_s"] / s["run_time_s"], rel=1e-12)
     assert s["stream_realtime_factor"] == pytest.approx(s["duration_s"] / tm["stream_s"], rel=1e-12)
