@@ -427,9 +427,17 @@ class LoadModel:
     # -------------------------------------------------------------- transducer input (b)
     @property
     def transducers(self) -> TransducerMap:
-        """The :class:`TransducerMap` of the design (built on first use, ~1 s)."""
+        """The :class:`TransducerMap` of the design (built on first use in a process, ~1 s; then shared by every
+        LoadModel of an equal design: it is read-only)."""
         if self._transducers is None:
-            self._transducers = TransducerMap(self.design, self.channels[:-1])
+            key = (self.design.wrap, self.design.instrumentation.transducers, self.channels[:-1])
+            tm = _TMAP_CACHE.get(key)
+            if tm is None:
+                tm = TransducerMap(self.design, self.channels[:-1])
+                if len(_TMAP_CACHE) >= 8:  # bounded: a process rarely sees more designs
+                    _TMAP_CACHE.pop(next(iter(_TMAP_CACHE)))
+                _TMAP_CACHE[key] = tm
+            self._transducers = tm
         return self._transducers
 
     def from_transducers(self, crank_rad: ArrayLike, p_transducers_pa: Mapping[str, ArrayLike],
@@ -476,6 +484,8 @@ def synthetic_chamber_pressures(design: Design, crank_rad: ArrayLike, p_suction_
 # Transducer input: map transducers to chambers, reconstruct every chamber along the process
 # ------------------------------------------------------------------------------------------
 _AGE_BIN = math.radians(0.5)
+_TMAP_CACHE: dict[Any, TransducerMap] = {}
+"""TransducerMaps by (wrap, transducer positions, channels): a replay's set-up builds one in ~1 s."""
 
 
 class AgeHistory:
