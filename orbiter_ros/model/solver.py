@@ -74,10 +74,12 @@ _S_WL, _S_DS, _S_IMP, _S_WC, _S_E0, _S_INIT, _S_HAVEL = 21, 22, 23, 24, 25, 26, 
 _S_HC, _S_NFULL, _S_NQP = 28, 29, 30  # cached step h of MT[_MT_KEFF..]; full-set re-solves; position QPs
 _S_ERR, _S_ERRI, _S_ERRT, _S_ERRTH = 31, 32, 33, 34  # error code, sample, time (s), crank (rad)
 _S_NSTEP, _S_NSPLIT = 35, 36  # substeps taken; of which split at an impact (two steps each)
-_S_LEN = 37
+_S_HC2 = 37  # step h of the second K_eff cache slot (the nominal step, kept across a split)
+_S_LEN = 38
 # matrices MT (k, 3, 3)
 _MT_M, _MT_C, _MT_K, _MT_MINV, _MT_JM, _MT_KEFF, _MT_JK, _MT_KINV, _MT_WJ, _MT_WR, _MT_L, _MT_LI, _MT_H = range(13)
-_MT_LEN = 13
+_MT_KEFF2, _MT_JK2, _MT_KINV2 = 13, 14, 15  # second cache slot of K_eff, its factor and inverse
+_MT_LEN = 16
 # constant rows RW (6, m): row k of A(t) is (a00, a01 − κ c_y, a02 + κ c_x); gap b; b / ℓ
 _R_A0, _R_A1, _R_A2, _R_KAP, _R_B, _R_BPOS = range(6)
 _R_LEN = 6
@@ -88,8 +90,8 @@ _R_LEN = 6
  _V_XS, _V_XO, _V_AF, _V_T3, _V_GI) = range(_F_VEC, _F_VEC + 20)
 _F_LEN = _F_VEC + 20 + 4  # _V_GI: 5 rows of gi_solve work
 # int work WI (rows, width): constants (family, family starts) and index lists
-_I_FAM, _I_FST, _I_CAND, _I_CL, _I_JL, _I_ACT, _I_SUP, _I_SPL = range(8)
-_I_LEN = 8
+_I_FAM, _I_FST, _I_CAND, _I_CL, _I_JL, _I_ACT, _I_SUP, _I_SPL, _I_FLG = range(9)
+_I_LEN = 9
 # bool work WB (rows, width): persistent closed / warm sets, constants, work
 _B_CLOSED, _B_WP, _B_WV, _B_WA, _B_TRUE, _B_WC, _B_EXCL, _B_JUST, _B_CLB = range(9)
 _B_LEN = 9
@@ -114,6 +116,13 @@ _ERR_TEXT = {
 # --------------------------------------------------------------------------------------------
 _NO_NRT: dict[str, Any] = {"_nrt": False}
 """numba's option for a function compiled without NRT reference counting (for code that allocates nothing)."""
+
+@njit(cache=True, inline="always")
+def _ix(i: Any) -> Any:
+    """``i`` as an unsigned index: numba then emits no negative-index wrap-around code (which also keeps LLVM
+    from vectorising such loops into slow gathers)."""
+    return np.uint64(i)
+
 
 @njit(cache=True, inline="always")
 def gen_force(P: F64, Fz: float, Mx: float, My: float, psi: float, psid: float, psidd: float, out: F64) -> None:
@@ -440,7 +449,7 @@ def _closed_list(g1: F64, closed: NDArray[np.bool_], just: NDArray[np.bool_], cl
     ncl = 0
     nj = 0
     for j in range(nr):
-        k = rows[j]
+        k = _ix(rows[j])
         c_now = g1[k] <= thr
         jk = c_now and not closed[k]
         just[k] = jk
@@ -488,6 +497,10 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
     Lm = MT[_MT_L]
     Lim = MT[_MT_LI]
     Kinv = MT[_MT_KINV]
+    Keff2 = MT[_MT_KEFF2]
+    JK2 = MT[_MT_JK2]
+    Kinv2 = MT[_MT_KINV2]
+    flg = WI[_I_FLG]
     a0r = RW[_R_A0]
     bpos = RW[_R_BPOS]
     kap = RW[_R_KAP]
@@ -503,7 +516,6 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
     A1 = WF[_F_A1]
     A2 = WF[_F_A2]
     g1 = WF[_F_G1]
-    gs = WF[_F_GS]
     bb = WF[_F_BB]
     lc = WF[_F_LC]
     limp = WF[_F_LIMP]
@@ -674,17 +686,40 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     hc = h - frac * h
                     tau = tau_t
                 # K_eff = 4/h² M + 2/h C + K, its scaled factor and inverse: cached while the step is unchanged
+                # (two slots: a split's pieces do not evict the nominal step's)
                 if S[_S_HC] != hc:
-                    for r_ in range(3):
-                        for c_ in range(3):
-                            Keff[r_, c_] = 4.0 / (hc * hc) * Mm[r_, c_] + 2.0 / hc * Cm[r_, c_] + Km[r_, c_]
-                    if _scaled_metric(Keff, rbp, JK, Hm, Lm, Lim):
-                        _inv3(Keff, Kinv)
+                    if S[_S_HC2] == hc:  # swap the slots
+                        for r_ in range(3):
+                            for c_ in range(3):
+                                t_ = Keff[r_, c_]
+                                Keff[r_, c_] = Keff2[r_, c_]
+                                Keff2[r_, c_] = t_
+                                t_ = JK[r_, c_]
+                                JK[r_, c_] = JK2[r_, c_]
+                                JK2[r_, c_] = t_
+                                t_ = Kinv[r_, c_]
+                                Kinv[r_, c_] = Kinv2[r_, c_]
+                                Kinv2[r_, c_] = t_
+                        S[_S_HC2] = S[_S_HC]
                         S[_S_HC] = hc
                     else:
-                        S[_S_HC] = 0.0
-                        code = ERR_QP
-                        break
+                        if S[_S_HC] != 0.0 and mode == 1:  # keep the nominal step's in the second slot
+                            for r_ in range(3):
+                                for c_ in range(3):
+                                    Keff2[r_, c_] = Keff[r_, c_]
+                                    JK2[r_, c_] = JK[r_, c_]
+                                    Kinv2[r_, c_] = Kinv[r_, c_]
+                            S[_S_HC2] = S[_S_HC]
+                        for r_ in range(3):
+                            for c_ in range(3):
+                                Keff[r_, c_] = 4.0 / (hc * hc) * Mm[r_, c_] + 2.0 / hc * Cm[r_, c_] + Km[r_, c_]
+                        if _scaled_metric(Keff, rbp, JK, Hm, Lm, Lim):
+                            _inv3(Keff, Kinv)
+                            S[_S_HC] = hc
+                        else:
+                            S[_S_HC] = 0.0
+                            code = ERR_QP
+                            break
                 G00 = Keff[0, 0]
                 c4 = 4.0 / (hc * hc)
                 c2 = 2.0 / hc
@@ -718,14 +753,11 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     qs0, qs1, qs2 = qstar[0], qstar[1], qstar[2]
                     e_s = cy * qs1 - cx * qs2
                     for k in range(m):
-                        gs[k] = b_r[k] - (a0r[k] * qs0 + a1r[k] * qs1 + a2r[k] * qs2) + kap[k] * e_s
+                        gk = b_r[k] - (a0r[k] * qs0 + a1r[k] * qs1 + a2r[k] * qs2) + kap[k] * e_s
+                        flg[k] = (gk < margin) | closed[k] | warm_p[k]
                     for k in range(m):  # branch-free compaction (the branchy form mispredicts: 14 % of the step)
                         cand[nc] = k
-                        nc += (gs[k] < margin) | closed[k] | warm_p[k]
-                    for j in range(nc):
-                        k = cand[j]
-                        A1[k] = a1r[k] - kap[k] * cy
-                        A2[k] = a2r[k] + kap[k] * cx
+                        nc += flg[k]
                 else:
                     _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
                     for k in range(m):
@@ -742,22 +774,17 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     cddya = r_o * (-alpha * csa - wa * wa * sna)
                     frac = 2.0
                     nspl = 0
-                    # families with a closed point (their closings are hand-overs): fam_sum as work, found on
-                    # demand (-1 unknown, 0 none closed, 1 some)
+                    # families with a closed point (their closings are hand-overs): fam_sum as work (closed count)
                     for f in range(NF):
-                        fam_sum[f] = -1.0
+                        fam_sum[f] = 0.0
+                    for j in range(nc):  # every closed row is a candidate
+                        k = _ix(cand[j])
+                        fam_sum[_ix(fam[k])] += closed[k]
                     for j in range(nc):
-                        k = cand[j]
+                        k = _ix(cand[j])
                         if closed[k]:
                             continue
-                        f = fam[k]
-                        if fam_sum[f] < 0.0:
-                            fam_sum[f] = 0.0
-                            for kk in range(fst[f], fst[f + 1]):
-                                if closed[kk]:
-                                    fam_sum[f] = 1.0
-                                    break
-                        if fam_sum[f] == 0.0:
+                        if fam_sum[_ix(fam[k])] == 0.0:
                             # gap, its rate and curvature at the start of the step (rows at the start, the
                             # constrained acceleration a0: the other contacts' forces included)
                             A1a = a1r[k] - kap[k] * cya
@@ -792,15 +819,24 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         mode = 1
                         tau_t = tau
                         continue
+                # the candidates' rows of A(t) (A1, A2: used after the QP too) and their scaled copies for the QP
+                for j in range(nc):
+                    k = _ix(cand[j])
+                    if screen:
+                        A1k = a1r[k] - kap[k] * cy
+                        A2k = a2r[k] + kap[k] * cx
+                        A1[k] = A1k
+                        A2[k] = A2k
+                    else:
+                        A1k = A1[k]
+                        A2k = A2[k]
+                    WA[j, 0] = a0r[k]
+                    WA[j, 1] = A1k * irb
+                    WA[j, 2] = A2k * irb
+                    bb[j] = bpos[k]
+                    wc[j] = warm_p[k]
                 n_lt = 0
                 for _attempt in range(2):
-                    for j in range(nc):
-                        k = cand[j]
-                        WA[j, 0] = a0r[k]
-                        WA[j, 1] = A1[k] * irb
-                        WA[j, 2] = A2[k] * irb
-                        bb[j] = bpos[k]
-                        wc[j] = warm_p[k]
                     S[_S_NQP] += 1.0
                     if nc == 0:  # no row near contact: q* with the QP's scaling round trip (same bits)
                         q1[0] = ell * (qstar[0] * isig_p)
@@ -828,7 +864,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     # exactness check: every row that ends closed must have been in the QP
                     nclose = 0
                     for j in range(nc):
-                        nclose += g1[cand[j]] <= thr_c
+                        nclose += g1[_ix(cand[j])] <= thr_c
                     if n_le == nclose:
                         break
                     for k in range(m):
@@ -836,6 +872,12 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     nc = m
                     full = True
                     _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
+                    for k in range(m):
+                        WA[k, 0] = a0r[k]
+                        WA[k, 1] = A1[k] * irb
+                        WA[k, 2] = A2[k] * irb
+                        bb[k] = bpos[k]
+                        wc[k] = warm_p[k]
                     S[_S_NFULL] += 1.0
                 if code != ERR_NONE:
                     break
@@ -844,7 +886,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     break
                 # new warm set; every previously warm row is a candidate (screening keeps them, else all rows)
                 for j in range(nc):
-                    warm_p[cand[j]] = wc[j]
+                    warm_p[_ix(cand[j])] = wc[j]
                 for r_ in range(3):
                     v1[r_] = c2 * (q1[r_] - q0[r_]) - v0[r_]
                     a1[r_] = c4 * (q1[r_] - q0[r_] - hc * v0[r_]) - a0[r_]
@@ -854,7 +896,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 for j in range(nc):
                     lp = lc[j]
                     if lp != 0.0:
-                        k = cand[j]
+                        k = _ix(cand[j])
                         gc1[0] += lp * a0r[k]
                         gc1[1] += lp * A1[k]
                         gc1[2] += lp * A2[k]
@@ -875,7 +917,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 ncl, n_just = _closed_list(g1, closed, just, cl, cand, nc, thr_c)
                 if mode == 1:  # the located impact: its rows close now (their gap is zero to O(h³))
                     for jj in range(nspl):
-                        k = spl[jj]
+                        k = _ix(spl[jj])
                         if not closed[k] and g1[k] <= 1e-3 * ell:
                             closed[k] = True
                             just[k] = True
@@ -899,7 +941,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     # gap rates at zero velocity of the closed rows
                     nj = 0
                     for j in range(ncl):
-                        k = cl[j]
+                        k = _ix(cl[j])
                         limp[k] = 0.0
                         rc[j] = -(0.0 * q1[0] + (-kap[k] * cdy) * q1[1] + (kap[k] * cdx) * q1[2])
                         if just[k]:
@@ -911,7 +953,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     if n_just > 0:
                         for jj in range(nj):
                             j = jl[jj]
-                            k = cl[j]
+                            k = _ix(cl[j])
                             WA[jj, 0] = a0r[k]
                             WA[jj, 1] = A1[k] * irb
                             WA[jj, 2] = A2[k] * irb
@@ -930,12 +972,12 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                             code = ERR_QP
                             break
                         for jj in range(nj):
-                            k = cl[jl[jj]]
+                            k = _ix(cl[jl[jj]])
                             limp[k] += lc[jj] - lc[nj + jj]
                     # (2) plastic impact LCP on all closed contacts
                     if ncl > 0:
                         for j in range(ncl):
-                            k = cl[j]
+                            k = _ix(cl[j])
                             WA[j, 0] = a0r[k]
                             WA[j, 1] = A1[k] * irb
                             WA[j, 2] = A2[k] * irb
@@ -951,13 +993,13 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         for k in range(m):
                             warm_v[k] = False
                         for j in range(ncl):
-                            k = cl[j]
+                            k = _ix(cl[j])
                             limp[k] += lc[j]
                             warm_v[k] = wc[j]
                     S[_S_IMP] += T_before - _quad(Mm, v1)
                     for j in range(ncl):
-                        k = cl[j]
-                        fam_imp[fam[k]] += limp[k]
+                        k = _ix(cl[j])
+                        fam_imp[_ix(fam[k])] += limp[k]
                     # (3) acceleration-level LCP
                     if ncl == 0:  # no closed row: free acceleration (the LCP's arithmetic without the call)
                         for r_ in range(3):
@@ -983,7 +1025,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                             lam[k] = 0.0
                         nsup = 0
                         for j in range(ncl):
-                            k = cl[j]
+                            k = _ix(cl[j])
                             ad1 = -kap[k] * cdy
                             ad2 = kap[k] * cdx
                             rate = -(0.0 * q1[0] + ad1 * q1[1] + ad2 * q1[2]) \
@@ -1000,7 +1042,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                             sig_a = ell / (hc * hc)
                             isig_a = 1.0 / sig_a
                             for j in range(nsup):
-                                k = sup[j]
+                                k = _ix(sup[j])
                                 WA[j, 0] = a0r[k]
                                 WA[j, 1] = A1[k] * irb
                                 WA[j, 2] = A2[k] * irb
@@ -1011,7 +1053,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                             for k in range(m):
                                 warm_a[k] = False
                             for j in range(nsup):
-                                k = sup[j]
+                                k = _ix(sup[j])
                                 lam[k] = lc[j]
                                 warm_a[k] = wc[j]
                         else:
@@ -1021,7 +1063,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         gc1[1] = 0.0
                         gc1[2] = 0.0
                         for j in range(nsup):
-                            k = sup[j]
+                            k = _ix(sup[j])
                             lk = lam[k]
                             gc1[0] += lk * a0r[k]
                             gc1[1] += lk * A1[k]
@@ -1037,8 +1079,8 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 for f in range(NF):
                     fam_sum[f] = 0.0
                 for j in range(nsup):
-                    k = sup[j]
-                    fam_sum[fam[k]] += lam[k]
+                    k = _ix(sup[j])
+                    fam_sum[_ix(fam[k])] += lam[k]
                 for f in range(NF):
                     if fam_sum[f] > fam_peak[f]:
                         fam_peak[f] = fam_sum[f]
@@ -1076,6 +1118,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 lam[k] = lam_b[k]
                 closed[k] = closed_b[k]
             S[_S_HC] = 0.0  # the K_eff cache may hold another step
+            S[_S_HC2] = 0.0
             S[_S_ERR] = code
             S[_S_ERRI] = i
             S[_S_ERRT] = fail_t
@@ -1099,7 +1142,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
             s2 = 0.0
             gmin = np.inf
             na = 0
-            for k in range(fst[f], fst[f + 1]):
+            for k in range(_ix(fst[f]), _ix(fst[f + 1])):  # unsigned: no wrap-around code
                 A1k = a1r[k] - kap[k] * cyo
                 A2k = a2r[k] + kap[k] * cxo
                 gk = b_r[k] - (a0r[k] * qa + A1k * qb + A2k * qc)
