@@ -14,7 +14,9 @@ monitor → ``MonitorChunk`` (+ ``ContactEvent`` list).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -138,3 +140,19 @@ class MonitorChunk:
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
+
+
+def concat_chunks(chunks: Sequence[Any]) -> Any:
+    """Consecutive record chunks of one type as one (per-sample arrays concatenated, event lists joined)."""
+    c0 = chunks[0]
+    if c0 is None:
+        return None
+    kw: dict[str, Any] = {}
+    for k, v in vars(c0).items():
+        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == len(c0):
+            kw[k] = np.concatenate([getattr(c, k) for c in chunks])
+        elif isinstance(v, list):
+            kw[k] = [e for c in chunks for e in getattr(c, k)]
+        else:
+            kw[k] = v
+    return type(c0)(**kw)

@@ -130,6 +130,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     results: ResultsBag | None = None
     rr: Any = None
     acc: Any = None
+    acc_batch: list[Any] = []  # pipeline outputs gathered for the report accumulator (one call per batch)
+    acc_n = 0
     n_done = 0
     last_stamp = None
     last_t = 0.0
@@ -155,7 +157,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
             work = ThreadPoolExecutor(max_workers=1, thread_name_prefix="orbiter-dynamics")
             sys.setswitchinterval(_SWITCH_INTERVAL_S)
         with _Stop() as stop:
-            chunks = iter(stream)
+            chunks = iter(_paced(stream, n_total))
             n_read = 0
             while True:
                 # 1. read the next chunk and hand it to the pipeline (the worker thread runs it while this
@@ -230,7 +232,11 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                 t1 = clock()
                 tm["rerun_s"] += t1 - t0
                 if acc is not None:
-                    acc.add(res.rig, res.loads, res.state, res.monitor)
+                    acc_batch.append(res)
+                    acc_n += len(res.rig)
+                    if acc_n >= REPORT_BATCH_SAMPLES:
+                        _report_add(acc, acc_batch)
+                        acc_n = 0
                 tm["report_s"] += clock() - t1
                 if opts.on_chunk is not None:
                     opts.on_chunk(res)
@@ -246,6 +252,10 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
             if read_error is not None:
                 raise read_error
             if pipe is not None:
+                if acc is not None:
+                    t0 = clock()
+                    _report_add(acc, acc_batch)
+                    tm["report_s"] += clock() - t0
                 tail = pipe.finish()
                 if tail:
                     if results is not None and last_stamp is not None:
@@ -300,6 +310,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         **opts.extra_summary,
     }
     if acc is not None:
+        _report_add(acc, acc_batch)  # (an interrupted replay's last chunks)
         t0 = clock()
         acc.write(out, run_time_s=wall, realtime_factor=summary["realtime_factor"])  # plots (+ its summary)
         tm["plots_s"] = clock() - t0
@@ -320,6 +331,45 @@ the bundled bag 9.5 µs/sample at 1024, 6.7 at 4096; the gathered chunks hold a 
 _SWITCH_INTERVAL_S = 1e-4
 """The interpreter's thread switch interval during a threaded replay (default 5 ms): the dynamics thread
 takes the GIL back within this after each compiled (GIL-free) solver call."""
+
+
+REPORT_BATCH_SAMPLES = 1024
+"""Samples gathered per report-accumulator call (its cost is mostly per call; the gathered outputs are ~0.5 MB)."""
+
+
+def _report_add(acc: Any, batch: list[Any]) -> None:
+    """Hand the gathered pipeline outputs to the report accumulator as one chunk, and empty ``batch``."""
+    from orbiter_ros.records import concat_chunks
+
+    if batch:
+        acc.add(*(concat_chunks([getattr(r, k) for r in batch]) for k in ("rig", "loads", "state", "monitor")))
+        batch.clear()
+
+
+PACE_SAMPLES = 64
+"""The first and the last chunk are cut to this many samples, so the (threaded) replay thread waits
+only for a short chunk's dynamics at the start and writes only a short chunk after the dynamics end."""
+
+
+def _paced(stream: Iterable[Any], n_total: int) -> Iterable[Any]:
+    """The chunks of ``stream`` with the first one, and the one holding sample ``n_total`` (the last, when
+    the count is right), cut into a :data:`PACE_SAMPLES` piece and the rest (the pipeline's numbers do not
+    depend on the chunking)."""
+    n = 0
+    first = True
+    for rig in stream:
+        k = len(rig)
+        if first and k > 2 * PACE_SAMPLES:
+            yield rig.slice(0, PACE_SAMPLES)
+            rig, k = rig.slice(PACE_SAMPLES, k), k - PACE_SAMPLES
+            n += PACE_SAMPLES
+        first = False
+        n += k
+        if n == n_total and k > 2 * PACE_SAMPLES:
+            yield rig.slice(0, k - PACE_SAMPLES)
+            yield rig.slice(k - PACE_SAMPLES, k)
+        else:
+            yield rig
 
 
 def _front(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, Any, InputDataError | None]:

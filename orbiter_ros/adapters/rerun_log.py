@@ -69,7 +69,16 @@ from numpy.typing import NDArray
 
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design
-from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk, MonitorChunk, RigChunk, StateChunk
+from orbiter_ros.records import (
+    FAMILIES,
+    LOAD_COLUMNS,
+    ContactEvent,
+    LoadChunk,
+    MonitorChunk,
+    RigChunk,
+    StateChunk,
+    concat_chunks,
+)
 from orbiter_ros.report import CrankCounter
 
 F64 = NDArray[np.float64]
@@ -129,22 +138,6 @@ def _makeup(rig: RigChunk | None, loads: LoadChunk | None, monitor: MonitorChunk
     """Which optional parts a chunk has (chunks are gathered into one only when these agree)."""
     return (rig is None, rig is None or rig.probes_m is None, loads is None, monitor.measured_q is None,
             monitor.error_q is None)
-
-
-def _concat(chunks: Sequence[Any]) -> Any:
-    """Consecutive record chunks of one type as one (per-sample arrays concatenated, event lists joined)."""
-    c0 = chunks[0]
-    if c0 is None:
-        return None
-    kw: dict[str, Any] = {}
-    for k, v in vars(c0).items():
-        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == len(c0):
-            kw[k] = np.concatenate([getattr(c, k) for c in chunks])
-        elif isinstance(v, list):
-            kw[k] = [e for c in chunks for e in getattr(c, k)]
-        else:
-            kw[k] = v
-    return type(c0)(**kw)
 
 
 def _take(chunk: Any, sel: NDArray[np.intp]) -> Any:
@@ -344,7 +337,7 @@ class RerunLogger:
         if len(b) == 1:
             self._log_chunk(*b[0])
         elif b:
-            self._log_chunk(*(_concat([c[k] for c in b]) for k in range(4)))
+            self._log_chunk(*(concat_chunks([c[k] for c in b]) for k in range(4)))
 
     def _log_chunk(self, rig: RigChunk | None, loads: LoadChunk | None, state: StateChunk,
                    monitor: MonitorChunk) -> None:
