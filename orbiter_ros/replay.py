@@ -213,6 +213,19 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                 if fut is None:  # a chunk bad from its first sample: the chunks before it are written
                     assert stop_error is not None
                     raise stop_error
+                if not fut.done():
+                    # the dynamics are still busy: log part of what the Rerun and report batches gather now (work
+                    # done while waiting; at the end of the bag all of it, which would otherwise come after the
+                    # dynamics)
+                    t0 = clock()
+                    if rr is not None and rr.gathered_samples >= (RERUN_BATCH_SAMPLES // 4 if reading else 1):
+                        rr.log_gathered()
+                    t1 = clock()
+                    tm["rerun_s"] += t1 - t0
+                    if acc is not None and acc_n >= (REPORT_BATCH_SAMPLES // 4 if reading else 1):
+                        _report_add(acc, acc_batch)
+                        acc_n = 0
+                    tm["report_s"] += clock() - t1
                 t0 = clock()
                 state, dyn_notes, t_pipe = fut.result()
                 t1 = clock()

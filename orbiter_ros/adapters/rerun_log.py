@@ -331,6 +331,15 @@ class RerunLogger:
         if self._batch_n >= self.batch_samples:
             self._log_batch()
 
+    @property
+    def gathered_samples(self) -> int:
+        """Samples gathered by :meth:`log_chunk` and not yet logged (``batch_samples`` > 1)."""
+        return self._batch_n
+
+    def log_gathered(self) -> None:
+        """Log the gathered chunks now (e.g. while the caller would wait anyway)."""
+        self._log_batch()
+
     def _log_batch(self) -> None:
         """Log the gathered chunks as one."""
         b, self._batch, self._batch_n = self._batch, [], 0
