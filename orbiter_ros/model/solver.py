@@ -125,6 +125,12 @@ def _ix(i: Any) -> Any:
 
 
 @njit(cache=True, inline="always")
+def _sx(i: Any) -> Any:
+    """``i`` (unsigned) back to a signed integer."""
+    return np.int64(i)
+
+
+@njit(cache=True, inline="always")
 def gen_force(P: F64, Fz: float, Mx: float, My: float, psi: float, psid: float, psidd: float, out: F64) -> None:
     """Generalised force (eq. 7 RHS, corrected) — same arithmetic as ``eom.generalized_force``."""
     r_o = P[_P_RO]
@@ -260,14 +266,21 @@ def _kkt_set(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, x: F64, mu: F64, idx: 
         u2 += m2 * W[2, 2]
     for i in range(3):
         x[i] = xs[i] - (JH[i, 0] * u0 + JH[i, 1] * u1 + JH[i, 2] * u2)
-    worst = -FEAS_TOL
-    jw = -1
+    # any row infeasible? (a scan without the argmin's dependency chain; the argmin only when so)
+    viol = False
     for j in range(nc):
         sk = bb[j] - (Ab[j, 0] * x[0] + Ab[j, 1] * x[1] + Ab[j, 2] * x[2])
-        if sk < worst:
-            worst = sk
-            jw = j
-    if jw >= 0:
+        if sk < -FEAS_TOL:
+            viol = True
+            break
+    if viol:
+        worst = -FEAS_TOL
+        jw = -1
+        for j in range(nc):
+            sk = bb[j] - (Ab[j, 0] * x[0] + Ab[j, 1] * x[1] + Ab[j, 2] * x[2])
+            if sk < worst:
+                worst = sk
+                jw = j
         return 4 + jw
     for j in range(nc):
         mu[j] = 0.0
@@ -290,12 +303,11 @@ def _warm_kkt(JH: F64, xs: F64, Ab: F64, bb: F64, nc: int, warm: NDArray[np.bool
     first guess is nearly always right.
     """
     p = 0
-    for j in range(nc):
-        if warm[j]:
-            if p == 3:
-                return False
-            idx[p] = j
-            p += 1
+    for j in range(nc):  # branch-free: idx[3] may be overwritten, then p > 3 and no guess is made
+        idx[min(p, 3)] = j
+        p += warm[j]
+    if p > 3:
+        return False
     if p == 0:
         for j in range(nc):
             sk = bb[j] - (Ab[j, 0] * xs[0] + Ab[j, 1] * xs[1] + Ab[j, 2] * xs[2])
@@ -755,9 +767,11 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     for k in range(m):
                         gk = b_r[k] - (a0r[k] * qs0 + a1r[k] * qs1 + a2r[k] * qs2) + kap[k] * e_s
                         flg[k] = (gk < margin) | closed[k] | warm_p[k]
-                    for k in range(m):  # branch-free compaction (the branchy form mispredicts: 14 % of the step)
-                        cand[nc] = k
-                        nc += flg[k]
+                    ncu = _ix(0)  # branch-free compaction (the branchy form mispredicts: 14 % of the step)
+                    for k in range(m):
+                        cand[ncu] = k
+                        ncu += _ix(flg[k])
+                    nc = _sx(ncu)
                 else:
                     _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
                     for k in range(m):
