@@ -454,25 +454,6 @@ def _acc_lcp(ell: float, rbp: float, Mm: F64, Cm: F64, Km: F64, Minv: F64, JM: F
     return st, nu
 
 
-@njit(cache=True, inline="always")
-def _closed_list(g1: F64, closed: NDArray[np.bool_], just: NDArray[np.bool_], cl: NDArray[np.int64],
-                 rows: NDArray[np.int64], nr: int, thr: float) -> tuple[int, int]:
-    """Update the closed / just-closed flags of the rows ``rows[:nr]`` from the gaps ``g1``; list them in ``cl``."""
-    ncl = 0
-    nj = 0
-    for j in range(nr):
-        k = _ix(rows[j])
-        c_now = g1[k] <= thr
-        jk = c_now and not closed[k]
-        just[k] = jk
-        closed[k] = c_now
-        if c_now:
-            cl[ncl] = k
-            ncl += 1
-            nj += jk
-    return ncl, nj
-
-
 @njit(cache=True, nogil=True, **_NO_NRT)
 def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArray[np.int64],
                    WB: NDArray[np.bool_], X: F64, OF: F64, OM: NDArray[np.bool_], ON: NDArray[np.int64]) -> None:
@@ -898,22 +879,36 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 if n_lt > 0:
                     code = ERR_PENETRATION
                     break
-                # new warm set; every previously warm row is a candidate (screening keeps them, else all rows)
-                for j in range(nc):
-                    warm_p[_ix(cand[j])] = wc[j]
                 for r_ in range(3):
                     v1[r_] = c2 * (q1[r_] - q0[r_]) - v0[r_]
                     a1[r_] = c4 * (q1[r_] - q0[r_] - hc * v0[r_]) - a0[r_]
-                gc1[0] = 0.0
-                gc1[1] = 0.0
-                gc1[2] = 0.0
+                # one pass over the candidates: the new warm set (every previously warm row is a candidate:
+                # screening keeps them, else all rows), the contact force, the closed / just-closed flags and the
+                # closed list (every closed row is a candidate, or the set is full)
+                gc_0 = 0.0
+                gc_1 = 0.0
+                gc_2 = 0.0
+                ncl = 0
+                n_just = 0
                 for j in range(nc):
+                    k = _ix(cand[j])
+                    warm_p[k] = wc[j]
                     lp = lc[j]
                     if lp != 0.0:
-                        k = _ix(cand[j])
-                        gc1[0] += lp * a0r[k]
-                        gc1[1] += lp * A1[k]
-                        gc1[2] += lp * A2[k]
+                        gc_0 += lp * a0r[k]
+                        gc_1 += lp * A1[k]
+                        gc_2 += lp * A2[k]
+                    c_now = g1[k] <= thr_c
+                    jk = c_now and not closed[k]
+                    just[k] = jk
+                    closed[k] = c_now
+                    if c_now:
+                        cl[ncl] = k
+                        ncl += 1
+                        n_just += jk
+                gc1[0] = gc_0
+                gc1[1] = gc_1
+                gc1[2] = gc_2
                 # energy increments of the Newmark step
                 dW = 0.0
                 dD = 0.0
@@ -927,8 +922,6 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 S[_S_WL] += dW
                 S[_S_DS] += dD
                 S[_S_WC] += dC
-                # closed flags: every closed row is a candidate (or the set is full)
-                ncl, n_just = _closed_list(g1, closed, just, cl, cand, nc, thr_c)
                 if mode == 1:  # the located impact: its rows close now (their gap is zero to O(h³))
                     for jj in range(nspl):
                         k = _ix(spl[jj])
