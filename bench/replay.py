@@ -145,7 +145,9 @@ def main() -> int:
                       f"{best['duration_s']:.3f} s of data; streaming loop {tm['stream_s']:.3f} s "
                       f"= {best['stream_realtime_factor']:.2f}x real time ({tm['stream_s'] / n * 1e6:.1f} us/sample; "
                       "replay thread: " + ", ".join(f"{p[:-2]} {v:.1f}" for p, v in per.items())
-                      + f"; dynamics thread {tm['pipeline_s'] / n * 1e6:.1f}); set-up {tm['setup_s']:.2f} s, plots "
+                      + f"; dynamics thread {tm['pipeline_s'] / n * 1e6:.1f}); CPU us/sample: replay thread "
+                      f"{tm['stream_cpu_s'] / n * 1e6:.1f}, dynamics thread {tm['pipeline_cpu_s'] / n * 1e6:.1f}; "
+                      f"set-up {tm['setup_s']:.2f} s, plots "
                       f"{tm['plots_s']:.2f} s; end to end {tm['total_s']:.2f} s = "
                       f"{best['realtime_factor']:.2f}x real time")
         cost = results_bag_cost(captured, tmp)
@@ -178,6 +180,11 @@ def main() -> int:
         print(f"replay_slowest_bag: {slow[0]}")
         print(f"replay_end_to_end_realtime_factor: {slow_e2e[1]['realtime_factor']:.2f}")
         print(f"replay_results_bag_us_per_sample: {cost['block']['total']:.2f}")
+        stm, sn = slow[1]["timings"], slow[1]["samples"]
+        print("CPU time per sample of the slowest bag's loop (time.thread_time: what each thread computes, "
+              "unaffected by waiting or by other work on the machine):")
+        print(f"replay_thread_cpu_us_per_sample: {stm['stream_cpu_s'] / sn * 1e6:.1f}")
+        print(f"dynamics_thread_cpu_us_per_sample: {stm['pipeline_cpu_s'] / sn * 1e6:.1f}")
         print(f"replay_peak_rss_mb: {rss_mb():.0f}")
         print("target: replay_realtime_factor >= 50 (SPEC §6)")
     finally:

@@ -25,7 +25,9 @@ pipeline: LoadModel tables, TransducerMap, static equilibrium set-up; the sinks)
 ``wait_s`` (waiting for the dynamics thread: the part of it not overlapped; all of it when
 sequential), ``pipeline_main_s`` (checks, ingest and monitor), ``results_bag_s``, ``rerun_s``,
 ``report_s`` (their sum is at most ``stream_s``); ``pipeline_s`` is the dynamics stage's own time on its
-thread (overlapped with the others when threaded).
+thread (overlapped with the others when threaded). CPU time (s, ``time.thread_time``, unaffected by other
+work on the machine): ``stream_cpu_s`` of the calling thread over the loop (its set-up at the first chunk
+included), ``pipeline_cpu_s`` of the dynamics stage on its thread.
 ``stream_realtime_factor`` = data duration / ``stream_s``; ``realtime_factor`` = data duration /
 ``run_time_s`` (end to end inside :func:`replay`; the process's imports are not in it). In a fresh
 process the first chunk's ``pipeline_s`` also holds numba's cache load (~0.1 s).
@@ -117,7 +119,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     clock = time.perf_counter
     t_wall0 = clock()
     tm = dict.fromkeys(("setup_s", "read_s", "wait_s", "pipeline_s", "pipeline_main_s", "results_bag_s", "rerun_s",
-                        "report_s", "plots_s"), 0.0)
+                        "report_s", "plots_s", "stream_cpu_s", "pipeline_cpu_s"), 0.0)
     stream: Iterable[Any]
     if opts.rig_chunks is not None:
         source, stream, n_total = opts.source, opts.rig_chunks, opts.total_samples
@@ -144,13 +146,13 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         bar = tqdm(total=n_total, unit="sample", desc=f"replay {bag.name}", leave=False, dynamic_ncols=True)
     tm["setup_s"] = setup0 = clock() - t_wall0
     t_loop0 = clock()
+    cpu0 = time.thread_time()
     work: ThreadPoolExecutor | None = None
     switch = sys.getswitchinterval()
     try:
         stop_error: InputDataError | None = None
         # chunks in flight: (rig, loads, the stop error of its cut, the dynamics' future), in sample order
-        outstanding: deque[tuple[Any, Any, InputDataError | None, Future[tuple[Any, list[str], float]] | None]] = \
-            deque()
+        outstanding: deque[tuple[Any, Any, InputDataError | None, Future[_DynOut] | None]] = deque()
         read_error: BaseException | None = None
         reading = True
         if opts.threaded:
@@ -174,6 +176,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                     tm["read_s"] += clock() - t0
                     if rig is not None and pipe is None:
                         t0 = clock()
+                        c_setup = time.thread_time()
                         probes = rig.probe_names if rig.probes_m is not None else ()
                         if probes and tuple(probes) != probe_channels(design):
                             raise OrbiterError(f"{bag}: /rig/probes channels {', '.join(probes)} do not match the "
@@ -185,6 +188,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                         rr = _start_rerun(design, opts, rig.pressure_names, probes)
                         acc = _start_report(design, opts, pipe.monitor.events.threshold_N)
                         tm["setup_s"] += clock() - t0
+                        cpu0 += time.thread_time() - c_setup  # the loop's CPU time without this set-up
                     if rig is not None and opts.max_samples and n_read + len(rig) >= opts.max_samples:
                         rig = rig.slice(0, opts.max_samples - n_read)
                         reading = False
@@ -227,10 +231,11 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                         acc_n = 0
                     tm["report_s"] += clock() - t1
                 t0 = clock()
-                state, dyn_notes, t_pipe = fut.result()
+                state, dyn_notes, t_pipe, c_pipe = fut.result()
                 t1 = clock()
                 tm["wait_s"] += t1 - t0
                 tm["pipeline_s"] += t_pipe
+                tm["pipeline_cpu_s"] += c_pipe
                 assert pipe is not None
                 res = pipe.back(rig, loads, state, dyn_notes)
                 tm["pipeline_main_s"] += clock() - t1
@@ -308,6 +313,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         tm["rerun_s"] += t2 - t1
         tm["results_bag_s"] += (t1 - t0) + (clock() - t2)
         t_loop = clock() - t_loop0
+        tm["stream_cpu_s"] = time.thread_time() - cpu0
     wall = clock() - t_wall0
     if pipe is None:
         raise OrbiterError(f"{bag}: no samples to replay")
@@ -403,11 +409,15 @@ def _front(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, Any, InputData
         return good, pipe.front(good), stop_error
 
 
-def _dynamics(pipe: Any, loads: Any) -> tuple[Any, list[str], float]:
-    """``pipe.dynamics_step(loads)`` (on the dynamics thread): the states, the stage's notes, the time taken (s)."""
-    t0 = time.perf_counter()
+_DynOut = tuple[Any, list[str], float, float]
+
+
+def _dynamics(pipe: Any, loads: Any) -> _DynOut:
+    """``pipe.dynamics_step(loads)`` (on the dynamics thread): the states, the stage's notes, the wall-clock and the
+    thread's CPU time taken (s)."""
+    t0, c0 = time.perf_counter(), time.thread_time()
     state, notes = pipe.dynamics_step(loads)
-    return state, notes, time.perf_counter() - t0
+    return state, notes, time.perf_counter() - t0, time.thread_time() - c0
 
 
 class _Closer(threading.Thread):
