@@ -63,7 +63,7 @@ class ReplayOptions:
     connect_url: str | None = None
     report: bool = True
     results_bag: bool = True
-    chunk_samples: int = 256
+    chunk_samples: int = 512
     """Samples per chunk through the pipeline (memory and the output latency scale with it)."""
     threaded: bool = True
     """Run the pipeline (its compiled dynamics stage releases the GIL) on a worker thread while this thread
