@@ -557,6 +557,12 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
     afree = WF[_V_AF, :3]
     N = X.shape[0]
     S[_S_ERR] = ERR_NONE
+    # the closed list cl[:ncl] (kept equal to the closed flags from here on)
+    ncl = 0
+    for k in range(m):
+        if closed[k]:
+            cl[ncl] = k
+            ncl += 1
     for i in range(N):
         for j in range(_S_LEN):
             backup[j] = S[j]
@@ -769,12 +775,12 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     cddya = r_o * (-alpha * csa - wa * wa * sna)
                     frac = 2.0
                     nspl = 0
-                    # families with a closed point (their closings are hand-overs): fam_sum as work (closed count)
+                    # families with a closed point (their closings are hand-overs): fam_sum as work, from the
+                    # closed list
                     for f in range(NF):
                         fam_sum[f] = 0.0
-                    for j in range(nc):  # every closed row is a candidate
-                        k = _ix(cand[j])
-                        fam_sum[_ix(fam[k])] += closed[k]
+                    for j in range(ncl):
+                        fam_sum[_ix(fam[_ix(cl[j])])] = 1.0
                     for j in range(nc):
                         k = _ix(cand[j])
                         if closed[k]:
@@ -815,21 +821,25 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         tau_t = tau
                         continue
                 # the candidates' rows of A(t) (A1, A2: used after the QP too) and their scaled copies for the QP
-                for j in range(nc):
-                    k = _ix(cand[j])
-                    if screen:
+                if screen:
+                    for j in range(nc):
+                        k = _ix(cand[j])
                         A1k = a1r[k] - kap[k] * cy
                         A2k = a2r[k] + kap[k] * cx
                         A1[k] = A1k
                         A2[k] = A2k
-                    else:
-                        A1k = A1[k]
-                        A2k = A2[k]
-                    WA[j, 0] = a0r[k]
-                    WA[j, 1] = A1k * irb
-                    WA[j, 2] = A2k * irb
-                    bb[j] = bpos[k]
-                    wc[j] = warm_p[k]
+                        WA[j, 0] = a0r[k]
+                        WA[j, 1] = A1k * irb
+                        WA[j, 2] = A2k * irb
+                        bb[j] = bpos[k]
+                        wc[j] = warm_p[k]
+                else:
+                    for k in range(m):
+                        WA[k, 0] = a0r[k]
+                        WA[k, 1] = A1[k] * irb
+                        WA[k, 2] = A2[k] * irb
+                        bb[k] = bpos[k]
+                        wc[k] = warm_p[k]
                 n_lt = 0
                 for _attempt in range(2):
                     S[_S_NQP] += 1.0
