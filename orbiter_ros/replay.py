@@ -222,11 +222,11 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                     # done while waiting; at the end of the bag all of it, which would otherwise come after the
                     # dynamics)
                     t0 = clock()
-                    if rr is not None and rr.gathered_samples >= (RERUN_BATCH_SAMPLES // 4 if reading else 1):
+                    if rr is not None and rr.gathered_samples >= (RERUN_IDLE_SAMPLES if reading else 1):
                         rr.log_gathered()
                     t1 = clock()
                     tm["rerun_s"] += t1 - t0
-                    if acc is not None and acc_n >= (REPORT_BATCH_SAMPLES // 4 if reading else 1):
+                    if acc is not None and acc_n >= (REPORT_IDLE_SAMPLES if reading else 1):
                         _report_add(acc, acc_batch)
                         acc_n = 0
                     tm["report_s"] += clock() - t1
@@ -352,6 +352,8 @@ _SWITCH_INTERVAL_S = 1e-4
 takes the GIL back within this after each compiled (GIL-free) solver call."""
 
 
+RERUN_IDLE_SAMPLES = 1024
+"""While the dynamics thread is busy, a Rerun batch holding at least this many samples is logged early."""
 REPORT_BATCH_SAMPLES = 1024
 """Samples gathered per report-accumulator call (its cost is mostly per call; the gathered outputs are ~0.5 MB)."""
 
@@ -365,6 +367,8 @@ def _report_add(acc: Any, batch: list[Any]) -> None:
         batch.clear()
 
 
+REPORT_IDLE_SAMPLES = 256
+"""While the dynamics thread is busy, a report batch holding at least this many samples is added early."""
 PACE_SAMPLES = 64
 """The first and the last chunk are cut to this many samples, so the (threaded) replay thread waits
 only for a short chunk's dynamics at the start and writes only a short chunk after the dynamics end."""
