@@ -855,22 +855,19 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         code = ERR_QP
                         break
                     # gaps at q1 (as at q*), with the closed and penetrating counts in the same pass
-                    n_le = 0
+                    n_out = 0
                     n_lt = 0
                     qa, qb, qc = q1[0], q1[1], q1[2]
                     e_1 = cy * qb - cx * qc
                     for k in range(m):
                         gk = b_r[k] - (a0r[k] * qa + a1r[k] * qb + a2r[k] * qc) + kap[k] * e_1
                         g1[k] = gk
-                        n_le += gk <= thr_c
+                        n_out += (gk <= thr_c) & (flg[k] == 0)  # closed, not a candidate
                         n_lt += gk < -pen
                     if full:
                         break
                     # exactness check: every row that ends closed must have been in the QP
-                    nclose = 0
-                    for j in range(nc):
-                        nclose += g1[_ix(cand[j])] <= thr_c
-                    if n_le == nclose:
+                    if n_out == 0:
                         break
                     for k in range(m):
                         cand[k] = k
