@@ -499,6 +499,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
     kap = RW[_R_KAP]
     fam = WI[_I_FAM]
     fst = WI[_I_FST]
+    cst = WI[_I_FST, NF + 1:2 * NF + 2]  # the candidates of family f: cand[cst[f]:cst[f + 1]]
     cand = WI[_I_CAND]
     cl = WI[_I_CL]
     jl = WI[_I_JL]
@@ -755,14 +756,19 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         gk = b_r[k] - (a0r[k] * qs0 + a1r[k] * qs1 + a2r[k] * qs2) + kap[k] * e_s
                         flg[k] = (gk < margin) | closed[k] | warm_p[k]
                     ncu = _ix(0)  # branch-free compaction (the branchy form mispredicts: 14 % of the step)
-                    for k in range(m):
-                        cand[ncu] = k
-                        ncu += _ix(flg[k])
+                    for f in range(NF):  # family by family (rows are in family order)
+                        cst[f] = ncu
+                        for k in range(_ix(fst[f]), _ix(fst[f + 1])):
+                            cand[ncu] = k
+                            ncu += _ix(flg[k])
+                    cst[NF] = ncu
                     nc = _sx(ncu)
                 else:
                     _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
                     for k in range(m):
                         cand[k] = k
+                    for f in range(NF + 1):
+                        cst[f] = fst[f]
                     nc = m
                 full = nc == m
                 if mode == 0 and locate:
@@ -781,11 +787,11 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         fam_sum[f] = 0.0
                     for j in range(ncl):
                         fam_sum[_ix(fam[_ix(cl[j])])] = 1.0
-                    for j in range(nc):
-                        k = _ix(cand[j])
-                        if closed[k]:
+                    for f in range(NF):
+                        if fam_sum[f] != 0.0:
                             continue
-                        if fam_sum[_ix(fam[k])] == 0.0:
+                        for j in range(_ix(cst[f]), _ix(cst[f + 1])):  # (none of them closed)
+                            k = _ix(cand[j])
                             # gap, its rate and curvature at the start of the step (rows at the start, the
                             # constrained acceleration a0: the other contacts' forces included)
                             A1a = a1r[k] - kap[k] * cya
