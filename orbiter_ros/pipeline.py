@@ -337,9 +337,9 @@ class Pipeline:
     """ingest → dynamics → monitor over a stream of :class:`RigChunk`.
 
     :meth:`process` runs a chunk through all three. The offline replay runs the same steps split across two
-    threads: :meth:`front` (every stage's raw-input checks, then ingest) and :meth:`back` (monitor) on its
-    own thread and the dynamics stage (a compiled solver call that releases the GIL) on a worker thread,
-    chunks in sample order; the numbers are those of :meth:`process`.
+    threads, chunks in sample order: :meth:`front` (every stage's raw-input checks, then ingest) and
+    :meth:`dynamics_step` (a compiled solver call that releases the GIL) on a worker thread, :meth:`back`
+    (monitor) on the thread that writes the outputs; the numbers are those of :meth:`process`.
     """
 
     def __init__(self, design: Design, pressure_names: Sequence[str], probe_names: Sequence[str] = (),

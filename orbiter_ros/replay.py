@@ -7,12 +7,12 @@ Streams the bag in chunks (memory bounded by the chunk size, not the bag length)
 - ``recording.rrd``: the Rerun recording (and/or a live viewer);
 - ``summary.json``, ``pressures.png``, ``loads.png``, ``wobble.png``: the report.
 
-Threaded (the default): the dynamics stage — a compiled solver call that releases the GIL — runs on
-a worker thread while the calling thread reads the next chunk, checks it and runs ingest on it
-(:meth:`~orbiter_ros.pipeline.Pipeline.front`), and runs the monitor on the previous chunk
-(:meth:`~orbiter_ros.pipeline.Pipeline.back`) and writes its outputs; at most two chunks are in flight
-(memory stays bounded) and the outputs are those of the sequential path
-(``ReplayOptions.threaded=False``) byte for byte.
+Threaded (the default): a worker thread checks each chunk, runs ingest on it and then the dynamics
+stage — a compiled solver call that releases the GIL — (:meth:`~orbiter_ros.pipeline.Pipeline.front`,
+:meth:`~orbiter_ros.pipeline.Pipeline.dynamics_step`), while the calling thread reads the next chunk,
+runs the monitor on the previous one (:meth:`~orbiter_ros.pipeline.Pipeline.back`) and writes its
+outputs; at most two chunks are in flight (memory stays bounded) and the outputs are those of the
+sequential path (``ReplayOptions.threaded=False``) byte for byte.
 
 SIGINT/SIGTERM stop it at the next chunk boundary (the chunks already in flight are finished and
 written); everything written so far is closed properly (a readable results bag and ``.rrd`` up to
@@ -22,12 +22,12 @@ Timing (``summary["timings"]``, wall-clock s): ``setup_s`` (opening the bag, bui
 pipeline: LoadModel tables, TransducerMap, static equilibrium set-up; the sinks), ``stream_s``
 (the streaming loop's wall-clock time, including closing the results bag and flushing the
 ``.rrd``) and ``plots_s`` (the PNGs). The loop's parts on the calling thread: ``read_s``,
-``wait_s`` (waiting for the dynamics thread: the part of it not overlapped; all of it when
-sequential), ``pipeline_main_s`` (checks, ingest and monitor), ``results_bag_s``, ``rerun_s``,
-``report_s`` (their sum is at most ``stream_s``); ``pipeline_s`` is the dynamics stage's own time on its
-thread (overlapped with the others when threaded). CPU time (s, ``time.thread_time``, unaffected by other
-work on the machine): ``stream_cpu_s`` of the calling thread over the loop (its set-up at the first chunk
-included), ``pipeline_cpu_s`` of the dynamics stage on its thread.
+``wait_s`` (waiting for the worker thread: the part of it not overlapped; all of it when
+sequential), ``pipeline_main_s`` (the monitor), ``results_bag_s``, ``rerun_s``, ``report_s`` (their sum
+is at most ``stream_s``); ``pipeline_s`` is the worker's own time (checks, ingest, dynamics; overlapped
+with the others when threaded). CPU time (s, ``time.thread_time``, unaffected by other work on the
+machine): ``stream_cpu_s`` of the calling thread over the loop (without its set-up at the first chunk),
+``pipeline_cpu_s`` of the worker's part.
 ``stream_realtime_factor`` = data duration / ``stream_s``; ``realtime_factor`` = data duration /
 ``run_time_s`` (end to end inside :func:`replay`; the process's imports are not in it). In a fresh
 process the first chunk's ``pipeline_s`` also holds numba's cache load (~0.1 s).
@@ -151,8 +151,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     switch = sys.getswitchinterval()
     try:
         stop_error: InputDataError | None = None
-        # chunks in flight: (rig, loads, the stop error of its cut, the dynamics' future), in sample order
-        outstanding: deque[tuple[Any, Any, InputDataError | None, Future[_DynOut] | None]] = deque()
+        outstanding: deque[Future[_WorkOut]] = deque()  # the chunks in flight, in sample order
         read_error: BaseException | None = None
         reading = True
         if opts.threaded:
@@ -197,26 +196,17 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                     else:
                         assert pipe is not None
                         n_read += len(rig)
-                        # the checks and ingest here, the dynamics on the worker (in sample order)
+                        # the checks, ingest and dynamics on the worker (in sample order), the monitor here
                         t0 = clock()
-                        cut, loads, cut_error = _front(pipe, rig, n_read - len(rig))
-                        fut = None
-                        if cut is not None:
-                            fut = (work.submit(_dynamics, pipe, loads) if work is not None
-                                   else _run_now(_dynamics, pipe, loads))
-                        outstanding.append((cut, loads, cut_error, fut))
-                        if cut_error is not None:  # nothing after the first bad sample is read
-                            reading = False
-                        tm["pipeline_main_s"] += clock() - t0
+                        outstanding.append(work.submit(_work, pipe, rig, n_read - len(rig)) if work is not None
+                                           else _run_now(_work, pipe, rig, n_read - len(rig)))
+                        tm["wait_s"] += clock() - t0
                 # 2. the oldest chunk in flight: wait for it (keeping one in flight while reading), write it
                 if not outstanding or (reading and len(outstanding) < (2 if work is not None else 1)):
                     if not outstanding:
                         break
                     continue
-                rig, loads, stop_error, fut = outstanding.popleft()
-                if fut is None:  # a chunk bad from its first sample: the chunks before it are written
-                    assert stop_error is not None
-                    raise stop_error
+                fut = outstanding[0]
                 if not fut.done():
                     # the dynamics are still busy: log part of what the Rerun and report batches gather now (work
                     # done while waiting; at the end of the bag all of it, which would otherwise come after the
@@ -231,11 +221,14 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                         acc_n = 0
                     tm["report_s"] += clock() - t1
                 t0 = clock()
-                state, dyn_notes, t_pipe, c_pipe = fut.result()
+                rig, loads, stop_error, state, dyn_notes, t_pipe, c_pipe = outstanding.popleft().result()
                 t1 = clock()
                 tm["wait_s"] += t1 - t0
                 tm["pipeline_s"] += t_pipe
                 tm["pipeline_cpu_s"] += c_pipe
+                if rig is None:  # a chunk bad from its first sample: the chunks before it are written
+                    assert stop_error is not None
+                    raise stop_error
                 assert pipe is not None
                 res = pipe.back(rig, loads, state, dyn_notes)
                 tm["pipeline_main_s"] += clock() - t1
@@ -352,8 +345,9 @@ _SWITCH_INTERVAL_S = 1e-4
 takes the GIL back within this after each compiled (GIL-free) solver call."""
 
 
-RERUN_IDLE_SAMPLES = 1024
-"""While the dynamics thread is busy, a Rerun batch holding at least this many samples is logged early."""
+RERUN_IDLE_SAMPLES = 4096
+"""While the worker thread is busy, a Rerun batch holding at least this many samples is logged early (after the
+last chunk is read: any)."""
 REPORT_BATCH_SAMPLES = 1024
 """Samples gathered per report-accumulator call (its cost is mostly per call; the gathered outputs are ~0.5 MB)."""
 
@@ -370,23 +364,26 @@ def _report_add(acc: Any, batch: list[Any]) -> None:
 REPORT_IDLE_SAMPLES = 256
 """While the dynamics thread is busy, a report batch holding at least this many samples is added early."""
 PACE_SAMPLES = 64
-"""The first and the last chunk are cut to this many samples, so the (threaded) replay thread waits
-only for a short chunk's dynamics at the start and writes only a short chunk after the dynamics end."""
+"""The first chunk is cut into pieces of 64, 128, 256 ... samples and the last one ends with a 64-sample
+piece, so the replay thread waits only for a short chunk's dynamics at the start, and writes only a short
+chunk after the dynamics end."""
 
 
 def _paced(stream: Iterable[Any], n_total: int) -> Iterable[Any]:
-    """The chunks of ``stream`` with the first one, and the one holding sample ``n_total`` (the last, when
-    the count is right), cut into a :data:`PACE_SAMPLES` piece and the rest (the pipeline's numbers do not
-    depend on the chunking)."""
+    """The chunks of ``stream`` with the first one cut into growing pieces (:data:`PACE_SAMPLES`, twice that,
+    ...) and the one holding sample ``n_total`` (the last, when the count is right) ending with a
+    :data:`PACE_SAMPLES` piece (the pipeline's numbers do not depend on the chunking)."""
     n = 0
     first = True
     for rig in stream:
         k = len(rig)
-        if first and k > 2 * PACE_SAMPLES:
-            yield rig.slice(0, PACE_SAMPLES)
-            rig, k = rig.slice(PACE_SAMPLES, k), k - PACE_SAMPLES
-            n += PACE_SAMPLES
-        first = False
+        if first:
+            piece = PACE_SAMPLES
+            while k > 2 * piece:
+                yield rig.slice(0, piece)
+                rig, k, n = rig.slice(piece, k), k - piece, n + piece
+                piece *= 2
+            first = False
         n += k
         if n == n_total and k > 2 * PACE_SAMPLES:
             yield rig.slice(0, k - PACE_SAMPLES)
@@ -396,7 +393,7 @@ def _paced(stream: Iterable[Any], n_total: int) -> Iterable[Any]:
 
 
 def _front(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, Any, InputDataError | None]:
-    """``pipe.front(rig)`` (checks and ingest, on the replay thread): ``(rig, loads, None)``; on bad input the
+    """``pipe.front(rig)`` (checks and ingest, on the worker thread): ``(rig, loads, None)``; on bad input the
     chunk cut before its first bad sample (:meth:`Pipeline.split_front`), its loads and the error that stops
     the replay once that prefix is written; ``(None, None, error)`` when the first sample is bad.
     """
@@ -413,15 +410,18 @@ def _front(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, Any, InputData
         return good, pipe.front(good), stop_error
 
 
-_DynOut = tuple[Any, list[str], float, float]
+_WorkOut = tuple[Any, Any, InputDataError | None, Any, list[str], float, float]
 
 
-def _dynamics(pipe: Any, loads: Any) -> _DynOut:
-    """``pipe.dynamics_step(loads)`` (on the dynamics thread): the states, the stage's notes, the wall-clock and the
-    thread's CPU time taken (s)."""
+def _work(pipe: Any, rig: Any, n_done_before: int) -> _WorkOut:
+    """The worker thread's part of a chunk: :func:`_front`, then the dynamics stage. Returns ``(rig, loads,
+    stop error, states, the dynamics stage's notes, wall-clock s, the thread's CPU s)``; ``rig`` is the cut
+    chunk on bad input and None (nothing to write) when its first sample is bad.
+    """
     t0, c0 = time.perf_counter(), time.thread_time()
-    state, notes = pipe.dynamics_step(loads)
-    return state, notes, time.perf_counter() - t0, time.thread_time() - c0
+    cut, loads, stop_error = _front(pipe, rig, n_done_before)
+    state, notes = pipe.dynamics_step(loads) if cut is not None else (None, [])
+    return cut, loads, stop_error, state, notes, time.perf_counter() - t0, time.thread_time() - c0
 
 
 class _Closer(threading.Thread):
