@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -159,6 +160,16 @@ class IngestStage:
         return a
 
 
+@dataclass
+class DynamicsJob:
+    """A chunk prepared for the solver (:meth:`DynamicsStage.prepare`): its loads, the solver's input
+    (``None`` for an empty chunk) and the notes made while preparing it."""
+
+    loads: LoadChunk
+    X: np.ndarray | None
+    notes: list[str]
+
+
 class DynamicsStage:
     """The constrained Newmark solver in lock-step with the crank samples (paper §2.4, §3).
 
@@ -213,11 +224,20 @@ class DynamicsStage:
                                  f"(previous {_stamp(int(prev[i]))})")
 
     def process(self, loads: LoadChunk) -> StateChunk:
-        """States for every sample of ``loads`` (which carries each sample's crank angle and speed)."""
+        """States for every sample of ``loads`` (which carries each sample's crank angle and speed); the notes
+        made stay in ``self.notes``."""
+        job = self.prepare(loads)
+        state = self.finish(job, self.run(job))
+        self.notes = job.notes + self.notes
+        return state
+
+    def prepare(self, loads: LoadChunk) -> DynamicsJob:
+        """Everything before the solver call: the checks (stamps, finite loads), the notes (gaps, crank jumps,
+        a stopped shaft), the start at the first sample, the solver's input. Raises InputDataError."""
         n = len(loads)
         st = loads.stamp_ns
         if n == 0:
-            return self._empty()
+            return DynamicsJob(loads, None, [])
         self.check_stamps(st)
         prev = np.concatenate([[self._last_ns], st[:-1]])
         F = loads.values[:, :3]
@@ -237,10 +257,23 @@ class DynamicsStage:
             if prev[i] >= 0:
                 self.notes.append(f"gap of {dt_s[i] * 1e3:.1f} ms before {_stamp(int(st[i]))}: bridged")
         self._note_crank(st, loads.crank_rad, loads.omega_rad_s, dt_s, prev >= 0)
-        res = self.solver.advance_many(loads.t_s, loads.crank_rad, loads.omega_rad_s, F)
         self._last_ns = int(st[-1])
         self._last_crank = (float(loads.crank_rad[-1]), float(loads.omega_rad_s[-1]))
-        return StateChunk(st, loads.t_s, loads.crank_rad, loads.omega_rad_s, res.q, res.qd, res.qdd,
+        notes, self.notes = self.notes, []  # (with any not yet taken)
+        return DynamicsJob(loads, self.solver.pack(loads.t_s, loads.crank_rad, loads.omega_rad_s, F), notes)
+
+    def run(self, job: DynamicsJob) -> Any:
+        """The solver call (compiled, releases the GIL: may run on another thread while :meth:`prepare` takes
+        the next chunk); its packed outputs. Raises SolverError."""
+        return None if job.X is None else self.solver.run_packed(job.X)
+
+    def finish(self, job: DynamicsJob, packed: Any) -> StateChunk:
+        """The states of a job from :meth:`run`'s outputs (its notes are in ``job.notes``)."""
+        if job.X is None:
+            return self._empty()
+        res = self.solver.unpack(job.X, packed)
+        lo = job.loads
+        return StateChunk(lo.stamp_ns, lo.t_s, lo.crank_rad, lo.omega_rad_s, res.q, res.qd, res.qdd,
                           res.contact_force_N, res.min_gap_m, res.active_points, res.energy_J)
 
     def _note_crank(self, st: np.ndarray, th: np.ndarray, om: np.ndarray, dt_s: np.ndarray,
@@ -336,10 +369,10 @@ class PipelineOutput:
 class Pipeline:
     """ingest → dynamics → monitor over a stream of :class:`RigChunk`.
 
-    :meth:`process` runs a chunk through all three. The offline replay runs the same steps split across two
-    threads, chunks in sample order: :meth:`front` (every stage's raw-input checks, then ingest) and
-    :meth:`dynamics_step` (a compiled solver call that releases the GIL) on a worker thread, :meth:`back`
-    (monitor) on the thread that writes the outputs; the numbers are those of :meth:`process`.
+    :meth:`process` runs a chunk through all three: :meth:`front` (every stage's raw-input checks, then
+    ingest), :meth:`dynamics_step` and :meth:`back` (monitor). The offline replay runs the same steps, chunks
+    in sample order, with only the solver call (:meth:`DynamicsStage.run`: compiled, it releases the GIL)
+    on a worker thread; the numbers are those of :meth:`process`.
     """
 
     def __init__(self, design: Design, pressure_names: Sequence[str], probe_names: Sequence[str] = (),
@@ -367,9 +400,8 @@ class Pipeline:
 
     def dynamics_step(self, loads: LoadChunk) -> tuple[StateChunk, list[str]]:
         """The dynamics stage on ``loads``: the states and the notes it made (gaps, jumps, stops)."""
-        state = self.dynamics.process(loads)
-        notes, self.dynamics.notes = self.dynamics.notes, []
-        return state, notes
+        job = self.dynamics.prepare(loads)
+        return self.dynamics.finish(job, self.dynamics.run(job)), job.notes
 
     def back(self, rig: RigChunk, loads: LoadChunk, state: StateChunk, notes: list[str]) -> PipelineOutput:
         """The monitor stage: the chunk's whole output."""

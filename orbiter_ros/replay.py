@@ -7,12 +7,14 @@ Streams the bag in chunks (memory bounded by the chunk size, not the bag length)
 - ``recording.rrd``: the Rerun recording (and/or a live viewer);
 - ``summary.json``, ``pressures.png``, ``loads.png``, ``wobble.png``: the report.
 
-Threaded (the default): a worker thread checks each chunk, runs ingest on it and then the dynamics
-stage — a compiled solver call that releases the GIL — (:meth:`~orbiter_ros.pipeline.Pipeline.front`,
-:meth:`~orbiter_ros.pipeline.Pipeline.dynamics_step`), while the calling thread reads the next chunk,
-runs the monitor on the previous one (:meth:`~orbiter_ros.pipeline.Pipeline.back`) and writes its
-outputs; at most two chunks are in flight (memory stays bounded) and the outputs are those of the
-sequential path (``ReplayOptions.threaded=False``) byte for byte.
+Threaded (the default): only the solver call of the dynamics stage — compiled, it releases the GIL —
+runs on a worker thread (:meth:`~orbiter_ros.pipeline.DynamicsStage.run`), so the worker never waits for
+the GIL; the calling thread reads the next chunk, checks it, runs ingest and prepares the solver's input
+(:meth:`~orbiter_ros.pipeline.Pipeline.front`, :meth:`~orbiter_ros.pipeline.DynamicsStage.prepare`),
+then unpacks the previous chunk's states, runs the monitor on them
+(:meth:`~orbiter_ros.pipeline.Pipeline.back`) and writes its outputs. At most two chunks are in flight
+(memory stays bounded) and the outputs are those of the sequential path (``ReplayOptions.threaded=False``)
+byte for byte.
 
 SIGINT/SIGTERM stop it at the next chunk boundary (the chunks already in flight are finished and
 written); everything written so far is closed properly (a readable results bag and ``.rrd`` up to
@@ -22,12 +24,12 @@ Timing (``summary["timings"]``, wall-clock s): ``setup_s`` (opening the bag, bui
 pipeline: LoadModel tables, TransducerMap, static equilibrium set-up; the sinks), ``stream_s``
 (the streaming loop's wall-clock time, including closing the results bag and flushing the
 ``.rrd``) and ``plots_s`` (the PNGs). The loop's parts on the calling thread: ``read_s``,
-``wait_s`` (waiting for the worker thread: the part of it not overlapped; all of it when
-sequential), ``pipeline_main_s`` (the monitor), ``results_bag_s``, ``rerun_s``, ``report_s`` (their sum
-is at most ``stream_s``); ``pipeline_s`` is the worker's own time (checks, ingest, dynamics; overlapped
-with the others when threaded). CPU time (s, ``time.thread_time``, unaffected by other work on the
-machine): ``stream_cpu_s`` of the calling thread over the loop (without its set-up at the first chunk),
-``pipeline_cpu_s`` of the worker's part.
+``wait_s`` (waiting for the solver on the worker thread: the part of it not overlapped),
+``pipeline_main_s`` (checks, ingest, the solver's input and output, monitor; the solver too when
+sequential), ``results_bag_s``, ``rerun_s``, ``report_s`` (their sum is at most ``stream_s``);
+``pipeline_s`` is the solver calls' own time (overlapped with the others when threaded). CPU time (s,
+``time.thread_time``, unaffected by other work on the machine): ``stream_cpu_s`` of the calling thread
+over the loop (without its set-up at the first chunk), ``pipeline_cpu_s`` of the solver calls.
 ``stream_realtime_factor`` = data duration / ``stream_s``; ``realtime_factor`` = data duration /
 ``run_time_s`` (end to end inside :func:`replay`; the process's imports are not in it). In a fresh
 process the first chunk's ``pipeline_s`` also holds numba's cache load (~0.1 s).
@@ -151,7 +153,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     switch = sys.getswitchinterval()
     try:
         stop_error: InputDataError | None = None
-        outstanding: deque[Future[_WorkOut]] = deque()  # the chunks in flight, in sample order
+        # the chunks in flight, in sample order: (rig, loads, the error of its cut, solver job, solver call)
+        outstanding: deque[tuple[Any, Any, InputDataError | None, Any, Future[_SolveOut] | None]] = deque()
         read_error: BaseException | None = None
         reading = True
         if opts.threaded:
@@ -196,17 +199,26 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                     else:
                         assert pipe is not None
                         n_read += len(rig)
-                        # the checks, ingest and dynamics on the worker (in sample order), the monitor here
+                        # checks, ingest and the solver's input here; the solver call (GIL released) on the worker
                         t0 = clock()
-                        outstanding.append(work.submit(_work, pipe, rig, n_read - len(rig)) if work is not None
-                                           else _run_now(_work, pipe, rig, n_read - len(rig)))
-                        tm["wait_s"] += clock() - t0
+                        cut, loads, cut_error, job = _front(pipe, rig, n_read - len(rig))
+                        fut = None
+                        if job is not None:
+                            fut = (work.submit(_solve, pipe, job) if work is not None
+                                   else _run_now(_solve, pipe, job))
+                        outstanding.append((cut, loads, cut_error, job, fut))
+                        if cut_error is not None:  # nothing after the first bad sample is read
+                            reading = False
+                        tm["pipeline_main_s"] += clock() - t0
                 # 2. the oldest chunk in flight: wait for it (keeping one in flight while reading), write it
                 if not outstanding or (reading and len(outstanding) < (2 if work is not None else 1)):
                     if not outstanding:
                         break
                     continue
-                fut = outstanding[0]
+                rig, loads, stop_error, job, fut = outstanding.popleft()
+                if fut is None:  # a chunk bad from its first sample: the chunks before it are written
+                    assert stop_error is not None
+                    raise stop_error
                 if not fut.done():
                     # the dynamics are still busy: log part of what the Rerun and report batches gather now (work
                     # done while waiting; at the end of the bag all of it, which would otherwise come after the
@@ -221,16 +233,13 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                         acc_n = 0
                     tm["report_s"] += clock() - t1
                 t0 = clock()
-                rig, loads, stop_error, state, dyn_notes, t_pipe, c_pipe = outstanding.popleft().result()
+                packed, t_pipe, c_pipe = fut.result()
                 t1 = clock()
                 tm["wait_s"] += t1 - t0
                 tm["pipeline_s"] += t_pipe
                 tm["pipeline_cpu_s"] += c_pipe
-                if rig is None:  # a chunk bad from its first sample: the chunks before it are written
-                    assert stop_error is not None
-                    raise stop_error
                 assert pipe is not None
-                res = pipe.back(rig, loads, state, dyn_notes)
+                res = pipe.back(rig, loads, pipe.dynamics.finish(job, packed), job.notes)
                 tm["pipeline_main_s"] += clock() - t1
                 notes += res.notes
                 t1 = clock()
@@ -392,13 +401,15 @@ def _paced(stream: Iterable[Any], n_total: int) -> Iterable[Any]:
             yield rig
 
 
-def _front(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, Any, InputDataError | None]:
-    """``pipe.front(rig)`` (checks and ingest, on the worker thread): ``(rig, loads, None)``; on bad input the
-    chunk cut before its first bad sample (:meth:`Pipeline.split_front`), its loads and the error that stops
-    the replay once that prefix is written; ``(None, None, error)`` when the first sample is bad.
+def _front(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, Any, InputDataError | None, Any]:
+    """``pipe.front(rig)`` (checks and ingest) and the dynamics stage's :meth:`prepare` (on the replay thread):
+    ``(rig, loads, None, solver job)``. On bad input: the chunk cut before its first bad sample
+    (:meth:`Pipeline.split_front`), its loads, the error that stops the replay once that prefix is written
+    and its job; ``(None, None, error, None)`` when nothing of the chunk can be used.
     """
+    stop_error = None
     try:
-        return rig, pipe.front(rig), None
+        loads = pipe.front(rig)
     except InputDataError:
         good, bad = pipe.split_front(rig)
         if bad is None:
@@ -406,22 +417,24 @@ def _front(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, Any, InputData
         first_bad = n_done_before + (len(good) if good is not None else 0)
         stop_error = InputDataError(f"{bad} [sample {first_bad} of the bag]")
         if good is None:
-            return None, None, stop_error
-        return good, pipe.front(good), stop_error
+            return None, None, stop_error, None
+        rig, loads = good, pipe.front(good)
+    try:
+        job = pipe.dynamics.prepare(loads)
+    except InputDataError as e:  # a load made non-finite from finite inputs: the chunk is not used
+        return None, None, InputDataError(f"{e} [in the chunk from sample {n_done_before} of the bag]"), None
+    return rig, loads, stop_error, job
 
 
-_WorkOut = tuple[Any, Any, InputDataError | None, Any, list[str], float, float]
+_SolveOut = tuple[Any, float, float]
 
 
-def _work(pipe: Any, rig: Any, n_done_before: int) -> _WorkOut:
-    """The worker thread's part of a chunk: :func:`_front`, then the dynamics stage. Returns ``(rig, loads,
-    stop error, states, the dynamics stage's notes, wall-clock s, the thread's CPU s)``; ``rig`` is the cut
-    chunk on bad input and None (nothing to write) when its first sample is bad.
-    """
+def _solve(pipe: Any, job: Any) -> _SolveOut:
+    """The dynamics stage's solver call on ``job`` (on the worker thread; the compiled kernel releases the GIL):
+    its packed outputs, the wall-clock and the thread's CPU time taken (s)."""
     t0, c0 = time.perf_counter(), time.thread_time()
-    cut, loads, stop_error = _front(pipe, rig, n_done_before)
-    state, notes = pipe.dynamics_step(loads) if cut is not None else (None, [])
-    return cut, loads, stop_error, state, notes, time.perf_counter() - t0, time.thread_time() - c0
+    packed = pipe.dynamics.run(job)
+    return packed, time.perf_counter() - t0, time.thread_time() - c0
 
 
 class _Closer(threading.Thread):

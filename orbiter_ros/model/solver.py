@@ -1417,8 +1417,10 @@ class OrbiterSolver:
         self._WB[_B_CLOSED:_B_WA + 1] = False
         self._ready = True
 
-    def _kernel(self, X: F64) -> tuple[F64, NDArray[np.bool_], NDArray[np.int64]]:
-        """Run the compiled kernel over the samples ``X`` (N×6); packed outputs or :class:`SolverError`."""
+    def run_packed(self, X: F64) -> tuple[F64, NDArray[np.bool_], NDArray[np.int64]]:
+        """Run the compiled kernel over the samples ``X`` (N×6, :meth:`pack`); its packed outputs (for
+        :meth:`unpack`) or :class:`SolverError`. The kernel releases the GIL: this is the part of
+        :meth:`advance_many` worth running on another thread."""
         if not self._ready:
             raise SolverError("call reset(t_s, crank_rad, omega_rad_s) before advancing the solver")
         N = X.shape[0]
@@ -1445,7 +1447,7 @@ class OrbiterSolver:
         ``F_z`` (N), ``M_x``, ``M_y`` (N m) about ``O_o`` (the paper's forcing functions)."""
         X = self._X1
         X[0] = (t_s, crank_rad, omega_rad_s, Fz_N, Mx_Nm, My_Nm)
-        OF, OM, ON = self._kernel(X)
+        OF, OM, ON = self.run_packed(X)
         o = OF[0]
         return StepResult(float(X[0, 0]), float(X[0, 1]), float(X[0, 2]), o[_O_Q:_O_Q + 3], o[_O_V:_O_V + 3],
                           o[_O_A:_O_A + 3], o[_O_LAM:_O_LAM + NF], o[_O_GF:_O_GAP].reshape(NF, 3),
@@ -1455,6 +1457,12 @@ class OrbiterSolver:
     def advance_many(self, t_s: F64, crank_rad: F64, omega_rad_s: F64, loads: F64) -> BatchResult:
         """:meth:`advance_to` over ``N`` samples in one compiled call; ``loads`` is ``(N, 3)`` of
         ``(F_z [N], M_x [N m], M_y [N m])``. Bit-identical to ``N`` single calls."""
+        X = self.pack(t_s, crank_rad, omega_rad_s, loads)
+        return self.unpack(X, self.run_packed(X))
+
+    @staticmethod
+    def pack(t_s: F64, crank_rad: F64, omega_rad_s: F64, loads: F64) -> F64:
+        """The kernel's input (N×6: t [s], crank [rad], speed [rad/s], F_z [N], M_x, M_y [N m])."""
         t = np.asarray(t_s, dtype=np.float64).reshape(-1)
         th = np.asarray(crank_rad, dtype=np.float64).reshape(-1)
         w = np.asarray(omega_rad_s, dtype=np.float64).reshape(-1)
@@ -1464,7 +1472,12 @@ class OrbiterSolver:
                               f"loads {L.shape} must have the same number of samples")
         X = np.empty((t.shape[0], 6))
         X[:, 0], X[:, 1], X[:, 2], X[:, 3:] = t, th, w, L
-        OF, OM, ON = self._kernel(X)
+        return X
+
+    @staticmethod
+    def unpack(X: F64, packed: tuple[F64, NDArray[np.bool_], NDArray[np.int64]]) -> BatchResult:
+        """The :class:`BatchResult` of :meth:`run_packed`'s outputs for the samples ``X``."""
+        OF, OM, ON = packed
 
         def col(a: int, b: int) -> F64:
             return np.ascontiguousarray(OF[:, a:b])
