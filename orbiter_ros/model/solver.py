@@ -163,6 +163,18 @@ def _gaps(a0: F64, b: F64, m: int, A1: F64, A2: F64, q: F64, out: F64) -> None:
 
 
 @njit(cache=True, inline="always")
+def _all_rows(a0r: F64, A1: F64, A2: F64, bpos: F64, warm: NDArray[np.bool_], irb: float, m: int, WA: F64, bb: F64,
+              wc: NDArray[np.bool_]) -> None:
+    """Every row of A(t) into the position QP's scaled rows (``WA``, right-hand sides ``bb``, warm flags ``wc``)."""
+    for k in range(m):
+        WA[k, 0] = a0r[k]
+        WA[k, 1] = A1[k] * irb
+        WA[k, 2] = A2[k] * irb
+        bb[k] = bpos[k]
+        wc[k] = warm[k]
+
+
+@njit(cache=True, inline="always")
 def _mv(Mx: F64, v: F64, out: F64) -> None:
     for i in range(3):
         out[i] = Mx[i, 0] * v[0] + Mx[i, 1] * v[1] + Mx[i, 2] * v[2]
@@ -840,12 +852,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         bb[j] = bpos[k]
                         wc[j] = warm_p[k]
                 else:
-                    for k in range(m):
-                        WA[k, 0] = a0r[k]
-                        WA[k, 1] = A1[k] * irb
-                        WA[k, 2] = A2[k] * irb
-                        bb[k] = bpos[k]
-                        wc[k] = warm_p[k]
+                    _all_rows(a0r, A1, A2, bpos, warm_p, irb, m, WA, bb, wc)
                 n_lt = 0
                 for _attempt in range(2):
                     S[_S_NQP] += 1.0
@@ -880,12 +887,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     nc = m
                     full = True
                     _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
-                    for k in range(m):
-                        WA[k, 0] = a0r[k]
-                        WA[k, 1] = A1[k] * irb
-                        WA[k, 2] = A2[k] * irb
-                        bb[k] = bpos[k]
-                        wc[k] = warm_p[k]
+                    _all_rows(a0r, A1, A2, bpos, warm_p, irb, m, WA, bb, wc)
                     S[_S_NFULL] += 1.0
                 if code != ERR_NONE:
                     break
