@@ -1023,73 +1023,61 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                         k = _ix(cl[j])
                         fam_imp[_ix(fam[k])] += limp[k]
                     # (3) acceleration-level LCP
-                    if ncl == 0:  # no closed row: free acceleration (the LCP's arithmetic without the call)
-                        for r_ in range(3):
-                            tmp3[r_] = F1[r_] - (Cm[r_, 0] * v1[0] + Cm[r_, 1] * v1[1] + Cm[r_, 2] * v1[2]) \
-                                - (Km[r_, 0] * q1[0] + Km[r_, 1] * q1[1] + Km[r_, 2] * q1[2])
-                        _mv(Minv, tmp3, a1)
-                        for k in range(m):
-                            lam[k] = 0.0
-                        gc1[0] = 0.0
-                        gc1[1] = 0.0
-                        gc1[2] = 0.0
-                        st, nsup = 0, 0
-                    else:
-                        # _acc_lcp's body, written out (a call with its ~45 exploded array arguments cost about as
-                        # much as the work; numba's IR inliner refuses it): same arithmetic, same order; kept equal
-                        # to the function by test_step_acceleration_lcp_equals_the_function
-                        for r_ in range(3):
-                            tmp3[r_] = F1[r_] - (Cm[r_, 0] * v1[0] + Cm[r_, 1] * v1[1] + Cm[r_, 2] * v1[2]) \
-                                - (Km[r_, 0] * q1[0] + Km[r_, 1] * q1[1] + Km[r_, 2] * q1[2])
-                        _mv(Minv, tmp3, afree)
-                        tol_v = 1e-9 * ell / hc
-                        for k in range(m):
-                            lam[k] = 0.0
-                        nsup = 0
-                        for j in range(ncl):
-                            k = _ix(cl[j])
-                            ad1 = -kap[k] * cdy
-                            ad2 = kap[k] * cdx
-                            rate = -(0.0 * q1[0] + ad1 * q1[1] + ad2 * q1[2]) \
-                                - (a0r[k] * v1[0] + A1[k] * v1[1] + A2[k] * v1[2])
-                            if rate <= tol_v:
-                                add1 = -kap[k] * cddy
-                                add2 = kap[k] * cddx
-                                rc[nsup] = -(0.0 * q1[0] + add1 * q1[1] + add2 * q1[2]) \
-                                    - 2.0 * (0.0 * v1[0] + ad1 * v1[1] + ad2 * v1[2])
-                                sup[nsup] = k
-                                nsup += 1
-                        st = 0
-                        if nsup > 0:
-                            sig_a = ell / (hc * hc)
-                            isig_a = 1.0 / sig_a
-                            for j in range(nsup):
-                                k = _ix(sup[j])
-                                WA[j, 0] = a0r[k]
-                                WA[j, 1] = A1[k] * irb
-                                WA[j, 2] = A2[k] * irb
-                                bb[j] = rc[j] * isig_a
-                                wc[j] = warm_a[k]
-                            st = _project(JM, Mm[0, 0], sig_a, rbp, afree, WA, bb, nsup, tru, wc, excl, a1, lc, mu, xs,
-                                          xo, wJ, wR, GV, act, True)
-                            for k in range(m):
-                                warm_a[k] = False
-                            for j in range(nsup):
-                                k = _ix(sup[j])
-                                lam[k] = lc[j]
-                                warm_a[k] = wc[j]
-                        else:
-                            for r_ in range(3):
-                                a1[r_] = afree[r_]
-                        gc1[0] = 0.0
-                        gc1[1] = 0.0
-                        gc1[2] = 0.0
+                    # _acc_lcp's body, written out (a call with its ~45 exploded array arguments cost about as
+                    # much as the work; numba's IR inliner refuses it): same arithmetic, same order; kept equal
+                    # to the function by test_step_acceleration_lcp_equals_the_function
+                    for r_ in range(3):
+                        tmp3[r_] = F1[r_] - (Cm[r_, 0] * v1[0] + Cm[r_, 1] * v1[1] + Cm[r_, 2] * v1[2]) \
+                            - (Km[r_, 0] * q1[0] + Km[r_, 1] * q1[1] + Km[r_, 2] * q1[2])
+                    _mv(Minv, tmp3, afree)
+                    tol_v = 1e-9 * ell / hc
+                    for k in range(m):
+                        lam[k] = 0.0
+                    nsup = 0
+                    for j in range(ncl):
+                        k = _ix(cl[j])
+                        ad1 = -kap[k] * cdy
+                        ad2 = kap[k] * cdx
+                        rate = -(0.0 * q1[0] + ad1 * q1[1] + ad2 * q1[2]) \
+                            - (a0r[k] * v1[0] + A1[k] * v1[1] + A2[k] * v1[2])
+                        if rate <= tol_v:
+                            add1 = -kap[k] * cddy
+                            add2 = kap[k] * cddx
+                            rc[nsup] = -(0.0 * q1[0] + add1 * q1[1] + add2 * q1[2]) \
+                                - 2.0 * (0.0 * v1[0] + ad1 * v1[1] + ad2 * v1[2])
+                            sup[nsup] = k
+                            nsup += 1
+                    st = 0
+                    if nsup > 0:
+                        sig_a = ell / (hc * hc)
+                        isig_a = 1.0 / sig_a
                         for j in range(nsup):
                             k = _ix(sup[j])
-                            lk = lam[k]
-                            gc1[0] += lk * a0r[k]
-                            gc1[1] += lk * A1[k]
-                            gc1[2] += lk * A2[k]
+                            WA[j, 0] = a0r[k]
+                            WA[j, 1] = A1[k] * irb
+                            WA[j, 2] = A2[k] * irb
+                            bb[j] = rc[j] * isig_a
+                            wc[j] = warm_a[k]
+                        st = _project(JM, Mm[0, 0], sig_a, rbp, afree, WA, bb, nsup, tru, wc, excl, a1, lc, mu, xs,
+                                      xo, wJ, wR, GV, act, True)
+                        for k in range(m):
+                            warm_a[k] = False
+                        for j in range(nsup):
+                            k = _ix(sup[j])
+                            lam[k] = lc[j]
+                            warm_a[k] = wc[j]
+                    else:
+                        for r_ in range(3):
+                            a1[r_] = afree[r_]
+                    gc1[0] = 0.0
+                    gc1[1] = 0.0
+                    gc1[2] = 0.0
+                    for j in range(nsup):
+                        k = _ix(sup[j])
+                        lk = lam[k]
+                        gc1[0] += lk * a0r[k]
+                        gc1[1] += lk * A1[k]
+                        gc1[2] += lk * A2[k]
                     if st != 0:
                         code = ERR_QP
                         break
