@@ -228,7 +228,7 @@ class DynamicsStage:
         made stay in ``self.notes``."""
         job = self.prepare(loads)
         state = self.finish(job, self.run(job))
-        self.notes = job.notes + self.notes
+        self.notes = job.notes  # (prepare took them, with any not yet taken)
         return state
 
     def prepare(self, loads: LoadChunk) -> DynamicsJob:

@@ -68,9 +68,9 @@ class ReplayOptions:
     chunk_samples: int = 512
     """Samples per chunk through the pipeline (memory and the output latency scale with it)."""
     threaded: bool = True
-    """Run the pipeline (its compiled dynamics stage releases the GIL) on a worker thread while this thread
-    reads the next chunk and writes the previous one's outputs (two chunks in flight at most); the outputs
-    are those of the sequential path (``threaded=False``), byte for byte."""
+    """Run the solver calls (compiled, they release the GIL) on a worker thread while this thread reads, checks,
+    runs ingest and the monitor and writes the outputs (two chunks in flight at most); the outputs are those of
+    the sequential path (``threaded=False``), byte for byte."""
     progress: bool = True
     scheme: str | None = None
     max_samples: int = 0
@@ -135,7 +135,6 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     rr: Any = None
     acc: Any = None
     acc_batch: list[Any] = []  # pipeline outputs gathered for the report accumulator (one call per batch)
-    acc_n = 0
     n_done = 0
     last_stamp = None
     last_t = 0.0
@@ -228,9 +227,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                         rr.log_gathered()
                     t1 = clock()
                     tm["rerun_s"] += t1 - t0
-                    if acc is not None and acc_n >= (REPORT_IDLE_SAMPLES if reading else 1):
+                    if acc is not None and _samples(acc_batch) >= (REPORT_IDLE_SAMPLES if reading else 1):
                         _report_add(acc, acc_batch)
-                        acc_n = 0
                     tm["report_s"] += clock() - t1
                 t0 = clock()
                 packed, t_pipe, c_pipe = fut.result()
@@ -253,10 +251,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                 tm["rerun_s"] += t1 - t0
                 if acc is not None:
                     acc_batch.append(res)
-                    acc_n += len(res.rig)
-                    if acc_n >= REPORT_BATCH_SAMPLES:
+                    if _samples(acc_batch) >= REPORT_BATCH_SAMPLES:
                         _report_add(acc, acc_batch)
-                        acc_n = 0
                 tm["report_s"] += clock() - t1
                 if opts.on_chunk is not None:
                     opts.on_chunk(res)
@@ -331,7 +327,6 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         **opts.extra_summary,
     }
     if acc is not None:
-        _report_add(acc, acc_batch)  # (an interrupted replay's last chunks)
         t0 = clock()
         acc.write(out, run_time_s=wall, realtime_factor=summary["realtime_factor"])  # plots (+ its summary)
         tm["plots_s"] = clock() - t0
@@ -359,6 +354,16 @@ RERUN_IDLE_SAMPLES = 4096
 last chunk is read: any)."""
 REPORT_BATCH_SAMPLES = 1024
 """Samples gathered per report-accumulator call (its cost is mostly per call; the gathered outputs are ~0.5 MB)."""
+REPORT_IDLE_SAMPLES = 256
+"""While the worker thread is busy, a report batch holding at least this many samples is added early."""
+PACE_SAMPLES = 64
+"""The first chunk is cut into pieces of 64, 128, 256 ... samples and the last one ends with a 64-sample
+piece, so the replay thread waits only for a short chunk's dynamics at the start, and writes only a short
+chunk after the dynamics end."""
+
+
+def _samples(batch: list[Any]) -> int:
+    return sum(len(r.rig) for r in batch)
 
 
 def _report_add(acc: Any, batch: list[Any]) -> None:
@@ -368,14 +373,6 @@ def _report_add(acc: Any, batch: list[Any]) -> None:
     if batch:
         acc.add(*(concat_chunks([getattr(r, k) for r in batch]) for k in ("rig", "loads", "state", "monitor")))
         batch.clear()
-
-
-REPORT_IDLE_SAMPLES = 256
-"""While the dynamics thread is busy, a report batch holding at least this many samples is added early."""
-PACE_SAMPLES = 64
-"""The first chunk is cut into pieces of 64, 128, 256 ... samples and the last one ends with a 64-sample
-piece, so the replay thread waits only for a short chunk's dynamics at the start, and writes only a short
-chunk after the dynamics end."""
 
 
 def _paced(stream: Iterable[Any], n_total: int) -> Iterable[Any]:
