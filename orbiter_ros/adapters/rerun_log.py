@@ -162,7 +162,7 @@ class RerunLogger:
     index ``% decimate == 0``; contact-state changes and events are always logged exactly);
     ``batch_samples``: gather chunks until they hold this many samples and log them as one (Rerun's cost
     is per ``send_columns`` call, about 25 per logged chunk: the offline replay's small pipeline chunks are
-    logged 1024 samples at a time; :meth:`flush`, :meth:`close` and :meth:`log_events` log what is gathered).
+    logged 4096 samples at a time; :meth:`flush`, :meth:`close` and :meth:`log_events` log what is gathered).
     Usage::
 
         log = RerunLogger(design, recording_id="run-1")

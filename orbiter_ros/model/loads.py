@@ -23,6 +23,7 @@ regimes, split at ``theta_d`` so the chamber hand-over is exact) in one numba ke
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Mapping
@@ -430,14 +431,7 @@ class LoadModel:
         """The :class:`TransducerMap` of the design (built on first use in a process, ~1 s; then shared by every
         LoadModel of an equal design: it is read-only)."""
         if self._transducers is None:
-            key = (self.design.wrap, self.design.instrumentation.transducers, self.channels[:-1])
-            tm = _TMAP_CACHE.get(key)
-            if tm is None:
-                tm = TransducerMap(self.design, self.channels[:-1])
-                if len(_TMAP_CACHE) >= 8:  # bounded: a process rarely sees more designs
-                    _TMAP_CACHE.pop(next(iter(_TMAP_CACHE)))
-                _TMAP_CACHE[key] = tm
-            self._transducers = tm
+            self._transducers = _transducer_map(self.design, self.channels[:-1])
         return self._transducers
 
     def from_transducers(self, crank_rad: ArrayLike, p_transducers_pa: Mapping[str, ArrayLike],
@@ -484,8 +478,12 @@ def synthetic_chamber_pressures(design: Design, crank_rad: ArrayLike, p_suction_
 # Transducer input: map transducers to chambers, reconstruct every chamber along the process
 # ------------------------------------------------------------------------------------------
 _AGE_BIN = math.radians(0.5)
-_TMAP_CACHE: dict[Any, TransducerMap] = {}
-"""TransducerMaps by (wrap, transducer positions, channels): a replay's set-up builds one in ~1 s."""
+
+
+@functools.lru_cache(maxsize=8)
+def _transducer_map(design: Design, channels: tuple[str, ...]) -> TransducerMap:
+    """The design's TransducerMap, built once per process (~1 s of a replay's set-up; designs are frozen)."""
+    return TransducerMap(design, channels)
 
 
 class AgeHistory:
