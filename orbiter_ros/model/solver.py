@@ -59,6 +59,9 @@ NF = len(FAMILIES)
 SCREEN_MARGIN = 0.05
 """Row screening: a row enters the position QP when its gap at the unconstrained minimiser is below
 this fraction of the clearance scale ℓ (or it was closed or active); speed only, never the answer."""
+STEP_SLACK = 1e-4
+"""A substep may be this much (relative) longer than nominal: sample stamps rounded to the ns (1080 Hz:
+925 925 or 925 926 ns, 20.0000 nominal 1° steps at 60 Hz) then take 20 substeps, not 21 every other sample."""
 SPLIT_MIN = 1e-3
 """Impact location: the shortest split piece, as a fraction of the step (a closing later than ``1 − SPLIT_MIN``
 of the step is not split)."""
@@ -653,7 +656,7 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
             wmax = max(abs(w0), abs(w1))
             if wmax > 0.0:
                 hnom = min(hnom, P[_P_STEP] / wmax)
-            nsub = int(np.ceil(dt / hnom - 1e-9))
+            nsub = int(np.ceil(dt / hnom * (1.0 - STEP_SLACK)))
             if nsub < 1:
                 nsub = 1
             if nsub > P[_P_MAXSUB]:
@@ -1286,9 +1289,9 @@ class OrbiterSolver:
 
     Contract: :meth:`reset` sets time, crank angle and speed (and optionally ``q``, ``qd``);
     :meth:`advance_to` integrates from the current sample to the next with its own substeps
-    (``step_deg`` of crank at the larger of the two speeds, never longer than ``max_step_s``; a
-    stopped shaft uses ``max_step_s``), loads and speed linear across the interval, the crank
-    angle from the integrated speed corrected linearly so that it ends exactly at the sample's
+    (``step_deg`` of crank at the larger of the two speeds, never longer than ``max_step_s``, both up to
+    :data:`STEP_SLACK` longer; a stopped shaft uses ``max_step_s``), loads and speed linear across the
+    interval, the crank angle from the integrated speed corrected linearly so that it ends exactly at the sample's
     angle (wrap-around 2π → 0 handled). A repeated time stamp only replaces the loads. Errors
     raise :class:`~orbiter_ros.errors.SolverError` with time and crank angle and leave the state
     as it was after the last good sample.
