@@ -57,6 +57,7 @@ A body point moves by the small rotation ``(θx, θy, 0) × r`` plus ``z_o`` alo
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import uuid
@@ -149,6 +150,65 @@ def _take(chunk: Any, sel: NDArray[np.intp]) -> Any:
     for k, v in vars(chunk).items():
         kw[k] = v[sel] if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n else v
     return type(chunk)(**kw)
+
+
+class _Columns:
+    """The per-sample component columns of one logged chunk, for many entities, sent as ONE Arrow record batch.
+
+    ``rr.send_record_batch`` (Rerun splits it into a chunk per entity, exactly what ``rr.send_columns`` per
+    entity would log) instead of a ``send_columns`` call per entity: on the bundled bag ~150 µs of Python and
+    ~250 µs of Rerun's encoder per call, about 25 calls per chunk. Scalars columns are built directly as Arrow
+    ``list<float64>`` (one row per sample, one value per instance); other archetypes' columns come from their
+    ``.columns()`` (descriptors included). Timelines ``time`` (timestamp, ns) and ``crank`` (sequence).
+    """
+
+    def __init__(self, stamp_ns: NDArray[np.int64], crank_deg: NDArray[np.int64]) -> None:
+        import pyarrow as pa
+
+        self.n = len(stamp_ns)
+        self.fields = [pa.field("time", pa.timestamp("ns")), pa.field("crank", pa.int64())]
+        self.arrays = [pa.array(np.asarray(stamp_ns, dtype=np.int64).astype("datetime64[ns]")),
+                       pa.array(np.asarray(crank_deg, dtype=np.int64))]
+
+    def _field(self, path: str, archetype: str, component: str, component_type: str, arr: Any) -> None:
+        import pyarrow as pa
+
+        meta = {"rerun:entity_path": "/" + path.lstrip("/"), "rerun:archetype": archetype,
+                "rerun:component": component, "rerun:component_type": component_type, "rerun:kind": "data"}
+        self.fields.append(pa.field(f"{path}:{component}", arr.type, metadata=meta))
+        self.arrays.append(arr)
+
+    def scalars(self, path: str, values: F64) -> None:
+        """A Scalars entity: ``values`` ``(N,)`` (one series) or ``(N, k)`` (k instances)."""
+        import pyarrow as pa
+
+        v = np.ascontiguousarray(values, dtype=np.float64)
+        k = 1 if v.ndim == 1 else int(v.shape[1])
+        off = pa.array(np.arange(0, self.n * k + 1, k, dtype=np.int32))
+        self._field(path, *_scalars_descriptor(), pa.ListArray.from_arrays(off, pa.array(v.reshape(-1))))
+
+    def add(self, path: str, columns: Any) -> None:
+        """The component columns of ``Archetype.columns(...)`` (one row per sample) for entity ``path``."""
+        for c in columns:
+            d = c.component_descriptor()
+            self._field(path, d.archetype or "", d.component, d.component_type or "", c.as_arrow_array())
+
+    def send(self, rec: Any) -> None:
+        import pyarrow as pa
+        import rerun as rr
+
+        if len(self.arrays) > 2:
+            rr.send_record_batch(pa.RecordBatch.from_arrays(self.arrays, schema=pa.schema(self.fields)),
+                                 recording=rec, index=["time", "crank"])
+
+
+@functools.lru_cache(maxsize=1)
+def _scalars_descriptor() -> tuple[str, str, str]:
+    """(archetype, component, component type) of ``rr.Scalars``' scalars column, from Rerun itself."""
+    import rerun as rr
+
+    d = next(iter(rr.Scalars.columns(scalars=[0.0]))).component_descriptor()
+    return d.archetype or "", d.component, d.component_type or ""
 
 
 class RerunLogger:
@@ -301,11 +361,6 @@ class RerunLogger:
         if tuple(names) != known:
             raise InputDataError(f"rerun: {entity} channels changed from {', '.join(known)} to {', '.join(names)}")
 
-    def _scalars(self, path: str, idx: list[Any], values: F64) -> None:
-        import rerun as rr
-
-        rr.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values), recording=self.rec)
-
     def log_chunk(self, rig: RigChunk | None, loads: LoadChunk | None, state: StateChunk,
                   monitor: MonitorChunk) -> None:
         """Log ``N`` samples of one step (chunks of the same samples; ``rig``/``loads`` optional).
@@ -368,53 +423,51 @@ class RerunLogger:
             cum, stamp, crank_deg = cum[sel], stamp[sel], crank_deg[sel]
         else:
             self.samples += n
-        idx = [rr.TimeColumn("time", timestamp=stamp.astype("datetime64[ns]")),
-               rr.TimeColumn("crank", sequence=crank_deg)]
+        cols = _Columns(stamp, crank_deg)
         q = np.asarray(state.q, dtype=np.float64)
-        sc = self._scalars
-        sc("model/wobble/tilt_rad", idx, np.asarray(monitor.tilt_rad, dtype=np.float64))
+        sc = cols.scalars
+        sc("model/wobble/tilt_rad", np.asarray(monitor.tilt_rad, dtype=np.float64))
         for k, name in enumerate(COORD_ENTITIES):
-            sc(f"model/wobble/{name}", idx, q[:, k])
-        self._trajectory("model", idx, cum, stamp, q)
+            sc(f"model/wobble/{name}", q[:, k])
+        self._trajectory("model", cols, cum, stamp, q)
         if monitor.measured_q is not None:
             mq = np.asarray(monitor.measured_q, dtype=np.float64)
-            sc("measured/wobble/tilt_rad", idx, np.hypot(mq[:, 1], mq[:, 2]))
+            sc("measured/wobble/tilt_rad", np.hypot(mq[:, 1], mq[:, 2]))
             for k, name in enumerate(COORD_ENTITIES):
-                sc(f"measured/wobble/{name}", idx, mq[:, k])
-            err = np.asarray(monitor.error_q if monitor.error_q is not None else q - mq, dtype=np.float64)
-            sc("error/q", idx, err)
-            self._trajectory("measured", idx, cum, stamp, mq)
-        sc("contact/force", idx, np.asarray(state.contact_force_N, dtype=np.float64))
-        sc("contact/min_gap", idx, np.asarray(state.min_gap_m, dtype=np.float64))
+                sc(f"measured/wobble/{name}", mq[:, k])
+            sc("error/q", np.asarray(monitor.error_q if monitor.error_q is not None else q - mq, dtype=np.float64))
+            self._trajectory("measured", cols, cum, stamp, mq)
+        sc("contact/force", np.asarray(state.contact_force_N, dtype=np.float64))
+        sc("contact/min_gap", np.asarray(state.min_gap_m, dtype=np.float64))
         if loads is not None:
             vals = np.asarray(loads.values, dtype=np.float64)
             for k in _MAIN_LOADS:
-                sc(f"loads/{LOAD_COLUMNS[k]}", idx, vals[:, k])
-            sc("loads/in_plane", idx, vals[:, _IN_PLANE_LOADS])
+                sc(f"loads/{LOAD_COLUMNS[k]}", vals[:, k])
+            sc("loads/in_plane", vals[:, _IN_PLANE_LOADS])
         if rig is not None:
             self._check_names("pressures", rig.pressure_names)
-            sc("pressures", idx, np.asarray(rig.pressures_pa, dtype=np.float64))
+            sc("pressures", np.asarray(rig.pressures_pa, dtype=np.float64))
             if rig.probes_m is not None:
                 self._check_names("measured/probes", rig.probe_names)
-                sc("measured/probes", idx, np.asarray(rig.probes_m, dtype=np.float64))
+                sc("measured/probes", np.asarray(rig.probes_m, dtype=np.float64))
         # 3D: orbiter pose per sample
         cx, cy = orbit_centre_m(self.design, state.crank_rad)
-        tr = rr.Transform3D.columns(translation=np.column_stack([cx, cy, self.exaggeration * q[:, 0]]),
-                                    quaternion=tilt_quaternions(q[:, 1], q[:, 2], self.exaggeration))
-        rr.send_columns("scene/orbiting_scroll", indexes=idx, columns=tr, recording=self.rec)
+        cols.add("scene/orbiting_scroll", rr.Transform3D.columns(
+            translation=np.column_stack([cx, cy, self.exaggeration * q[:, 0]]),
+            quaternion=tilt_quaternions(q[:, 1], q[:, 2], self.exaggeration)))
+        cols.send(self.rec)
         self.log_events(monitor.events)
         self._maybe_flush()
 
-    def _trajectory(self, src: str, idx: list[Any], cum: F64, stamp: NDArray[np.int64], q: F64) -> None:
-        """Current point every sample; the strip of the last revolution completed in this chunk.
+    def _trajectory(self, src: str, cols: _Columns, cum: F64, stamp: NDArray[np.int64], q: F64) -> None:
+        """Current point every sample (into ``cols``); the strip of the last revolution completed in this chunk.
 
         One strip per chunk at most (live: one per revolution; offline chunks: the latest one).
         """
         import rerun as rr
 
         xy = np.column_stack([q[:, 1] * 1e3, -q[:, 2] * 1e3])  # mrad, y negated (2D view: +y down)
-        rr.send_columns(f"{src}/tilt_trajectory/current", indexes=idx,
-                        columns=rr.Points2D.columns(positions=xy), recording=self.rec)
+        cols.add(f"{src}/tilt_trajectory/current", rr.Points2D.columns(positions=xy))
         prev_cum, prev_xy = self._traj.get(src, (np.zeros(0), np.zeros((0, 2))))
         bc = np.concatenate([prev_cum, cum])
         bxy = np.concatenate([prev_xy, xy])
