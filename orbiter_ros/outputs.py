@@ -102,15 +102,31 @@ def wobble_fields(mon: MonitorChunk) -> NDArray[np.float64]:
     return np.column_stack(cols)
 
 
+EVENT_HARDWARE_ID = "orbiter_ros"
+"""``hardware_id`` of the contact-episode DiagnosticStatus."""
+EVENT_KEYS = ("family", "onset_t_s", "onset_crank_rad", "release_t_s", "release_crank_rad", "duration_s",
+              "peak_force_N")
+"""Keys of the contact-episode DiagnosticStatus (values: the family, then ``repr`` of the float, SI units)."""
+
+
+def event_strings(ev: ContactEvent) -> tuple[str, ...]:
+    """The strings of the DiagnosticStatus for one contact episode, flat: name, message, hardware id, then key,
+    value for each of :data:`EVENT_KEYS` (the layout :func:`orbiter_ros.adapters.results.diagnostic_array_cdr`
+    takes, without building key-value objects)."""
+    on, off = math.degrees(ev.onset_crank_rad), math.degrees(ev.release_crank_rad)
+    dur = ev.release_t_s - ev.onset_t_s
+    return (f"orbiter/contact/{ev.family}",
+            f"contact {ev.family}: onset {on:.1f} deg, release {off:.1f} deg, duration {dur * 1e3:.3f} ms, "
+            f"peak {ev.peak_force_N:.1f} N", EVENT_HARDWARE_ID,
+            "family", ev.family, "onset_t_s", repr(ev.onset_t_s), "onset_crank_rad", repr(ev.onset_crank_rad),
+            "release_t_s", repr(ev.release_t_s), "release_crank_rad", repr(ev.release_crank_rad),
+            "duration_s", repr(dur), "peak_force_N", repr(ev.peak_force_N))
+
+
 def event_status(ev: ContactEvent) -> tuple[str, str, list[tuple[str, str]]]:
     """``(name, message, key-values)`` of the DiagnosticStatus for one contact episode."""
-    on, off = math.degrees(ev.onset_crank_rad), math.degrees(ev.release_crank_rad)
-    msg = (f"contact {ev.family}: onset {on:.1f} deg, release {off:.1f} deg, "
-           f"duration {ev.duration_s * 1e3:.3f} ms, peak {ev.peak_force_N:.1f} N")
-    kv = [("family", ev.family), ("onset_t_s", repr(ev.onset_t_s)), ("onset_crank_rad", repr(ev.onset_crank_rad)),
-          ("release_t_s", repr(ev.release_t_s)), ("release_crank_rad", repr(ev.release_crank_rad)),
-          ("duration_s", repr(ev.duration_s)), ("peak_force_N", repr(ev.peak_force_N))]
-    return f"orbiter/contact/{ev.family}", msg, kv
+    s = event_strings(ev)
+    return s[0], s[1], list(zip(s[3::2], s[4::2], strict=True))
 
 
 CONTACT_CHANNELS = FAMILIES

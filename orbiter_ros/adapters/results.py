@@ -43,55 +43,83 @@ def diagnostic_array_cdr(stamp_ns: int, frame_id: str,
                          statuses: Sequence[tuple[int, str, str, str, Sequence[tuple[str, str]]]]) -> bytes:
     """CDR (little endian) of a ``diagnostic_msgs/DiagnosticArray``: header, then per status ``(level,
     name, message, hardware_id, key-values)``; the bytes of rosbags' ``serialize_cdr`` (checked in
-    ``test/test_replay.py``), without building message objects (~0.5 µs instead of ~18 µs per string).
-
-    CDR aligns each string's uint32 length to 4 bytes, counted after the 4-byte encapsulation header.
-    """
-    out = bytearray(b"\x00\x01\x00\x00")
-    pk = struct.pack
-    cache = _CDR_STRINGS
-    zeros = _ZEROS
-    sec = stamp_ns // 1_000_000_000
-    out += pk("<iI", sec, stamp_ns - sec * 1_000_000_000)
-    e = frame_id.encode()
-    out += pk("<I", len(e) + 1)
-    out += e
-    out += b"\x00"
-    out += zeros[:-(len(out) - 4) % 4]
-    out += pk("<I", len(statuses))
-    for level, name, message, hw, kv in statuses:
-        out.append(level & 0xFF)
-        for t in (name, message, hw):
-            out += zeros[:-(len(out) - 4) % 4]
-            body = cache.get(t)
-            if body is None:
-                e = t.encode()
-                body = pk("<I", len(e) + 1) + e + b"\x00"
-                if t is not message and len(cache) < 256:  # recurring strings (names, hardware id): bounded
-                    cache[t] = body
-            out += body
-        out += zeros[:-(len(out) - 4) % 4]
-        out += pk("<I", len(kv))
+    ``test/test_replay.py``), without building message objects."""
+    strings: list[str] = []
+    for _, name, message, hw, kv in statuses:
+        strings += (name, message, hw)
         for k, v in kv:
-            out += zeros[:-(len(out) - 4) % 4]
-            body = cache.get(k)
-            if body is None:
-                ek = k.encode()
-                body = pk("<I", len(ek) + 1) + ek + b"\x00"
-                if len(cache) < 256:
-                    cache[k] = body
-            out += body
-            out += zeros[:-(len(out) - 4) % 4]
-            ev = v.encode()
-            out += pk("<I", len(ev) + 1)
-            out += ev
-            out += b"\x00"
-    return bytes(out)
+            strings += (k, v)
+    return statuses_cdr(stamp_ns, frame_id, [st[0] for st in statuses], [len(st[4]) for st in statuses], strings)
 
 
-_ZEROS = bytes(8)
-_CDR_STRINGS: dict[str, bytes] = {}
-"""Serialised recurring strings of :func:`diagnostic_array_cdr` (length, bytes, NUL)."""
+def statuses_cdr(stamp_ns: int, frame_id: str, levels: Sequence[int], n_values: Sequence[int],
+                 strings: Sequence[str]) -> bytes:
+    """:func:`diagnostic_array_cdr` from flat lists: status ``i`` has level ``levels[i]`` and ``n_values[i]``
+    key-values; ``strings`` holds, status after status, name, message, hardware id, then key, value, ...
+
+    All strings at once with numpy (~0.2 µs per string; building the bytes piece by piece in Python costs
+    ~0.6 µs per string). CDR, counted after the 4-byte encapsulation header: a string is a uint32 length
+    (aligned to 4; length includes the NUL), its UTF-8 bytes and a NUL; a status starts with its level byte
+    (no alignment), its key-value count is a uint32; nothing pads the end of the message.
+    """
+    pk = struct.pack
+    head = bytearray(b"\x00\x01\x00\x00")
+    sec = stamp_ns // 1_000_000_000
+    head += pk("<iI", sec, stamp_ns - sec * 1_000_000_000)
+    e = frame_id.encode()
+    head += pk("<I", len(e) + 1) + e + b"\x00"
+    head += bytes(-(len(head) - 4) % 4)
+    head += pk("<I", len(levels))
+    ns = len(levels)
+    if ns == 0:
+        return bytes(head)
+    nkv = np.asarray(n_values, dtype=np.int64)
+    per = 4 + 2 * nkv  # pieces per status: name, message, hardware id, the count, the key-value strings
+    if len(strings) != int(per.sum()) - ns:
+        raise ValueError(f"statuses_cdr: {len(strings)} strings for {ns} statuses with {int(nkv.sum())} key-values")
+    blob = np.frombuffer(("\x00".join(strings) + "\x00").encode(), dtype=np.uint8)
+    ends = np.flatnonzero(blob == 0)
+    if len(ends) != len(strings):
+        raise ValueError("statuses_cdr: a string holds a NUL character")
+    starts = np.empty_like(ends)
+    starts[0] = 0
+    starts[1:] = ends[:-1] + 1
+    lens = ends - starts
+    first = np.cumsum(per) - per  # first piece of each status
+    is_count = np.zeros(int(per.sum()), dtype=bool)
+    is_count[first + 3] = True
+    sp = np.flatnonzero(~is_count)  # the string pieces, in the order of ``strings``
+    u = np.full(len(is_count), 4, dtype=np.int64)  # unpadded size of each piece
+    u[sp] = 5 + lens
+    tail = np.zeros(len(u), dtype=np.int64)
+    tail[first[1:] - 1] = 1  # the next status's level byte follows this piece before the alignment
+    size = (u + tail + 3) & ~3
+    size[-1] = u[-1]
+    h = len(head)
+    pos = h + 4 + np.cumsum(size) - size  # status 0's level at h (aligned), its name at h + 4
+    out = np.zeros(int(pos[-1] + u[-1]), dtype=np.uint8)
+    out[:h] = np.frombuffer(bytes(head), dtype=np.uint8)
+    lvl = np.asarray(levels, dtype=np.int64) & 0xFF
+    out[h] = lvl[0]
+    out[pos[first[1:] - 1] + u[first[1:] - 1]] = lvl[1:]
+    four = np.arange(4)
+    out[pos[sp][:, None] + four] = (lens + 1).astype("<u4").view(np.uint8).reshape(-1, 4)
+    out[pos[first + 3][:, None] + four] = nkv.astype("<u4").view(np.uint8).reshape(-1, 4)
+    nch = int(lens.sum())
+    if nch:
+        k = np.arange(nch) - np.repeat(np.cumsum(lens) - lens, lens)
+        out[np.repeat(pos[sp] + 4, lens) + k] = blob[np.repeat(starts, lens) + k]
+    return out.tobytes()
+
+
+def contact_events_cdr(stamp_ns: int, events: Sequence[ContactEvent]) -> bytes:
+    """The ``/orbiter/contact_events`` DiagnosticArray (one OK status per episode, :func:`outputs.event_strings`)."""
+    strings: list[str] = []
+    add = strings.extend
+    for ev in events:
+        add(outputs.event_strings(ev))
+    n = len(events)
+    return statuses_cdr(stamp_ns, "", [0] * n, [len(outputs.EVENT_KEYS)] * n, strings)
 
 
 class _JointStateBlock:
@@ -329,12 +357,8 @@ class ResultsBag:
             w.write_raw(cw, t, b_w[i].tobytes())
 
     def write_events(self, stamp_ns: int, events: list[ContactEvent]) -> None:
-        """One DiagnosticArray with a status per finished contact episode (CDR by :func:`diagnostic_array_cdr`)."""
-        statuses = []
-        for ev in events:
-            name, msg, kv = outputs.event_status(ev)
-            statuses.append((0, name, msg, "orbiter_ros", kv))
-        self.w.write_raw(self.conn[outputs.EVENTS_TOPIC], stamp_ns, diagnostic_array_cdr(stamp_ns, "", statuses))
+        """One DiagnosticArray with a status per finished contact episode (:func:`contact_events_cdr`)."""
+        self.w.write_raw(self.conn[outputs.EVENTS_TOPIC], stamp_ns, contact_events_cdr(stamp_ns, events))
         self.messages += 1
 
     def close(self) -> None:

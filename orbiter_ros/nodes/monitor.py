@@ -15,7 +15,7 @@ import sys
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
@@ -40,8 +40,6 @@ from orbiter_ros.nodes._codec import (
 )
 from orbiter_ros.pipeline import MonitorStage
 from orbiter_ros.records import FAMILIES, ContactEvent, StateChunk
-
-_LEVEL_OK = int.from_bytes(DiagnosticStatus.OK, "little")  # rclpy gives byte constants as bytes
 
 
 class LiveRerun:
@@ -176,14 +174,11 @@ class Monitor(SampleNode):
 
     def _publish_events(self, ns: int, events: list[ContactEvent]) -> bytes:
         """Publish the episodes that ended at this sample (one DiagnosticArray); returns its bytes."""
-        from orbiter_ros.adapters.results import diagnostic_array_cdr
+        from orbiter_ros.adapters.results import contact_events_cdr
 
-        statuses = []
         for ev in events:
-            name, msg, kv = outputs.event_status(ev)
-            statuses.append((_LEVEL_OK, name, msg, "orbiter_ros", kv))
             self.health.count(f"events_{ev.family}")
-        raw = diagnostic_array_cdr(ns, "", statuses)
+        raw = contact_events_cdr(ns, events)  # level OK (0) per episode
         self.emit(self.pub_events, raw)
         return raw
 
