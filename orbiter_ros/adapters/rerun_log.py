@@ -2,9 +2,9 @@
 
 An adapter (no physics): :class:`RerunLogger` turns the chunks of :mod:`orbiter_ros.records` into
 a Rerun recording (``.rrd`` file and/or a live viewer), laid out by
-:func:`orbiter_ros.adapters.blueprint.make_blueprint`. Every per-sample signal is sent with one
-``rr.send_columns`` call per entity and chunk (no per-sample ``rr.log``), so logging costs a few µs
-per chunk and entity, far below the solver.
+:func:`orbiter_ros.adapters.blueprint.make_blueprint`. The per-sample signals of a chunk are sent
+columnar, all entities in one Arrow record batch (``rr.send_record_batch``; no per-sample ``rr.log``);
+contact-state changes, revolution strips and events with an ``rr.send_columns`` call each.
 
 Timelines
 ---------
@@ -221,8 +221,8 @@ class RerunLogger:
     ``decimate``: log every ``decimate``-th sample of the per-sample signals (run-wide sample
     index ``% decimate == 0``; contact-state changes and events are always logged exactly);
     ``batch_samples``: gather chunks until they hold this many samples and log them as one (Rerun's cost
-    is per ``send_columns`` call, about 25 per logged chunk: the offline replay's small pipeline chunks are
-    logged 4096 samples at a time; :meth:`flush`, :meth:`close` and :meth:`log_events` log what is gathered).
+    is mostly per call, about 12 per logged chunk: the offline replay's small pipeline chunks are logged
+    in batches; :meth:`flush`, :meth:`close` and :meth:`log_events` log what is gathered).
     Usage::
 
         log = RerunLogger(design, recording_id="run-1")
