@@ -37,8 +37,11 @@ def _reference(bag: Path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]
             for t, v in out.items()}
 
 
+@pytest.mark.parametrize("first", [0, 64])
 @pytest.mark.parametrize("name", ["steady-high-load-a", "startup"])
-def test_fast_path_equals_rosbags(name: str) -> None:
+def test_fast_path_equals_rosbags(name: str, first: int) -> None:
+    """Same rows as rosbags; chunks of 500 (``first_samples=64``: 64, 128, 256, then 500: the first storage chunk
+    decoded in parts)."""
     bag = ROOT / "bags" / name
     r = _open_reader(bag)
     try:
@@ -46,9 +49,12 @@ def test_fast_path_equals_rosbags(name: str) -> None:
     finally:
         r.close()
     ref = _reference(bag)
-    chunks = list(iter_samples(bag, TOPICS, chunk_samples=500))
-    assert [len(c) for c in chunks[:-1]] == [500] * (len(chunks) - 1) and 0 < len(chunks[-1]) <= 500
-    assert [c.index0 for c in chunks] == [500 * k for k in range(len(chunks))]
+    chunks = list(iter_samples(bag, TOPICS, chunk_samples=500, first_samples=first))
+    head = [64, 128, 256] if first else []
+    sizes = [len(c) for c in chunks]
+    assert sizes[:len(head)] == head
+    assert sizes[len(head):-1] == [500] * (len(chunks) - len(head) - 1) and 0 < sizes[-1] <= 500
+    assert [c.index0 for c in chunks] == list(np.cumsum([0, *sizes[:-1]]))
     st = np.concatenate([c.stamp_ns for c in chunks])
     for t in TOPICS:
         s, p, v = ref[t]

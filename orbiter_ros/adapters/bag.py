@@ -551,7 +551,7 @@ def _mcap_chunks_in_order(r: Any, topics: Sequence[str]) -> tuple[list[Any], dic
     return chunks, cid, st
 
 
-def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str]) -> Iterator[
+def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str], first_messages: int = 0) -> Iterator[
         dict[str, list[bytes] | NDArray[np.uint8]]]:
     """Per MCAP chunk: each topic's messages (log-time order) as an ``(n, size)`` uint8 block when they are
     all of one size (the fixed-layout rig topics), else a list of bytes.
@@ -559,6 +559,8 @@ def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str]) -> I
     The Message records of a decompressed chunk are located with one pass over the record heads; the
     payloads are then gathered with numpy (``rosbags`` builds a ``BytesIO`` and a tuple per message).
     Same messages in the same order as :func:`iter_raw`; ``rosbags``' checks (chunk size, CRC) apply.
+    ``first_messages`` > 0: the first chunk, when its messages are in log-time order, comes in parts of
+    ``first_messages``, as many again, twice that, ... messages (its first samples are ready sooner).
     """
     from rosbags.rosbag2.storage_mcap import decompress
 
@@ -588,26 +590,39 @@ def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str]) -> I
             raise _bag_error(p, ValueError(f"invalid message record length {int(ln.min())}"))
         chan = _gather(a, o + 9, 2, "<u2")
         logt = _gather(a, o + 15, 8, "<u8")
-        out: dict[str, list[bytes] | NDArray[np.uint8]] = {}
-        for k, topic in cid.items():
-            sel = np.flatnonzero(chan == k)
-            if not sel.size:
-                continue
-            lt = logt[sel]
-            if (np.diff(lt.astype(np.int64)) < 0).any():  # rosbags sorts a chunk's messages by log time (stable)
-                sel = sel[np.argsort(lt, kind="stable")]
-            start, size = o[sel] + 31, ln[sel] - 22
-            if (size == size[0]).all():
-                out[topic] = a[start[:, None] + np.arange(int(size[0]))]
-            else:
-                out[topic] = [raw[int(s):int(s + z)] for s, z in zip(start, size, strict=True)]
-        yield out
+        bounds = [0, nm]
+        if first_messages > 0 and ch is chunks[0] and nm > first_messages \
+                and not (np.diff(logt.astype(np.int64)) < 0).any():
+            bounds, c = [0, first_messages], first_messages
+            while 2 * c < nm:
+                c *= 2
+                bounds.append(c)
+            bounds.append(nm)
+        for lo, hi in itertools.pairwise(bounds):
+            out: dict[str, list[bytes] | NDArray[np.uint8]] = {}
+            for k, topic in cid.items():
+                sel = lo + np.flatnonzero(chan[lo:hi] == k)
+                if not sel.size:
+                    continue
+                lt = logt[sel]
+                if (np.diff(lt.astype(np.int64)) < 0).any():  # rosbags sorts a chunk's messages by log time (stable)
+                    sel = sel[np.argsort(lt, kind="stable")]
+                start, size = o[sel] + 31, ln[sel] - 22
+                if (size == size[0]).all():
+                    out[topic] = a[start[:, None] + np.arange(int(size[0]))]
+                else:
+                    out[topic] = [raw[int(s):int(s + z)] for s, z in zip(start, size, strict=True)]
+            yield out
 
 
 def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk_samples: int = 4096,
                  missing: str = "error", channels: Mapping[str, Sequence[str]] | None = None,
-                 validate: bool = True) -> Iterator[SampleChunk]:
+                 validate: bool = True, first_samples: int = 0) -> Iterator[SampleChunk]:
     """Stream a rig bag as :class:`SampleChunk` s of at most ``chunk_samples`` rows (module docstring).
+
+    ``first_samples`` > 0: the first chunks hold ``first_samples``, twice that, ... rows up to
+    ``chunk_samples`` (:func:`chunk_sizes`), and the first ones are emitted before the rest of the first
+    storage chunk is decoded (a replay's pipeline starts sooner). The rows do not depend on it.
 
     ``topics``: JointState topics to read, the first one drives the rows (default: ``/rig/crank``
     plus every other ``/rig/*`` JointState topic in the bag). ``missing``: ``"error"`` or ``"hold"``.
@@ -619,14 +634,26 @@ def iter_samples(path: str | Path, topics: Sequence[str] | None = None, *, chunk
         raise InputDataError(f"missing must be 'error' or 'hold', got {missing!r}")
     r = _open_reader(p)  # once: the summary and the messages (metadata.yaml parsing is ~5 ms)
     try:
-        yield from _iter_samples(r, p, _summary_of(r, p), topics, chunk_samples, missing, channels, validate)
+        yield from _iter_samples(r, p, _summary_of(r, p), topics, chunk_samples, missing, channels, validate,
+                                 first_samples)
     finally:
         r.close()
 
 
+def chunk_sizes(chunk_samples: int, first_samples: int = 0) -> Iterator[int]:
+    """Rows of the successive chunks: ``first_samples``, twice that, ... (while below ``chunk_samples``), then
+    ``chunk_samples`` for ever (``first_samples`` <= 0: ``chunk_samples`` from the start)."""
+    k = first_samples if 0 < first_samples < chunk_samples else chunk_samples
+    while k < chunk_samples:
+        yield k
+        k *= 2
+    while True:
+        yield chunk_samples
+
+
 def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | None, chunk_samples: int,
                   missing: str, channels: Mapping[str, Sequence[str]] | None,
-                  validate: bool) -> Iterator[SampleChunk]:
+                  validate: bool, first_samples: int = 0) -> Iterator[SampleChunk]:
     """:func:`iter_samples` over an open reader ``r`` of bag ``p``."""
     if topics is None:
         rig = sorted(t for t, s in summ.topics.items() if s.msgtype == JOINT_STATE and t.startswith("/rig/")
@@ -650,6 +677,10 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
     driver = topics[0]
     emitted = 0
     block = max(64, chunk_samples)
+    sizes = chunk_sizes(chunk_samples, first_samples)  # what emit() may take (whole chunks) ...
+    next_size = [next(sizes)]
+    cuts = chunk_sizes(chunk_samples, first_samples)  # ... and how it cuts them
+    cut = [next(cuts)]
 
     def flush_topic(t: str) -> None:
         for raws in pend[t]:
@@ -706,13 +737,16 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
         nonlocal emitted
         for t in topics:
             flush_topic(t)
-        # rows are complete up to the smallest "latest stamp" over all topics; emitted in whole chunks of
-        # chunk_samples rows (the last one excepted), whatever the storage's own blocks
+        # rows are complete up to the smallest "latest stamp" over all topics; emitted in whole chunks of the
+        # sizes' rows (the last one excepted), whatever the storage's own blocks
         upto = None if final else min(last_stamp.values())
         if upto is not None:
             ds = [blk[0] for blk in queues[driver]]
-            m = sum(int(np.searchsorted(s, upto, side="right")) for s in ds)
-            m -= m % chunk_samples
+            avail = sum(int(np.searchsorted(s, upto, side="right")) for s in ds)
+            m = 0
+            while m + next_size[0] <= avail:
+                m += next_size[0]
+                next_size[0] = next(sizes)
             if m == 0:
                 return
             upto = int(np.concatenate(ds)[m - 1])
@@ -758,16 +792,19 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
                 hold[t] = prev
             pos[t], vel[t] = pp, vv
         names = {t: tuple(chans[t]) if t in chans else (dec[t].names or ()) for t in topics}
-        for a in range(0, len(st), chunk_samples):
-            b = min(a + chunk_samples, len(st))
+        a = 0
+        while a < len(st):
+            b = min(a + cut[0], len(st))
             yield SampleChunk(st[a:b], names, {t: v[a:b] for t, v in pos.items()},
                               {t: v[a:b] for t, v in vel.items()}, emitted + a)
+            a = b
+            cut[0] = next(cuts)
         emitted += len(st)
 
     fast = _mcap_chunks_in_order(r, topics)
     if fast is not None:  # indexed MCAP: whole chunks, payloads gathered with numpy
         chunks, cid, mcap = fast
-        for blocks in _mcap_blocks(mcap.bio, p, chunks, cid):
+        for blocks in _mcap_blocks(mcap.bio, p, chunks, cid, first_samples * len(topics)):
             for topic, b in blocks.items():
                 pend[topic].append(b)
             yield from emit(final=False)
@@ -813,7 +850,8 @@ class RigBagStream:
     ``/rig/pressures`` (``source="transducers"``: transducers + backchamber, suction, discharge, in the
     contract's order) or ``/rig/chamber_pressures`` (``source="chambers"``; ``source="auto"``: the first of
     the two in the bag, :attr:`source` says which); probes from
-    ``/rig/probes`` when the bag has them (``probes=False`` skips them). ``chunk_samples`` bounds memory.
+    ``/rig/probes`` when the bag has them (``probes=False`` skips them). ``chunk_samples`` bounds memory;
+    ``first_samples``: the first chunks grow from it (:func:`iter_samples`).
     Validation as :func:`iter_samples` (plus: pressures must be > 0 Pa, shaft speed finite and >= 0);
     ``validate=False`` leaves the values to the consumer (stamp order and pairing are always checked):
     the replay does that so its pipeline can keep the good samples before a bad one.
@@ -822,7 +860,7 @@ class RigBagStream:
     def __init__(self, path: str | Path, *, source: str = "transducers", probes: bool = True,
                  chunk_samples: int = 4096, missing: str = "error", validate: bool = True,
                  pressure_channels: Sequence[str] | None = None,
-                 probe_channels: Sequence[str] | None = None) -> None:
+                 probe_channels: Sequence[str] | None = None, first_samples: int = 0) -> None:
         from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
 
         if source not in ("transducers", "chambers", "auto"):
@@ -850,6 +888,7 @@ class RigBagStream:
         if probe_channels is not None and self.probe_topic:
             self.channels[self.probe_topic] = probe_channels
         self.chunk_samples, self.missing, self.validate = chunk_samples, missing, validate
+        self.first_samples = first_samples
         self.t0_ns: int | None = None
 
     def __iter__(self) -> Iterator[RigChunk]:
@@ -860,7 +899,7 @@ class RigBagStream:
             r = _open_reader(self.path)
         try:
             for c in _iter_samples(r, self.path, self.summary, self.topics, self.chunk_samples, self.missing,
-                                   self.channels, self.validate):
+                                   self.channels, self.validate, self.first_samples):
                 yield self._rig(c, PRESSURE_MAX_PA)
         finally:
             r.close()
