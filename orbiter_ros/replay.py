@@ -41,7 +41,6 @@ import contextlib
 import json
 import signal
 import sys
-import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -126,8 +125,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     if opts.rig_chunks is not None:
         source, stream, n_total = opts.source, opts.rig_chunks, opts.total_samples
     else:
-        rs = RigBagStream(bag, source="auto", probes=True, chunk_samples=opts.chunk_samples,
-                          validate=False)  # the pipeline checks the values (and keeps the good prefix)
+        rs = RigBagStream(bag, source="auto", probes=True, chunk_samples=opts.chunk_samples, validate=False,
+                          first_samples=PACE_SAMPLES)  # the pipeline checks the values (and keeps the good prefix)
         source, stream, summ = rs.source, rs, rs.summary  # the index only: which pressure topic, how many samples
         n_total = summ.topics[CRANK_TOPIC].count if CRANK_TOPIC in summ.topics else 0
     pipe: Pipeline | None = None
@@ -150,10 +149,10 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     cpu0 = time.thread_time()
     work: ThreadPoolExecutor | None = None
     switch = sys.getswitchinterval()
+    # the chunks in flight, in sample order: (rig, loads, the error of its cut, solver job, solver call)
+    outstanding: deque[tuple[Any, Any, InputDataError | None, Any, Future[_SolveOut] | None]] = deque()
     try:
         stop_error: InputDataError | None = None
-        # the chunks in flight, in sample order: (rig, loads, the error of its cut, solver job, solver call)
-        outstanding: deque[tuple[Any, Any, InputDataError | None, Any, Future[_SolveOut] | None]] = deque()
         read_error: BaseException | None = None
         reading = True
         if opts.threaded:
@@ -291,23 +290,30 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                  "notes_total": len(notes)}, indent=2) + "\n", encoding="utf-8")
         raise
     finally:
-        if work is not None:
-            work.shutdown(wait=True, cancel_futures=True)
-            sys.setswitchinterval(switch)
         if bar is not None:
             bar.close()
         # close both sinks at once: the results bag's close (Python: last chunk's zstd, summary, metadata.yaml)
-        # on a helper thread while Rerun flushes the .rrd (its encoder and file writer run outside the GIL)
+        # on the worker thread (after a solver call still running, if any; those not started are cancelled)
+        # while Rerun flushes the .rrd (its encoder and file writer run outside the GIL)
         t0 = clock()
-        closer = _Closer(results.close) if results is not None and rr is not None else None
-        if results is not None and closer is None:
+        closing: Future[None] | None = None
+        if work is not None:
+            for *_, f in outstanding:
+                if f is not None:
+                    f.cancel()
+            if results is not None and rr is not None:
+                closing = work.submit(results.close)
+        if results is not None and closing is None:
             results.close()
         t1 = clock()
         if rr is not None:
             rr.close()
         t2 = clock()
-        if closer is not None:
-            closer.join()
+        if work is not None:
+            work.shutdown(wait=True, cancel_futures=True)
+            sys.setswitchinterval(switch)
+        if closing is not None:
+            closing.result()
         tm["rerun_s"] += t2 - t1
         tm["results_bag_s"] += (t1 - t0) + (clock() - t2)
         t_loop = clock() - t_loop0
@@ -357,9 +363,11 @@ REPORT_BATCH_SAMPLES = 1024
 REPORT_IDLE_SAMPLES = 256
 """While the worker thread is busy, a report batch holding at least this many samples is added early."""
 PACE_SAMPLES = 64
-"""The first chunk is cut into pieces of 64, 128, 256 ... samples and the last one ends with a 64-sample
-piece, so the replay thread waits only for a short chunk's dynamics at the start, and writes only a short
-chunk after the dynamics end."""
+PACE_LEVELS = 3
+"""The replay's first pieces are 64, 128, 256 samples and its last ones 256, 128, 64 (:func:`_paced`; the bag is
+read with its first chunks that size): the dynamics thread starts on a short piece, and the replay thread's work on
+each of the last pieces (about half the dynamics' per sample) overlaps the dynamics of the next, shorter one, so
+little is left after the dynamics end."""
 
 
 def _samples(batch: list[Any]) -> int:
@@ -376,26 +384,25 @@ def _report_add(acc: Any, batch: list[Any]) -> None:
 
 
 def _paced(stream: Iterable[Any], n_total: int) -> Iterable[Any]:
-    """The chunks of ``stream`` with the first one cut into growing pieces (:data:`PACE_SAMPLES`, twice that,
-    ...) and the one holding sample ``n_total`` (the last, when the count is right) ending with a
-    :data:`PACE_SAMPLES` piece (the pipeline's numbers do not depend on the chunking)."""
+    """The chunks of ``stream`` cut so that the replay starts with pieces of :data:`PACE_SAMPLES`, twice that,
+    ... and ends with pieces of ... twice, once :data:`PACE_SAMPLES` (sample ``n_total`` is the last, when the
+    count is right): the cuts at those sample indices; the pipeline's numbers do not depend on the chunking."""
+    cuts: set[int] = set()
+    c = 0
+    for j in range(PACE_LEVELS):
+        c += PACE_SAMPLES << j
+        cuts.add(c)
+        if n_total > 0:
+            cuts.add(n_total - c)
     n = 0
-    first = True
     for rig in stream:
         k = len(rig)
-        if first:
-            piece = PACE_SAMPLES
-            while k > 2 * piece:
-                yield rig.slice(0, piece)
-                rig, k, n = rig.slice(piece, k), k - piece, n + piece
-                piece *= 2
-            first = False
+        a = 0
+        for b in sorted(x - n for x in cuts if n < x < n + k):
+            yield rig.slice(a, b)
+            a = b
+        yield rig.slice(a, k) if a else rig
         n += k
-        if n == n_total and k > 2 * PACE_SAMPLES:
-            yield rig.slice(0, k - PACE_SAMPLES)
-            yield rig.slice(k - PACE_SAMPLES, k)
-        else:
-            yield rig
 
 
 def _front(pipe: Any, rig: Any, n_done_before: int) -> tuple[Any, Any, InputDataError | None, Any]:
@@ -432,27 +439,6 @@ def _solve(pipe: Any, job: Any) -> _SolveOut:
     t0, c0 = time.perf_counter(), time.thread_time()
     packed = pipe.dynamics.run(job)
     return packed, time.perf_counter() - t0, time.thread_time() - c0
-
-
-class _Closer(threading.Thread):
-    """``fn()`` on a thread; :meth:`join` waits for it and re-raises its exception."""
-
-    def __init__(self, fn: Callable[[], Any]) -> None:
-        super().__init__(name="orbiter-close", daemon=True)
-        self._fn = fn
-        self._error: BaseException | None = None
-        self.start()
-
-    def run(self) -> None:
-        try:
-            self._fn()
-        except BaseException as e:  # handed to join()
-            self._error = e
-
-    def join(self, timeout: float | None = None) -> None:
-        super().join(timeout)
-        if self._error is not None:
-            raise self._error
 
 
 def _run_now(fn: Callable[..., Any], *args: Any) -> Future[Any]:

@@ -14,6 +14,7 @@ order, without a hole; the acknowledged topic ends at the stamp printed.
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import signal
@@ -30,7 +31,8 @@ from rosutil import isolated_domain, read_topics, stamp
 from test_bad_inputs import read_results, rrd_times
 
 from orbiter_ros import outputs
-from orbiter_ros.replay import ReplayOptions
+from orbiter_ros.adapters.bag import chunk_sizes
+from orbiter_ros.replay import PACE_SAMPLES, ReplayOptions
 
 N_OFFLINE = 60_000
 """Samples of the offline bag (55.6 s of rig data at 1080 Hz)."""
@@ -87,7 +89,8 @@ def test_replay_interrupted(sig: signal.Signals, long_bag: tuple[Path, RigData],
     assert m, stdout
     n = int(m.group(1))
     chunk = ReplayOptions(out_dir=Path()).chunk_samples
-    assert 4096 <= n < N_OFFLINE and n % chunk == 0  # at a chunk boundary, mid-bag
+    ends = set(itertools.accumulate(itertools.islice(chunk_sizes(chunk, PACE_SAMPLES), N_OFFLINE // 64)))
+    assert 4096 <= n < N_OFFLINE and n in ends  # at a chunk boundary (64, 192, 448, then every 512), mid-bag
     last = int(d.stamp_ns[n - 1])
     assert f"stopped at sample stamp {last}" in stdout, stdout
     s = json.loads((out / "summary.json").read_text())

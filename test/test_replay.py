@@ -356,7 +356,8 @@ def test_streaming_memory_does_not_grow(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr[-3000:]
     m = json.loads(r.stdout.strip().splitlines()[-1])
     traced, produced = m["traced"], m["produced"]
-    assert m["samples"] == 3241 and len(traced) == 31
+    # 3241 samples in chunks of 108 (31), the first and last ones cut into the replay's paced pieces (a few more)
+    assert m["samples"] == 3241 and 31 <= len(traced) <= 40
     k0, k1 = 4, 16
     growth = max(traced[k1:]) - max(traced[k0:k1])
     kept_if_unbounded = sum(produced[k1:])
@@ -424,7 +425,10 @@ def test_threaded_replay_equals_sequential(tmp_path: Path) -> None:
         s = replay(BAG, design, ReplayOptions(out_dir=out, rrd=False, report=False, progress=False, threaded=threaded,
                                               chunk_samples=100, max_samples=1234,
                                               on_chunk=lambda res, c=chunks: c.append(len(res.rig))))
-        assert s["samples"] == 1234 and chunks == [100] * 12 + [34]
+        # the bag read in chunks of 64 (the replay's first piece), then 100; cut again where the replay's paced
+        # start pieces end (64, 64 + 128, 64 + 128 + 256)
+        ends = sorted({*range(64, 1234, 100), 1234, 192, 448})
+        assert s["samples"] == 1234 and chunks == list(np.diff([0, *ends]))
         files.append((out / "results" / "results.mcap").read_bytes())
         events.append(len(read_topics(out / "results")[outputs.EVENTS_TOPIC]))
     assert events[0] == events[1] > 0
