@@ -101,7 +101,8 @@ def results_bag_cost(chunks: list[Any], tmp: Path) -> dict[str, dict[str, float]
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--reps", type=int, default=2, help="replays per bag (the fastest loop is reported)")
+    ap.add_argument("--reps", type=int, default=5,
+                    help="replays per bag (the fastest loop is reported; the shared VM varies +-30 %% between runs)")
     ap.add_argument("--no-cli", action="store_true", help="skip the cold CLI process run")
     args = ap.parse_args()
 
@@ -152,6 +153,10 @@ def main() -> int:
                       f"{best['realtime_factor']:.2f}x real time")
         cost = results_bag_cost(captured, tmp)
         slow = min(rows, key=lambda r: r[1]["stream_realtime_factor"])
+        # the ceiling set by reading + pipeline alone: the slowest bag's loop with every output off
+        bare = max(replay(ROOT / "bags" / slow[0], design,
+                           ReplayOptions(out_dir=tmp / f"bare-{rep}", progress=False, rrd=False, results_bag=False,
+                                         report=False))["stream_realtime_factor"] for rep in range(args.reps))
         slow_e2e = min(rows, key=lambda r: r[1]["realtime_factor"])
         if not args.no_cli:
             out = tmp / "cli"
@@ -177,6 +182,9 @@ def main() -> int:
         print(f"replay_realtime_factor: {slow[1]['stream_realtime_factor']:.2f}")
         slow_seq = min(seq, key=lambda r: r[1]["stream_realtime_factor"])
         print(f"replay_sequential_realtime_factor: {slow_seq[1]['stream_realtime_factor']:.2f}")
+        print("the same bag with no output written (no results bag, .rrd or report: reading + ingest + dynamics + "
+              "monitor only):")
+        print(f"replay_no_outputs_realtime_factor: {bare:.2f}")
         print(f"replay_slowest_bag: {slow[0]}")
         print(f"replay_end_to_end_realtime_factor: {slow_e2e[1]['realtime_factor']:.2f}")
         print(f"replay_results_bag_us_per_sample: {cost['block']['total']:.2f}")
