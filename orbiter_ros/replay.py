@@ -12,8 +12,8 @@ runs on a worker thread (:meth:`~orbiter_ros.pipeline.DynamicsStage.run`), so th
 the GIL; the calling thread reads the next chunk, checks it, runs ingest and prepares the solver's input
 (:meth:`~orbiter_ros.pipeline.Pipeline.front`, :meth:`~orbiter_ros.pipeline.DynamicsStage.prepare`),
 then unpacks the previous chunk's states, runs the monitor on them
-(:meth:`~orbiter_ros.pipeline.Pipeline.back`) and writes its outputs. At most two chunks are in flight
-(memory stays bounded) and the outputs are those of the sequential path (``ReplayOptions.threaded=False``)
+(:meth:`~orbiter_ros.pipeline.Pipeline.back`) and writes its outputs. At most :data:`IN_FLIGHT` chunks are in
+flight (memory stays bounded) and the outputs are those of the sequential path (``ReplayOptions.threaded=False``)
 byte for byte.
 
 SIGINT/SIGTERM stop it at the next chunk boundary (the chunks already in flight are finished and
@@ -68,7 +68,7 @@ class ReplayOptions:
     """Samples per chunk through the pipeline (memory and the output latency scale with it)."""
     threaded: bool = True
     """Run the solver calls (compiled, they release the GIL) on a worker thread while this thread reads, checks,
-    runs ingest and the monitor and writes the outputs (two chunks in flight at most); the outputs are those of
+    runs ingest and the monitor and writes the outputs (``IN_FLIGHT`` chunks at most); the outputs are those of
     the sequential path (``threaded=False``), byte for byte."""
     progress: bool = True
     scheme: str | None = None
@@ -155,6 +155,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         stop_error: InputDataError | None = None
         read_error: BaseException | None = None
         reading = True
+        flushed_at_end = False
         if opts.threaded:
             work = ThreadPoolExecutor(max_workers=1, thread_name_prefix="orbiter-dynamics")
             sys.setswitchinterval(_SWITCH_INTERVAL_S)
@@ -209,7 +210,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                             reading = False
                         tm["pipeline_main_s"] += clock() - t0
                 # 2. the oldest chunk in flight: wait for it (keeping one in flight while reading), write it
-                if not outstanding or (reading and len(outstanding) < (2 if work is not None else 1)):
+                if not outstanding or (reading and len(outstanding) < (IN_FLIGHT if work is not None else 1)):
                     if not outstanding:
                         break
                     continue
@@ -217,13 +218,15 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                 if fut is None:  # a chunk bad from its first sample: the chunks before it are written
                     assert stop_error is not None
                     raise stop_error
-                if not fut.done():
+                if not fut.done() or (not reading and not flushed_at_end and RERUN_LOG_AT_END_OF_READ):
                     # the dynamics are still busy: log part of what the Rerun and report batches gather now (work
                     # done while waiting; at the end of the bag all of it, which would otherwise come after the
-                    # dynamics)
+                    # dynamics). Once the last chunk is read, what Rerun gathered is logged at once: its encoder
+                    # threads then work while the last chunks are written, not after them.
                     t0 = clock()
                     if rr is not None and rr.gathered_samples >= (RERUN_IDLE_SAMPLES if reading else 1):
                         rr.log_gathered()
+                        flushed_at_end = not reading
                     t1 = clock()
                     tm["rerun_s"] += t1 - t0
                     if acc is not None and _samples(acc_batch) >= (REPORT_IDLE_SAMPLES if reading else 1):
@@ -358,6 +361,13 @@ takes the GIL back within this after each compiled (GIL-free) solver call."""
 RERUN_IDLE_SAMPLES = 4096
 """While the worker thread is busy, a Rerun batch holding at least this many samples is logged early (after the
 last chunk is read: any)."""
+IN_FLIGHT = 4
+"""Chunks in flight at most when threaded (the one the dynamics thread works on and those queued for it): with
+4 rather than 2 the dynamics thread does not run dry after the short paced pieces, and the last chunks are read
+(then Rerun's gathered samples logged) while it still has work (interleaved A/B: 67.1 -> 64.6 ms on the bundled
+steady bags)."""
+RERUN_LOG_AT_END_OF_READ = True
+"""Log what Rerun gathered as soon as the last chunk is read (not only while waiting for the dynamics)."""
 REPORT_BATCH_SAMPLES = 1024
 """Samples gathered per report-accumulator call (its cost is mostly per call; the gathered outputs are ~0.5 MB)."""
 REPORT_IDLE_SAMPLES = 256
