@@ -14,7 +14,7 @@ from scipy.linalg import expm
 from orbiter_ros.errors import SolverError
 from orbiter_ros.model.constraints import FAMILIES, build_constraints
 from orbiter_ros.model.eom import generalized_force
-from orbiter_ros.model.solver import ENERGY_COLUMNS, OrbiterSolver, generalized_force_compiled
+from orbiter_ros.model.solver import ENERGY_COLUMNS, STEP_SLACK, OrbiterSolver, generalized_force_compiled
 
 W60 = 2 * math.pi * 60
 
@@ -151,10 +151,27 @@ def test_stopped_shaft_restart_and_substeps(reference_design):
     th = np.mod(np.cumsum(w * 1e-3), 2 * math.pi)
     L = np.column_stack([np.linspace(0, 300, 50), np.zeros(50), np.zeros(50)])
     rb = s.advance_many(tt, th, w, L)
-    assert np.all(rb.n_substeps >= np.ceil(1e-3 / np.minimum(1e-4, math.radians(1) / np.maximum(w, 1e-9)) - 1e-9))
+    h_nom = np.minimum(1e-4, math.radians(1) / np.maximum(w, 1e-9))
+    assert np.all(rb.n_substeps >= np.ceil(1e-3 / h_nom * (1 - STEP_SLACK)))
     assert np.all(np.isfinite(rb.q))
     # lifted and seated against the fixed scroll by the end (the orbiting inertia still tilts it)
     assert rb.active_points[-1, FAMILIES.index("tip")] + rb.active_points[-1, FAMILIES.index("thrust")] > 0
+
+
+def test_ns_rounded_stamps_take_the_nominal_substeps(reference_design):
+    """1080 Hz stamps rounded to the ns (925 925 or 925 926 ns) at 60 Hz: 20 one-degree substeps every sample,
+    not 21 every other one; an interval 1e-3 longer than 20 nominal steps takes 21 (the slack is 1e-4)."""
+    s = OrbiterSolver(reference_design)
+    n = 40
+    stamps = np.round(np.arange(n + 1) * (1e9 / 1080)).astype(np.int64)
+    assert set(np.diff(stamps)) == {925_925, 925_926}
+    t = stamps * 1e-9
+    s.reset(0.0, 0.0, W60)
+    r = s.advance_many(t[1:], np.mod(W60 * t[1:], 2 * math.pi), np.full(n, W60), np.zeros((n, 3)))
+    assert np.all(r.n_substeps == 20)
+    dt = 20 * math.radians(1) / W60 * (1 + 1e-3)
+    s.reset(0.0, 0.0, W60)
+    assert s.advance_to(dt, W60 * dt, W60, 0.0, 0.0, 0.0).n_substeps == 21
 
 
 @pytest.mark.parametrize("bad", ["nan_load", "backwards", "inf_time"])
