@@ -67,11 +67,32 @@ class Suite:
         return {p.name: p.proc.returncode for p in self.procs}
 
 
+MAX_DOMAIN_ID = 232
+"""The largest ROS domain id Fast DDS accepts (its ports would pass 65535 above it; ids up to 101 also keep them
+out of Linux's ephemeral port range)."""
+
+
+def domain_id_error(value: str | None) -> str | None:
+    """What is wrong with a ``ROS_DOMAIN_ID`` value (``None`` or empty: unset, fine), or ``None``."""
+    if value is None or value.strip() == "":
+        return None
+    try:
+        d = int(value)
+    except ValueError:
+        return f"ROS_DOMAIN_ID={value!r} is not an integer (0-{MAX_DOMAIN_ID}; 0-101 avoid ephemeral ports)"
+    if not 0 <= d <= MAX_DOMAIN_ID:
+        return f"ROS_DOMAIN_ID={d} is out of range 0-{MAX_DOMAIN_ID} (Fast DDS's ports; 0-101 avoid ephemeral ports)"
+    return None
+
+
 def ros_env(domain_id: int | None = None) -> dict[str, str]:
     """Environment for the node processes: one ROS domain, discovery on localhost only."""
     env = dict(os.environ)
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
+    err = domain_id_error(env.get("ROS_DOMAIN_ID"))
+    if err is not None:
+        raise OrbiterError(err)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("PYTHONUNBUFFERED", "1")
     env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")

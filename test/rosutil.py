@@ -8,10 +8,15 @@ from typing import Any
 
 import numpy as np
 
+DOMAIN_IDS = 101
+"""Test domains are 1..101: Fast DDS refuses ids above 232 (its ports would pass 65535: the process exits), and
+ids up to 101 keep the ports out of Linux's ephemeral range (ROS 2 docs, "The ROS_DOMAIN_ID")."""
 
-def isolated_domain() -> int:
-    """A ROS domain id of this test process (so parallel runs do not see each other's topics)."""
-    return 10 + os.getpid() % 200
+
+def isolated_domain(offset: int = 0) -> int:
+    """A ROS domain id of this test process, ``offset`` ids on (so parallel runs do not see each other's topics);
+    always a valid id in 1..:data:`DOMAIN_IDS`."""
+    return 1 + (os.getpid() + offset) % DOMAIN_IDS
 
 
 def read_topics(bag: Path) -> dict[str, list[tuple[int, Any]]]:

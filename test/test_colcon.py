@@ -71,7 +71,7 @@ def test_node_runs_from_install_space(install: Path, tmp_path: Path) -> None:
     from rosutil import isolated_domain
 
     env = _env(install)
-    env["ROS_DOMAIN_ID"] = str(isolated_domain() + 1)
+    env["ROS_DOMAIN_ID"] = str(isolated_domain(1))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
     exe = install / "orbiter_ros" / "lib" / "orbiter_ros" / "dynamics"

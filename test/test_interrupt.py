@@ -110,7 +110,7 @@ def test_suite_bag_replay_interrupted(sig: signal.Signals, code: int, tmp_path: 
     d = tiled_rig(N_SUITE)
     bag = write_rig_bag(tmp_path / "bag", d)
     results = tmp_path / "results"
-    suite = start_nodes(tmp_path / "logs", domain_id=10 + (isolated_domain() + 100 + int(sig)) % 220)  # <= 232
+    suite = start_nodes(tmp_path / "logs", domain_id=isolated_domain(50 + int(sig)))
     log = tmp_path / "bag_replay.log"
     try:
         with log.open("wb") as f:

@@ -19,6 +19,7 @@ from rosutil import isolated_domain
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.cli._common import bundled_bags_dir
+from orbiter_ros.errors import OrbiterError
 from orbiter_ros.model.design import load_design
 from orbiter_ros.suite import node_cmd, ros_env, run_replay, start_nodes
 
@@ -32,12 +33,13 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from orbiter_ros.nodes._codec import DYNAMICS_BLOCK_TOPIC  # noqa: E402
 from orbiter_ros.nodes._ros import DATA_QOS, DIAG_QOS, joint_state  # noqa: E402
 
-_DOMAIN = [isolated_domain() + 40]
+_DOMAIN = [20]
 
 
 def _next_domain() -> int:
+    """A fresh (valid) domain id per test: this process's id, 21, 22 ... ids on."""
     _DOMAIN[0] += 1
-    return _DOMAIN[0]
+    return isolated_domain(_DOMAIN[0])
 
 
 class Driver:
@@ -208,6 +210,18 @@ def test_params_file_is_loaded_and_bad_values_named(tmp_path: Path) -> None:
                        env=ros_env(_next_domain()), timeout=120)
     assert p.returncode == 2, p.stdout + p.stderr
     assert "'source'" in p.stderr and "bogus" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("value", ["250", "abc"])
+def test_bad_domain_id_is_named(value: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An invalid ROS_DOMAIN_ID: one line naming it, exit 2 (Fast DDS alone exits on 250 without saying why);
+    the suite's launcher refuses it too."""
+    monkeypatch.setenv("ROS_DOMAIN_ID", value)
+    p = subprocess.run(node_cmd("pressure_ingest", {}), capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert f"ROS_DOMAIN_ID={value}" in p.stderr.replace("'", "") and "Traceback" not in p.stderr
+    with pytest.raises(OrbiterError, match="ROS_DOMAIN_ID"):
+        ros_env()
 
 
 def test_malformed_block_is_reported_by_name(tmp_path: Path) -> None:

@@ -41,7 +41,7 @@ def runs(request: pytest.FixtureRequest, offline: tuple[Path, dict[str, object]]
     base = tmp_path_factory.mktemp("suite")
     off_dir, off = offline
     topics = request.param == "topics"
-    ros = run_replay(bag, base / "ros", domain_id=isolated_domain() + (1 if topics else 0),
+    ros = run_replay(bag, base / "ros", domain_id=isolated_domain(1 if topics else 0),
                      node_params={"inputs": "topics"} if topics else None,
                      extra_replay_params={"record_source": "topics"} if topics else None)
     return {"bag": bag, "offline": off, "ros": ros, "off_bag": off_dir / "results",

@@ -9,6 +9,7 @@ for it; samples that never complete are counted as lost.
 
 from __future__ import annotations
 
+import os
 import struct
 import sys
 from collections.abc import Callable, Iterable, Sequence
@@ -225,6 +226,12 @@ class SampleNode(Node):
 
 def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = None) -> int:
     """``main()`` of a node: init, construct (a bad parameter or design: one line, exit 2), spin, clean up."""
+    from orbiter_ros.suite import domain_id_error
+
+    err = domain_id_error(os.environ.get("ROS_DOMAIN_ID"))  # else Fast DDS exits without saying why
+    if err is not None:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        return 2
     rclpy.init(args=argv if argv is not None else sys.argv)
     try:
         node = factory()
