@@ -428,7 +428,7 @@ class LoadModel:
     # -------------------------------------------------------------- transducer input (b)
     @property
     def transducers(self) -> TransducerMap:
-        """The :class:`TransducerMap` of the design (built on first use in a process, ~1 s; then shared by every
+        """The :class:`TransducerMap` of the design (built on first use in a process, ~0.6 s; then shared by every
         LoadModel of an equal design: it is read-only)."""
         if self._transducers is None:
             self._transducers = _transducer_map(self.design, self.channels[:-1])
@@ -482,7 +482,7 @@ _AGE_BIN = math.radians(0.5)
 
 @functools.lru_cache(maxsize=8)
 def _transducer_map(design: Design, channels: tuple[str, ...]) -> TransducerMap:
-    """The design's TransducerMap, built once per process (~1 s of a replay's set-up; designs are frozen)."""
+    """The design's TransducerMap, built once per process (~0.6 s of a replay's set-up; designs are frozen)."""
     return TransducerMap(design, channels)
 
 
