@@ -209,7 +209,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                         if cut_error is not None:  # nothing after the first bad sample is read
                             reading = False
                         tm["pipeline_main_s"] += clock() - t0
-                # 2. the oldest chunk in flight: wait for it (keeping one in flight while reading), write it
+                # 2. the oldest chunk in flight: wait for it (while reading, once IN_FLIGHT are in flight), write it
                 if not outstanding or (reading and len(outstanding) < (IN_FLIGHT if work is not None else 1)):
                     if not outstanding:
                         break
