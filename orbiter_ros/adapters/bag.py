@@ -677,10 +677,8 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
     driver = topics[0]
     emitted = 0
     block = max(64, chunk_samples)
-    sizes = chunk_sizes(chunk_samples, first_samples)  # what emit() may take (whole chunks) ...
-    next_size = [next(sizes)]
-    cuts = chunk_sizes(chunk_samples, first_samples)  # ... and how it cuts them
-    cut = [next(cuts)]
+    sizes = chunk_sizes(chunk_samples, first_samples)
+    size = next(sizes)  # rows of the next chunk to emit
 
     def flush_topic(t: str) -> None:
         for raws in pend[t]:
@@ -734,7 +732,7 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
                 np.concatenate([x[2] for x in parts]))
 
     def emit(final: bool) -> Iterator[SampleChunk]:
-        nonlocal emitted
+        nonlocal emitted, size
         for t in topics:
             flush_topic(t)
         # rows are complete up to the smallest "latest stamp" over all topics; emitted in whole chunks of the
@@ -744,9 +742,11 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
             ds = [blk[0] for blk in queues[driver]]
             avail = sum(int(np.searchsorted(s, upto, side="right")) for s in ds)
             m = 0
-            while m + next_size[0] <= avail:
-                m += next_size[0]
-                next_size[0] = next(sizes)
+            cuts: list[int] = []  # the whole chunks these rows make
+            while m + size <= avail:
+                m += size
+                cuts.append(size)
+                size = next(sizes)
             if m == 0:
                 return
             upto = int(np.concatenate(ds)[m - 1])
@@ -792,13 +792,17 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
                 hold[t] = prev
             pos[t], vel[t] = pp, vv
         names = {t: tuple(chans[t]) if t in chans else (dec[t].names or ()) for t in topics}
-        a = 0
-        while a < len(st):
-            b = min(a + cut[0], len(st))
-            yield SampleChunk(st[a:b], names, {t: v[a:b] for t, v in pos.items()},
-                              {t: v[a:b] for t, v in vel.items()}, emitted + a)
-            a = b
-            cut[0] = next(cuts)
+        if final:  # the rest, in chunks of the next sizes (the last one shorter)
+            cuts = []
+            while sum(cuts) < len(st):
+                cuts.append(size)
+                size = next(sizes)
+        lo = 0
+        for piece in cuts:
+            hi = min(lo + piece, len(st))
+            yield SampleChunk(st[lo:hi], names, {t: v[lo:hi] for t, v in pos.items()},
+                              {t: v[lo:hi] for t, v in vel.items()}, emitted + lo)
+            lo = hi
         emitted += len(st)
 
     fast = _mcap_chunks_in_order(r, topics)
