@@ -87,8 +87,8 @@ _MT_LEN = 16
 _R_A0, _R_A1, _R_A2, _R_KAP, _R_B, _R_BPOS = range(6)
 _R_LEN = 6
 # float work WF (rows, width): persistent multipliers, row-sized work, backups, 3-vectors
-(_F_LAM, _F_A1, _F_A2, _F_GS, _F_G1, _F_BB, _F_MU, _F_LC, _F_LIMP, _F_RC, _F_LAMB, _F_SB, _F_FAM, _F_FSUM,
- _F_VEC) = range(15)
+(_F_LAM, _F_A1, _F_A2, _F_G1, _F_BB, _F_MU, _F_LC, _F_LIMP, _F_RC, _F_LAMB, _F_SB, _F_FAM, _F_FSUM,
+ _F_VEC) = range(14)
 (_V_Q0, _V_V0, _V_A0, _V_F0, _V_GC0, _V_Q1, _V_V1, _V_A1, _V_F1, _V_GC1, _V_FEFF, _V_QS, _V_TMP, _V_TMP2, _V_LC,
  _V_XS, _V_XO, _V_AF, _V_T3, _V_GI) = range(_F_VEC, _F_VEC + 20)
 _F_LEN = _F_VEC + 20 + 4  # _V_GI: 5 rows of gi_solve work
