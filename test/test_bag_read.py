@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orbiter_ros.adapters.bag import BagWriter, _mcap_chunks_in_order, _open_reader, iter_samples, typestore
+from orbiter_ros.adapters.bag import BagWriter, _mcap_chunks_in_order, _open_reader, _rows, iter_samples, typestore
 from orbiter_ros.contract import CRANK_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -86,3 +86,20 @@ def test_sqlite_takes_the_per_message_path(tmp_path: Path) -> None:
     np.testing.assert_array_equal(np.concatenate([c.crank_rad for c in chunks]), crank)
     np.testing.assert_array_equal(np.concatenate([c.omega_rad_s for c in chunks]), om)
     np.testing.assert_array_equal(np.concatenate([c.position[PRESSURES_TOPIC] for c in chunks]), pr)
+
+
+@pytest.mark.parametrize("spacing", ["even", "uneven", "one"])
+def test_rows_equal_the_fancy_index(spacing: str) -> None:
+    """The message-payload gather (a strided copy when the offsets are evenly spaced) = ``a[start + arange(k)]``."""
+    rng = np.random.default_rng(3)
+    a = rng.integers(0, 256, 10_000, dtype=np.uint8)
+    k = 37
+    if spacing == "even":
+        start = 11 + 120 * np.arange(60)
+    elif spacing == "uneven":
+        start = np.sort(rng.choice(10_000 - k, 60, replace=False))
+    else:
+        start = np.array([500])
+    got = _rows(a, start.astype(np.int64), k)
+    assert got.shape == (len(start), k) and got.flags.writeable
+    np.testing.assert_array_equal(got, a[start[:, None] + np.arange(k)])

@@ -516,6 +516,17 @@ def _raw_messages(r: Any, p: Path, topics: Sequence[str]) -> Iterator[tuple[str,
         yield con.topic, t, raw
 
 
+def _rows(a: NDArray[np.uint8], start: NDArray[np.int64], k: int) -> NDArray[np.uint8]:
+    """The ``k`` bytes of ``a`` at each offset ``start``, as rows (a copy): a strided copy when the offsets are
+    evenly spaced (a topic's messages in a chunk of equal-size records: ~8x faster than the fancy index)."""
+    if len(start) > 1:
+        d = np.diff(start)
+        if d[0] > 0 and (d == d[0]).all():
+            return np.lib.stride_tricks.as_strided(a[int(start[0]):], shape=(len(start), k),
+                                                   strides=(int(d[0]), 1), writeable=False).copy()
+    return a[start[:, None] + np.arange(k)]
+
+
 def _gather(a: NDArray[np.uint8], at: NDArray[np.int64], k: int, dt: str) -> NDArray[Any]:
     """The little-endian ``dt`` (``k`` bytes) at each byte offset ``at`` of ``a``."""
     return np.ascontiguousarray(a[at[:, None] + np.arange(k)]).view(dt).reshape(-1)
@@ -609,7 +620,7 @@ def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str], firs
                     sel = sel[np.argsort(lt, kind="stable")]
                 start, size = o[sel] + 31, ln[sel] - 22
                 if (size == size[0]).all():
-                    out[topic] = a[start[:, None] + np.arange(int(size[0]))]
+                    out[topic] = _rows(a, start, int(size[0]))
                 else:
                     out[topic] = [raw[int(s):int(s + z)] for s, z in zip(start, size, strict=True)]
             yield out
