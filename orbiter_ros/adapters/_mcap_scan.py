@@ -8,10 +8,13 @@ from numpy.typing import NDArray
 
 
 @njit(cache=True, nogil=True)
-def mcap_message_offsets(a: NDArray[np.uint8], out: NDArray[np.int64]) -> int:  # pragma: no cover (compiled)
-    """Byte offsets (into ``out``) of the Message records (opcode 0x05) among the records of a decompressed MCAP
-    chunk ``a`` (each: opcode u8, content length u64 little endian, content); their number, or -1 if the last
-    record runs past the end."""
+def mcap_message_records(a: NDArray[np.uint8], off_out: NDArray[np.int64], len_out: NDArray[np.int64],
+                         chan_out: NDArray[np.uint16], logt_out: NDArray[np.uint64]) -> int:  # pragma: no cover
+    """The Message records (opcode 0x05) among the records of a decompressed MCAP chunk ``a`` (each: opcode u8,
+    content length u64 little endian, content): per message its byte offset, content length, channel id (u16 at
+    content byte 0) and log time (u64 at content byte 6), into the ``*_out`` arrays; their number, or -1 if the
+    last record runs past the end. A message whose content is too short for the two fields gets 0 for them (its
+    length, below the 22 bytes of a Message head, is the caller's check)."""
     end = a.shape[0]
     off = np.int64(0)
     n = 0
@@ -24,7 +27,16 @@ def mcap_message_offsets(a: NDArray[np.uint8], out: NDArray[np.int64]) -> int:  
         if ln < 0 or ln > end:
             return -1
         if a[off] == 0x05:
-            out[n] = off
+            off_out[n] = off
+            len_out[n] = ln
+            c = np.uint16(0)
+            t = np.uint64(0)
+            if ln >= 14 and off + 23 <= end:
+                c = np.uint16(a[off + 9]) | (np.uint16(a[off + 10]) << np.uint16(8))
+                for k in range(8):
+                    t |= np.uint64(a[off + 15 + k]) << np.uint64(8 * k)
+            chan_out[n] = c
+            logt_out[n] = t
             n += 1
         off += 9 + ln
     return n if off == end else -1

@@ -527,11 +527,6 @@ def _rows(a: NDArray[np.uint8], start: NDArray[np.int64], k: int) -> NDArray[np.
     return a[start[:, None] + np.arange(k)]
 
 
-def _gather(a: NDArray[np.uint8], at: NDArray[np.int64], k: int, dt: str) -> NDArray[Any]:
-    """The little-endian ``dt`` (``k`` bytes) at each byte offset ``at`` of ``a``."""
-    return np.ascontiguousarray(a[at[:, None] + np.arange(k)]).view(dt).reshape(-1)
-
-
 
 
 def _mcap_chunks_in_order(r: Any, topics: Sequence[str]) -> tuple[list[Any], dict[int, str], Any] | None:
@@ -575,7 +570,7 @@ def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str], firs
     """
     from rosbags.rosbag2.storage_mcap import decompress
 
-    from orbiter_ros.adapters._mcap_scan import mcap_message_offsets
+    from orbiter_ros.adapters._mcap_scan import mcap_message_records
 
     for ch in chunks:
         try:
@@ -587,20 +582,19 @@ def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str], firs
                 raise ValueError(f"truncated chunk at offset {ch.chunk_start_offset}")
             raw = decompress(comp, ch.compression, ch.uncompressed_size, crc)
             a = np.frombuffer(raw, dtype=np.uint8)
-            o = np.empty(len(raw) // 31 + 1, dtype=np.int64)
-            nm = mcap_message_offsets(a, o)
+            cap = len(raw) // 9 + 1  # records are at least 9 bytes
+            o, ln = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+            chan, logt = np.empty(cap, dtype=np.uint16), np.empty(cap, dtype=np.uint64)
+            nm = mcap_message_records(a, o, ln, chan, logt)
             if nm < 0:
                 raise ValueError(f"truncated record in the chunk at offset {ch.chunk_start_offset}")
-            o = o[:nm]
+            o, ln, chan, logt = o[:nm], ln[:nm], chan[:nm], logt[:nm]
         except InputDataError:
             raise
         except Exception as e:
             raise _bag_error(p, e) from None
-        ln = _gather(a, o + 1, 8, "<u8").astype(np.int64)
         if (ln < 22).any():
             raise _bag_error(p, ValueError(f"invalid message record length {int(ln.min())}"))
-        chan = _gather(a, o + 9, 2, "<u2")
-        logt = _gather(a, o + 15, 8, "<u8")
         bounds = [0, nm]
         if first_messages > 0 and ch is chunks[0] and nm > first_messages \
                 and not (np.diff(logt.astype(np.int64)) < 0).any():
