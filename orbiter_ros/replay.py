@@ -366,8 +366,11 @@ IN_FLIGHT = 4
 4 rather than 2 the dynamics thread does not run dry after the short paced pieces, and the last chunks are read
 (then Rerun's gathered samples logged) while it still has work (interleaved A/B: 67.1 -> 64.6 ms on the bundled
 steady bags)."""
-RERUN_LOG_AT_END_OF_READ = True
-"""Log what Rerun gathered as soon as the last chunk is read (not only while waiting for the dynamics)."""
+RERUN_LOG_AT_END_OF_READ = False
+"""Log what Rerun gathered as soon as the last chunk is read (not only while waiting for the dynamics). Off: a
+bag shorter than :data:`RERUN_BATCH_SAMPLES` is then logged as ONE batch at the close instead of two (Rerun's
+cost is per entity and logged batch, ~28 entities: ~0.45 ms of CPU each); interleaved A/B, fastest of 12 replays:
+65.3 -> 59.6 ms (steady-high-load-b), 62.1 -> 58.0 (a), 76.9 -> 76.0 (startup)."""
 REPORT_BATCH_SAMPLES = 1024
 """Samples gathered per report-accumulator call (its cost is mostly per call; the gathered outputs are ~0.5 MB)."""
 REPORT_IDLE_SAMPLES = 256
