@@ -17,7 +17,12 @@ What is timed (wall clock, ``time.perf_counter``; ``summary["timings"]`` of orbi
   the same replays with the dynamics on the replay thread (``threaded=False``) are printed as the
   sequential reference;
 - per replay, the plots (the three PNGs), and the end-to-end figure (set-up + loop + plots);
-- once, a cold ``orbiter replay`` process on the default bag (interpreter start to exit).
+- once, a cold ``orbiter replay`` process on the default bag (interpreter start to exit);
+- once, the **steady state**: one replay of 30 s of rig data (``steady-high-load-a``'s 2 s tiled, as
+  ``bench/longrun.py``), whole pipeline (``replay_steady_realtime_factor``), and how much longer the slowest
+  bag's loop takes than its samples at that rate (``replay_fixed_cost_ms``: the per-replay costs that a 2-3 s
+  bag cannot spread: the pipeline's start and drain, closing the results bag and the ``.rrd``, Rerun's
+  per-entity cost of a logged batch).
 
 The results-bag write path is measured on its own (the pipeline outputs of the first bag written
 with rosbags' per-message ``Writer.write`` and with the block writer), before/after.
@@ -42,6 +47,8 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 BAGS = ("steady-high-load-a", "steady-high-load-b", "startup")
+STEADY_S = 30.0
+"""Seconds of rig data in the steady-state replay (``replay_steady_realtime_factor``)."""
 PARTS = ("read_s", "wait_s", "pipeline_main_s", "results_bag_s", "rerun_s", "report_s")
 """The streaming loop's parts on the replay thread (``wait_s``: waiting for the dynamics thread)."""
 
@@ -158,6 +165,16 @@ def main() -> int:
                            ReplayOptions(out_dir=tmp / f"bare-{rep}", progress=False, rrd=False, results_bag=False,
                                          report=False))["stream_realtime_factor"] for rep in range(args.reps))
         slow_e2e = min(rows, key=lambda r: r[1]["realtime_factor"])
+        # steady state: one long replay (the steady bag's 2 s tiled to STEADY_S, as bench/longrun.py), so the
+        # per-replay fixed costs are spread over STEADY_S / 2 times more samples
+        from longrun import rig_stream
+
+        n_long = round(STEADY_S * 1080)
+        steady = min((replay(Path("steady-tiled"), design, ReplayOptions(
+            out_dir=tmp / f"steady-{rep}", progress=False, rig_chunks=rig_stream(n_long, 512), total_samples=n_long))
+            for rep in range(2)), key=lambda s: s["timings"]["stream_s"])
+        us_long = steady["timings"]["stream_s"] / steady["samples"] * 1e6
+        fixed_ms = (slow[1]["timings"]["stream_s"] - slow[1]["samples"] * us_long * 1e-6) * 1e3
         if not args.no_cli:
             out = tmp / "cli"
             t0 = time.perf_counter()
@@ -186,6 +203,13 @@ def main() -> int:
               "monitor only):")
         print(f"replay_no_outputs_realtime_factor: {bare:.2f}")
         print(f"replay_slowest_bag: {slow[0]}")
+        dyn_long = steady["timings"]["pipeline_cpu_s"] / steady["samples"] * 1e6
+        print(f"steady state: one replay of {STEADY_S:.0f} s of rig data (steady-high-load-a's 2 s tiled), whole "
+              f"pipeline ({us_long:.1f} us/sample; dynamics thread {dyn_long:.1f} us/sample of CPU), and what the "
+              "slowest bag's loop takes beyond that rate (fixed per-replay costs: pipeline start and drain, closing "
+              "the results bag and the .rrd, Rerun's per-entity cost per logged batch):")
+        print(f"replay_steady_realtime_factor: {steady['stream_realtime_factor']:.2f}")
+        print(f"replay_fixed_cost_ms: {fixed_ms:.1f}")
         print(f"replay_end_to_end_realtime_factor: {slow_e2e[1]['realtime_factor']:.2f}")
         print(f"replay_results_bag_us_per_sample: {cost['block']['total']:.2f}")
         stm, sn = slow[1]["timings"], slow[1]["samples"]
