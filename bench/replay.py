@@ -172,7 +172,7 @@ def main() -> int:
         n_long = round(STEADY_S * 1080)
         steady = min((replay(Path("steady-tiled"), design, ReplayOptions(
             out_dir=tmp / f"steady-{rep}", progress=False, rig_chunks=rig_stream(n_long, 512), total_samples=n_long))
-            for rep in range(2)), key=lambda s: s["timings"]["stream_s"])
+            for rep in range(3)), key=lambda s: s["timings"]["stream_s"])
         us_long = steady["timings"]["stream_s"] / steady["samples"] * 1e6
         fixed_ms = (slow[1]["timings"]["stream_s"] - slow[1]["samples"] * us_long * 1e-6) * 1e3
         if not args.no_cli:
