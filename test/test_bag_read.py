@@ -103,3 +103,31 @@ def test_rows_equal_the_fancy_index(spacing: str) -> None:
     got = _rows(a, start.astype(np.int64), k)
     assert got.shape == (len(start), k) and got.flags.writeable
     np.testing.assert_array_equal(got, a[start[:, None] + np.arange(k)])
+
+
+def test_mcap_record_scan_fields_and_short_records() -> None:
+    """The compiled scan of a decompressed chunk: offsets, lengths, channel ids and log times of the Message
+    records (other records skipped); Message records too short for a head (9 bytes each, the most a chunk can
+    hold) are all returned, with channel and log time 0, for the reader to reject by length."""
+    from orbiter_ros.adapters._mcap_scan import mcap_message_records
+
+    def record(op: int, content: bytes) -> bytes:
+        return bytes([op]) + len(content).to_bytes(8, "little") + content
+
+    msg = (7).to_bytes(2, "little") + (1).to_bytes(4, "little") + (123456789).to_bytes(8, "little") \
+        + (5).to_bytes(8, "little") + b"payload"
+    raw = record(0x05, msg) + record(0x09, b"xyz") + record(0x05, msg)
+    a = np.frombuffer(raw, dtype=np.uint8)
+    cap = len(raw) // 9 + 1
+    o, ln = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    ch, lt = np.empty(cap, np.uint16), np.empty(cap, np.uint64)
+    assert mcap_message_records(a, o, ln, ch, lt) == 2
+    assert list(o[:2]) == [0, len(msg) + 9 + 12]
+    assert list(ln[:2]) == [len(msg)] * 2 and list(ch[:2]) == [7, 7] and list(lt[:2]) == [123456789] * 2
+    short = np.frombuffer(record(0x05, b"") * 100, dtype=np.uint8)
+    cap = len(short) // 9 + 1
+    o, ln = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    ch, lt = np.empty(cap, np.uint16), np.empty(cap, np.uint64)
+    assert mcap_message_records(short, o, ln, ch, lt) == 100
+    assert not ln[:100].any() and not ch[:100].any() and not lt[:100].any()
+    assert mcap_message_records(a[:-3], o, ln, ch, lt) == -1  # the last record runs past the end
