@@ -250,3 +250,40 @@ def test_malformed_block_is_reported_by_name(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         proc.wait(20)
         log.close()
+
+
+def test_block_held_until_the_next_stage_matches() -> None:
+    """A block publisher that no subscriber has matched yet holds the block (DDS discovery is pairwise: the replayer
+    seeing every node does not mean ingest and dynamics have matched), and publishes it once one matches; a block
+    published to no one would never reach the late subscriber."""
+    from std_msgs.msg import UInt8MultiArray
+
+    from orbiter_ros.nodes._base import SampleNode
+    from orbiter_ros.nodes._codec import block_records
+
+    rclpy.init(domain_id=_next_domain())
+    try:
+        node = SampleNode("block_hold_test")
+        topic = "/orbiter/_test_block"
+        node.enable_blocks(topic)
+        node.block.add(3, b"first sample")
+        node.sample_done()
+        node.flush_block()  # no subscriber: held
+        assert node.block.samples == 1
+        got: list[bytes] = []
+        sub = rclpy.create_node("block_hold_sub")
+        sub.create_subscription(UInt8MultiArray, topic, got.append, DATA_QOS, raw=True)
+        ex = EventsExecutor()
+        ex.add_node(node)
+        ex.add_node(sub)
+        t_end = time.monotonic() + 20.0
+        while not got and time.monotonic() < t_end:  # the node's timer flushes the block once matched
+            ex.spin_once(timeout_sec=0.05)
+        assert got, "the held block never arrived"
+        assert block_records(got[0]) == [(3, b"first sample")]
+        assert node.health.counters.get("block_holds") == 1
+        ex.shutdown()
+        sub.destroy_node()
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()

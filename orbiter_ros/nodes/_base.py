@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import struct
 import sys
+import time
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -23,9 +24,14 @@ from rclpy.qos import QoSProfile
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.nodes._codec import BlockWriter, split_block, stamp_of
-from orbiter_ros.nodes._ros import ERROR, STATS_PREFIX, CpuMeter, Health, StampSync, declare_queue_depth, spin
+from orbiter_ros.nodes._ros import ERROR, STATS_PREFIX, WARN, CpuMeter, Health, StampSync, declare_queue_depth, spin
 
 BAD_SAMPLE_ERRORS = (OrbiterError, ValueError, KeyError, IndexError, struct.error)
+BLOCK_HOLD_S = 5.0
+"""A block topic that no subscriber has matched yet holds its samples up to this long (s) instead of publishing
+them to no one: DDS discovery is pairwise, so the bag replayer seeing every node of the suite does not mean that
+ingest and dynamics (or dynamics and monitor) have matched each other; their first blocks would be lost (seen
+once in CI: the first 200 samples of a replay, declared lost after the stall timeout)."""
 
 
 def declare_design(node: Node) -> Design:
@@ -68,6 +74,7 @@ class SampleNode(Node):
         self.block_pub: Any = None
         self.block_samples = 1
         self.batch_inputs = False
+        self._held_since: float | None = None  # the block is held (no matched subscriber) since (monotonic s)
         self._pending: list[tuple[int, list[Any]]] = []
 
     def subscribe_inputs(self, inputs: Sequence[tuple[Any, ...]]) -> None:
@@ -156,8 +163,22 @@ class SampleNode(Node):
             self.flush_block()
 
     def flush_block(self) -> None:
-        if self.block is not None and self.block.samples:
-            self.emit(self.block_pub, self.block.take())
+        """Publish the block, unless no subscriber has matched its topic yet (then it is held, up to
+        :data:`BLOCK_HOLD_S`, and goes out at a later flush: the timer's or the next full block's)."""
+        if self.block is None or not self.block.samples:
+            return
+        if self.block_pub.get_subscription_count() == 0:
+            now = time.monotonic()
+            if self._held_since is None:
+                self._held_since = now
+                self.health.count("block_holds")
+                if self.health.counters["block_holds"] == 1:  # said once (a block topic nobody reads: every hold)
+                    self.health.problem(f"no subscriber on {self.block_pub.topic_name} yet: holding its samples "
+                                        f"(up to {BLOCK_HOLD_S:g} s at a time)", WARN)
+            if now - self._held_since < BLOCK_HOLD_S:
+                return
+        self._held_since = None
+        self.emit(self.block_pub, self.block.take())
 
     def _handle_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
         """Several complete samples in one go; any bad one: each sample on its own (stages check first)."""
