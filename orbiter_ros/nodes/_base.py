@@ -30,8 +30,8 @@ BAD_SAMPLE_ERRORS = (OrbiterError, ValueError, KeyError, IndexError, struct.erro
 BLOCK_HOLD_S = 5.0
 """A block topic that no subscriber has matched yet holds its samples up to this long (s) instead of publishing
 them to no one: DDS discovery is pairwise, so the bag replayer seeing every node of the suite does not mean that
-ingest and dynamics (or dynamics and monitor) have matched each other; their first blocks would be lost (seen
-once in CI: the first 200 samples of a replay, declared lost after the stall timeout)."""
+ingest and dynamics (or dynamics and monitor) have matched each other; their first blocks would be lost (the likely
+cause of the one CI run in which the first 200 samples of a replay were declared lost after the stall timeout)."""
 
 
 def declare_design(node: Node) -> Design:
