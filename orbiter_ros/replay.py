@@ -155,7 +155,6 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         stop_error: InputDataError | None = None
         read_error: BaseException | None = None
         reading = True
-        flushed_at_end = False
         if opts.threaded:
             work = ThreadPoolExecutor(max_workers=1, thread_name_prefix="orbiter-dynamics")
             sys.setswitchinterval(_SWITCH_INTERVAL_S)
@@ -218,15 +217,16 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                 if fut is None:  # a chunk bad from its first sample: the chunks before it are written
                     assert stop_error is not None
                     raise stop_error
-                if not fut.done() or (not reading and not flushed_at_end and RERUN_LOG_AT_END_OF_READ):
+                if not fut.done():
                     # the dynamics are still busy: log part of what the Rerun and report batches gather now (work
                     # done while waiting; at the end of the bag all of it, which would otherwise come after the
-                    # dynamics). Once the last chunk is read, what Rerun gathered is logged at once: its encoder
-                    # threads then work while the last chunks are written, not after them.
+                    # dynamics). Not logged merely because the last chunk is read: a bag shorter than
+                    # RERUN_BATCH_SAMPLES then goes out as one batch at the close, not two (Rerun's cost is per
+                    # entity and logged batch, ~28 entities at ~0.45 ms of CPU each; interleaved A/B, fastest of
+                    # 12 replays: 65.3 -> 59.6 ms on steady-high-load-b, 62.1 -> 58.0 on a, 76.9 -> 76.0 on startup).
                     t0 = clock()
                     if rr is not None and rr.gathered_samples >= (RERUN_IDLE_SAMPLES if reading else 1):
                         rr.log_gathered()
-                        flushed_at_end = not reading
                     t1 = clock()
                     tm["rerun_s"] += t1 - t0
                     if acc is not None and _samples(acc_batch) >= (REPORT_IDLE_SAMPLES if reading else 1):
@@ -366,11 +366,6 @@ IN_FLIGHT = 4
 4 rather than 2 the dynamics thread does not run dry after the short paced pieces, and the last chunks are read
 (then Rerun's gathered samples logged) while it still has work (interleaved A/B: 67.1 -> 64.6 ms on the bundled
 steady bags)."""
-RERUN_LOG_AT_END_OF_READ = False
-"""Log what Rerun gathered as soon as the last chunk is read (not only while waiting for the dynamics). Off: a
-bag shorter than :data:`RERUN_BATCH_SAMPLES` is then logged as ONE batch at the close instead of two (Rerun's
-cost is per entity and logged batch, ~28 entities: ~0.45 ms of CPU each); interleaved A/B, fastest of 12 replays:
-65.3 -> 59.6 ms (steady-high-load-b), 62.1 -> 58.0 (a), 76.9 -> 76.0 (startup)."""
 REPORT_BATCH_SAMPLES = 1024
 """Samples gathered per report-accumulator call (its cost is mostly per call; the gathered outputs are ~0.5 MB)."""
 REPORT_IDLE_SAMPLES = 256
