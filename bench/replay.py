@@ -169,7 +169,9 @@ def main() -> int:
         # per-replay fixed costs are spread over STEADY_S / 2 times more samples
         from longrun import rig_stream
 
-        n_long = round(STEADY_S * 1080)
+        from orbiter_ros.contract import SAMPLE_RATE_HZ
+
+        n_long = round(STEADY_S * SAMPLE_RATE_HZ)
         steady = min((replay(Path("steady-tiled"), design, ReplayOptions(
             out_dir=tmp / f"steady-{rep}", progress=False, rig_chunks=rig_stream(n_long, 512), total_samples=n_long))
             for rep in range(3)), key=lambda s: s["timings"]["stream_s"])

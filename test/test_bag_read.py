@@ -109,7 +109,7 @@ def test_mcap_record_scan_fields_and_short_records() -> None:
     """The compiled scan of a decompressed chunk: offsets, lengths, channel ids and log times of the Message
     records (other records skipped); Message records too short for a head (9 bytes each, the most a chunk can
     hold) are all returned, with channel and log time 0, for the reader to reject by length."""
-    from orbiter_ros.adapters._mcap_scan import mcap_message_records
+    from orbiter_ros.adapters._mcap_scan import message_records
 
     def record(op: int, content: bytes) -> bytes:
         return bytes([op]) + len(content).to_bytes(8, "little") + content
@@ -118,16 +118,13 @@ def test_mcap_record_scan_fields_and_short_records() -> None:
         + (5).to_bytes(8, "little") + b"payload"
     raw = record(0x05, msg) + record(0x09, b"xyz") + record(0x05, msg)
     a = np.frombuffer(raw, dtype=np.uint8)
-    cap = len(raw) // 9 + 1
-    o, ln = np.empty(cap, np.int64), np.empty(cap, np.int64)
-    ch, lt = np.empty(cap, np.uint16), np.empty(cap, np.uint64)
-    assert mcap_message_records(a, o, ln, ch, lt) == 2
-    assert list(o[:2]) == [0, len(msg) + 9 + 12]
-    assert list(ln[:2]) == [len(msg)] * 2 and list(ch[:2]) == [7, 7] and list(lt[:2]) == [123456789] * 2
-    short = np.frombuffer(record(0x05, b"") * 100, dtype=np.uint8)
-    cap = len(short) // 9 + 1
-    o, ln = np.empty(cap, np.int64), np.empty(cap, np.int64)
-    ch, lt = np.empty(cap, np.uint16), np.empty(cap, np.uint64)
-    assert mcap_message_records(short, o, ln, ch, lt) == 100
-    assert not ln[:100].any() and not ch[:100].any() and not lt[:100].any()
-    assert mcap_message_records(a[:-3], o, ln, ch, lt) == -1  # the last record runs past the end
+    recs = message_records(a)
+    assert recs is not None
+    o, ln, ch, lt = recs
+    assert list(o) == [0, len(msg) + 9 + 12]
+    assert list(ln) == [len(msg)] * 2 and list(ch) == [7, 7] and list(lt) == [123456789] * 2
+    short = message_records(np.frombuffer(record(0x05, b"") * 100, dtype=np.uint8))
+    assert short is not None
+    assert [len(x) for x in short] == [100] * 4
+    assert not short[1].any() and not short[2].any() and not short[3].any()
+    assert message_records(a[:-3]) is None  # the last record runs past the end

@@ -40,3 +40,15 @@ def mcap_message_records(a: NDArray[np.uint8], off_out: NDArray[np.int64], len_o
             n += 1
         off += 9 + ln
     return n if off == end else -1
+
+
+def message_records(a: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.uint16],
+                                                   NDArray[np.uint64]] | None:
+    """:func:`mcap_message_records` of ``a`` into arrays it allocates: ``(offsets, lengths, channel ids, log
+    times)`` of the Message records, or None if the last record runs past the end. Room for one record per 9
+    bytes, the shortest record (opcode and length alone), so a malformed chunk cannot overrun them."""
+    cap = a.shape[0] // 9 + 1
+    o, ln = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+    chan, logt = np.empty(cap, dtype=np.uint16), np.empty(cap, dtype=np.uint64)
+    n = mcap_message_records(a, o, ln, chan, logt)
+    return None if n < 0 else (o[:n], ln[:n], chan[:n], logt[:n])

@@ -570,7 +570,7 @@ def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str], firs
     """
     from rosbags.rosbag2.storage_mcap import decompress
 
-    from orbiter_ros.adapters._mcap_scan import mcap_message_records
+    from orbiter_ros.adapters._mcap_scan import message_records
 
     for ch in chunks:
         try:
@@ -582,13 +582,11 @@ def _mcap_blocks(bio: Any, p: Path, chunks: list[Any], cid: dict[int, str], firs
                 raise ValueError(f"truncated chunk at offset {ch.chunk_start_offset}")
             raw = decompress(comp, ch.compression, ch.uncompressed_size, crc)
             a = np.frombuffer(raw, dtype=np.uint8)
-            cap = len(raw) // 9 + 1  # records are at least 9 bytes
-            o, ln = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
-            chan, logt = np.empty(cap, dtype=np.uint16), np.empty(cap, dtype=np.uint64)
-            nm = mcap_message_records(a, o, ln, chan, logt)
-            if nm < 0:
+            recs = message_records(a)
+            if recs is None:
                 raise ValueError(f"truncated record in the chunk at offset {ch.chunk_start_offset}")
-            o, ln, chan, logt = o[:nm], ln[:nm], chan[:nm], logt[:nm]
+            o, ln, chan, logt = recs
+            nm = len(o)
         except InputDataError:
             raise
         except Exception as e:
