@@ -134,10 +134,11 @@ def _sx(i: Any) -> Any:
 
 
 @njit(cache=True, inline="always")
-def gen_force(P: F64, Fz: float, Mx: float, My: float, psi: float, psid: float, psidd: float, out: F64) -> None:
-    """Generalised force (eq. 7 RHS, corrected) — same arithmetic as ``eom.generalized_force``."""
+def gen_force(P: F64, Fz: float, Mx: float, My: float, s: float, c: float, psid: float, psidd: float,
+              out: F64) -> None:
+    """Generalised force (eq. 7 RHS, corrected) — same arithmetic as ``eom.generalized_force``; ``s, c`` are
+    ``sin ψ, cos ψ`` (the caller has them: libm's sin and cos were ~10 % of a step when computed twice)."""
     r_o = P[_P_RO]
-    s, c = np.sin(psi), np.cos(psi)
     ax = r_o * (-psidd * s - psid * psid * c)
     ay = r_o * (psidd * c - psid * psid * s)
     tx = P[_P_GX] - ax
@@ -617,10 +618,11 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 th0 = th1
                 w0 = w1
             psi = P[_P_PHIE] - 0.5 * np.pi - th0
-            gen_force(P, S[_S_L], S[_S_L + 1], S[_S_L + 2], psi, -w0, 0.0, F0)
-            cx, cy = r_o * np.cos(psi), r_o * np.sin(psi)
-            cdx, cdy = r_o * w0 * np.sin(psi), -r_o * w0 * np.cos(psi)
-            cddx, cddy = -r_o * w0 * w0 * np.cos(psi), -r_o * w0 * w0 * np.sin(psi)
+            sn, cs = np.sin(psi), np.cos(psi)
+            gen_force(P, S[_S_L], S[_S_L + 1], S[_S_L + 2], sn, cs, -w0, 0.0, F0)
+            cx, cy = r_o * cs, r_o * sn
+            cdx, cdy = r_o * w0 * sn, -r_o * w0 * cs
+            cddx, cddy = -r_o * w0 * w0 * cs, -r_o * w0 * w0 * sn
             _rows(a1r, a2r, kap, m, cx, cy, A1, A2)
             for j in range(3):
                 q0[j] = S[_S_Q + j]
@@ -749,8 +751,8 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 psi = P[_P_PHIE] - 0.5 * np.pi - th
                 psid = -w
                 psidd = -alpha
-                gen_force(P, Lcx, Lcy, Lcz, psi, psid, psidd, F1)
                 sn, cs = np.sin(psi), np.cos(psi)
+                gen_force(P, Lcx, Lcy, Lcz, sn, cs, psid, psidd, F1)
                 cx = r_o * cs
                 cy = r_o * sn
                 # --- position QP (eq. 17 as a QP)
@@ -1492,5 +1494,5 @@ def generalized_force_compiled(d: Design, Fz_N: float, Mx_Nm: float, My_Nm: floa
                                                                        gx, gy, gz, d.wrap.r_o_m]
     del s
     out = np.zeros(3)
-    gen_force(P, Fz_N, Mx_Nm, My_Nm, psi_rad, psi_dot_rad_s, psi_ddot_rad_s2, out)
+    gen_force(P, Fz_N, Mx_Nm, My_Nm, math.sin(psi_rad), math.cos(psi_rad), psi_dot_rad_s, psi_ddot_rad_s2, out)
     return out
