@@ -79,6 +79,7 @@ class IngestStage:
             raise InputDataError(f"{topic}: no 'backchamber' channel (channels: {', '.join(self.names)})")
         self._i_bc = self.names.index("backchamber")
         self._i_suction = self.names.index("suction") if "suction" in self.names else None
+        self._i_discharge = self.names.index("discharge") if "discharge" in self.names else None
         if source == "transducers":
             want = [t.name for t in design.instrumentation.transducers]
         else:
@@ -134,8 +135,10 @@ class IngestStage:
         pbc = rig.pressures_pa[:, self._i_bc]
         if self._recon is not None:
             P = np.empty((len(rig), len(self.model.channels)))
-            P[:, :-1] = self._recon.pressures(rig.crank_rad, rig.pressures_pa[:, self._tcols],
-                                              None if self._i_suction is None else rig.pressures_pa[:, self._i_suction])
+            P[:, :-1] = self._recon.pressures(
+                rig.crank_rad, rig.pressures_pa[:, self._tcols],
+                None if self._i_suction is None else rig.pressures_pa[:, self._i_suction],
+                None if self._i_discharge is None else rig.pressures_pa[:, self._i_discharge])
             P[:, -1] = pbc
             ls = self.model.from_pressure_matrix(rig.crank_rad, P, om, alpha)
         else:

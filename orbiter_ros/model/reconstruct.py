@@ -9,7 +9,10 @@ angle since its suction began; ``orbiter_ros.model.loads.TransducerMap``). At ea
   completed revolutions (0.5° age bins, the last reading of a bin wins), updated at every crank
   wrap-around with that revolution's readings; before the first wrap-around, the curve of every
   reading so far, sample by sample (and a fallback pressure, e.g. suction, while no transducer has
-  seen a chamber yet).
+  seen a chamber yet), except that the chambers open to a line take that line's pressure (suction
+  annulus and suction pockets: the suction line; the discharge region: the discharge line), when
+  the bag records it: the first revolution's curve has not seen every age yet and, in a start-up,
+  is stale (``CausalReconstruction.pressures``).
 
 So sample ``k``'s result depends only on samples ``<= k``: one sample per call (the ROS node) and
 thousands per call (the offline replay) give identical numbers. The per-sample work is one
@@ -28,6 +31,12 @@ from orbiter_ros.errors import InputDataError
 
 F64 = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
+
+
+_LINE_NONE, _LINE_SUCTION, _LINE_DISCHARGE = 0, 1, 2
+"""The line a chamber is open to (``CausalReconstruction.pressures``): none (a closed compression pocket), the
+suction line (the suction annulus ``sa`` and the suction pockets ``s1, s2``), the discharge line (``d1, d2, dd,
+ddd``)."""
 
 
 @njit(cache=True)
@@ -77,8 +86,12 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
             kind: NDArray[np.int64], off: F64, theta_d: float, ncmax: int, age_bin: float,
             h_p: F64, h_age: F64, h_fill: NDArray[np.bool_], pend_bin: NDArray[np.int64], pend_age: F64,
             pend_p: F64, npend: int, has_curve: bool, prev_th: float, fallback: F64, use_fallback: bool,
-            xs: F64, ys: F64, nf: int, out: F64) -> tuple[int, bool, int, int]:
+            line_d: F64, use_line_d: bool, line: NDArray[np.int64], xs: F64, ys: F64, nf: int,
+            out: F64) -> tuple[int, bool, int, int]:
     """Fill ``out`` (n, channels); returns (pending count, has_curve, curve length, error sample or -1).
+
+    ``fallback``: the suction line, ``line_d``: the discharge line (per sample; used if ``use_*``); ``line``:
+    per channel, the line it is open to (``_LINE_*``).
 
     ``xs, ys, nf``: the curve (ages ascending: bins are in age order) cached across calls; rebuilt
     whenever the history changes.
@@ -148,6 +161,12 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
         else:
             for j in range(nch):
                 out[k, j] = _interp1(_ages(kind[j], off[j], tm, theta_d, ncmax), xs, ys, nf)
+        if not has_curve:  # first revolution: the line pressures for the regions open to the lines
+            for j in range(nch):
+                if line[j] == _LINE_SUCTION and use_fallback:
+                    out[k, j] = fallback[k]
+                elif line[j] == _LINE_DISCHARGE and use_line_d:
+                    out[k, j] = line_d[k]
         for j in range(nch):
             if c[j] > 0:
                 out[k, j] = s[j] / c[j]
@@ -180,6 +199,9 @@ class CausalReconstruction:
             self._starts[r, :len(a)] = a
             self._index[r, :len(b)] = b
         self._kind = np.asarray(tm._kind, dtype=np.int64)  # type: ignore[attr-defined]
+        self._line = np.array([_LINE_DISCHARGE if k == 1 else _LINE_SUCTION if c == "sa" or c.startswith("s")
+                               else _LINE_NONE for c, k in zip(self.channels, self._kind, strict=True)],
+                              dtype=np.int64)
         self._off = np.asarray(tm._off, dtype=np.float64)  # type: ignore[attr-defined]
         g = tm.geometry  # type: ignore[attr-defined]
         self._theta_d, self._ncmax = float(g.theta_d), int(g.n_c_max)
@@ -198,8 +220,19 @@ class CausalReconstruction:
         self.has_curve = False
         self._prev = math.nan
 
-    def pressures(self, crank_rad: F64, p_transducers_pa: F64, fallback_pa: F64 | None = None) -> F64:
-        """(n, channels) pressures (Pa, ``TransducerMap.channels`` order) from (n, transducers) readings."""
+    def pressures(self, crank_rad: F64, p_transducers_pa: F64, fallback_pa: F64 | None = None,
+                  discharge_pa: F64 | None = None) -> F64:
+        """(n, channels) pressures (Pa, ``TransducerMap.channels`` order) from (n, transducers) readings.
+
+        ``fallback_pa``: the suction line (n), ``discharge_pa``: the discharge line (n), both optional. Until the
+        first revolution is complete, a chamber no transducer sees takes, if given, the line it is open to: the
+        suction line in the suction annulus ``sa`` and the suction pockets ``s1, s2``, the discharge line in the
+        discharge region (``d1, d2, dd, ddd``). The curve of the readings so far has not seen every age yet, and
+        in a start-up (whose first revolution takes ~0.15 s while the pressures move by bars) what it has seen is
+        stale: it extrapolated the over-compressed pocket's 38 bar into the 19.5 bar discharge region, which
+        turned a −1.3 kN axial load into +1.5 kN. While no transducer has seen a chamber at all, every chamber
+        takes the suction line.
+        """
         th = np.ascontiguousarray(crank_rad, dtype=np.float64)
         ptr = np.ascontiguousarray(p_transducers_pa, dtype=np.float64)
         n = th.size
@@ -214,10 +247,12 @@ class CausalReconstruction:
         out = np.empty((n, len(self.channels)))
         prev = th[0] if math.isnan(self._prev) else self._prev
         fb = np.zeros(n) if fallback_pa is None else np.ascontiguousarray(fallback_pa, dtype=np.float64)
+        fd = np.zeros(n) if discharge_pa is None else np.ascontiguousarray(discharge_pa, dtype=np.float64)
         self._npend, self.has_curve, self._nf, err = _kernel(
             th, ptr, self._starts, self._nstarts, self._index, self._kind, self._off, self._theta_d, self._ncmax,
             self._bin, self.h_p, self.h_age, self.h_fill, self._pend_bin, self._pend_age, self._pend_p, self._npend,
-            self.has_curve, prev, fb, fallback_pa is not None, self._xs, self._ys, self._nf, out)
+            self.has_curve, prev, fb, fallback_pa is not None, fd, discharge_pa is not None, self._line, self._xs,
+            self._ys, self._nf, out)
         if err == -2:
             raise InputDataError("transducer reconstruction: internal buffer overflow")
         if err >= 0:
