@@ -31,7 +31,7 @@ demo: venv
 
 lint: venv
 	$(VENV)/bin/ruff check orbiter_ros test bench
-	$(VENV)/bin/mypy orbiter_ros
+	$(VENV)/bin/mypy orbiter_ros bench
 
 pytest: venv sysdeps
 	$(PY) -m pytest -q --durations=15 test

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import platform
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -15,7 +16,7 @@ from orbiter_ros.model.design import load_design
 from orbiter_ros.model.loads import AgeHistory, LoadModel, synthetic_chamber_pressures
 
 
-def _best(fn, repeat: int = 5) -> float:
+def _best(fn: Callable[[], object], repeat: int = 5) -> float:
     best = float("inf")
     for _ in range(repeat):
         t = time.perf_counter()
@@ -46,8 +47,8 @@ def main() -> None:
     tm = lm.transducers
     readings = {}
     full = lm.pressure_matrix(th, pres, pb)[1]
-    for k, name in enumerate(tm.names):
-        ix = tm.chamber_index(k, th)
+    for i, name in enumerate(tm.names):
+        ix = tm.chamber_index(i, th)
         readings[name] = np.where(ix >= 0, full[np.arange(n), np.maximum(ix, 0)], 1.5e6)
     dt = _best(lambda: lm.from_transducers(th, readings, pb), 3)
     print(f"loads_samples_per_s_transducers: {n / dt:.0f}")
