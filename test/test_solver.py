@@ -14,7 +14,14 @@ from scipy.linalg import expm
 from orbiter_ros.errors import SolverError
 from orbiter_ros.model.constraints import FAMILIES, build_constraints
 from orbiter_ros.model.eom import generalized_force
-from orbiter_ros.model.solver import ENERGY_COLUMNS, STEP_SLACK, OrbiterSolver, generalized_force_compiled
+from orbiter_ros.model.solver import (
+    _P_ELL,
+    _P_MARGIN,
+    ENERGY_COLUMNS,
+    STEP_SLACK,
+    OrbiterSolver,
+    generalized_force_compiled,
+)
 
 W60 = 2 * math.pi * 60
 
@@ -233,6 +240,27 @@ def test_row_screening_matches_unscreened(reference_design, scheme):
     for f in ("q", "qd", "contact_force_N"):
         x, y = getattr(a, f)[:n], getattr(b, f)[:n]
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12 * np.abs(y).max())
+
+
+@pytest.mark.parametrize("margin_ell", [-0.05, -0.2])
+def test_screening_exact_at_any_margin(reference_design, margin_ell):
+    """The screening's exactness fallbacks (a screened-out family checked at the step's answer, the re-solve with
+    every row) carry the answer at any margin, even a negative one that screens out rows about to close: bit for
+    bit the unscreened states. Impact location off: it predicts closings among the candidates only."""
+    t, th, L = rig_loads(240)
+    out = []
+    for screen in (True, False):
+        s = OrbiterSolver(reference_design, screen=screen, locate_impacts=False)
+        s._P[_P_MARGIN] = margin_ell * s._P[_P_ELL]
+        s.reset(0.0, 0.0, W60)
+        out.append(s.advance_many(t, th, np.full(t.size, W60), L))
+        if screen:
+            assert s.screen_counts > 0 and s.qp_counts[1] > 0  # both fallbacks ran
+    a, b = out
+    assert a.active_points.sum() > 0
+    assert np.array_equal(a.active_mask, b.active_mask)
+    for f in ("q", "qd", "contact_force_N"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
 
 
 def test_step_acceleration_lcp_equals_the_function(reference_design):

@@ -58,7 +58,11 @@ ENERGY_COLUMNS = ("kinetic_J", "seal_potential_J", "work_loads_J", "seal_dissipa
 NF = len(FAMILIES)
 SCREEN_MARGIN = 0.05
 """Row screening: a row enters the position QP when its gap at the unconstrained minimiser is below
-this fraction of the clearance scale ℓ (or it was closed or active); speed only, never the answer."""
+this fraction of the clearance scale ℓ (or it was closed or active); speed only, never the answer (any row that
+ends closed and was left out triggers a re-solve with every row: bit for bit the unscreened states, at any
+margin, ``test_screening_exact_at_any_margin``). One caveat: impact location predicts closings among these
+candidates only, so a row predicted to close whose gap at the unconstrained minimiser exceeds the margin would
+not be located. On the bundled bags the screened and unscreened runs are bit for bit the same."""
 STEP_SLACK = 1e-4
 """A substep may be this much (relative) longer than nominal: sample stamps rounded to the ns (1080 Hz:
 925 925 or 925 926 ns, 20.0000 nominal 1° steps at 60 Hz) then take 20 substeps, not 21 every other sample."""
@@ -78,7 +82,8 @@ _S_HC, _S_NFULL, _S_NQP = 28, 29, 30  # cached step h of MT[_MT_KEFF..]; full-se
 _S_ERR, _S_ERRI, _S_ERRT, _S_ERRTH = 31, 32, 33, 34  # error code, sample, time (s), crank (rad)
 _S_NSTEP, _S_NSPLIT = 35, 36  # substeps taken; of which split at an impact (two steps each)
 _S_HC2 = 37  # step h of the second K_eff cache slot (the nominal step, kept across a split)
-_S_LEN = 38
+_S_NFAMQ1 = 38  # screened-out families whose gap bound at the step's answer did not clear the closing threshold
+_S_LEN = 39
 # matrices MT (k, 3, 3)
 _MT_M, _MT_C, _MT_K, _MT_MINV, _MT_JM, _MT_KEFF, _MT_JK, _MT_KINV, _MT_WJ, _MT_WR, _MT_L, _MT_LI, _MT_H = range(13)
 _MT_KEFF2, _MT_JK2, _MT_KINV2 = 13, 14, 15  # second cache slot of K_eff, its factor and inverse
@@ -91,13 +96,17 @@ _R_LEN = 6
  _F_VEC) = range(14)
 (_V_Q0, _V_V0, _V_A0, _V_F0, _V_GC0, _V_Q1, _V_V1, _V_A1, _V_F1, _V_GC1, _V_FEFF, _V_QS, _V_TMP, _V_TMP2, _V_LC,
  _V_XS, _V_XO, _V_AF, _V_T3, _V_GI) = range(_F_VEC, _F_VEC + 20)
-_F_LEN = _F_VEC + 20 + 4  # _V_GI: 5 rows of gi_solve work
+_F_FB = _F_VEC + 20 + 4  # _V_GI: 5 rows of gi_solve work
+"""Per family f (columns): the bound of its gaps, rows ``_F_FB + (0..4)``: min b, max |a₀|, max |a₁|, max |a₂|,
+max |κ| over its rows (:func:`advance_kernel`'s family screening)."""
+_F_LEN = _F_FB + 5
 # int work WI (rows, width): constants (family, family starts) and index lists
 _I_FAM, _I_FST, _I_CAND, _I_CL, _I_JL, _I_ACT, _I_SUP, _I_SPL, _I_FLG = range(9)
 _I_LEN = 9
-# bool work WB (rows, width): persistent closed / warm sets, constants, work
-_B_CLOSED, _B_WP, _B_WV, _B_WA, _B_TRUE, _B_WC, _B_EXCL, _B_JUST, _B_CLB = range(9)
-_B_LEN = 9
+# bool work WB (rows, width): persistent closed / warm sets, constants, work; per family (columns < NF): a
+# warm row of the position QP (persistent), the family skipped by the screening this step (work)
+_B_CLOSED, _B_WP, _B_WV, _B_WA, _B_TRUE, _B_WC, _B_EXCL, _B_JUST, _B_CLB, _B_FWARM, _B_FSKIP = range(11)
+_B_LEN = 11
 # packed per-sample outputs OF (N, _O_LEN)
 _O_Q, _O_V, _O_A, _O_LAM, _O_GF, _O_GAP, _O_PEAK, _O_IMP, _O_EN = 0, 3, 6, 9, 9 + NF, 9 + 4 * NF, 9 + 5 * NF, \
     9 + 6 * NF, 9 + 7 * NF
@@ -510,6 +519,14 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
     JK2 = MT[_MT_JK2]
     Kinv2 = MT[_MT_KINV2]
     flg = WI[_I_FLG]
+    fb_b = WF[_F_FB]
+    fb_0 = WF[_F_FB + 1]
+    fb_1 = WF[_F_FB + 2]
+    fb_2 = WF[_F_FB + 3]
+    fb_k = WF[_F_FB + 4]
+    fwarm = WB[_B_FWARM]
+    fskip = WB[_B_FSKIP]
+    tol_b = 1e-9 * ell  # a family's bound must clear a threshold by this (round-off of the rows' own gaps)
     a0r = RW[_R_A0]
     bpos = RW[_R_BPOS]
     kap = RW[_R_KAP]
@@ -765,16 +782,29 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 _mv(Kinv, feff, qstar)  # unconstrained minimiser q* = K_eff⁻¹ f_eff
                 nc = 0
                 if screen:
-                    # gaps at q* of every row: b − a·q + κ (c_y q₁ − c_x q₂) (the rows of A(t) unfolded: one
-                    # branch-free loop the compiler vectorises), then the candidates and their rows of A(t)
+                    # gaps at q* of every row: b − a·q + κ (c_y q₁ − c_x q₂) (the rows of A(t) unfolded: a
+                    # branch-free loop the compiler vectorises), then the candidates and their rows of A(t). A
+                    # family with no closed or warm row whose gap bound (min b − Σ max|a_i| |q_i| − max|κ| |e|)
+                    # clears the margin has no candidate: its rows are skipped (on the bundled bags the crank
+                    # case, hub and flank families, 52 of the 100 rows, nearly always)
                     qs0, qs1, qs2 = qstar[0], qstar[1], qstar[2]
                     e_s = cy * qs1 - cx * qs2
-                    for k in range(m):
-                        gk = b_r[k] - (a0r[k] * qs0 + a1r[k] * qs1 + a2r[k] * qs2) + kap[k] * e_s
-                        flg[k] = (gk < margin) | closed[k] | warm_p[k]
+                    aq0, aq1, aq2, aqe = abs(qs0), abs(qs1), abs(qs2), abs(e_s)
+                    for f in range(NF):  # families with a closed or warm row
+                        fskip[f] = fwarm[f]
+                    for j in range(ncl):
+                        fskip[_ix(fam[_ix(cl[j])])] = True
                     ncu = _ix(0)  # branch-free compaction (the branchy form mispredicts: 14 % of the step)
                     for f in range(NF):  # family by family (rows are in family order)
                         cst[f] = ncu
+                        if not fskip[f] and fb_b[f] - (fb_0[f] * aq0 + fb_1[f] * aq1 + fb_2[f] * aq2
+                                                       + fb_k[f] * aqe) > margin + tol_b:
+                            fskip[f] = True
+                            continue
+                        fskip[f] = False
+                        for k in range(_ix(fst[f]), _ix(fst[f + 1])):
+                            gk = b_r[k] - (a0r[k] * qs0 + a1r[k] * qs1 + a2r[k] * qs2) + kap[k] * e_s
+                            flg[k] = (gk < margin) | closed[k] | warm_p[k]
                         for k in range(_ix(fst[f]), _ix(fst[f + 1])):
                             cand[ncu] = k
                             ncu += _ix(flg[k])
@@ -872,18 +902,37 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                     if st != 0:
                         code = ERR_QP
                         break
-                    # gaps at q1 (as at q*), with the closed and penetrating counts in the same pass
+                    # gaps at q1 (as at q*), with the closed and penetrating counts in the same pass; a skipped
+                    # family only if its bound at q1 does not clear the closing threshold (its rows are not
+                    # candidates: flg is not set for them)
                     n_out = 0
                     n_lt = 0
                     qa, qb, qc = q1[0], q1[1], q1[2]
                     e_1 = cy * qb - cx * qc
-                    for k in range(m):
-                        gk = b_r[k] - (a0r[k] * qa + a1r[k] * qb + a2r[k] * qc) + kap[k] * e_1
-                        g1[k] = gk
-                        n_out += (gk <= thr_c) & (flg[k] == 0)  # closed, not a candidate
-                        n_lt += gk < -pen
                     if full:
+                        for k in range(m):
+                            gk = b_r[k] - (a0r[k] * qa + a1r[k] * qb + a2r[k] * qc) + kap[k] * e_1
+                            g1[k] = gk
+                            n_lt += gk < -pen
                         break
+                    aq0, aq1, aq2, aqe = abs(qa), abs(qb), abs(qc), abs(e_1)
+                    for f in range(NF):
+                        if fskip[f]:
+                            if fb_b[f] - (fb_0[f] * aq0 + fb_1[f] * aq1 + fb_2[f] * aq2 + fb_k[f] * aqe) \
+                                    > thr_c + tol_b:
+                                continue
+                            S[_S_NFAMQ1] += 1.0
+                            for k in range(_ix(fst[f]), _ix(fst[f + 1])):
+                                gk = b_r[k] - (a0r[k] * qa + a1r[k] * qb + a2r[k] * qc) + kap[k] * e_1
+                                g1[k] = gk
+                                n_out += gk <= thr_c
+                                n_lt += gk < -pen
+                        else:
+                            for k in range(_ix(fst[f]), _ix(fst[f + 1])):
+                                gk = b_r[k] - (a0r[k] * qa + a1r[k] * qb + a2r[k] * qc) + kap[k] * e_1
+                                g1[k] = gk
+                                n_out += (gk <= thr_c) & (flg[k] == 0)  # closed, not a candidate
+                                n_lt += gk < -pen
                     # exactness check: every row that ends closed must have been in the QP
                     if n_out == 0:
                         break
@@ -910,9 +959,12 @@ def advance_kernel(P: F64, MT: F64, RW: F64, S: F64, WF: F64, WA: F64, WI: NDArr
                 gc_2 = 0.0
                 ncl = 0
                 n_just = 0
+                for f in range(NF):
+                    fwarm[f] = False
                 for j in range(nc):
                     k = _ix(cand[j])
                     warm_p[k] = wc[j]
+                    fwarm[_ix(fam[k])] |= wc[j]
                     lp = lc[j]
                     if lp != 0.0:
                         gc_0 += lp * a0r[k]
@@ -1365,6 +1417,10 @@ class OrbiterSolver:
         self._WI[_I_FST, :NF + 1] = np.searchsorted(fam, np.arange(NF + 1))
         self._WB = np.zeros((_B_LEN, width), dtype=np.bool_)
         self._WB[_B_TRUE] = True
+        for f in range(NF):  # the family screening's bounds (an empty family has no row to skip)
+            r = slice(int(self._WI[_I_FST, f]), int(self._WI[_I_FST, f + 1]))
+            if r.stop > r.start:
+                self._WF[_F_FB:_F_FB + 5, f] = [RW[_R_B, r].min(), *np.abs(RW[[_R_A0, _R_A1, _R_A2, _R_KAP], r]).max(1)]
         self._X1 = np.zeros((1, 6))
         self._ready = False
 
@@ -1382,6 +1438,12 @@ class OrbiterSolver:
     def step_counts(self) -> tuple[int, int]:
         """Diagnostics since :meth:`reset`: (substeps taken, of which split at a located impact)."""
         return int(self._S[_S_NSTEP]), int(self._S[_S_NSPLIT])
+
+    @property
+    def screen_counts(self) -> int:
+        """Diagnostics since :meth:`reset`: steps × families screened out at q* whose rows were then checked at
+        the step's answer (their gap bound there did not clear the closing threshold)."""
+        return int(self._S[_S_NFAMQ1])
 
     @property
     def qp_counts(self) -> tuple[int, int]:
@@ -1410,6 +1472,7 @@ class OrbiterSolver:
         self._S[_S_V:_S_V + 3] = vv
         self._WF[_F_LAM] = 0.0
         self._WB[_B_CLOSED:_B_WA + 1] = False
+        self._WB[_B_FWARM] = False
         self._ready = True
 
     def run_packed(self, X: F64) -> tuple[F64, NDArray[np.bool_], NDArray[np.int64]]:
