@@ -95,26 +95,45 @@ def test_interp1_equals_numpy_interp() -> None:
     assert checked > 10000
 
 
-def test_startup_first_revolution_uses_the_line_pressures(reference_design: Design) -> None:
-    """A start-up's first revolution (~0.15 s while the pressures move by bars): the ingest stage's axial load
-    against the rig model's true one (its per-chamber pressures through ``LoadModel``).
 
-    Before the line rule, the curve of the readings so far put the over-compressed pocket's ~38 bar into the
-    ~19.5 bar discharge region: 1.5 kN RMS error, the load's sign wrong while the orbiter sits on the crank case.
-    """
+@pytest.fixture(scope="module")
+def startup(reference_design: Design):
+    """The rig model's start-up (rest, ramp to 60 Hz over 0.1-0.45 s, pressures building with a 0.6 s lag), 1.2 s:
+    the ingest stage's axial load and the true one (the rig's per-chamber pressures through ``LoadModel``)."""
     from orbiter_ros.model.rig import get_scenario, rig_loads, simulate_rig
     from orbiter_ros.pipeline import IngestStage
     from orbiter_ros.records import RigChunk
 
-    run = simulate_rig(get_scenario("startup"), reference_design, duration_s=0.37, motion=False)
+    run = simulate_rig(get_scenario("startup"), reference_design, duration_s=1.2, motion=False)
     rig = RigChunk(run.stamp_ns, run.t_s, run.crank_rad, run.omega_rad_s, run.pressure_names, run.pressures_pa)
     fz = IngestStage(reference_design, run.pressure_names).process(rig).column("Fz_N")
     alpha = np.gradient(run.omega_rad_s, run.t_s)
     true = rig_loads(reference_design, run.crank_rad, run.omega_rad_s, alpha, run.chamber_names, run.chamber_p_pa,
                      run.p_bc_pa)[0][:, 0]
     turned = np.cumsum(np.abs(np.diff(np.unwrap(run.crank_rad), prepend=run.crank_rad[0])))
-    first = (run.t_s > 0.1) & (turned < 2 * math.pi)  # the shaft turns, the first revolution is not complete
+    return run.t_s, turned, fz, true
+
+
+def test_startup_first_revolution_uses_the_line_pressures(startup) -> None:
+    """A start-up's first revolution (~0.15 s while the pressures move by bars): the ingest stage's axial load
+    against the true one.
+
+    Before the line rule, the curve of the readings so far put the over-compressed pocket's ~38 bar into the
+    ~19.5 bar discharge region: 2.3 kN RMS error, the load's sign wrong while the orbiter sits on the crank case.
+    """
+    t, turned, fz, true = startup
+    first = (t > 0.1) & (turned < 2 * math.pi)  # the shaft turns, the first revolution is not complete
     assert first.sum() > 100 and true[first].min() < -1000.0  # the pockets push the orbiter down meanwhile
     err = np.sqrt(np.mean((fz[first] - true[first]) ** 2))
     assert err < 0.05 * np.abs(true[first]).max(), err
     assert np.all(np.sign(fz[first][true[first] < -500]) < 0)  # the axial load points down where it truly does
+
+
+def test_startup_at_speed_curve_is_fresh(startup) -> None:
+    """At speed after the ramp (0.7-1.2 s, 18 samples per revolution at the same crank angles every revolution),
+    the curve holds only recent readings (``KEEP_REVOLUTIONS``): before, the slow first revolutions' readings
+    stayed in the bins the rig's sampling never revisits, and the axial load was ~1.3-2.5 kN (~20-30 %) off."""
+    t, _, fz, true = startup
+    late = t > 0.7
+    err = np.sqrt(np.mean((fz[late] - true[late]) ** 2))
+    assert err < 0.02 * np.sqrt(np.mean(true[late] ** 2)), err

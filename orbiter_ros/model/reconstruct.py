@@ -7,7 +7,9 @@ angle since its suction began; ``orbiter_ros.model.loads.TransducerMap``). At ea
 - a chamber some transducer sees takes that reading (the mean of several);
 - any other chamber takes the pressure at its age on the pressure-vs-age curve of the previous
   completed revolutions (0.5° age bins, the last reading of a bin wins), updated at every crank
-  wrap-around with that revolution's readings; before the first wrap-around, the curve of every
+  wrap-around with that revolution's readings; a reading leaves the curve after
+  ``KEEP_REVOLUTIONS`` (2) revolutions, so a start-up's slow first revolutions do not linger in
+  the bins that the rig's sampling at speed never revisits; before the first wrap-around, the curve of every
   reading so far, sample by sample (and a fallback pressure, e.g. suction, while no transducer has
   seen a chamber yet), except that the chambers open to a line take that line's pressure (suction
   annulus and suction pockets: the suction line; the discharge region: the discharge line), when
@@ -33,6 +35,12 @@ F64 = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 
 
+KEEP_REVOLUTIONS = 2
+"""A reading stays in the pressure-vs-age curve for this many completed revolutions (then its bin is empty until
+a transducer sees that age again). Without the limit, a start-up's slow first revolutions filled most bins and,
+at speed, the rig's sampling (1080 Hz = 18 samples per revolution at 60 Hz, the same crank angles every
+revolution) never refreshed them: the axial load 2.5 kN RMS off (~30 %) for seconds after the ramp. With 2:
+50 N (steady bags: unchanged, 70-84 N). 1 and 4 do about as well (``test_startup_at_speed_curve_is_fresh``)."""
 _LINE_NONE, _LINE_SUCTION, _LINE_DISCHARGE = 0, 1, 2
 """The line a chamber is open to (``CausalReconstruction.pressures``): none (a closed compression pocket), the
 suction line (the suction annulus ``sa`` and the suction pockets ``s1, s2``), the discharge line (``d1, d2, dd,
@@ -86,15 +94,17 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
             kind: NDArray[np.int64], off: F64, theta_d: float, ncmax: int, age_bin: float,
             h_p: F64, h_age: F64, h_fill: NDArray[np.bool_], pend_bin: NDArray[np.int64], pend_age: F64,
             pend_p: F64, npend: int, has_curve: bool, prev_th: float, fallback: F64, use_fallback: bool,
-            line_d: F64, use_line_d: bool, line: NDArray[np.int64], xs: F64, ys: F64, nf: int,
-            out: F64) -> tuple[int, bool, int, int]:
-    """Fill ``out`` (n, channels); returns (pending count, has_curve, curve length, error sample or -1).
+            line_d: F64, use_line_d: bool, line: NDArray[np.int64], h_rev: NDArray[np.int64], rev: int, keep: int,
+            xs: F64, ys: F64, nf: int, out: F64) -> tuple[int, bool, int, int, int]:
+    """Fill ``out`` (n, channels); returns (pending count, has_curve, curve length, error sample or -1, completed
+    revolutions).
 
     ``fallback``: the suction line, ``line_d``: the discharge line (per sample; used if ``use_*``); ``line``:
     per channel, the line it is open to (``_LINE_*``).
 
-    ``xs, ys, nf``: the curve (ages ascending: bins are in age order) cached across calls; rebuilt
-    whenever the history changes.
+    ``h_rev``: per bin, the revolution count when its reading was taken; ``rev``: revolutions completed so far;
+    a bin leaves the curve ``keep`` revolutions after its reading. ``xs, ys, nf``: the curve (ages ascending:
+    bins are in age order) cached across calls; rebuilt whenever the history changes.
     """
     n, ntr = ptr.shape
     nch = kind.size
@@ -105,12 +115,17 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
         dirty = False
         t = th[k]
         if abs(t - prev_th) > math.pi:  # wrap-around: a revolution completed
+            rev += 1
             for j in range(npend):
                 b = pend_bin[j]
                 h_p[b] = pend_p[j]
                 h_age[b] = pend_age[j]
                 h_fill[b] = True
+                h_rev[b] = rev
             npend = 0
+            for b in range(nb):  # readings older than ``keep`` revolutions leave the curve
+                if h_fill[b] and rev - h_rev[b] >= keep:
+                    h_fill[b] = False
             has_curve = True  # from now on: the frozen curve of the completed revolutions
             dirty = True
         prev_th = t
@@ -136,7 +151,7 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
             a = _ages(kind[ch], off[ch], tm, theta_d, ncmax)
             b = min(int(a / age_bin), nb - 1)
             if npend >= pend_bin.size:
-                return npend, has_curve, nf, -2
+                return npend, has_curve, nf, -2, rev
             pend_bin[npend] = b
             pend_age[npend] = a
             pend_p[npend] = p
@@ -155,7 +170,7 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
                     nf += 1
         if nf == 0:
             if not use_fallback:
-                return npend, has_curve, nf, k
+                return npend, has_curve, nf, k, rev
             for j in range(nch):
                 out[k, j] = fallback[k]
         else:
@@ -170,7 +185,7 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
         for j in range(nch):
             if c[j] > 0:
                 out[k, j] = s[j] / c[j]
-    return npend, has_curve, nf, -1
+    return npend, has_curve, nf, -1, rev
 
 
 class CausalReconstruction:
@@ -181,7 +196,7 @@ class CausalReconstruction:
     :meth:`pressures`.
     """
 
-    def __init__(self, tmap: object, transducers: tuple[str, ...]) -> None:
+    def __init__(self, tmap: object, transducers: tuple[str, ...], keep_revolutions: int = KEEP_REVOLUTIONS) -> None:
         from orbiter_ros.model.loads import _AGE_BIN
 
         tm = tmap
@@ -210,6 +225,11 @@ class CausalReconstruction:
         self.h_p = np.zeros(nb)
         self.h_age = np.zeros(nb)
         self.h_fill = np.zeros(nb, dtype=bool)
+        self.h_rev = np.zeros(nb, dtype=np.int64)
+        self.revolutions = 0
+        if keep_revolutions < 1:
+            raise ValueError(f"keep_revolutions must be >= 1, got {keep_revolutions}")
+        self.keep_revolutions = int(keep_revolutions)
         self._xs = np.zeros(nb)
         self._ys = np.zeros(nb)
         self._nf = 0
@@ -248,11 +268,11 @@ class CausalReconstruction:
         prev = th[0] if math.isnan(self._prev) else self._prev
         fb = np.zeros(n) if fallback_pa is None else np.ascontiguousarray(fallback_pa, dtype=np.float64)
         fd = np.zeros(n) if discharge_pa is None else np.ascontiguousarray(discharge_pa, dtype=np.float64)
-        self._npend, self.has_curve, self._nf, err = _kernel(
+        self._npend, self.has_curve, self._nf, err, self.revolutions = _kernel(
             th, ptr, self._starts, self._nstarts, self._index, self._kind, self._off, self._theta_d, self._ncmax,
             self._bin, self.h_p, self.h_age, self.h_fill, self._pend_bin, self._pend_age, self._pend_p, self._npend,
-            self.has_curve, prev, fb, fallback_pa is not None, fd, discharge_pa is not None, self._line, self._xs,
-            self._ys, self._nf, out)
+            self.has_curve, prev, fb, fallback_pa is not None, fd, discharge_pa is not None, self._line, self.h_rev,
+            self.revolutions, self.keep_revolutions, self._xs, self._ys, self._nf, out)
         if err == -2:
             raise InputDataError("transducer reconstruction: internal buffer overflow")
         if err >= 0:
