@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import struct
 import sys
 import time
@@ -360,6 +361,26 @@ class BagReplay(Node):
                            f"{contract.CRANK_TOPIC}, or an /orbiter/* output not published yet)")
 
 
+class InterruptBetweenCallbacks:
+    """The executor with SIGINT turned into a flag that ``spin_once`` raises as ``KeyboardInterrupt`` when it
+    returns, i.e. between callbacks: an output is then never half handled (recorded in the results bag but not
+    counted as done, which Python's default handler, raising wherever the main thread is, once did in CI)."""
+
+    def __init__(self, executor: Any) -> None:
+        self.executor = executor
+        self.hit = False
+        signal.signal(signal.SIGINT, self._handler)
+
+    def _handler(self, _signum: int, _frame: object) -> None:
+        self.hit = True
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        if not self.hit:
+            self.executor.spin_once(timeout_sec=timeout_sec)
+        if self.hit:
+            raise KeyboardInterrupt
+
+
 def _msg_class(topic: str) -> Any:
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
@@ -380,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not str(node.bag) or str(node.bag) == ".":
             raise OrbiterError("parameter 'bag' is required (-p bag:=/path/to/bag)")
-        summary = node.run(ex)
+        summary = node.run(InterruptBetweenCallbacks(ex))
         line = json.dumps(summary)
         print(line, flush=True)
         if node.summary_file:
