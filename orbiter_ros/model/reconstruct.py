@@ -214,9 +214,9 @@ class CausalReconstruction:
             self._starts[r, :len(a)] = a
             self._index[r, :len(b)] = b
         self._kind = np.asarray(tm._kind, dtype=np.int64)  # type: ignore[attr-defined]
-        self._line = np.array([_LINE_DISCHARGE if k == 1 else _LINE_SUCTION if c == "sa" or c.startswith("s")
-                               else _LINE_NONE for c, k in zip(self.channels, self._kind, strict=True)],
-                              dtype=np.int64)
+        suction = {c for c in self.channels if c == "sa" or (c[0] == "s" and c[1:].isdigit())}  # sa, s1, s2
+        self._line = np.array([_LINE_DISCHARGE if k == 1 else _LINE_SUCTION if c in suction else _LINE_NONE
+                               for c, k in zip(self.channels, self._kind, strict=True)], dtype=np.int64)
         self._off = np.asarray(tm._off, dtype=np.float64)  # type: ignore[attr-defined]
         g = tm.geometry  # type: ignore[attr-defined]
         self._theta_d, self._ncmax = float(g.theta_d), int(g.n_c_max)
