@@ -123,9 +123,6 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
                 h_fill[b] = True
                 h_rev[b] = rev
             npend = 0
-            for b in range(nb):  # readings older than ``keep`` revolutions leave the curve
-                if h_fill[b] and rev - h_rev[b] >= keep:
-                    h_fill[b] = False
             has_curve = True  # from now on: the frozen curve of the completed revolutions
             dirty = True
         prev_th = t
@@ -164,7 +161,7 @@ def _kernel(th: F64, ptr: F64, starts: F64, nstarts: NDArray[np.int64], index: N
         if dirty:
             nf = 0
             for b in range(nb):
-                if h_fill[b]:
+                if h_fill[b] and rev - h_rev[b] < keep:  # readings older than ``keep`` revolutions leave the curve
                     xs[nf] = h_age[b]
                     ys[nf] = h_p[b]
                     nf += 1
