@@ -146,7 +146,7 @@ def _sx(i: Any) -> Any:
 def gen_force(P: F64, Fz: float, Mx: float, My: float, s: float, c: float, psid: float, psidd: float,
               out: F64) -> None:
     """Generalised force (eq. 7 RHS, corrected) — same arithmetic as ``eom.generalized_force``; ``s, c`` are
-    ``sin ψ, cos ψ`` (the caller has them: libm's sin and cos were ~10 % of a step when computed twice)."""
+    ``sin ψ, cos ψ`` (the step needs them for the rows too, so they are computed once)."""
     r_o = P[_P_RO]
     ax = r_o * (-psidd * s - psid * psid * c)
     ay = r_o * (psidd * c - psid * psid * s)
