@@ -364,8 +364,8 @@ last chunk is read: any)."""
 IN_FLIGHT = 4
 """Chunks in flight at most when threaded (the one the dynamics thread works on and those queued for it): with
 4 rather than 2 the dynamics thread does not run dry after the short paced pieces, and the last chunks are read
-(then Rerun's gathered samples logged) while it still has work (interleaved A/B: 67.1 -> 64.6 ms on the bundled
-steady bags)."""
+while it still has work (interleaved A/B: 67.1 -> 64.6 ms on the bundled steady bags, measured while Rerun's
+gathered samples were still logged at the end of the read)."""
 REPORT_BATCH_SAMPLES = 1024
 """Samples gathered per report-accumulator call (its cost is mostly per call; the gathered outputs are ~0.5 MB)."""
 REPORT_IDLE_SAMPLES = 256
