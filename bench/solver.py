@@ -30,7 +30,7 @@ import numpy as np
 
 from orbiter_ros.contract import SAMPLE_RATE_HZ
 from orbiter_ros.model.constraints import build_constraints, one_point_per_family
-from orbiter_ros.model.design import load_design
+from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.model.solver import OrbiterSolver
 
 
@@ -69,12 +69,14 @@ def per_call(s: OrbiterSolver, n: int = 1080) -> float:
     return best / n * 1e6
 
 
-def bag_replay(name: str = "steady-high-load-a", repeats: int = 3) -> tuple[float, int, float]:
-    """Best wall time (s) of the dynamics stage over a bundled bag's loads, its substeps, simulated time (s)."""
+def bag_replay(name: str = "steady-high-load-a", repeats: int = 3,
+               design: Design | None = None) -> tuple[float, int, float]:
+    """Best wall time (s) of the dynamics stage over a bundled bag's loads (the ingest stage's, not timed), its
+    substeps, simulated time (s); ``design`` defaults to the reference design."""
     from orbiter_ros.adapters.bag import RigBagStream
     from orbiter_ros.pipeline import DynamicsStage, IngestStage
 
-    d = load_design()
+    d = design if design is not None else load_design()
     chunks = []
     ingest = None
     for rig in RigBagStream(Path(__file__).resolve().parents[1] / "bags" / name):

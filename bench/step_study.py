@@ -15,7 +15,8 @@ whole offline pipeline (``orbiter_ros.replay.replay``, no ``.rrd`` or results ba
   divergence of the contact sequence (SPEC §2);
 - per-revolution statistics (SPEC §2: compare those, not pointwise histories, over long windows): mean of the
   revolutions' max tilt (µrad) and axial range (nm), contact duty and episode count per family in contact;
-- ``solver x``: the dynamics stage alone over the bag's loads (``DynamicsStage``, best of 3), real-time factor.
+- ``solver x``: the dynamics stage alone over the bag's loads (``bench/solver.py``'s ``bag_replay``, best of 3),
+  real-time factor.
 
 Headline figures (``figure_name: value``; the mean over the bags): ``tilt_error_rms_urad_<variant>``,
 ``events_error_pct_<variant>`` (contact episodes, all families, against the 0.25° run: mean absolute relative
@@ -30,15 +31,13 @@ import dataclasses
 import math
 import os
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from solver import bag_replay  # bench/solver.py (this directory is on sys.path when a bench script runs)
 
-from orbiter_ros.adapters.bag import RigBagStream
 from orbiter_ros.model.design import Design, load_design
-from orbiter_ros.pipeline import DynamicsStage, IngestStage
 from orbiter_ros.replay import ReplayOptions, replay
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -51,20 +50,6 @@ VARIANTS: tuple[tuple[str, float, bool], ...] = (
 
 def variant(d: Design, step_deg: float, locate: bool) -> Design:
     return dataclasses.replace(d, solver=dataclasses.replace(d.solver, step_deg=step_deg, locate_impacts=locate))
-
-
-def solver_time_s(d: Design, loads: list[Any], reps: int = 3) -> float:
-    """Best-of-``reps`` wall time of the dynamics stage over precomputed loads (compile excluded)."""
-    st = DynamicsStage(d)
-    st.warm_up()
-    best = math.inf
-    for _ in range(reps):
-        st.reset()
-        t0 = time.perf_counter()
-        for c in loads:
-            st.process(c)
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def figures(s: dict[str, Any]) -> dict[str, Any]:
@@ -88,12 +73,6 @@ def main() -> None:
     rows: dict[str, list[dict[str, Any]]] = {name: [] for name, _, _ in VARIANTS}
     for bag in BAGS:
         path = ROOT / "bags" / bag
-        loads: list[Any] = []
-        ingest = None
-        for rig in RigBagStream(path):
-            if ingest is None:
-                ingest = IngestStage(d0, rig.pressure_names)
-            loads.append(ingest.process(rig))
         ref: dict[str, Any] | None = None
         for name, step, locate in VARIANTS:
             d = variant(d0, step, locate)
@@ -101,7 +80,8 @@ def main() -> None:
                 s = replay(path, d, ReplayOptions(out_dir=Path(td), rrd=False, results_bag=False, progress=False))
             f = figures(s)
             ref = ref or f
-            f["solver_x"] = s["data_duration_s"] / solver_time_s(d, loads)
+            wall_s, _, sim_s = bag_replay(bag, design=d)
+            f["solver_x"] = sim_s / wall_s
             ev_ref = {k: v for k, v in ref["events"].items() if v > 0}
             f["events_err_pct"] = 100.0 * float(np.mean([abs(f["events"][k] - v) / v for k, v in ev_ref.items()]))
             rows[name].append(f)
