@@ -1,10 +1,31 @@
-"""Shared pytest fixtures."""
+"""Shared pytest fixtures; the session's own table cache (``ORBITER_CACHE_DIR``, inherited by subprocesses)."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
 import pytest
 
+from orbiter_ros.model.cache import CACHE_ENV
 from orbiter_ros.model.design import Design, load_design
+
+_OWN_CACHE: str | None = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Tests (and the processes they start) share a fresh cache of design tables, not the user's ~/.cache."""
+    global _OWN_CACHE
+    if CACHE_ENV not in os.environ:
+        _OWN_CACHE = tempfile.mkdtemp(prefix="orbiter-test-cache-")
+        os.environ[CACHE_ENV] = _OWN_CACHE
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _OWN_CACHE is not None:
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+        os.environ.pop(CACHE_ENV, None)
 
 
 @pytest.fixture(scope="session")

@@ -35,6 +35,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from orbiter_ros.errors import DesignError, InputDataError
+from orbiter_ros.model.cache import cached_arrays, design_key
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.geometry import _GW, _GX, TWO_PI, ScrollGeometry, geometry_of
 from orbiter_ros.model.involute import involute_xy
@@ -365,13 +366,9 @@ class LoadModel:
         th_d = g.theta_d
         self._n0 = max(1, math.ceil(th_d / step))
         self._n1 = max(1, math.ceil((TWO_PI - th_d) / step))
-        t0 = np.linspace(0.0, th_d, self._n0 + 1)
-        t1 = np.linspace(th_d, TWO_PI, self._n1 + 1)
         self._h0 = th_d / self._n0 if th_d > 0 else 1.0
         self._h1 = (TWO_PI - th_d) / self._n1
-        self.nodes_rad = np.concatenate([t0, t1])
-        self.table = np.ascontiguousarray(np.concatenate(
-            [_build_tables(design, g, t0, 0, self.channels), _build_tables(design, g, t1, 1, self.channels)]))
+        self.nodes_rad, self.table = _load_tables(design_key(design), float(step_deg))
         self._psi0 = g.phi_ie - 0.5 * math.pi
         self._zhub = -0.5 * design.body.hub_length_m
         self._omega0 = TWO_PI * design.shaft_speed_hz
@@ -482,8 +479,96 @@ _AGE_BIN = math.radians(0.5)
 
 @functools.lru_cache(maxsize=8)
 def _transducer_map(design: Design, channels: tuple[str, ...]) -> TransducerMap:
-    """The design's TransducerMap, built once per process (~0.6 s of a replay's set-up; designs are frozen)."""
+    """The design's TransducerMap, one per process (designs are frozen; its transitions come from the cache)."""
     return TransducerMap(design, channels)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_tables(design: Design, step_deg: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(nodes_rad, table)`` of a :class:`LoadModel`, shared by every LoadModel of an equal design (read only).
+
+    From the disk cache (:mod:`orbiter_ros.model.cache`) once built.
+    """
+    a = cached_arrays("load_tables", (design, step_deg), lambda: _build_load_tables(design, step_deg))
+    return a["nodes_rad"], np.ascontiguousarray(a["table"])
+
+
+def _build_load_tables(design: Design, step_deg: float) -> dict[str, NDArray[np.float64]]:
+    """The crank-angle nodes (rad) of both regimes and the per-unit-pressure tables on them (~0.12 s)."""
+    g = geometry_of(design)
+    channels = (*g.names, "sa", "backchamber")
+    step = math.radians(step_deg)
+    th_d = g.theta_d
+    n0 = max(1, math.ceil(th_d / step))
+    n1 = max(1, math.ceil((TWO_PI - th_d) / step))
+    t0 = np.linspace(0.0, th_d, n0 + 1)
+    t1 = np.linspace(th_d, TWO_PI, n1 + 1)
+    table = np.ascontiguousarray(np.concatenate(
+        [_build_tables(design, g, t0, 0, channels), _build_tables(design, g, t1, 1, channels)]))
+    return {"nodes_rad": np.concatenate([t0, t1]), "table": table}
+
+
+def _transitions(design: Design, channels: tuple[str, ...],
+                 source: str | None) -> tuple[list[NDArray[np.float64]], list[NDArray[np.int64]]]:
+    """Each transducer's chamber transitions over a revolution (:attr:`TransducerMap.starts`, ``.index``).
+
+    From the disk cache (:mod:`orbiter_ros.model.cache`) once built; ``source`` (the design file) only names it
+    in a DesignError.
+    """
+    a = cached_arrays("transitions", (design, channels), lambda: _build_transitions(design, channels, source))
+    n = len(design.instrumentation.transducers)
+    return [a[f"starts_{i}"] for i in range(n)], [a[f"index_{i}"] for i in range(n)]
+
+
+def _build_transitions(design: Design, channels: tuple[str, ...], source: str | None) -> dict[str, NDArray[Any]]:
+    """The chambers under each transducer on a 1° grid, transitions bisected to 1e-9 rad (~0.4 s).
+
+    Raises DesignError (naming ``source``, the design file) for a transducer inside the fixed wrap.
+    """
+    g = geometry_of(design)
+    col = {n: i for i, n in enumerate(channels)}
+    starts: list[NDArray[np.float64]] = []
+    index: list[NDArray[np.int64]] = []
+    pos = design.instrumentation.transducers
+    if pos:
+        inside = g.in_fixed_wrap([p.x_m for p in pos], [p.y_m for p in pos])
+        for i, p in enumerate(pos):
+            if inside[i]:
+                raise DesignError(f"instrumentation.transducers[{i}]", f"transducer {p.name!r} at "
+                                  f"({p.x_m:g}, {p.y_m:g}) m lies inside the fixed wrap", source)
+    grid = np.linspace(0.0, TWO_PI, 361)[:-1]
+    grid = np.unique(np.concatenate([grid, [g.theta_d]]))
+    xs = np.array([p.x_m for p in pos])
+    ys = np.array([p.y_m for p in pos])
+    cls = np.array([[-1 if c is None else col[c] for c in g.chambers_at(xs, ys, float(t))] for t in grid],
+                   dtype=np.int64).reshape(grid.size, len(pos))
+    for i, p in enumerate(pos):
+        st, ix = [0.0], [int(cls[0, i])]
+        for k in range(grid.size):
+            a = grid[k]
+            b = grid[k + 1] if k + 1 < grid.size else TWO_PI
+            cb = int(cls[k + 1, i]) if k + 1 < grid.size else int(cls[0, i])
+            ca = int(cls[k, i])
+            if ca == cb:
+                continue
+            lo, hi = a, b
+            while hi - lo > 1e-9:
+                mid = 0.5 * (lo + hi)
+                if _classify(g, p.x_m, p.y_m, mid, col) == ca:
+                    lo = mid
+                else:
+                    hi = mid
+            if hi < TWO_PI:
+                st.append(hi)
+                ix.append(cb)
+        starts.append(np.array(st))
+        index.append(np.array(ix, dtype=np.int64))
+    return {**{f"starts_{i}": a for i, a in enumerate(starts)}, **{f"index_{i}": a for i, a in enumerate(index)}}
+
+
+def _classify(g: ScrollGeometry, x: float, y: float, th: float, col: Mapping[str, int]) -> int:
+    n = g.chamber_at(x, y, th)
+    return -1 if n is None else col[n]
 
 
 class AgeHistory:
@@ -521,7 +606,6 @@ class TransducerMap:
         g = self.geometry = geometry_of(design)
         self.channels = channels
         self.names = tuple(t.name for t in design.instrumentation.transducers)
-        col = {n: i for i, n in enumerate(channels)}
         nc = g.n_c_max
         off = np.zeros(len(channels))
         kind = np.zeros(len(channels), dtype=np.int64)  # 0 ordinary, 1 discharge, 2 plenum (age 0)
@@ -535,46 +619,7 @@ class TransducerMap:
         self._off, self._kind = off, kind
         self.max_age_rad = TWO_PI * (nc + 1) + g.theta_d
         self.n_bins = math.ceil(self.max_age_rad / _AGE_BIN) + 1
-        pos = design.instrumentation.transducers
-        if pos:
-            inside = g.in_fixed_wrap([p.x_m for p in pos], [p.y_m for p in pos])
-            for i, p in enumerate(pos):
-                if inside[i]:
-                    raise DesignError(f"instrumentation.transducers[{i}]", f"transducer {p.name!r} at "
-                                      f"({p.x_m:g}, {p.y_m:g}) m lies inside the fixed wrap", design.source)
-        self.starts: list[NDArray[np.float64]] = []
-        self.index: list[NDArray[np.int64]] = []
-        grid = np.linspace(0.0, TWO_PI, 361)[:-1]
-        grid = np.unique(np.concatenate([grid, [g.theta_d]]))
-        xs = np.array([p.x_m for p in pos])
-        ys = np.array([p.y_m for p in pos])
-        cls = np.array([[-1 if c is None else col[c] for c in g.chambers_at(xs, ys, float(t))] for t in grid],
-                       dtype=np.int64).reshape(grid.size, len(pos))
-        for i, p in enumerate(pos):
-            st, ix = [0.0], [int(cls[0, i])]
-            for k in range(grid.size):
-                a = grid[k]
-                b = grid[k + 1] if k + 1 < grid.size else TWO_PI
-                cb = int(cls[k + 1, i]) if k + 1 < grid.size else int(cls[0, i])
-                ca = int(cls[k, i])
-                if ca == cb:
-                    continue
-                lo, hi = a, b
-                while hi - lo > 1e-9:
-                    mid = 0.5 * (lo + hi)
-                    if self._classify(p.x_m, p.y_m, mid, col) == ca:
-                        lo = mid
-                    else:
-                        hi = mid
-                if hi < TWO_PI:
-                    st.append(hi)
-                    ix.append(cb)
-            self.starts.append(np.array(st))
-            self.index.append(np.array(ix, dtype=np.int64))
-
-    def _classify(self, x: float, y: float, th: float, col: Mapping[str, int]) -> int:
-        n = self.geometry.chamber_at(x, y, th)
-        return -1 if n is None else col[n]
+        self.starts, self.index = _transitions(design_key(design), channels, design.source)
 
     def chamber_index(self, transducer: int, crank_rad: NDArray[np.float64]) -> NDArray[np.int64]:
         """Channel index seen by a transducer at the crank angles (-1: covered by a wrap tip)."""
