@@ -17,7 +17,8 @@ What is timed (wall clock, ``time.perf_counter``; ``summary["timings"]`` of orbi
   the same replays with the dynamics on the replay thread (``threaded=False``) are printed as the
   sequential reference;
 - per replay, the plots (the three PNGs), and the end-to-end figure (set-up + loop + plots);
-- once, a cold ``orbiter replay`` process on the default bag (interpreter start to exit);
+- a cold ``orbiter replay`` process on the default bag (interpreter start to exit), first with an empty
+  cache of design tables (``replay_cli_first_run_s``), then with it filled (``replay_cli_s``);
 - once, the **steady state**: one replay of 30 s of rig data (``steady-high-load-a``'s 2 s tiled, as
   ``bench/longrun.py``), whole pipeline (``replay_steady_realtime_factor``), and how much longer the slowest
   bag's loop takes than its samples at that rate (``replay_fixed_cost_ms``: the per-replay costs that a 2-3 s
@@ -178,17 +179,24 @@ def main() -> int:
         us_long = steady["timings"]["stream_s"] / steady["samples"] * 1e6
         fixed_ms = (slow[1]["timings"]["stream_s"] - slow[1]["samples"] * us_long * 1e-6) * 1e3
         if not args.no_cli:
-            out = tmp / "cli"
-            t0 = time.perf_counter()
-            r = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--out", str(out), "--quiet"],
-                               capture_output=True, text=True, check=False)
-            t_cli = time.perf_counter() - t0
-            if r.returncode != 0:
-                print(r.stderr, file=sys.stderr)
-                return 1
+            # a cold process, first with an empty table cache (a new machine), then twice with it filled
+            env = {**os.environ, "ORBITER_CACHE_DIR": str(tmp / "table-cache")}
+            t_cli: list[float] = []
+            for k in range(3):
+                t0 = time.perf_counter()
+                r = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--out", str(tmp / f"cli{k}"),
+                                    "--quiet"], capture_output=True, text=True, check=False, env=env)
+                t_cli.append(time.perf_counter() - t0)
+                if r.returncode != 0:
+                    print(r.stderr, file=sys.stderr)
+                    return 1
             dur = next(b for n_, b in rows if n_ == "steady-high-load-a")["duration_s"]
-            print(f"cold CLI process `orbiter replay` (default bag, interpreter start to exit): {t_cli:.2f} s "
-                  f"= {dur / t_cli:.2f}x real time")
+            t_warm = min(t_cli[1:])
+            print(f"cold CLI process `orbiter replay` (default bag, interpreter start to exit): {t_warm:.2f} s "
+                  f"= {dur / t_warm:.2f}x real time with the design tables cached on disk "
+                  f"(orbiter_ros.model.cache); {t_cli[0]:.2f} s the first time (empty cache)")
+            print(f"replay_cli_s: {t_warm:.2f}")
+            print(f"replay_cli_first_run_s: {t_cli[0]:.2f}")
         nev = sum(len(c.monitor.events) for c in captured)
         for key, what in (("per_message", "rosbags per-message Writer.write"), ("block", "block writer")):
             c = cost[key]
