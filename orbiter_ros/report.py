@@ -494,6 +494,13 @@ def _pyplot() -> Any:
     return plt
 
 
+def _layout(fig: Any) -> None:
+    """``tight_layout`` once, then no layout engine: ``savefig`` would otherwise draw the figure twice to re-run
+    it (the same pixels, ~15 % of the three plots' time)."""
+    fig.tight_layout()
+    fig.set_layout_engine(None)
+
+
 def _crank_axis(ax: Any) -> None:
     ax.set_xlim(0, 360)
     ax.set_xticks(np.arange(0, 361, 60))
@@ -534,7 +541,7 @@ def plot_pressures(w: ReportWindow, path: str | Path) -> Path:
     ax.set_ylabel("pressure (bar abs)")
     ax.set_title(_title(w, "Pressures"))
     ax.legend(loc="upper left", ncol=min(len(w.pressure_names), 4), fontsize="small", title="channel")
-    fig.tight_layout()
+    _layout(fig)
     fig.savefig(path)
     plt.close(fig)
     return Path(path)
@@ -559,7 +566,7 @@ def plot_loads(w: ReportWindow, path: str | Path) -> Path:
             ax.set_xlabel("")
     axes[0].legend(loc="best", fontsize="small")
     axes[0].set_title(_title(w, "Forcing functions about $O_o$"))
-    fig.tight_layout()
+    _layout(fig)
     fig.savefig(path)
     plt.close(fig)
     return Path(path)
@@ -605,7 +612,7 @@ def plot_wobble(w: ReportWindow, path: str | Path) -> Path:
     ax_z.set_ylabel("axial displacement $z_o$ (µm)")
     _crank_axis(ax_z)
     fig.suptitle(_title(w, "Orbiter wobble"))
-    fig.tight_layout()
+    _layout(fig)
     fig.savefig(path)
     plt.close(fig)
     return Path(path)
