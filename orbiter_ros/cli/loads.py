@@ -23,7 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description="Gas loads on the orbiting scroll (docs/model.md). Input CSV columns: crank_rad, "
         "p_backchamber_pa and either p_<chamber>_pa (chambers: s1, s2, c1.k, c2.k, dd, ddd, d1, d2, sa; "
         "missing side-2 columns are taken from side 1) or p_<transducer>_pa (transducer names and positions "
-        "from the design's instrumentation). Pressures absolute, Pa. Output CSV: crank_rad, Fz_N, Mx_Nm, "
+        "from the design's instrumentation; the file is taken as one steady, periodic record: a chamber no "
+        "transducer sees gets the pressure at its age on the curve of all rows; for a start-up or other "
+        "transient record replay a bag, `orbiter replay`, which reconstructs sample by sample). Pressures "
+        "absolute, Pa. Output CSV: crank_rad, Fz_N, Mx_Nm, "
         "My_Nm (the forcing of the equations of motion, about O_o, +z towards the fixed scroll), Fr_N, Ft_N, "
         "Mz_Nm (gas force on the orbiting wrap flanks: radial outwards, tangential along the orbiting "
         "motion, spin moment), then <contribution>_<column> for every contribution.",
