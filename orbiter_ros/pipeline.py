@@ -387,6 +387,13 @@ class Pipeline:
         self.monitor = MonitorStage(design, probe_names)
         self._front_ns = -1  # the last stamp through front()
 
+    def warm_up(self) -> None:
+        """Each stage's :meth:`warm_up` (a dummy sample, then reset): the compiled kernels load now, not in the
+        first chunk (numba's first cache load in a process takes ~0.3 s)."""
+        self.ingest.warm_up()
+        self.dynamics.warm_up()
+        self.monitor.warm_up()
+
     def front(self, rig: RigChunk) -> LoadChunk:
         """Every stage's raw-input checks (pressures, crank, stamps, probes), then ingest: the loads.
 

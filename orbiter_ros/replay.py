@@ -32,7 +32,8 @@ sequential), ``results_bag_s``, ``rerun_s``, ``report_s`` (their sum is at most 
 over the loop (without its set-up at the first chunk), ``pipeline_cpu_s`` of the solver calls.
 ``stream_realtime_factor`` = data duration / ``stream_s``; ``realtime_factor`` = data duration /
 ``run_time_s`` (end to end inside :func:`replay`; the process's imports are not in it). In a fresh
-process the first chunk's ``pipeline_s`` also holds numba's cache load (~0.1 s).
+process numba's cache loads (~0.4 s, the first one ~0.3 s) are in ``setup_s``: the bag reader's scan and the
+pipeline's stages are run once on dummy input before the loop's clock counts.
 """
 
 from __future__ import annotations
@@ -144,6 +145,12 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         from tqdm import tqdm
 
         bar = tqdm(total=n_total, unit="sample", desc=f"replay {bag.name}", leave=False, dynamic_ncols=True)
+    if opts.rig_chunks is None:  # the bag reader's compiled scan loads now (numba's first load: ~0.3 s)
+        import numpy as np
+
+        from orbiter_ros.adapters._mcap_scan import message_records
+
+        message_records(np.zeros(0, np.uint8))
     tm["setup_s"] = setup0 = clock() - t_wall0
     t_loop0 = clock()
     cpu0 = time.thread_time()
@@ -182,6 +189,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                             raise OrbiterError(f"{bag}: /rig/probes channels {', '.join(probes)} do not match the "
                                                f"design's probes {', '.join(probe_channels(design))}")
                         pipe = Pipeline(design, rig.pressure_names, probes, source, opts.scheme)
+                        pipe.warm_up()  # the compiled kernels load in the set-up, not in the first chunk's time
                         if opts.results_bag:
                             results = ResultsBag(out / "results", pipe.monitor.has_probes,
                                                  {"producer": "orbiter replay", "source_bag": str(bag)})
