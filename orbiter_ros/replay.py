@@ -190,6 +190,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                                                f"design's probes {', '.join(probe_channels(design))}")
                         pipe = Pipeline(design, rig.pressure_names, probes, source, opts.scheme)
                         pipe.warm_up()  # the compiled kernels load in the set-up, not in the first chunk's time
+                        if bar is not None:
+                            bar.reset(total=n_total)  # its rate and time left count from here, not from the set-up
                         if opts.results_bag:
                             results = ResultsBag(out / "results", pipe.monitor.has_probes,
                                                  {"producer": "orbiter replay", "source_bag": str(bag)})
