@@ -41,6 +41,8 @@ from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk,
 F64 = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 COORDS = ("z_o_m", "theta_x_rad", "theta_y_rad")
+_ERR_BLOCK = 4096
+"""Samples per block of the model-vs-measured squared-error sums (blocks of the run, not of its chunks)."""
 
 
 class CrankCounter:
@@ -256,10 +258,26 @@ class ReportAccumulator:
         self._rev_range_max = 0.0
         self._err_n = 0
         self._err_sq = np.zeros(3)
+        self._err_buf: list[F64] = []  # squared errors not yet in a whole block (see _ERR_BLOCK)
+        self._err_buf_n = 0
         self._err_max = np.zeros(3)
         self._event_count = np.zeros(len(FAMILIES), dtype=np.int64)
         self._event_peak = np.zeros(len(FAMILIES))
         self._event_time = np.zeros(len(FAMILIES))
+
+    def _add_err_sq(self, sq: F64) -> None:
+        """Sum squared errors in blocks of :data:`_ERR_BLOCK` samples of the run: the sums (and the RMS in the
+        summary) are then the same bits however the samples came in chunks."""
+        self._err_buf.append(sq)
+        self._err_buf_n += len(sq)
+        if self._err_buf_n < _ERR_BLOCK:
+            return
+        allsq = np.concatenate(self._err_buf)
+        k = len(allsq) - len(allsq) % _ERR_BLOCK
+        for j in range(0, k, _ERR_BLOCK):
+            self._err_sq += allsq[j:j + _ERR_BLOCK].sum(axis=0)
+        self._err_buf = [allsq[k:]] if k < len(allsq) else []
+        self._err_buf_n = len(allsq) - k
 
     # ---------------------------------------------------------------- input
     def add(self, rig: RigChunk | None, loads: LoadChunk | None, state: StateChunk, monitor: MonitorChunk) -> None:
@@ -302,7 +320,7 @@ class ReportAccumulator:
             err = monitor.error_q if monitor.error_q is not None else q - mq
             err = np.asarray(err, dtype=np.float64)
             self._err_n += n
-            self._err_sq += (err * err).sum(axis=0)
+            self._add_err_sq(err * err)
             self._err_max = np.maximum(self._err_max, np.abs(err).max(axis=0))
 
         # per-revolution statistics
@@ -425,7 +443,8 @@ class ReportAccumulator:
         n = max(self.samples, 1)
         mvm: dict[str, Any] | None = None
         if self._err_n:
-            rms = np.sqrt(self._err_sq / self._err_n)
+            rest = np.concatenate(self._err_buf).sum(axis=0) if self._err_buf else 0.0
+            rms = np.sqrt((self._err_sq + rest) / self._err_n)
             mvm = {"samples": self._err_n,
                    **{c: {"rms": float(rms[k]), "max_abs": float(self._err_max[k])} for k, c in enumerate(COORDS)}}
         revs = self.all_revolutions()[-max_revolutions:] if max_revolutions > 0 else []

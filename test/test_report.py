@@ -75,6 +75,18 @@ def test_summary_against_inputs(run: tuple[ReportAccumulator, dict[str, np.ndarr
     json.dumps(s, allow_nan=False)
 
 
+def test_summary_is_the_same_whatever_the_chunking(reference_design: Design) -> None:
+    """The same samples in other chunks give the same summary, bit for bit (the offline replay's batches depend on
+    timing: summary.json must not)."""
+    dumps = []
+    for n_chunks, chunk in ((N_CHUNKS, CHUNK), (27, 200), (1, N_CHUNKS * CHUNK), (100, 54)):
+        acc = ReportAccumulator(reference_design, keep_revolutions=3)
+        for ch in synthetic_run(n_chunks, chunk):
+            acc.add(*ch)
+        dumps.append(json.dumps(acc.summary(run_time_s=0.5), sort_keys=True))
+    assert all(d == dumps[0] for d in dumps[1:])
+
+
 def test_revolution_statistics(run: tuple[ReportAccumulator, dict[str, np.ndarray]]) -> None:
     acc, ref = run
     rev = np.floor(ref["cum"] / (2 * math.pi)).astype(int)
