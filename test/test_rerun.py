@@ -205,17 +205,30 @@ def test_orbiter_pose(recording: dict[str, list[Any]], reference_design: Design)
                                rtol=1e-3, atol=1e-12)
 
 
-def test_tilt_trajectory_is_last_revolution(recording: dict[str, list[Any]]) -> None:
-    """One strip per chunk: the last revolution completed in it, as (θx, −θy) in mrad."""
-    b = recording["/model/tilt_trajectory"]
-    strips = column(b, "LineStrips2D:strips")
+@pytest.mark.parametrize("batched", [False, True])
+def test_tilt_trajectory_every_revolution(recording: dict[str, list[Any]], reference_design: Design,
+                                          tmp_path: Path, batched: bool) -> None:
+    """A strip for every revolution completed, as (θx, −θy) in mrad, logged where it completes (so the 2D view
+    shows the latest complete revolution wherever the time cursor is); also when the chunks are logged as one
+    batch (the offline replay of a short bag)."""
+    if batched:
+        write_run(reference_design, tmp_path / "batched.rrd", batch_samples=N_TOTAL)
+        recording = read_rrd(tmp_path / "batched.rrd")
+    b = [x for x in recording["/model/tilt_trajectory"] if "time" in x.schema.names]
+    t = np.concatenate([x.column("time").cast("int64").to_numpy() for x in b])
+    order = np.argsort(t, kind="stable")
+    strips = [s for x in b for s in x.column("LineStrips2D:strips").to_pylist()]
+    strips = [strips[i] for i in order]
     cranks = times(b, "crank")
     k = np.arange(N_TOTAL, dtype=float)
     ref = closed_form(k)
     rev = np.floor(ref["cum"] / (2 * math.pi)).astype(int)
-    assert len(strips) >= 5
-    for strip, c in zip(strips, cranks, strict=True):
-        done = c // 360 - 1
+    completed = np.unique(rev[:-1][np.diff(rev) != 0])  # revolutions that end inside the run
+    assert len(completed) >= 10
+    assert np.array_equal(cranks // 360 - 1, completed)  # one strip each, in order, at its completion
+    first_after = np.flatnonzero(np.diff(rev) != 0) + 1
+    assert np.array_equal(cranks, np.floor(np.degrees(ref["cum"][first_after])).astype(int))
+    for strip, done in zip(strips, completed, strict=True):
         m = rev == done
         want = np.column_stack([ref["q"][m, 1], -ref["q"][m, 2]]) * 1e3
         got = np.asarray(strip, dtype=float)[0]  # one strip per row

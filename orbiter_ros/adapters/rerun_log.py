@@ -203,6 +203,29 @@ class _Columns:
 
 
 @functools.lru_cache(maxsize=1)
+def _strips_descriptor() -> tuple[str, str, str]:
+    """(archetype, component, component type) of ``rr.LineStrips2D``' strips column, from Rerun itself."""
+    import rerun as rr
+
+    d = next(iter(rr.LineStrips2D.columns(strips=[[[0.0, 0.0], [1.0, 1.0]]]))).component_descriptor()
+    return d.archetype or "", d.component, d.component_type or ""
+
+
+def _strips_rows(strips: Sequence[F64]) -> Any:
+    """``LineStrips2D:strips`` as Arrow, one strip per row: ``list<list<fixed_size_list<float32, 2>>>``."""
+    import pyarrow as pa
+
+    point = pa.list_(pa.field("item", pa.float32(), nullable=False), 2)
+    strip = pa.list_(pa.field("item", point, nullable=False))
+    xy = np.ascontiguousarray(np.concatenate(strips), dtype=np.float32).reshape(-1)
+    ends = np.cumsum([len(s) for s in strips])
+    pts = pa.FixedSizeListArray.from_arrays(pa.array(xy), type=point)
+    inner = pa.ListArray.from_arrays(pa.array(np.concatenate([[0], ends]).astype(np.int32)), pts, type=strip)
+    return pa.ListArray.from_arrays(pa.array(np.arange(len(strips) + 1, dtype=np.int32)), inner,
+                                    type=pa.list_(pa.field("item", strip, nullable=True)))
+
+
+@functools.lru_cache(maxsize=1)
 def _scalars_descriptor() -> tuple[str, str, str]:
     """(archetype, component, component type) of ``rr.Scalars``' scalars column, from Rerun itself."""
     import rerun as rr
@@ -460,9 +483,10 @@ class RerunLogger:
         self._maybe_flush()
 
     def _trajectory(self, src: str, cols: _Columns, cum: F64, stamp: NDArray[np.int64], q: F64) -> None:
-        """Current point every sample (into ``cols``); the strip of the last revolution completed in this chunk.
+        """Current point every sample (into ``cols``); a strip for every revolution completed in this chunk.
 
-        One strip per chunk at most (live: one per revolution; offline chunks: the latest one).
+        Each strip is logged where its revolution completes (the next one's first sample), so the 2D view, showing
+        the last 360° up to the time cursor, draws the latest complete revolution wherever the cursor is.
         """
         import rerun as rr
 
@@ -473,17 +497,20 @@ class RerunLogger:
         bxy = np.concatenate([prev_xy, xy])
         rev = np.floor(bc / TWO_PI).astype(np.int64)
         first_new = len(prev_cum)
-        starts = np.flatnonzero(np.diff(rev) != 0) + 1
-        starts = starts[starts >= max(first_new, 1)]
-        if starts.size:  # the last revolution completed in this chunk, logged where it completes
-            i = int(starts[-1])
-            m = rev[:i] == rev[i] - 1
-            if m.sum() >= 2:
-                rr.send_columns(f"{src}/tilt_trajectory",
-                                indexes=[rr.TimeColumn("time", timestamp=stamp[i - first_new:i - first_new + 1]
-                                                       .astype("datetime64[ns]")),
-                                         rr.TimeColumn("crank", sequence=[int(np.floor(np.degrees(bc[i])))])],
-                                columns=rr.LineStrips2D.columns(strips=[bxy[:i][m]]), recording=self.rec)
+        bounds = np.flatnonzero(np.diff(rev) != 0) + 1  # where a revolution begins
+        strips, at = [], []
+        for j, i in enumerate(bounds):
+            if i < max(first_new, 1):
+                continue  # completed in an earlier chunk
+            lo = int(bounds[j - 1]) if j > 0 else 0
+            if rev[lo] == rev[i] - 1 and i - lo >= 2:  # (the run's first revolution may be partial)
+                strips.append(bxy[lo:i])
+                at.append(int(i))
+        if strips:  # one row per strip, the Arrow column built directly (rr.LineStrips2D.columns: ~9 µs a strip)
+            ix = np.asarray(at) - first_new
+            sc = _Columns(stamp[ix], np.floor(np.degrees(bc[at])).astype(np.int64))
+            sc._field(f"{src}/tilt_trajectory", *_strips_descriptor(), _strips_rows(strips))
+            sc.send(self.rec)
         keep = rev >= rev[-1] - 1  # the current and the previous revolution (bounded)
         self._traj[src] = (bc[keep][-20000:], bxy[keep][-20000:])
 
