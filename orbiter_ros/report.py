@@ -12,6 +12,8 @@ Outputs (paper §4, Fig. 5–7 analogues), written by :meth:`ReportAccumulator.w
 - ``loads.png``: the forcing functions ``F_z``, ``M_x``, ``M_y`` about ``O_o`` vs crank angle (Fig. 6);
 - ``wobble.png``: tilt trajectory ``θx``–``θy``, tilt magnitude and ``z_o`` vs crank angle, model and
   measured together (Fig. 7);
+- ``revolutions.png``: per-revolution trends over the run (shaft speed, max tilt model and measured, the
+  ``z_o`` band, contact duty per family): a start-up transient at a glance (:func:`revolution_trends`);
 - ``summary.json``: :meth:`ReportAccumulator.summary`.
 
 Revolutions are counted on the *unwrapped* crank angle (:class:`CrankCounter`): revolution ``n``
@@ -110,6 +112,9 @@ class RevolutionStats:
     contact_samples: list[int]
     peak_force_N: list[float]
     measured_max_tilt_rad: float | None = None
+    crank_start_rad: float = math.nan
+    """Unwrapped crank angle (rad) of the first sample (with :attr:`crank_end_rad`: the mean shaft speed)."""
+    crank_end_rad: float = math.nan
 
     @property
     def axial_range_m(self) -> float:
@@ -123,6 +128,7 @@ class RevolutionStats:
             self.tilt_direction_at_max_rad = o.tilt_direction_at_max_rad
             self.crank_at_max_tilt_rad = o.crank_at_max_tilt_rad
         self.t_end_s = o.t_end_s
+        self.crank_end_rad = o.crank_end_rad
         self.samples += o.samples
         self.z_o_min_m = min(self.z_o_min_m, o.z_o_min_m)
         self.z_o_max_m = max(self.z_o_max_m, o.z_o_max_m)
@@ -131,10 +137,17 @@ class RevolutionStats:
         if o.measured_max_tilt_rad is not None:
             self.measured_max_tilt_rad = max(self.measured_max_tilt_rad or 0.0, o.measured_max_tilt_rad)
 
+    @property
+    def shaft_speed_hz(self) -> float | None:
+        """Mean shaft speed over the revolution (rev/s): crank angle swept / time, first to last sample."""
+        dt = self.t_end_s - self.t_start_s
+        return (self.crank_end_rad - self.crank_start_rad) / dt / TWO_PI if dt > 0 else None
+
     def as_dict(self) -> dict[str, Any]:
         return {
             "revolution": self.revolution, "complete": self.complete,
             "t_start_s": self.t_start_s, "t_end_s": self.t_end_s, "samples": self.samples,
+            "shaft_speed_hz": self.shaft_speed_hz,
             "max_tilt_rad": self.max_tilt_rad, "tilt_direction_at_max_rad": self.tilt_direction_at_max_rad,
             "crank_at_max_tilt_rad": self.crank_at_max_tilt_rad,
             "z_o_min_m": self.z_o_min_m, "z_o_max_m": self.z_o_max_m, "axial_range_m": self.axial_range_m,
@@ -174,6 +187,7 @@ def _segment_stats(rev: NDArray[np.int64], t_s: F64, crank_cum: F64, tilt: F64, 
             z_o_min_m=float(zmin[k]), z_o_max_m=float(zmax[k]),
             contact_samples=[int(v) for v in csum[k]], peak_force_N=[float(v) for v in fmax[k]],
             measured_max_tilt_rad=None if mmax is None else float(mmax[k]),
+            crank_start_rad=float(crank_cum[a]), crank_end_rad=float(crank_cum[b - 1]),
         ))
     return out
 
@@ -498,6 +512,9 @@ class ReportAccumulator:
             if w.loads is not None:
                 paths["loads"] = plot_loads(w, out / "loads.png")
             paths["wobble"] = plot_wobble(w, out / "wobble.png")
+        tr = revolution_trends(self.all_revolutions())
+        if len(tr["t_s"]) >= 2:
+            paths["revolutions"] = plot_revolutions(tr, w.design_name, out / "revolutions.png")
         return paths
 
 
@@ -585,6 +602,65 @@ def plot_loads(w: ReportWindow, path: str | Path) -> Path:
             ax.set_xlabel("")
     axes[0].legend(loc="best", fontsize="small")
     axes[0].set_title(_title(w, "Forcing functions about $O_o$"))
+    _layout(fig)
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def revolution_trends(revs: Sequence[RevolutionStats]) -> dict[str, F64]:
+    """Per complete revolution, oldest first (what ``revolutions.png`` draws; SI units, NaN where not recorded).
+
+    ``t_s`` (mid-time), ``revolution``, ``shaft_speed_hz``, ``max_tilt_rad``, ``measured_max_tilt_rad``,
+    ``z_o_min_m``, ``z_o_max_m``, ``peak_force_<family>_N`` and ``duty_<family>`` (fraction of the samples in
+    contact) for each of :data:`FAMILIES`.
+    """
+    done = [r for r in revs if r.complete]
+
+    def col(f: Any) -> F64:
+        return np.array([np.nan if (v := f(r)) is None else v for r in done], dtype=np.float64)
+
+    out = {"t_s": col(lambda r: 0.5 * (r.t_start_s + r.t_end_s)), "revolution": col(lambda r: r.revolution),
+           "shaft_speed_hz": col(lambda r: r.shaft_speed_hz), "max_tilt_rad": col(lambda r: r.max_tilt_rad),
+           "measured_max_tilt_rad": col(lambda r: r.measured_max_tilt_rad),
+           "z_o_min_m": col(lambda r: r.z_o_min_m), "z_o_max_m": col(lambda r: r.z_o_max_m)}
+    for k, f in enumerate(FAMILIES):
+        out[f"duty_{f}"] = col(lambda r, k=k: r.contact_samples[k] / r.samples)
+        out[f"peak_force_{f}_N"] = col(lambda r, k=k: r.peak_force_N[k])
+    return out
+
+
+def plot_revolutions(tr: dict[str, F64], design_name: str, path: str | Path) -> Path:
+    """Per-revolution trends over the run (:func:`revolution_trends`): shaft speed, max tilt (model and measured),
+    the ``z_o`` band, contact duty per family; a start-up transient at a glance."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(4, 1, figsize=(10, 9), dpi=110, sharex=True)
+    t = tr["t_s"]
+    axes[0].plot(t, tr["shaft_speed_hz"], color="k", lw=1.2)
+    axes[0].set_ylabel("shaft speed (Hz)")
+    axes[1].plot(t, tr["max_tilt_rad"] * 1e3, color="tab:blue", lw=1.4, label="model")
+    if np.isfinite(tr["measured_max_tilt_rad"]).any():
+        axes[1].plot(t, tr["measured_max_tilt_rad"] * 1e3, color="tab:red", ls="--", lw=1.2, label="measured (probes)")
+    axes[1].set_ylabel("max tilt |θ| (mrad)")
+    axes[1].legend(loc="best", fontsize="small")
+    axes[2].fill_between(t, tr["z_o_min_m"] * 1e6, tr["z_o_max_m"] * 1e6, color="tab:blue", alpha=0.35, lw=0,
+                         label="model, min–max")
+    axes[2].set_ylabel("$z_o$ range (µm)")
+    axes[2].legend(loc="best", fontsize="small")
+    colors = plt.get_cmap("tab10")
+    for k, f in enumerate(FAMILIES):
+        d = tr[f"duty_{f}"]
+        if np.nanmax(d, initial=0.0) > 0:
+            axes[3].plot(t, d * 100, color=colors(k % 10), lw=1.2, label=f)
+    axes[3].set_ylabel("contact duty (%)")
+    axes[3].set_ylim(-3, 103)
+    if axes[3].get_legend_handles_labels()[0]:
+        axes[3].legend(loc="best", fontsize="small", ncol=4)
+    axes[3].set_xlabel("time (s, mid-revolution)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    n, r0, r1 = len(t), int(tr["revolution"][0]), int(tr["revolution"][-1])
+    axes[0].set_title(f"Per-revolution trends — {design_name} ({n} complete revolutions, {r0}–{r1})")
     _layout(fig)
     fig.savefig(path)
     plt.close(fig)

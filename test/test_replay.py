@@ -253,6 +253,8 @@ def test_summary_recomputed_from_results_bag(run: Run) -> None:
         assert mvm["rms"] == pytest.approx(np.sqrt(np.mean(err[:, k] ** 2)), rel=1e-6)
         assert mvm["max_abs"] == pytest.approx(np.abs(err[:, k]).max(), rel=1e-6)
     # per revolution: revolution n holds the samples with 2πn <= unwrapped crank < 2π(n+1)
+    st = run.stamps(outputs.STATE_TOPIC)
+    t_s = (st - st[0]) * 1e-9
     rev = np.floor(np.unwrap(crank) / (2 * math.pi)).astype(int)
     revs = np.unique(rev)
     assert s["wobble"]["complete_revolutions"] == len(revs) - 2  # the first and the running one are partial
@@ -269,6 +271,10 @@ def test_summary_recomputed_from_results_bag(run: Run) -> None:
         assert math.cos(r["tilt_direction_at_max_rad"]) == pytest.approx(math.cos(math.atan2(q[i, 1], -q[i, 2])),
                                                                          abs=1e-12)
         assert r["axial_range_m"] == pytest.approx(np.ptp(q[m, 0]), rel=1e-12, abs=1e-18)
+        cum, ts = np.unwrap(crank)[m], t_s[m]
+        if m.sum() > 1:  # the mean shaft speed: crank angle swept / time, first to last sample
+            assert r["shaft_speed_hz"] == pytest.approx((cum[-1] - cum[0]) / (ts[-1] - ts[0]) / (2 * math.pi),
+                                                        rel=1e-9)
         if r["complete"]:
             maxima.append(tilt[i])
             ranges.append(np.ptp(q[m, 0]))
@@ -279,7 +285,7 @@ def test_summary_recomputed_from_results_bag(run: Run) -> None:
 def test_pngs_are_plots(run: Run) -> None:
     import matplotlib.image as mpimg
 
-    for name in ("pressures.png", "loads.png", "wobble.png"):
+    for name in ("pressures.png", "loads.png", "wobble.png", "revolutions.png"):
         img = np.asarray(mpimg.imread(str(run.out / name)))[..., :3]
         assert img.shape[0] >= 400 and img.shape[1] >= 600, name
         px = (img.reshape(-1, 3) * 255).astype(np.uint8)

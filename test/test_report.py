@@ -110,6 +110,27 @@ def test_revolution_statistics(run: tuple[ReportAccumulator, dict[str, np.ndarra
     assert d["revolution_axial_range_m"]["max"] == max(r.axial_range_m for r in complete)
 
 
+def test_revolution_trends(run: tuple[ReportAccumulator, dict[str, np.ndarray]]) -> None:
+    """What revolutions.png draws, per complete revolution, against the closed-form run."""
+    from orbiter_ros.report import revolution_trends
+
+    acc, ref = run
+    tr = revolution_trends(acc.all_revolutions())
+    rev = np.floor(ref["cum"] / (2 * math.pi)).astype(int)
+    complete = np.unique(rev)[1:-1]  # the first and the last revolution are partial
+    assert np.array_equal(tr["revolution"], complete)
+    for j, n in enumerate(complete):
+        m = rev == n
+        assert tr["t_s"][j] == pytest.approx(0.5 * (ref["t"][m][0] + ref["t"][m][-1]), rel=1e-15)
+        assert tr["max_tilt_rad"][j] == ref["tilt"][m].max()
+        assert tr["measured_max_tilt_rad"][j] == pytest.approx(np.hypot(ref["mq"][m, 1], ref["mq"][m, 2]).max(),
+                                                               rel=1e-12)
+        assert tr["z_o_min_m"][j] == ref["q"][m, 0].min() and tr["z_o_max_m"][j] == ref["q"][m, 0].max()
+        for f, fam in enumerate(FAMILIES):
+            assert tr[f"duty_{fam}"][j] == (ref["active"][m, f] > 0).mean()
+    np.testing.assert_allclose(tr["shaft_speed_hz"], OMEGA / (2 * math.pi), rtol=1e-9)  # the run's constant speed
+
+
 def test_window_is_last_revolutions(run: tuple[ReportAccumulator, dict[str, np.ndarray]]) -> None:
     acc, ref = run
     w = acc.window()
@@ -142,9 +163,9 @@ def test_pngs(run: tuple[ReportAccumulator, dict[str, np.ndarray]], tmp_path: Pa
 
     acc, _ = run
     paths = acc.write(tmp_path, run_time_s=1.0)
-    assert set(paths) == {"summary", "pressures", "loads", "wobble"}
+    assert set(paths) == {"summary", "pressures", "loads", "wobble", "revolutions"}
     assert json.loads(paths["summary"].read_text())["samples"] == N_CHUNKS * CHUNK
-    for name in ("pressures", "loads", "wobble"):
+    for name in ("pressures", "loads", "wobble", "revolutions"):
         img = np.asarray(mpimg.imread(str(paths[name])))[..., :3]
         assert img.shape[0] > 400 and img.shape[1] > 600
         colours = np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0).shape[0]

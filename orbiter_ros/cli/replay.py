@@ -9,6 +9,8 @@ from pathlib import Path
 from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, default_bag
 from orbiter_ros.errors import OrbiterError
 
+REPORT_PNGS = ("pressures.png", "loads.png", "wobble.png", "revolutions.png")
+
 EPILOG = f"""\
 examples:
   orbiter replay                          # the bundled {DEFAULT_BAG} bag -> out/replay/{DEFAULT_BAG}/
@@ -21,6 +23,7 @@ writes into --out:
   recording.rrd     Rerun recording (open with: rerun recording.rrd)
   summary.json      frequencies, per-revolution wobble, contact duty/events/peaks, model vs measured
   pressures.png, loads.png, wobble.png   the analogues of the paper's Fig. 5, 6 and 7
+  revolutions.png   per-revolution trends: shaft speed, max tilt, z_o range, contact duty
 
 Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
@@ -91,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
         print("  model - measured RMS: " + ", ".join(
             f"{k} {mvm[k]['rms'] * (1e6 if k == 'z_o_m' else 1e3):.3f} {'um' if k == 'z_o_m' else 'mrad'}"
             for k in ("z_o_m", "theta_x_rad", "theta_y_rad") if k in mvm))
-    print(f"  outputs in {out}/: results/ recording.rrd summary.json pressures.png loads.png wobble.png")
+    written = [n for n in ("results/", "recording.rrd", "summary.json", *REPORT_PNGS) if (out / n.rstrip("/")).exists()]
+    print(f"  outputs in {out}/: {' '.join(written)}")
     if s["interrupted"]:
         print(f"  stopped at sample stamp {s['last_sample_stamp_ns']} (t = {s['last_sample_t_s']:.4f} s)")
     json.dumps(s)  # summary is JSON-safe
