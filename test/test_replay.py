@@ -309,6 +309,20 @@ def test_default_bag_default_out_max_samples(tmp_path: Path) -> None:
     assert all(len(topics[t]) == 300 for t in PER_SAMPLE)
 
 
+def test_force_replaces_every_earlier_output(tmp_path: Path) -> None:
+    """--force removes the earlier run's outputs, so a file the new run does not write is not left behind (30
+    samples: under two complete revolutions, no revolutions.png), and the CLI lists what it wrote."""
+    out = tmp_path / "out"
+    (out / "results").mkdir(parents=True)
+    (out / "revolutions.png").write_bytes(b"an earlier run's plot")
+    r = orbiter("replay", str(BAG), "--out", str(out), "--max-samples", "30", "--no-rrd", "--quiet", "--force")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert not (out / "revolutions.png").exists() and not (out / "recording.rrd").exists()
+    listed = next(ln for ln in r.stdout.splitlines() if "outputs in" in ln).split(":", 1)[1].split()
+    assert listed == ["results/", "summary.json", "pressures.png", "loads.png", "wobble.png"]
+    assert all((out / n.rstrip("/")).exists() for n in listed)
+
+
 def test_out_exists_without_force_is_a_clear_error(run: Run) -> None:
     before = (run.out / "summary.json").read_bytes()
     r = orbiter("replay", str(BAG), "--out", str(run.out), "--quiet")

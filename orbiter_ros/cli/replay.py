@@ -63,8 +63,8 @@ def run(args: argparse.Namespace) -> int:
     if earlier and not args.force:
         raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); "
                            "add --force to replace them or choose another --out")
-    if args.force:
-        for name in ("results", "recording.rrd"):
+    if args.force:  # all of the earlier run's outputs: the directory never mixes two runs
+        for name in ("results", "recording.rrd", "summary.json", *REPORT_PNGS):
             t = out / name
             if t.is_dir():
                 shutil.rmtree(t)
