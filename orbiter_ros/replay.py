@@ -150,7 +150,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
 
         from orbiter_ros.adapters._mcap_scan import message_records
 
-        message_records(np.zeros(0, np.uint8))
+        message_records(np.frombuffer(b"", dtype=np.uint8))  # read-only, as the reader's chunks
     tm["setup_s"] = setup0 = clock() - t_wall0
     t_loop0 = clock()
     cpu0 = time.thread_time()
