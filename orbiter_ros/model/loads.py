@@ -362,10 +362,8 @@ class LoadModel:
             raise DesignError("orbiter.baseplate_radius_m", f"the fixed wrap (outer radius {r_max:.4g} m) plus "
                               f"the orbiting radius {g.ro:.4g} m must lie within the baseplate ({R:g} m)",
                               design.source)
-        step = math.radians(step_deg)
         th_d = g.theta_d
-        self._n0 = max(1, math.ceil(th_d / step))
-        self._n1 = max(1, math.ceil((TWO_PI - th_d) / step))
+        self._n0, self._n1 = _node_counts(th_d, step_deg)
         self._h0 = th_d / self._n0 if th_d > 0 else 1.0
         self._h1 = (TWO_PI - th_d) / self._n1
         self.nodes_rad, self.table = _load_tables(design_key(design), float(step_deg))
@@ -493,14 +491,18 @@ def _load_tables(design: Design, step_deg: float) -> tuple[NDArray[np.float64], 
     return a["nodes_rad"], np.ascontiguousarray(a["table"])
 
 
+def _node_counts(theta_d_rad: float, step_deg: float) -> tuple[int, int]:
+    """Table intervals before and after the discharge angle (``[0, θ_d]``, ``[θ_d, 2π]``) at ``step_deg`` at most."""
+    step = math.radians(step_deg)
+    return max(1, math.ceil(theta_d_rad / step)), max(1, math.ceil((TWO_PI - theta_d_rad) / step))
+
+
 def _build_load_tables(design: Design, step_deg: float) -> dict[str, NDArray[np.float64]]:
     """The crank-angle nodes (rad) of both regimes and the per-unit-pressure tables on them (~0.12 s)."""
     g = geometry_of(design)
     channels = (*g.names, "sa", "backchamber")
-    step = math.radians(step_deg)
     th_d = g.theta_d
-    n0 = max(1, math.ceil(th_d / step))
-    n1 = max(1, math.ceil((TWO_PI - th_d) / step))
+    n0, n1 = _node_counts(th_d, step_deg)
     t0 = np.linspace(0.0, th_d, n0 + 1)
     t1 = np.linspace(th_d, TWO_PI, n1 + 1)
     table = np.ascontiguousarray(np.concatenate(
