@@ -185,7 +185,7 @@ class _Columns:
         v = np.ascontiguousarray(values, dtype=np.float64)
         k = 1 if v.ndim == 1 else int(v.shape[1])
         off = pa.array(np.arange(0, self.n * k + 1, k, dtype=np.int32))
-        self._field(path, *_scalars_descriptor(), pa.ListArray.from_arrays(off, pa.array(v.reshape(-1))))
+        self._field(path, *_descriptor("Scalars"), pa.ListArray.from_arrays(off, pa.array(v.reshape(-1))))
 
     def add(self, path: str, columns: Any) -> None:
         """The component columns of ``Archetype.columns(...)`` (one row per sample) for entity ``path``."""
@@ -202,15 +202,6 @@ class _Columns:
                                  recording=rec, index=["time", "crank"])
 
 
-@functools.lru_cache(maxsize=1)
-def _strips_descriptor() -> tuple[str, str, str]:
-    """(archetype, component, component type) of ``rr.LineStrips2D``' strips column, from Rerun itself."""
-    import rerun as rr
-
-    d = next(iter(rr.LineStrips2D.columns(strips=[[[0.0, 0.0], [1.0, 1.0]]]))).component_descriptor()
-    return d.archetype or "", d.component, d.component_type or ""
-
-
 def _strips_rows(strips: Sequence[F64]) -> Any:
     """``LineStrips2D:strips`` as Arrow, one strip per row: ``list<list<fixed_size_list<float32, 2>>>``."""
     import pyarrow as pa
@@ -225,12 +216,17 @@ def _strips_rows(strips: Sequence[F64]) -> Any:
                                     type=pa.list_(pa.field("item", strip, nullable=True)))
 
 
-@functools.lru_cache(maxsize=1)
-def _scalars_descriptor() -> tuple[str, str, str]:
-    """(archetype, component, component type) of ``rr.Scalars``' scalars column, from Rerun itself."""
+_DESCRIPTOR_SAMPLES: dict[str, dict[str, Any]] = {"Scalars": {"scalars": [0.0]},
+                                                   "LineStrips2D": {"strips": [[[0.0, 0.0], [1.0, 1.0]]]}}
+
+
+@functools.cache
+def _descriptor(archetype: str) -> tuple[str, str, str]:
+    """(archetype, component, component type) of ``rr.<archetype>``'s column built directly here (``Scalars``'
+    scalars, ``LineStrips2D``' strips), from Rerun itself."""
     import rerun as rr
 
-    d = next(iter(rr.Scalars.columns(scalars=[0.0]))).component_descriptor()
+    d = next(iter(getattr(rr, archetype).columns(**_DESCRIPTOR_SAMPLES[archetype]))).component_descriptor()
     return d.archetype or "", d.component, d.component_type or ""
 
 
@@ -509,7 +505,7 @@ class RerunLogger:
         if strips:  # one row per strip, the Arrow column built directly (rr.LineStrips2D.columns: ~9 µs a strip)
             ix = np.asarray(at) - first_new
             sc = _Columns(stamp[ix], np.floor(np.degrees(bc[at])).astype(np.int64))
-            sc._field(f"{src}/tilt_trajectory", *_strips_descriptor(), _strips_rows(strips))
+            sc._field(f"{src}/tilt_trajectory", *_descriptor("LineStrips2D"), _strips_rows(strips))
             sc.send(self.rec)
         keep = rev >= rev[-1] - 1  # the current and the previous revolution (bounded)
         self._traj[src] = (bc[keep][-20000:], bxy[keep][-20000:])
