@@ -16,7 +16,7 @@ What is timed (wall clock, ``time.perf_counter``; ``summary["timings"]`` of orbi
   loop time) on the slowest bag;
   the same replays with the dynamics on the replay thread (``threaded=False``) are printed as the
   sequential reference;
-- per replay, the plots (the three PNGs), and the end-to-end figure (set-up + loop + plots);
+- per replay, the plots (the four PNGs), and the end-to-end figure (set-up + loop + plots);
 - a cold ``orbiter replay`` process on the default bag (interpreter start to exit), first with an empty
   cache of design tables (``replay_cli_first_run_s``), then with it filled (``replay_cli_s``);
 - once, the **steady state**: one replay of 30 s of rig data (``steady-high-load-a``'s 2 s tiled, as

@@ -43,6 +43,9 @@ from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk,
 F64 = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 COORDS = ("z_o_m", "theta_x_rad", "theta_y_rad")
+PLOT_FILES = {"pressures": "pressures.png", "loads": "loads.png", "wobble": "wobble.png",
+              "revolutions": "revolutions.png"}
+"""The PNGs :meth:`ReportAccumulator.write` can write, by name (a plot with nothing to draw is not written)."""
 _ERR_BLOCK = 4096
 """Samples per block of the model-vs-measured squared-error sums (blocks of the run, not of its chunks)."""
 
@@ -494,7 +497,7 @@ class ReportAccumulator:
 
     def write(self, out_dir: str | Path, *, run_time_s: float | None = None,
               realtime_factor: float | None = None) -> dict[str, Path]:
-        """Write ``summary.json``, ``pressures.png``, ``loads.png``, ``wobble.png`` into ``out_dir``.
+        """Write ``summary.json`` and the plots (:data:`PLOT_FILES`) into ``out_dir``.
 
         Plots with nothing to draw (no rig pressures, no loads) are skipped. Returns name -> path.
         """
@@ -508,13 +511,13 @@ class ReportAccumulator:
         w = self.window()
         if len(w):
             if w.pressures_pa is not None:
-                paths["pressures"] = plot_pressures(w, out / "pressures.png")
+                paths["pressures"] = plot_pressures(w, out / PLOT_FILES["pressures"])
             if w.loads is not None:
-                paths["loads"] = plot_loads(w, out / "loads.png")
-            paths["wobble"] = plot_wobble(w, out / "wobble.png")
+                paths["loads"] = plot_loads(w, out / PLOT_FILES["loads"])
+            paths["wobble"] = plot_wobble(w, out / PLOT_FILES["wobble"])
         tr = revolution_trends(self.all_revolutions())
         if len(tr["t_s"]) >= 2:
-            paths["revolutions"] = plot_revolutions(tr, w.design_name, out / "revolutions.png")
+            paths["revolutions"] = plot_revolutions(tr, w.design_name, out / PLOT_FILES["revolutions"])
         return paths
 
 

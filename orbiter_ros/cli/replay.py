@@ -9,8 +9,6 @@ from pathlib import Path
 from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, default_bag
 from orbiter_ros.errors import OrbiterError
 
-REPORT_PNGS = ("pressures.png", "loads.png", "wobble.png", "revolutions.png")
-
 EPILOG = f"""\
 examples:
   orbiter replay                          # the bundled {DEFAULT_BAG} bag -> out/replay/{DEFAULT_BAG}/
@@ -55,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
 
     from orbiter_ros.model.design import load_design
     from orbiter_ros.replay import ReplayOptions, replay
+    from orbiter_ros.report import PLOT_FILES
 
     design = load_design(args.config)
     bag = Path(args.bag) if args.bag else default_bag()
@@ -64,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); "
                            "add --force to replace them or choose another --out")
     if args.force:  # all of the earlier run's outputs: the directory never mixes two runs
-        for name in ("results", "recording.rrd", "summary.json", *REPORT_PNGS):
+        for name in ("results", "recording.rrd", "summary.json", *PLOT_FILES.values()):
             t = out / name
             if t.is_dir():
                 shutil.rmtree(t)
@@ -94,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
         print("  model - measured RMS: " + ", ".join(
             f"{k} {mvm[k]['rms'] * (1e6 if k == 'z_o_m' else 1e3):.3f} {'um' if k == 'z_o_m' else 'mrad'}"
             for k in ("z_o_m", "theta_x_rad", "theta_y_rad") if k in mvm))
-    written = [n for n in ("results/", "recording.rrd", "summary.json", *REPORT_PNGS) if (out / n.rstrip("/")).exists()]
+    outputs = ("results/", "recording.rrd", "summary.json", *PLOT_FILES.values())
+    written = [n for n in outputs if (out / n.rstrip("/")).exists()]
     print(f"  outputs in {out}/: {' '.join(written)}")
     if s["interrupted"]:
         print(f"  stopped at sample stamp {s['last_sample_stamp_ns']} (t = {s['last_sample_t_s']:.4f} s)")
