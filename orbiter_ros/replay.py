@@ -130,6 +130,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                           first_samples=PACE_SAMPLES)  # the pipeline checks the values (and keeps the good prefix)
         source, stream, summ = rs.source, rs, rs.summary  # the index only: which pressure topic, how many samples
         n_total = summ.topics[CRANK_TOPIC].count if CRANK_TOPIC in summ.topics else 0
+        rs.warm_up()  # its compiled scan loads in the set-up (numba's first load in a process: ~0.3 s)
     pipe: Pipeline | None = None
     results: ResultsBag | None = None
     rr: Any = None
@@ -145,12 +146,6 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         from tqdm import tqdm
 
         bar = tqdm(total=n_total, unit="sample", desc=f"replay {bag.name}", leave=False, dynamic_ncols=True)
-    if opts.rig_chunks is None:  # the bag reader's compiled scan loads now (numba's first load: ~0.3 s)
-        import numpy as np
-
-        from orbiter_ros.adapters._mcap_scan import message_records
-
-        message_records(np.frombuffer(b"", dtype=np.uint8))  # read-only, as the reader's chunks
     tm["setup_s"] = setup0 = clock() - t_wall0
     t_loop0 = clock()
     cpu0 = time.thread_time()

@@ -52,3 +52,9 @@ def message_records(a: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDArray[np
     chan, logt = np.empty(cap, dtype=np.uint16), np.empty(cap, dtype=np.uint64)
     n = mcap_message_records(a, o, ln, chan, logt)
     return None if n < 0 else (o[:n], ln[:n], chan[:n], logt[:n])
+
+
+def warm_up() -> None:
+    """Load the compiled scan now (numba's first load in a process: ~0.3 s), with the array type the reader passes
+    (read-only ``uint8``, from ``np.frombuffer`` of a chunk): one compiled specialisation, not two."""
+    message_records(np.frombuffer(b"", dtype=np.uint8))

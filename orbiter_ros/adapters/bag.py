@@ -898,6 +898,12 @@ class RigBagStream:
         self.first_samples = first_samples
         self.t0_ns: int | None = None
 
+    def warm_up(self) -> None:
+        """Load the compiled MCAP record scan now, not in the first chunk's read."""
+        from orbiter_ros.adapters._mcap_scan import warm_up
+
+        warm_up()
+
     def __iter__(self) -> Iterator[RigChunk]:
         from orbiter_ros.pipeline import PRESSURE_MAX_PA
 
