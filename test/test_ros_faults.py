@@ -142,6 +142,10 @@ def test_wrong_type_and_missing_topic_are_reported(ingest: tuple[Driver, Any]) -
     assert contract.PRESSURES_TOPIC in m and "std_msgs/msg/Float64MultiArray" in m
     # /rig/crank has no publisher at all
     assert drv.spin_until(lambda: bool(drv.messages(f"{contract.CRANK_TOPIC}: no publisher")), 30), drv.diags
+    # the once-a-second status names every input problem still present (a late subscriber learns of them all)
+    both = [m for m in drv.messages(f"{contract.CRANK_TOPIC}: no publisher") if "published with type" in m]
+    assert both or drv.spin_until(lambda: any("published with type" in m for m in drv.messages(
+        f"{contract.CRANK_TOPIC}: no publisher")), 10), drv.diags
     assert proc.poll() is None
 
 

@@ -155,7 +155,9 @@ class Health:
     """Counters a node publishes on ``/diagnostics`` about once a second, plus immediate problems.
 
     :meth:`watch_inputs` also checks the ROS graph every few seconds: an input topic with no
-    publisher, or published with another message type, is reported by name.
+    publisher, or published with another message type, is reported by name, at once and then in every
+    once-a-second status while it lasts (a consumer that subscribes late, or missed the one message, still
+    learns of it), followed by the last other problem.
     """
 
     def __init__(self, node: Node, name: str) -> None:
@@ -166,7 +168,7 @@ class Health:
         self.last_problem = ""
         self.level = OK
         self._inputs: dict[str, str] = {}
-        self._reported: set[str] = set()
+        self._input_problems: dict[str, str] = {}  # input topic -> its problem now (watch_inputs)
         node.create_timer(1.0, self.publish)
 
     def watch_inputs(self, topics: dict[str, str], period_s: float = 2.0) -> None:
@@ -183,12 +185,12 @@ class Health:
                 key = f"{topic}: published with type {', '.join(wrong)}, but this node expects {want}"
             elif not types:
                 key = f"{topic}: no publisher (missing topic)"
-            if key and key not in self._reported:
-                self._reported.add(key)
+            if key and self._input_problems.get(topic) != key:
+                self._input_problems[topic] = key
                 self.count("input_topic_problems")
                 self.problem(key, ERROR if "type" in key else WARN)
             elif not key:
-                self._reported = {k for k in self._reported if not k.startswith(topic + ":")}
+                self._input_problems.pop(topic, None)
 
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
@@ -206,7 +208,12 @@ class Health:
         st.name = f"orbiter/{self.name}"
         st.hardware_id = "orbiter_ros"
         st.level = self.level if level is None else level
-        st.message = message if message is not None else (self.last_problem or "ok")
+        if message is None:
+            now = list(self._input_problems.values())
+            if self.last_problem and self.last_problem not in now:
+                now.append(self.last_problem)
+            message = "; ".join(now) or "ok"
+        st.message = message
         st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(self.counters.items())]
         arr = DiagnosticArray()
         arr.header.stamp = self.node.get_clock().now().to_msg()
