@@ -3,8 +3,9 @@
 :class:`ReportAccumulator` takes the chunks of a run (:mod:`orbiter_ros.records`) and keeps only
 bounded state: the last ``keep_revolutions`` revolutions at full resolution (for the plots, also
 capped at ``max_samples``), per-revolution statistics of the last ``max_revolution_stats``
-revolutions, and running totals over the whole run (counts, maxima, sums of squared errors). Its
-memory does not grow with the bag length.
+revolutions, the whole run's per-revolution trend in at most ``max_trend_points`` points, and
+running totals over the whole run (counts, maxima, sums of squared errors). Its memory does not
+grow with the bag length.
 
 Outputs (paper §4, Fig. 5–7 analogues), written by :meth:`ReportAccumulator.write`:
 
@@ -12,8 +13,10 @@ Outputs (paper §4, Fig. 5–7 analogues), written by :meth:`ReportAccumulator.w
 - ``loads.png``: the forcing functions ``F_z``, ``M_x``, ``M_y`` about ``O_o`` vs crank angle (Fig. 6);
 - ``wobble.png``: tilt trajectory ``θx``–``θy``, tilt magnitude and ``z_o`` vs crank angle, model and
   measured together (Fig. 7);
-- ``revolutions.png``: per-revolution trends over the run (shaft speed, max tilt model and measured, the
-  ``z_o`` band, contact duty per family): a start-up transient at a glance (:func:`revolution_trends`);
+- ``revolutions.png``: per-revolution trends over the whole run (shaft speed, max tilt and the ``z_o`` band,
+  model and measured, contact duty per family; the partial first and last revolutions marked): a start-up
+  transient at a glance (:class:`RevolutionTrend`, bounded: consecutive revolutions fold into one point once a
+  run outgrows it);
 - ``summary.json``: :meth:`ReportAccumulator.summary`.
 
 Revolutions are counted on the *unwrapped* crank angle (:class:`CrankCounter`): revolution ``n``
@@ -118,11 +121,21 @@ class RevolutionStats:
     crank_start_rad: float = math.nan
     """Unwrapped crank angle (rad) of the first sample (with :attr:`crank_end_rad`: the mean shaft speed)."""
     crank_end_rad: float = math.nan
+    measured_z_o_min_m: float | None = None
+    """Measured (probes) ``z_o`` range over the revolution (m); ``None`` without probes."""
+    measured_z_o_max_m: float | None = None
 
     @property
     def axial_range_m(self) -> float:
         """``max z_o − min z_o`` over the revolution (m)."""
         return self.z_o_max_m - self.z_o_min_m
+
+    @property
+    def measured_axial_range_m(self) -> float | None:
+        """The same of the measured ``z_o`` (m); ``None`` without probes."""
+        if self.measured_z_o_min_m is None or self.measured_z_o_max_m is None:
+            return None
+        return self.measured_z_o_max_m - self.measured_z_o_min_m
 
     def merge(self, o: RevolutionStats) -> None:
         """Fold the statistics of a later part ``o`` of the same revolution into this one."""
@@ -139,6 +152,11 @@ class RevolutionStats:
         self.peak_force_N = [max(a, b) for a, b in zip(self.peak_force_N, o.peak_force_N, strict=True)]
         if o.measured_max_tilt_rad is not None:
             self.measured_max_tilt_rad = max(self.measured_max_tilt_rad or 0.0, o.measured_max_tilt_rad)
+        if o.measured_z_o_min_m is not None and o.measured_z_o_max_m is not None:
+            self.measured_z_o_min_m = o.measured_z_o_min_m if self.measured_z_o_min_m is None else \
+                min(self.measured_z_o_min_m, o.measured_z_o_min_m)
+            self.measured_z_o_max_m = o.measured_z_o_max_m if self.measured_z_o_max_m is None else \
+                max(self.measured_z_o_max_m, o.measured_z_o_max_m)
 
     @property
     def shaft_speed_hz(self) -> float | None:
@@ -157,6 +175,8 @@ class RevolutionStats:
             "contact_duty": {f: c / self.samples for f, c in zip(FAMILIES, self.contact_samples, strict=True)},
             "peak_force_N": dict(zip(FAMILIES, self.peak_force_N, strict=True)),
             "measured_max_tilt_rad": self.measured_max_tilt_rad,
+            "measured_z_o_min_m": self.measured_z_o_min_m, "measured_z_o_max_m": self.measured_z_o_max_m,
+            "measured_axial_range_m": self.measured_axial_range_m,
         }
 
 
@@ -166,7 +186,8 @@ def revolution_segments(rev: NDArray[np.int64]) -> NDArray[np.intp]:
 
 
 def _segment_stats(rev: NDArray[np.int64], t_s: F64, crank_cum: F64, tilt: F64, tilt_dir: F64, z_o: F64,
-                   active: NDArray[np.bool_], force: F64, meas_tilt: F64 | None) -> list[RevolutionStats]:
+                   active: NDArray[np.bool_], force: F64, meas_tilt: F64 | None,
+                   meas_z: F64 | None = None) -> list[RevolutionStats]:
     """Statistics of each run of equal revolution number (vectorised with ``ufunc.reduceat``)."""
     n = rev.shape[0]
     starts = revolution_segments(rev)
@@ -180,6 +201,8 @@ def _segment_stats(rev: NDArray[np.int64], t_s: F64, crank_cum: F64, tilt: F64, 
     csum = np.add.reduceat(active.astype(np.int64), starts, axis=0)
     fmax = np.maximum.reduceat(force, starts, axis=0)
     mmax = np.maximum.reduceat(meas_tilt, starts) if meas_tilt is not None else None
+    mzmin = np.minimum.reduceat(meas_z, starts) if meas_z is not None else None
+    mzmax = np.maximum.reduceat(meas_z, starts) if meas_z is not None else None
     out = []
     for k, (a, b) in enumerate(zip(starts, ends, strict=True)):
         i = int(imax[k])
@@ -191,8 +214,115 @@ def _segment_stats(rev: NDArray[np.int64], t_s: F64, crank_cum: F64, tilt: F64, 
             contact_samples=[int(v) for v in csum[k]], peak_force_N=[float(v) for v in fmax[k]],
             measured_max_tilt_rad=None if mmax is None else float(mmax[k]),
             crank_start_rad=float(crank_cum[a]), crank_end_rad=float(crank_cum[b - 1]),
+            measured_z_o_min_m=None if mzmin is None else float(mzmin[k]),
+            measured_z_o_max_m=None if mzmax is None else float(mzmax[k]),
         ))
     return out
+
+
+class _TrendPoint:
+    """Consecutive complete revolutions folded together (one point of :class:`RevolutionTrend`)."""
+
+    __slots__ = ("contact", "count", "crank_end_rad", "crank_start_rad", "m_tilt_max", "m_tilt_min", "m_tilt_sum",
+                 "mz_max", "mz_min", "peak", "rev_first", "rev_last", "samples", "t_end_s", "t_start_s", "tilt_max",
+                 "tilt_min", "tilt_sum", "z_max", "z_min")
+
+    def __init__(self, r: RevolutionStats) -> None:
+        nan = math.nan
+        self.rev_first = self.rev_last = r.revolution
+        self.count = 1
+        self.t_start_s, self.t_end_s = r.t_start_s, r.t_end_s
+        self.crank_start_rad, self.crank_end_rad = r.crank_start_rad, r.crank_end_rad
+        self.tilt_max = self.tilt_min = self.tilt_sum = r.max_tilt_rad
+        m = nan if r.measured_max_tilt_rad is None else r.measured_max_tilt_rad
+        self.m_tilt_max = self.m_tilt_min = self.m_tilt_sum = m
+        self.z_min, self.z_max = r.z_o_min_m, r.z_o_max_m
+        self.mz_min = nan if r.measured_z_o_min_m is None else r.measured_z_o_min_m
+        self.mz_max = nan if r.measured_z_o_max_m is None else r.measured_z_o_max_m
+        self.samples = r.samples
+        self.contact = list(r.contact_samples)
+        self.peak = list(r.peak_force_N)
+
+    def merge(self, o: _TrendPoint) -> None:
+        """Fold the later point ``o`` into this one (measured values: NaN when a run has no probes)."""
+        self.rev_last = o.rev_last
+        self.count += o.count
+        self.t_end_s, self.crank_end_rad = o.t_end_s, o.crank_end_rad
+        self.tilt_max, self.tilt_min = max(self.tilt_max, o.tilt_max), min(self.tilt_min, o.tilt_min)
+        self.tilt_sum += o.tilt_sum
+        self.m_tilt_max, self.m_tilt_min = max(self.m_tilt_max, o.m_tilt_max), min(self.m_tilt_min, o.m_tilt_min)
+        self.m_tilt_sum += o.m_tilt_sum
+        self.z_min, self.z_max = min(self.z_min, o.z_min), max(self.z_max, o.z_max)
+        self.mz_min, self.mz_max = min(self.mz_min, o.mz_min), max(self.mz_max, o.mz_max)
+        self.samples += o.samples
+        self.contact = [a + b for a, b in zip(self.contact, o.contact, strict=True)]
+        self.peak = [max(a, b) for a, b in zip(self.peak, o.peak, strict=True)]
+
+
+class RevolutionTrend:
+    """The per-revolution statistics of a *whole* run in bounded memory (what ``revolutions.png`` draws).
+
+    Holds at most ``max_points`` points. Each point folds ``per_point`` consecutive complete revolutions
+    (1 at first): when a run outgrows ``max_points``, neighbouring points are merged pairwise and
+    ``per_point`` doubles, so an hour-long bag (216,000 revolutions at 60 Hz) still shows its start-up, at
+    ~128 revolutions per point. A point keeps the maximum, minimum and mean of its revolutions' max tilt, the
+    ``z_o`` extremes, the contact samples and peak forces per family (model; measured where the probes
+    recorded it).
+    """
+
+    def __init__(self, max_points: int = 2000) -> None:
+        if max_points < 2:
+            raise ValueError("max_points must be >= 2")
+        self.max_points = max_points
+        self.per_point = 1
+        self.revolutions = 0
+        self._points: list[_TrendPoint] = []
+
+    def __len__(self) -> int:
+        return len(self._points)
+
+    def add(self, r: RevolutionStats) -> None:
+        """Add the next complete revolution (in run order)."""
+        p = _TrendPoint(r)
+        self.revolutions += 1
+        pts = self._points
+        if pts and pts[-1].count < self.per_point:
+            pts[-1].merge(p)
+            return
+        pts.append(p)
+        if len(pts) > self.max_points:
+            merged = pts[0::2]
+            for a, b in zip(merged, pts[1::2], strict=False):  # (an odd last point stays; it fills up from here)
+                a.merge(b)
+            self._points = merged
+            self.per_point *= 2
+
+    def columns(self) -> dict[str, F64]:
+        """The points as arrays, oldest first (SI units, NaN where not recorded); see :func:`revolution_trends`."""
+        pts = self._points
+
+        def col(f: Any) -> F64:
+            return np.array([f(p) for p in pts], dtype=np.float64)
+
+        dt = col(lambda p: p.t_end_s - p.t_start_s)
+        swept = col(lambda p: p.crank_end_rad - p.crank_start_rad)
+        count = col(lambda p: p.count)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            speed = np.where(dt > 0, swept / np.where(dt > 0, dt, 1.0) / TWO_PI, np.nan)
+        samples = col(lambda p: p.samples)
+        out = {"t_s": col(lambda p: 0.5 * (p.t_start_s + p.t_end_s)), "revolution": col(lambda p: p.rev_first),
+               "revolution_last": col(lambda p: p.rev_last), "revolutions": count, "shaft_speed_hz": speed,
+               "max_tilt_rad": col(lambda p: p.tilt_max), "max_tilt_min_rad": col(lambda p: p.tilt_min),
+               "max_tilt_mean_rad": col(lambda p: p.tilt_sum) / np.maximum(count, 1.0),
+               "measured_max_tilt_rad": col(lambda p: p.m_tilt_max),
+               "measured_max_tilt_min_rad": col(lambda p: p.m_tilt_min),
+               "measured_max_tilt_mean_rad": col(lambda p: p.m_tilt_sum) / np.maximum(count, 1.0),
+               "z_o_min_m": col(lambda p: p.z_min), "z_o_max_m": col(lambda p: p.z_max),
+               "measured_z_o_min_m": col(lambda p: p.mz_min), "measured_z_o_max_m": col(lambda p: p.mz_max)}
+        for k, f in enumerate(FAMILIES):
+            out[f"duty_{f}"] = col(lambda p, k=k: p.contact[k]) / np.maximum(samples, 1.0)
+            out[f"peak_force_{f}_N"] = col(lambda p, k=k: p.peak[k])
+        return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -238,11 +368,13 @@ class ReportAccumulator:
     ``keep_revolutions``: revolutions kept at full resolution for the plots (the last, possibly
     partial, one plus ``keep_revolutions - 1`` before it); ``max_samples``: hard cap on those
     samples (slow shafts); ``max_revolution_stats``: per-revolution statistics kept (the last ones;
-    the whole-run aggregates cover every revolution).
+    the whole-run aggregates cover every revolution); ``max_trend_points``: points of the whole run's
+    per-revolution trend (:class:`RevolutionTrend`, ``revolutions.png``).
     """
 
     def __init__(self, design: Design, *, keep_revolutions: int = 4, max_samples: int = 100_000,
-                 max_revolution_stats: int = 2000, contact_threshold_N: float = 1e-3) -> None:
+                 max_revolution_stats: int = 2000, contact_threshold_N: float = 1e-3,
+                 max_trend_points: int = 2000) -> None:
         if keep_revolutions < 1 or max_samples < 1 or max_revolution_stats < 1:
             raise ValueError("keep_revolutions, max_samples and max_revolution_stats must be >= 1")
         self.design = design
@@ -256,6 +388,9 @@ class ReportAccumulator:
         self.revolutions: deque[RevolutionStats] = deque(maxlen=max_revolution_stats)
         self._pending: RevolutionStats | None = None
         self._first_rev: int | None = None
+        self.trend = RevolutionTrend(max_trend_points)
+        """Every complete revolution of the run, folded into at most ``max_trend_points`` points."""
+        self._first_partial: RevolutionStats | None = None
         # whole-run totals
         self.samples = 0
         self.t_first_s: float | None = None
@@ -344,7 +479,7 @@ class ReportAccumulator:
         rev = np.floor(cum / TWO_PI).astype(np.int64)
         mtilt = None if mq is None else np.hypot(mq[:, 1], mq[:, 2])
         segs = _segment_stats(rev, t, cum, tilt, np.asarray(monitor.tilt_direction_rad, dtype=np.float64), z,
-                              active, force, mtilt)
+                              active, force, mtilt, None if mq is None else mq[:, 0])
         if self._first_rev is None:
             self._first_rev = segs[0].revolution
         for s in segs:
@@ -389,7 +524,10 @@ class ReportAccumulator:
     def _finish(self, r: RevolutionStats, complete: bool) -> None:
         r.complete = complete
         self.revolutions.append(r)
+        if not complete and self._first_partial is None:
+            self._first_partial = r
         if complete:
+            self.trend.add(r)
             self._nrev_done += 1
             self._rev_max_tilt_sum += r.max_tilt_rad
             self._rev_max_tilt_max = max(self._rev_max_tilt_max, r.max_tilt_rad)
@@ -433,6 +571,14 @@ class ReportAccumulator:
             q=np.concatenate([s["q"] for s in segs]), tilt_rad=np.concatenate([s["tilt"] for s in segs]),
             measured_q=cat("mq", 3), loads=cat("loads", 3), pressure_names=self._pressure_names,
             pressures_pa=cat("p", len(self._pressure_names)), design_name=self.design.name)
+
+    def partial_revolutions(self) -> list[RevolutionStats]:
+        """The run's partial revolutions: its first (from the first sample to the first crank wrap, e.g. a
+        start-up from rest) once finished, and the current one."""
+        out = [] if self._first_partial is None else [self._first_partial]
+        if self._pending is not None:
+            out.append(RevolutionStats(**{**self._pending.__dict__, "complete": False}))
+        return out
 
     def all_revolutions(self) -> list[RevolutionStats]:
         """Kept per-revolution statistics, including the current (unfinished) revolution."""
@@ -515,9 +661,10 @@ class ReportAccumulator:
             if w.loads is not None:
                 paths["loads"] = plot_loads(w, out / PLOT_FILES["loads"])
             paths["wobble"] = plot_wobble(w, out / PLOT_FILES["wobble"])
-        tr = revolution_trends(self.all_revolutions())
+        tr = revolution_trends(self.trend)
         if len(tr["t_s"]) >= 2:
-            paths["revolutions"] = plot_revolutions(tr, w.design_name, out / PLOT_FILES["revolutions"])
+            paths["revolutions"] = plot_revolutions(tr, w.design_name, out / PLOT_FILES["revolutions"],
+                                                    revolution_trends(self.partial_revolutions(), partial=True))
         return paths
 
 
@@ -611,59 +758,99 @@ def plot_loads(w: ReportWindow, path: str | Path) -> Path:
     return Path(path)
 
 
-def revolution_trends(revs: Sequence[RevolutionStats]) -> dict[str, F64]:
-    """Per complete revolution, oldest first (what ``revolutions.png`` draws; SI units, NaN where not recorded).
+def revolution_trends(revs: Sequence[RevolutionStats] | RevolutionTrend, *, partial: bool = False) -> dict[str, F64]:
+    """Per-revolution trends, oldest first (what ``revolutions.png`` draws; SI units, NaN where not recorded).
 
-    ``t_s`` (mid-time), ``revolution``, ``shaft_speed_hz``, ``max_tilt_rad``, ``measured_max_tilt_rad``,
-    ``z_o_min_m``, ``z_o_max_m``, ``peak_force_<family>_N`` and ``duty_<family>`` (fraction of the samples in
-    contact) for each of :data:`FAMILIES`.
+    ``revs``: a :class:`RevolutionTrend` (a whole run, bounded), or revolution statistics, of which the complete
+    ones are taken (``partial=True``: every one given, e.g. :meth:`ReportAccumulator.partial_revolutions`).
+    Per point: ``t_s`` (mid-time), ``revolution`` and ``revolution_last`` (the first and last revolution folded
+    into it), ``revolutions`` (how many), ``shaft_speed_hz`` (crank angle swept / time), ``max_tilt_rad`` with
+    ``max_tilt_min_rad`` and ``max_tilt_mean_rad`` (over the point's revolutions' maxima), the same
+    ``measured_...``, ``z_o_min_m``, ``z_o_max_m``, ``measured_z_o_min_m``, ``measured_z_o_max_m``,
+    ``peak_force_<family>_N`` and ``duty_<family>`` (fraction of the samples in contact) for each of
+    :data:`FAMILIES`.
     """
-    done = [r for r in revs if r.complete]
-
-    def col(f: Any) -> F64:
-        return np.array([np.nan if (v := f(r)) is None else v for r in done], dtype=np.float64)
-
-    out = {"t_s": col(lambda r: 0.5 * (r.t_start_s + r.t_end_s)), "revolution": col(lambda r: r.revolution),
-           "shaft_speed_hz": col(lambda r: r.shaft_speed_hz), "max_tilt_rad": col(lambda r: r.max_tilt_rad),
-           "measured_max_tilt_rad": col(lambda r: r.measured_max_tilt_rad),
-           "z_o_min_m": col(lambda r: r.z_o_min_m), "z_o_max_m": col(lambda r: r.z_o_max_m)}
-    for k, f in enumerate(FAMILIES):
-        out[f"duty_{f}"] = col(lambda r, k=k: r.contact_samples[k] / r.samples)
-        out[f"peak_force_{f}_N"] = col(lambda r, k=k: r.peak_force_N[k])
-    return out
+    if isinstance(revs, RevolutionTrend):
+        return revs.columns()
+    tr = RevolutionTrend(max_points=max(2, len(revs)))
+    for r in revs:
+        if partial or r.complete:
+            tr.add(r)
+    return tr.columns()
 
 
-def plot_revolutions(tr: dict[str, F64], design_name: str, path: str | Path) -> Path:
+def _speed_axis(ax: Any, speed_hz: F64) -> None:
+    """Shaft speed in plain Hz (no offset notation), at least 1 Hz of range (a steady run is a flat line)."""
+    ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+    v = speed_hz[np.isfinite(speed_hz)]
+    if v.size and float(v.max() - v.min()) < 1.0:
+        c = 0.5 * float(v.max() + v.min())
+        ax.set_ylim(c - 0.5, c + 0.5)
+
+
+def plot_revolutions(tr: dict[str, F64], design_name: str, path: str | Path,
+                     partial: dict[str, F64] | None = None) -> Path:
     """Per-revolution trends over the run (:func:`revolution_trends`): shaft speed, max tilt (model and measured),
-    the ``z_o`` band, contact duty per family; a start-up transient at a glance."""
+    the ``z_o`` band (model and measured), contact duty per family; a start-up transient at a glance. Points that
+    fold several revolutions draw the mean of their maxima with the range shaded. ``partial``: the run's partial
+    revolutions (hollow markers; e.g. the first, from rest up to the first crank wrap)."""
     plt = _pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), dpi=110, sharex=True)
     t = tr["t_s"]
+    folded = bool(np.nanmax(tr["revolutions"], initial=1.0) > 1)
+    pt = partial if partial is not None and len(partial["t_s"]) else None
+    hollow = {"ls": "none", "marker": "o", "mfc": "white", "ms": 5}
     axes[0].plot(t, tr["shaft_speed_hz"], color="k", lw=1.2)
+    if pt is not None:
+        axes[0].plot(pt["t_s"], pt["shaft_speed_hz"], color="k", **hollow)
     axes[0].set_ylabel("shaft speed (Hz)")
-    axes[1].plot(t, tr["max_tilt_rad"] * 1e3, color="tab:blue", lw=1.4, label="model")
-    if np.isfinite(tr["measured_max_tilt_rad"]).any():
-        axes[1].plot(t, tr["measured_max_tilt_rad"] * 1e3, color="tab:red", ls="--", lw=1.2, label="measured (probes)")
+    _speed_axis(axes[0], np.concatenate([tr["shaft_speed_hz"], [] if pt is None else pt["shaft_speed_hz"]]))
+    for key, colour, ls, who in (("max_tilt", "tab:blue", "-", "model"),
+                                 ("measured_max_tilt", "tab:red", "--", "measured (probes)")):
+        if not np.isfinite(tr[f"{key}_rad"]).any():
+            continue
+        line = tr[f"{key}_mean_rad"] if folded else tr[f"{key}_rad"]
+        axes[1].plot(t, line * 1e3, color=colour, ls=ls, lw=1.3, label=who + (", mean" if folded else ""))
+        if folded:
+            axes[1].fill_between(t, tr[f"{key}_min_rad"] * 1e3, tr[f"{key}_rad"] * 1e3, color=colour, alpha=0.2,
+                                 lw=0, label=f"{who}, range")
+        if pt is not None and np.isfinite(pt[f"{key}_rad"]).any():
+            axes[1].plot(pt["t_s"], pt[f"{key}_rad"] * 1e3, color=colour, **hollow)
     axes[1].set_ylabel("max tilt |θ| (mrad)")
-    axes[1].legend(loc="best", fontsize="small")
     axes[2].fill_between(t, tr["z_o_min_m"] * 1e6, tr["z_o_max_m"] * 1e6, color="tab:blue", alpha=0.35, lw=0,
                          label="model, min–max")
+    if np.isfinite(tr["measured_z_o_min_m"]).any():
+        axes[2].plot(t, tr["measured_z_o_min_m"] * 1e6, color="tab:red", ls="--", lw=1.0,
+                     label="measured (probes), min–max")
+        axes[2].plot(t, tr["measured_z_o_max_m"] * 1e6, color="tab:red", ls="--", lw=1.0)
+    if pt is not None:
+        axes[2].vlines(pt["t_s"], pt["z_o_min_m"] * 1e6, pt["z_o_max_m"] * 1e6, color="tab:blue", lw=2.0)
+        if np.isfinite(pt["measured_z_o_min_m"]).any():
+            axes[2].vlines(pt["t_s"], pt["measured_z_o_min_m"] * 1e6, pt["measured_z_o_max_m"] * 1e6,
+                           color="tab:red", lw=1.0, ls="--")
     axes[2].set_ylabel("$z_o$ range (µm)")
-    axes[2].legend(loc="best", fontsize="small")
     colors = plt.get_cmap("tab10")
     for k, f in enumerate(FAMILIES):
         d = tr[f"duty_{f}"]
-        if np.nanmax(d, initial=0.0) > 0:
+        dp = pt[f"duty_{f}"] if pt is not None else np.zeros(0)
+        if np.nanmax(d, initial=0.0) > 0 or np.nanmax(dp, initial=0.0) > 0:
             axes[3].plot(t, d * 100, color=colors(k % 10), lw=1.2, label=f)
+            if pt is not None:
+                axes[3].plot(pt["t_s"], dp * 100, color=colors(k % 10), **hollow)
     axes[3].set_ylabel("contact duty (%)")
     axes[3].set_ylim(-3, 103)
-    if axes[3].get_legend_handles_labels()[0]:
-        axes[3].legend(loc="best", fontsize="small", ncol=4)
+    if pt is not None:
+        axes[0].plot([], [], color="k", **hollow, label="partial revolution (start or end of the data)")
+        axes[0].legend(loc="best", fontsize="small")
+    for ax in axes[1:]:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize="small", ncol=4 if ax is axes[3] else 2)
     axes[3].set_xlabel("time (s, mid-revolution)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    n, r0, r1 = len(t), int(tr["revolution"][0]), int(tr["revolution"][-1])
-    axes[0].set_title(f"Per-revolution trends — {design_name} ({n} complete revolutions, {r0}–{r1})")
+    n, r0, r1 = int(np.nansum(tr["revolutions"])), int(tr["revolution"][0]), int(tr["revolution_last"][-1])
+    per = f"; up to {int(np.nanmax(tr['revolutions']))} per point" if folded else ""
+    axes[0].set_title(f"Per-revolution trends — {design_name} ({n} complete revolutions, {r0}–{r1}{per})")
     _layout(fig)
     fig.savefig(path)
     plt.close(fig)

@@ -3,9 +3,11 @@ arrays (closed-form synthetic run), bounded memory over many chunks, non-trivial
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -126,9 +128,91 @@ def test_revolution_trends(run: tuple[ReportAccumulator, dict[str, np.ndarray]])
         assert tr["measured_max_tilt_rad"][j] == pytest.approx(np.hypot(ref["mq"][m, 1], ref["mq"][m, 2]).max(),
                                                                rel=1e-12)
         assert tr["z_o_min_m"][j] == ref["q"][m, 0].min() and tr["z_o_max_m"][j] == ref["q"][m, 0].max()
+        assert tr["measured_z_o_min_m"][j] == ref["mq"][m, 0].min()
+        assert tr["measured_z_o_max_m"][j] == ref["mq"][m, 0].max()
         for f, fam in enumerate(FAMILIES):
             assert tr[f"duty_{fam}"][j] == (ref["active"][m, f] > 0).mean()
     np.testing.assert_allclose(tr["shaft_speed_hz"], OMEGA / (2 * math.pi), rtol=1e-9)  # the run's constant speed
+
+
+def _modulated_run(n_chunks: int, chunk: int, rate: float) -> tuple[list[Any], dict[str, np.ndarray]]:
+    """The closed-form run with its tilt and measured ``z_o`` scaled by a slow sine (``rate`` rad/s), so that
+    revolutions differ; the chunks and the arrays they hold."""
+    chunks, ref = [], closed_form(np.arange(n_chunks * chunk, dtype=float))
+    scale = 1.0 + 0.5 * np.sin(rate * ref["t"])
+    ref["tilt"] = ref["tilt"] * scale
+    ref["mq"] = ref["mq"].copy()
+    ref["mq"][:, 0] *= scale
+    for c, (rig, lo, st, mon) in enumerate(synthetic_run(n_chunks, chunk)):
+        sl = slice(c * chunk, (c + 1) * chunk)
+        mq = mon.measured_q.copy()
+        mq[:, 0] = ref["mq"][sl, 0]
+        chunks.append((rig, lo, st, dataclasses.replace(mon, tilt_rad=ref["tilt"][sl], measured_q=mq)))
+    return chunks, ref
+
+
+def test_trend_folds_revolutions_in_bounded_memory(reference_design: Design, tmp_path: Path) -> None:
+    """revolutions.png covers the whole run in at most ``max_trend_points`` points: each folds a run of consecutive
+    complete revolutions (a power of two of them), with the extremes, mean and duty computed here from the
+    samples themselves; the same whatever the chunking."""
+    import matplotlib.image as mpimg
+
+    from orbiter_ros.report import plot_revolutions, revolution_trends
+
+    n_chunks, chunk, cap = 40, 500, 16
+    chunks, ref = _modulated_run(n_chunks, chunk, rate=7.0)
+    rev = np.floor(ref["cum"] / (2 * math.pi)).astype(int)
+    complete = np.unique(rev)[1:-1]
+    assert len(complete) > 8 * cap  # folded three times at least
+    trends = []
+    for cut in (chunk, 333):  # two chunkings of the same samples
+        acc = ReportAccumulator(reference_design, max_trend_points=cap)
+        for part in np.array_split(np.arange(n_chunks * chunk), max(1, n_chunks * chunk // cut)):
+            a, b = int(part[0]), int(part[-1]) + 1
+            j0, j1 = a // chunk, (b - 1) // chunk
+            pieces = [_slice_chunk(chunks[j], max(a - j * chunk, 0), min(b - j * chunk, chunk))
+                      for j in range(j0, j1 + 1)]
+            for pc in pieces:
+                acc.add(*pc)
+        assert len(acc.trend) <= cap
+        trends.append(revolution_trends(acc.trend))
+    tr = trends[0]
+    for k in tr:
+        np.testing.assert_array_equal(trends[1][k], tr[k], err_msg=k)
+    first, last, count = tr["revolution"].astype(int), tr["revolution_last"].astype(int), tr["revolutions"]
+    np.testing.assert_array_equal(np.concatenate([np.arange(a, b + 1) for a, b in zip(first, last, strict=True)]),
+                                  complete)  # every complete revolution once, in order
+    per = int(count[0])
+    assert per >= 8 and per & (per - 1) == 0 and np.all(count[:-1] == per) and 1 <= count[-1] <= per
+    for j, (a, b) in enumerate(zip(first, last, strict=True)):
+        m = (rev >= a) & (rev <= b)
+        maxima = np.array([ref["tilt"][rev == r].max() for r in range(a, b + 1)])
+        assert tr["max_tilt_rad"][j] == maxima.max() and tr["max_tilt_min_rad"][j] == maxima.min()
+        assert tr["max_tilt_mean_rad"][j] == pytest.approx(maxima.mean(), rel=1e-12)
+        assert tr["z_o_min_m"][j] == ref["q"][m, 0].min()
+        assert tr["measured_z_o_max_m"][j] == ref["mq"][m, 0].max()
+        assert tr["duty_thrust"][j] == pytest.approx((ref["active"][m, 5] > 0).mean(), rel=1e-12)
+        assert tr["t_s"][j] == pytest.approx(0.5 * (ref["t"][m][0] + ref["t"][m][-1]), rel=1e-14)
+    np.testing.assert_allclose(tr["shaft_speed_hz"], OMEGA / (2 * math.pi), rtol=1e-9)
+    # the partial revolutions: the first (from sample 0) and the current one
+    part = revolution_trends(acc.partial_revolutions(), partial=True)
+    np.testing.assert_array_equal(part["revolution"], [rev[0], rev[-1]])
+    for j, r in enumerate((rev[0], rev[-1])):
+        assert part["max_tilt_rad"][j] == ref["tilt"][rev == r].max()
+    img = np.asarray(mpimg.imread(str(plot_revolutions(tr, "folded", tmp_path / "r.png", part))))[..., :3]
+    assert 0.01 < float((img.mean(axis=-1) < 0.6).mean()) < 0.5  # drawn, not blank
+
+
+def _slice_chunk(ch: tuple[Any, ...], a: int, b: int) -> tuple[Any, ...]:
+    """Samples ``a:b`` of one synthetic step (rig, loads, state, monitor)."""
+    out = []
+    for c in ch:
+        kw = {k: (v[a:b] if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == len(c) else v)
+              for k, v in vars(c).items()}
+        if "events" in kw:
+            kw["events"] = [] if a else kw["events"]
+        out.append(type(c)(**kw))
+    return tuple(out)
 
 
 def test_window_is_last_revolutions(run: tuple[ReportAccumulator, dict[str, np.ndarray]]) -> None:
@@ -154,6 +238,7 @@ def test_memory_bounded(reference_design: Design) -> None:
     assert len(acc.window()) <= 2 * samples_per_rev + 216
     assert max(sizes) <= 1.05 * min(sizes[5:]) + 216 * 40 * 8
     assert len(acc.revolutions) == 50
+    assert len(acc.trend) <= 2000 and acc.trend.revolutions == acc.summary()["wobble"]["complete_revolutions"]
     rev = np.floor(closed_form(np.arange(120 * 216, dtype=float))["cum"] / (2 * math.pi)).astype(int)
     assert acc.summary()["wobble"]["complete_revolutions"] == len(set(rev.tolist())) - 2  # first, last partial
 

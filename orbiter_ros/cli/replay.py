@@ -21,7 +21,8 @@ writes into --out:
   recording.rrd     Rerun recording (open with: rerun recording.rrd)
   summary.json      frequencies, per-revolution wobble, contact duty/events/peaks, model vs measured
   pressures.png, loads.png, wobble.png   the analogues of the paper's Fig. 5, 6 and 7
-  revolutions.png   per-revolution trends: shaft speed, max tilt, z_o range, contact duty
+  revolutions.png   per-revolution trends over the whole run: shaft speed, max tilt, z_o range,
+                    contact duty (the partial first revolution, e.g. a start from rest, marked)
 
 Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
