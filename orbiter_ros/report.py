@@ -639,6 +639,7 @@ class ReportAccumulator:
                 for k, f in enumerate(FAMILIES)},
             "model_vs_measured": mvm,
             "revolutions": [r.as_dict() for r in revs],
+            "first_revolution": None if self._first_partial is None else self._first_partial.as_dict(),
         }
 
     def write(self, out_dir: str | Path, *, run_time_s: float | None = None,

@@ -241,6 +241,9 @@ def test_memory_bounded(reference_design: Design) -> None:
     assert len(acc.trend) <= 2000 and acc.trend.revolutions == acc.summary()["wobble"]["complete_revolutions"]
     rev = np.floor(closed_form(np.arange(120 * 216, dtype=float))["cum"] / (2 * math.pi)).astype(int)
     assert acc.summary()["wobble"]["complete_revolutions"] == len(set(rev.tolist())) - 2  # first, last partial
+    first = acc.summary()["first_revolution"]  # kept although its statistics left the last 50
+    assert acc.revolutions[0].revolution > rev[0]
+    assert first["revolution"] == rev[0] and not first["complete"] and first["samples"] == int((rev == rev[0]).sum())
 
 
 def test_pngs(run: tuple[ReportAccumulator, dict[str, np.ndarray]], tmp_path: Path) -> None:
