@@ -199,3 +199,27 @@ def test_startup_lifts_off_crank_case_and_seats(reference_design):
     assert np.all(run.q_true[i_off + 50:, 0] > run.q_true[i_on, 0] + 5e-6)  # lifted off and stays off
     assert run.p_bc_pa[-1] > run.p_bc_pa[0] * 1.2  # backchamber pressure built up
     assert run.omega_rad_s[0] == 0 and run.omega_rad_s[-1] > 0.75 * TWO_PI * 60
+
+
+def test_rig_motion_starts_settled(reference_design):
+    """A rig at rest has settled: the "measured" motion starts in the static equilibrium under the first sample's
+    loads and stays there while the shaft is at rest with equalised, constant pressures (it used to start at
+    q = 0 and fall and ring by micrometres for ~15 ms); the equilibrium is checked against the KKT conditions."""
+    from orbiter_ros.model.eom import generalized_force, stiffness_matrix
+    from orbiter_ros.model.rig import rig_loads
+
+    s = get_scenario("startup")
+    run = simulate_rig(s, reference_design, duration_s=0.05, ideal_sensors=True)
+    rest = run.t_s < s.speed.t_rest_s
+    assert rest.sum() > 20 and np.all(run.omega_rad_s[rest] == 0.0)
+    q = run.q_true[rest]
+    assert np.abs(q[:, 0] - q[0, 0]).max() < 1e-10  # m (the old start: 7 µm of ringing)
+    assert np.abs(q[:, 1:] - q[0, 1:]).max() < 1e-9  # rad
+    # K q0 = Q(q0-independent forcing) + A^T λ with λ >= 0 on the closed rows only (here: none closed)
+    F, _ = rig_loads(reference_design, run.crank_rad[:1], run.omega_rad_s[:1], np.zeros(1), run.chamber_names,
+                     run.chamber_p_pa[:1], run.p_bc_pa[:1])
+    psi = reference_design.wrap.phi_ie_rad - math.pi / 2 - float(run.crank_rad[0])
+    Q = generalized_force(reference_design, float(F[0, 0]), float(F[0, 1]), float(F[0, 2]), psi, 0.0, 0.0)
+    gaps = build_constraints(reference_design).gaps_m(q[0], psi)
+    assert gaps.min() > 1e-9  # no contact at rest: the equilibrium is the unconstrained one
+    np.testing.assert_allclose(stiffness_matrix(reference_design) @ q[0], Q, rtol=1e-9, atol=1e-9 * np.abs(Q).max())

@@ -672,16 +672,22 @@ def measured_motion(d: Design, s: Scenario, t_s: F64, crank_unwrapped_rad: F64, 
     """The "measured" orbiter motion ``q`` (n, 3): the loads of the true chamber pressures
     (:class:`orbiter_ros.model.loads.LoadModel`, per-chamber input) driving the constrained solver
     (:class:`orbiter_ros.model.solver.OrbiterSolver`) with substeps of at most ``s.max_step_s``
-    (0.1° of crank nominal), from rest in the seated position (``q = 0``) at ``t_s[0]``.
+    (0.1° of crank nominal), at rest at ``t_s[0]`` in the static equilibrium under the first sample's loads,
+    gravity and the orbit's centrifugal force (``orbiter_ros.model.statics``), as the replay's dynamics stage
+    starts: a rig at rest has settled (before: ``q = 0``, from which the "measured" motion fell and rang for
+    ~15 ms, e.g. ``z_o`` −0.3 → −7.6 → −4.4 µm at the start-up bag's start).
 
     Returns ``(q, source)``; ``source`` says which load model produced it.
     """
     from orbiter_ros.model.solver import OrbiterSolver
+    from orbiter_ros.model.statics import static_equilibrium
 
     th = np.mod(crank_unwrapped_rad, TWO_PI)
     F, source = rig_loads(d, th, omega_rad_s, accel_rad_s2, chamber_names, chamber_p_pa, p_bc_pa)
     sol = OrbiterSolver(d, max_step_s=s.max_step_s, step_deg=0.1)
-    sol.reset(float(t_s[0]), float(th[0]), float(omega_rad_s[0]))
+    q0, _ = static_equilibrium(d, sol.constraints, float(th[0]), float(omega_rad_s[0]),
+                               float(F[0, 0]), float(F[0, 1]), float(F[0, 2]))
+    sol.reset(float(t_s[0]), float(th[0]), float(omega_rad_s[0]), q=q0)
     res = sol.advance_many(t_s, th, omega_rad_s, F)
     return np.asarray(res.q, dtype=float), f"OrbiterSolver(max_step_s={s.max_step_s:g}, step_deg=0.1) + {source}"
 
