@@ -118,7 +118,7 @@ def test_bag_case(case: BagCase, corpus: Path) -> None:
 # ------------------------------------------------------------------------------------------------
 # a replay that fails mid-bag keeps everything written so far
 # ------------------------------------------------------------------------------------------------
-def rrd_times(path: Path, entity: str = "/model/wobble/z_o_m") -> np.ndarray:
+def rrd_times(path: Path, entity: str = "/model/wobble/z_o_um") -> np.ndarray:
     """The ``time`` timeline (ns) of one entity's rows in an .rrd (rerun.chunk.RrdReader)."""
     from rerun.chunk import RrdReader
 

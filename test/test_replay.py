@@ -154,7 +154,7 @@ def test_rrd_entity_paths_and_timelines(run: Run, rrd: dict[str, list[Any]]) -> 
     missing = expected - set(rrd)
     assert not missing, f"missing entities {sorted(missing)}"
     st = run.stamps(outputs.STATE_TOPIC)
-    b = rrd["/model/wobble/z_o_m"]
+    b = rrd["/model/wobble/z_o_um"]
     assert np.array_equal(times(b, "time"), st)
     crank = run.values(outputs.STATE_TOPIC, "position")[:, 3]
     cum = np.unwrap(crank)  # starts at the first sample's angle, as the recording's crank timeline
@@ -166,25 +166,28 @@ def test_rrd_values_equal_results_bag(run: Run, rrd: dict[str, list[Any]]) -> No
         v = column(rrd[entity], "Scalars:scalars")
         return v[:, 0] if v.shape[1] == 1 else v
 
+    # the recording in display units (µm, mrad, bar), the results bag in SI
     pos = run.values(outputs.STATE_TOPIC, "position")
-    for k, name in enumerate(("z_o_m", "theta_x_rad", "theta_y_rad")):
-        np.testing.assert_array_equal(sc(f"/model/wobble/{name}"), pos[:, k])
+    for k, (name, si, unit) in enumerate((("z_o_um", "z_o_m", 1e6), ("theta_x_mrad", "theta_x_rad", 1e3),
+                                          ("theta_y_mrad", "theta_y_rad", 1e3))):
+        np.testing.assert_array_equal(sc(f"/model/wobble/{name}"), pos[:, k] * unit)
         np.testing.assert_array_equal(sc(f"/measured/wobble/{name}"),
-                                      run.channel(outputs.WOBBLE_TOPIC, "position", f"measured_{name}"))
-    np.testing.assert_array_equal(sc("/model/wobble/tilt_rad"),
-                                  run.channel(outputs.WOBBLE_TOPIC, "position", "tilt_rad"))
+                                      run.channel(outputs.WOBBLE_TOPIC, "position", f"measured_{si}") * unit)
+    np.testing.assert_array_equal(sc("/model/wobble/tilt_mrad"),
+                                  run.channel(outputs.WOBBLE_TOPIC, "position", "tilt_rad") * 1e3)
     np.testing.assert_array_equal(sc("/error/q"), np.column_stack(
-        [run.channel(outputs.WOBBLE_TOPIC, "position", f"error_{c}") for c in ("z_o_m", "theta_x_rad", "theta_y_rad")]))
+        [run.channel(outputs.WOBBLE_TOPIC, "position", f"error_{c}") for c in ("z_o_m", "theta_x_rad", "theta_y_rad")])
+        * np.array([1e6, 1e3, 1e3]))
     np.testing.assert_array_equal(sc("/contact/force"), run.values(outputs.CONTACT_TOPIC, "effort"))
-    np.testing.assert_array_equal(sc("/contact/min_gap"), run.values(outputs.CONTACT_TOPIC, "position"))
+    np.testing.assert_array_equal(sc("/contact/min_gap_um"), run.values(outputs.CONTACT_TOPIC, "position") * 1e6)
     wrench = np.array([numeric(m) for _, m in run.topics[outputs.LOADS_TOPIC]])
     np.testing.assert_array_equal(sc("/loads/Fz_N"), wrench[:, 2])
     np.testing.assert_array_equal(sc("/loads/Mx_Nm"), wrench[:, 3])
     np.testing.assert_array_equal(sc("/loads/My_Nm"), wrench[:, 4])
     rig_p = np.array([m.position for _, m in run.rig["/rig/pressures"]], dtype=float)
-    np.testing.assert_array_equal(sc("/pressures"), rig_p)
+    np.testing.assert_array_equal(sc("/pressures_bar"), rig_p * 1e-5)
     rig_d = np.array([m.position for _, m in run.rig["/rig/probes"]], dtype=float)
-    np.testing.assert_array_equal(sc("/measured/probes"), rig_d)
+    np.testing.assert_array_equal(sc("/measured/probes_um"), rig_d * 1e6)
     # one text line per contact episode of the results bag's event statuses
     n_status = sum(len(m.status) for _, m in run.topics[outputs.EVENTS_TOPIC])
     assert len(column(rrd["/contact/events"], "TextLog:text")) == n_status > 0

@@ -154,21 +154,24 @@ def test_entity_paths_and_timelines(recording: dict[str, list[Any]]) -> None:
     assert not missing, f"missing entities {sorted(missing)}"
     k = np.arange(N_TOTAL, dtype=float)
     ref = closed_form(k)
-    b = recording["/model/wobble/theta_x_rad"]
+    b = recording["/model/wobble/theta_x_mrad"]
     # time = the acquisition stamps (ns); crank = floor of the unwrapped crank angle in degrees
     assert np.array_equal(times(b, "time"), ref["stamp"])
     assert np.array_equal(times(b, "crank"), np.floor(np.degrees(ref["cum"])).astype(np.int64))
 
 
-@pytest.mark.parametrize(("entity", "key", "col"), [
-    ("/model/wobble/z_o_m", "q", 0), ("/model/wobble/theta_x_rad", "q", 1), ("/model/wobble/theta_y_rad", "q", 2),
-    ("/model/wobble/tilt_rad", "tilt", None), ("/measured/wobble/theta_y_rad", "mq", 2),
-    ("/measured/wobble/z_o_m", "mq", 0), ("/contact/force", "force", slice(None)),
-    ("/contact/min_gap", "gap", slice(None)), ("/pressures", "p", slice(None)),
+@pytest.mark.parametrize(("entity", "key", "col", "unit"), [
+    ("/model/wobble/z_o_um", "q", 0, 1e6), ("/model/wobble/theta_x_mrad", "q", 1, 1e3),
+    ("/model/wobble/theta_y_mrad", "q", 2, 1e3), ("/model/wobble/tilt_mrad", "tilt", None, 1e3),
+    ("/measured/wobble/theta_y_mrad", "mq", 2, 1e3), ("/measured/wobble/z_o_um", "mq", 0, 1e6),
+    ("/contact/force", "force", slice(None), 1.0), ("/contact/min_gap_um", "gap", slice(None), 1e6),
+    ("/pressures_bar", "p", slice(None), 1e-5),
 ])
-def test_scalar_values(recording: dict[str, list[Any]], entity: str, key: str, col: int | slice | None) -> None:
+def test_scalar_values(recording: dict[str, list[Any]], entity: str, key: str, col: int | slice | None,
+                       unit: float) -> None:
+    """The recording's series are the run's values in the display unit the entity names (SI × ``unit``)."""
     ref = closed_form(np.arange(N_TOTAL, dtype=float))[key]
-    want = ref if col is None else ref[:, col]
+    want = (ref if col is None else ref[:, col]) * unit
     got = column(recording[entity], "Scalars:scalars")
     got = got[:, 0] if want.ndim == 1 else got
     np.testing.assert_array_equal(got, want)
@@ -176,7 +179,8 @@ def test_scalar_values(recording: dict[str, list[Any]], entity: str, key: str, c
 
 def test_error_and_loads(recording: dict[str, list[Any]]) -> None:
     ref = closed_form(np.arange(N_TOTAL, dtype=float))
-    np.testing.assert_array_equal(column(recording["/error/q"], "Scalars:scalars"), ref["q"] - ref["mq"])
+    np.testing.assert_array_equal(column(recording["/error/q"], "Scalars:scalars"),
+                                  (ref["q"] - ref["mq"]) * np.array([1e6, 1e3, 1e3]))  # µm, mrad, mrad
     np.testing.assert_array_equal(column(recording["/loads/Fz_N"], "Scalars:scalars")[:, 0], ref["loads"][:, 0])
     np.testing.assert_array_equal(column(recording["/loads/My_Nm"], "Scalars:scalars")[:, 0], ref["loads"][:, 2])
     in_plane = [LOAD_COLUMNS.index(c) for c in ("Fx_N", "Fy_N", "Mz_Nm", "Fr_N", "Ft_N")]
@@ -266,9 +270,9 @@ def test_batched_logging_same_signals(reference_design: Design, recording: dict[
     path = tmp_path / "batched.rrd"
     write_run(reference_design, path, batch_samples=1000)
     got = read_rrd(path)
-    assert len(got["/model/wobble/z_o_m"]) < len(recording["/model/wobble/z_o_m"])  # fewer, larger chunks
-    for entity, comp in (("/model/wobble/z_o_m", "Scalars:scalars"), ("/contact/force", "Scalars:scalars"),
-                         ("/pressures", "Scalars:scalars"), ("/error/q", "Scalars:scalars"),
+    assert len(got["/model/wobble/z_o_um"]) < len(recording["/model/wobble/z_o_um"])  # fewer, larger chunks
+    for entity, comp in (("/model/wobble/z_o_um", "Scalars:scalars"), ("/contact/force", "Scalars:scalars"),
+                         ("/pressures_bar", "Scalars:scalars"), ("/error/q", "Scalars:scalars"),
                          ("/scene/orbiting_scroll", "Transform3D:translation"),
                          ("/scene/orbiting_scroll/contacts/tip", "Points3D:radii"),
                          ("/contact/events", "TextLog:text")):
@@ -283,7 +287,7 @@ def test_no_probes_no_measured(reference_design: Design, tmp_path: Path) -> None
     rec = read_rrd(path)
     assert not any(p.startswith("/measured/wobble") or p.startswith("/error") for p in rec if
                    any("time" in b.schema.names for b in rec[p]))
-    assert "/model/wobble/tilt_rad" in rec
+    assert "/model/wobble/tilt_mrad" in rec
 
 
 def test_decimate(reference_design: Design, tmp_path: Path) -> None:
@@ -292,8 +296,9 @@ def test_decimate(reference_design: Design, tmp_path: Path) -> None:
     rec = read_rrd(path)
     ref = closed_form(np.arange(300, dtype=float))
     keep = np.arange(300) % 7 == 0
-    np.testing.assert_array_equal(times(rec["/model/wobble/z_o_m"], "time"), ref["stamp"][keep])
-    np.testing.assert_array_equal(column(rec["/model/wobble/z_o_m"], "Scalars:scalars")[:, 0], ref["q"][keep, 0])
+    np.testing.assert_array_equal(times(rec["/model/wobble/z_o_um"], "time"), ref["stamp"][keep])
+    np.testing.assert_array_equal(column(rec["/model/wobble/z_o_um"], "Scalars:scalars")[:, 0],
+                                  ref["q"][keep, 0] * 1e6)
 
 
 def test_bad_chunk_lengths(reference_design: Design, tmp_path: Path) -> None:
@@ -331,6 +336,6 @@ def test_interrupted_run_leaves_readable_rrd(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120)
     assert r.returncode == -signal.SIGKILL, r.stderr.decode()[-2000:]
     rec = read_rrd(path)
-    z = column(rec["/model/wobble/z_o_m"], "Scalars:scalars")[:, 0]
-    np.testing.assert_array_equal(z, closed_form(np.arange(800, dtype=float))["q"][:, 0])
+    z = column(rec["/model/wobble/z_o_um"], "Scalars:scalars")[:, 0]
+    np.testing.assert_array_equal(z, closed_form(np.arange(800, dtype=float))["q"][:, 0] * 1e6)
     assert os.path.getsize(path) > 0

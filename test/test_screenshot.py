@@ -84,7 +84,7 @@ def test_headless_screenshot_shows_layout(tmp_path: Path, monkeypatch: pytest.Mo
                         "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     rrd = out / "recording.rrd"
-    last_crank_deg = int(times(read_rrd(rrd)["/model/wobble/z_o_m"], "crank").max())
+    last_crank_deg = int(times(read_rrd(rrd)["/model/wobble/z_o_um"], "crank").max())
     if not os.environ.get("XDG_RUNTIME_DIR"):
         monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))  # the viewer warns without one
     viewer = ViewerClient.spawn(headless=True, port=_free_port(), hide_welcome_screen=True,
@@ -107,8 +107,8 @@ def test_headless_screenshot_shows_layout(tmp_path: Path, monkeypatch: pytest.Mo
         shot = tmp_path / "screenshot.png"
         viewer.save_screenshot(str(shot))
         # each data view, shot alone, has content (not one flat colour)
-        for n in ("Model tilt trajectory θx–θy (mrad)", "Model z_o (m)", "Contact force per family (N)",
-                  "Pressures (Pa abs)", scene_view_name(500.0)):
+        for n in ("Model tilt trajectory θx–θy (mrad)", "Model z_o (µm)", "Contact force per family (N)",
+                  "Pressures (bar abs)", scene_view_name(500.0)):
             p = tmp_path / f"view_{abs(hash(n))}.png"
             viewer.save_screenshot(str(p), view_id=names[n].view_id)
             v = _image(p).reshape(-1, 3)

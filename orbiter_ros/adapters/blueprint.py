@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from orbiter_ros.adapters.rerun_log import COORD_ENTITIES, PRESSURE_ENTITY, TILT_ENTITY
 from orbiter_ros.model.design import Design
 
 #: crank degrees shown in the time-series views, up to the cursor (two revolutions)
@@ -23,10 +24,10 @@ WINDOW_DEG = 720
 
 #: names of the views (stable: the screenshot test looks them up)
 VIEW_NAMES = (
-    "Model tilt trajectory θx–θy (mrad)", "Model tilt |θ| (rad)", "Model z_o (m)",
-    "Measured tilt trajectory θx–θy (mrad)", "Measured tilt |θ| (rad)", "Measured z_o (m)",
+    "Model tilt trajectory θx–θy (mrad)", "Model tilt |θ| (mrad)", "Model z_o (µm)",
+    "Measured tilt trajectory θx–θy (mrad)", "Measured tilt |θ| (mrad)", "Measured z_o (µm)",
     "Contact force per family (N)", "Contact events", "Axial force F_z (N)", "Tilting moments M_x, M_y (N m)",
-    "Pressures (Pa abs)",
+    "Pressures (bar abs)",
 )
 
 
@@ -52,8 +53,8 @@ def make_blueprint(design: Design, *, exaggeration: float = 500.0) -> Any:
         return rrb.Vertical(
             rrb.Spatial2DView(name=f"{title} tilt trajectory θx–θy (mrad)", origin=f"/{src}/tilt_trajectory",
                               time_ranges=[last_rev]),
-            series(f"{title} tilt |θ| (rad)", f"/{src}/wobble/tilt_rad"),
-            series(f"{title} z_o (m)", f"/{src}/wobble/z_o_m"),
+            series(f"{title} tilt |θ| (mrad)", f"/{src}/wobble/{TILT_ENTITY}"),
+            series(f"{title} z_o (µm)", f"/{src}/wobble/{COORD_ENTITIES[0]}"),
             row_shares=[2, 1, 1], name=f"{title} wobble")
 
     top = rrb.Horizontal(
@@ -68,7 +69,7 @@ def make_blueprint(design: Design, *, exaggeration: float = 500.0) -> Any:
                      rrb.TextLogView(name="Contact events", origin="/contact/events"), row_shares=[3, 2]),
         rrb.Vertical(series("Axial force F_z (N)", "/loads/Fz_N"),
                      series("Tilting moments M_x, M_y (N m)", ["/loads/Mx_Nm", "/loads/My_Nm"])),
-        series("Pressures (Pa abs)", "/pressures/**"),
+        series("Pressures (bar abs)", f"/{PRESSURE_ENTITY}/**"),
         column_shares=[1.2, 1, 1])
     return rrb.Blueprint(
         rrb.Vertical(top, bottom, row_shares=[3, 2]),

@@ -17,28 +17,30 @@ Timelines
   turns. 1° resolution suffices: the rig samples every 20° at 60 Hz; at lower speeds several
   samples share a degree and are all kept (rows at the same index).
 
-Entities (stable; SI units, the unit in each name)
---------------------------------------------------
+Entities (stable; the unit in each name)
+----------------------------------------
 Scalars entities with several series hold one *instance* per series, in a fixed order, named
 in the legend by a static ``SeriesLines`` (one row per sample instead of one per series: the
-logging cost is per row). :func:`entity_paths` lists them.
+logging cost is per row). :func:`entity_paths` lists them. The recording is for looking at, so
+its small quantities are in display units (µm, mrad, bar: a Rerun plot does not scale its axis,
+and in SI its ticks read ``0.000 001``); the results bag and ``summary.json`` are in SI.
 
-- ``model/wobble/{tilt_rad,z_o_m,theta_x_rad,theta_y_rad}``: model tilt magnitude, axial
+- ``model/wobble/{tilt_mrad,z_o_um,theta_x_mrad,theta_y_mrad}``: model tilt magnitude, axial
   displacement and tilts (one series each).
-- ``measured/wobble/{tilt_rad,z_o_m,theta_x_rad,theta_y_rad}``: the same from the proximity
+- ``measured/wobble/{tilt_mrad,z_o_um,theta_x_mrad,theta_y_mrad}``: the same from the proximity
   probes (only when they are recorded); ``error/q``: model − measured, instances
-  ``(z_o_m, theta_x_rad, theta_y_rad)``; ``measured/probes``: raw probe displacements (m), one
-  instance per probe channel.
+  ``(z_o_um, theta_x_mrad, theta_y_mrad)``; ``measured/probes_um``: raw probe displacements (µm),
+  one instance per probe channel.
 - ``model/tilt_trajectory``: LineStrips2D of ``(θx, −θy)`` in **mrad** over the last full
   revolution, logged when a revolution completes (``−θy`` because Rerun's 2D view draws +y
   downwards: on screen +θy points up); ``model/tilt_trajectory/current``: Points2D, the current
   ``(θx, −θy)`` (mrad) every sample; ``measured/tilt_trajectory[/current]``: from the probes.
 - ``contact/force``: resultant normal force (N), one instance per family in ``FAMILIES`` order;
-  ``contact/min_gap``: smallest gap (m), same instances; ``contact/events``: TextLog, one line
+  ``contact/min_gap_um``: smallest gap (µm), same instances; ``contact/events``: TextLog, one line
   per finished contact episode, at its release.
 - ``loads/{Fz_N,Mx_Nm,My_Nm}``: the forcing functions about ``O_o``; ``loads/in_plane``:
   instances ``(Fx_N, Fy_N, Mz_Nm, Fr_N, Ft_N)``.
-- ``pressures``: rig pressure channels (Pa abs), one instance per channel (``RigChunk.pressure_names``).
+- ``pressures_bar``: rig pressure channels (bar abs), one instance per channel (``RigChunk.pressure_names``).
 - ``scene/fixed_scroll``: LineStrips3D (static), the fixed wrap in the fixed frame (m);
   ``scene/fixed_contacts/tip``: the fixed wrap's tip contact points (static positions).
 - ``scene/orbiting_scroll``: LineStrips3D (static, orbiter frame) + a Transform3D per sample:
@@ -84,7 +86,21 @@ from orbiter_ros.report import CrankCounter
 
 F64 = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
-COORD_ENTITIES = ("z_o_m", "theta_x_rad", "theta_y_rad")
+COORD_ENTITIES = ("z_o_um", "theta_x_mrad", "theta_y_mrad")
+"""The recording's wobble series (``model/wobble/...``, ``measured/wobble/...``, the instances of ``error/q``): the
+state ``q = (z_o, θx, θy)`` in display units, µm and mrad (:data:`COORD_SCALE` times the SI values; the results
+bag and ``summary.json`` stay in SI). Rerun's plots do not scale an axis: in metres and radians their ticks read
+``0.000 001`` and ``0.0002``."""
+COORD_SCALE = (1e6, 1e3, 1e3)
+"""Display unit per SI unit of :data:`COORD_ENTITIES`: µm per m, mrad per rad."""
+TILT_ENTITY = "tilt_mrad"
+"""The tilt magnitude ``|θ|`` series under ``model/wobble`` and ``measured/wobble``, in mrad (as the 2D trajectory)."""
+GAP_ENTITY = "contact/min_gap_um"
+"""Smallest gap per contact family, µm."""
+PRESSURE_ENTITY = "pressures_bar"
+"""The rig's pressure channels, bar (absolute; 1 bar = 1e5 Pa)."""
+PROBE_ENTITY = "measured/probes_um"
+"""The proximity probes' readings, µm."""
 _MAIN_LOADS = [LOAD_COLUMNS.index(c) for c in ("Fz_N", "Mx_Nm", "My_Nm")]
 _IN_PLANE_LOADS = [k for k in range(len(LOAD_COLUMNS)) if k not in _MAIN_LOADS]
 
@@ -353,7 +369,7 @@ class RerunLogger:
                 self._contact_paths.append((f, path))
         # series styles (names of multi-instance entities are per instance)
         for src, color in (("model", MODEL_COLOR), ("measured", MEASURED_COLOR)):
-            for name in ("tilt_rad", *COORD_ENTITIES):
+            for name in (TILT_ENTITY, *COORD_ENTITIES):
                 rec.log(f"{src}/wobble/{name}", rr.SeriesLines(colors=[color], names=[f"{src} {name}"]), static=True)
             # colours only: static strips/positions would hide the temporal ones
             rec.log(f"{src}/tilt_trajectory", rr.LineStrips2D.from_fields(colors=[color], radii=[-1.5]), static=True)
@@ -362,16 +378,16 @@ class RerunLogger:
         rec.log("error/q", rr.SeriesLines(names=[f"error {c}" for c in COORD_ENTITIES]), static=True)
         fam_colors = [FAMILY_COLORS[f] for f in FAMILIES]
         rec.log("contact/force", rr.SeriesLines(colors=fam_colors, names=list(FAMILIES)), static=True)
-        rec.log("contact/min_gap", rr.SeriesLines(colors=fam_colors, names=list(FAMILIES)), static=True)
+        rec.log(GAP_ENTITY, rr.SeriesLines(colors=fam_colors, names=list(FAMILIES)), static=True)
         for k in _MAIN_LOADS:
             rec.log(f"loads/{LOAD_COLUMNS[k]}", rr.SeriesLines(names=[LOAD_COLUMNS[k]]), static=True)
         rec.log("loads/in_plane", rr.SeriesLines(names=[LOAD_COLUMNS[k] for k in _IN_PLANE_LOADS]), static=True)
         if pressure_names:
-            self._check_names("pressures", pressure_names)
-            rec.log("pressures", rr.SeriesLines(names=list(pressure_names)), static=True)
+            self._check_names(PRESSURE_ENTITY, pressure_names)
+            rec.log(PRESSURE_ENTITY, rr.SeriesLines(names=list(pressure_names)), static=True)
         if probe_names:
-            self._check_names("measured/probes", probe_names)
-            rec.log("measured/probes", rr.SeriesLines(names=list(probe_names)), static=True)
+            self._check_names(PROBE_ENTITY, probe_names)
+            rec.log(PROBE_ENTITY, rr.SeriesLines(names=list(probe_names)), static=True)
 
     # ------------------------------------------------------------------ per chunk
     def _check_names(self, entity: str, names: Sequence[str]) -> None:
@@ -392,9 +408,9 @@ class RerunLogger:
             if c is not None and len(c) != n:
                 raise InputDataError(f"rerun: {name} chunk has {len(c)} samples, the state chunk {n}")
         if rig is not None:
-            self._check_names("pressures", rig.pressure_names)
+            self._check_names(PRESSURE_ENTITY, rig.pressure_names)
             if rig.probes_m is not None:
-                self._check_names("measured/probes", rig.probe_names)
+                self._check_names(PROBE_ENTITY, rig.probe_names)
         if n == 0:
             self.log_events(monitor.events)
             return
@@ -445,30 +461,32 @@ class RerunLogger:
         cols = _Columns(stamp, crank_deg)
         q = np.asarray(state.q, dtype=np.float64)
         sc = cols.scalars
-        sc("model/wobble/tilt_rad", np.asarray(monitor.tilt_rad, dtype=np.float64))
+        scale = np.asarray(COORD_SCALE)
+        sc(f"model/wobble/{TILT_ENTITY}", np.asarray(monitor.tilt_rad, dtype=np.float64) * 1e3)
         for k, name in enumerate(COORD_ENTITIES):
-            sc(f"model/wobble/{name}", q[:, k])
+            sc(f"model/wobble/{name}", q[:, k] * scale[k])
         self._trajectory("model", cols, cum, stamp, q)
         if monitor.measured_q is not None:
             mq = np.asarray(monitor.measured_q, dtype=np.float64)
-            sc("measured/wobble/tilt_rad", np.hypot(mq[:, 1], mq[:, 2]))
+            sc(f"measured/wobble/{TILT_ENTITY}", np.hypot(mq[:, 1], mq[:, 2]) * 1e3)
             for k, name in enumerate(COORD_ENTITIES):
-                sc(f"measured/wobble/{name}", mq[:, k])
-            sc("error/q", np.asarray(monitor.error_q if monitor.error_q is not None else q - mq, dtype=np.float64))
+                sc(f"measured/wobble/{name}", mq[:, k] * scale[k])
+            err = np.asarray(monitor.error_q if monitor.error_q is not None else q - mq, dtype=np.float64)
+            sc("error/q", err * scale[None, :])
             self._trajectory("measured", cols, cum, stamp, mq)
         sc("contact/force", np.asarray(state.contact_force_N, dtype=np.float64))
-        sc("contact/min_gap", np.asarray(state.min_gap_m, dtype=np.float64))
+        sc(GAP_ENTITY, np.asarray(state.min_gap_m, dtype=np.float64) * 1e6)
         if loads is not None:
             vals = np.asarray(loads.values, dtype=np.float64)
             for k in _MAIN_LOADS:
                 sc(f"loads/{LOAD_COLUMNS[k]}", vals[:, k])
             sc("loads/in_plane", vals[:, _IN_PLANE_LOADS])
         if rig is not None:
-            self._check_names("pressures", rig.pressure_names)
-            sc("pressures", np.asarray(rig.pressures_pa, dtype=np.float64))
+            self._check_names(PRESSURE_ENTITY, rig.pressure_names)
+            sc(PRESSURE_ENTITY, np.asarray(rig.pressures_pa, dtype=np.float64) * 1e-5)
             if rig.probes_m is not None:
-                self._check_names("measured/probes", rig.probe_names)
-                sc("measured/probes", np.asarray(rig.probes_m, dtype=np.float64))
+                self._check_names(PROBE_ENTITY, rig.probe_names)
+                sc(PROBE_ENTITY, np.asarray(rig.probes_m, dtype=np.float64) * 1e6)
         # 3D: orbiter pose per sample
         cx, cy = orbit_centre_m(self.design, state.crank_rad)
         cols.add("scene/orbiting_scroll", rr.Transform3D.columns(
@@ -605,22 +623,24 @@ def entity_paths(measured: bool = False, probes: bool = False, rig: bool = True,
     """The per-sample scalar entities :meth:`RerunLogger.log_chunk` writes -> instance names.
 
     Single-series entities have one instance named after the entity's last part; the packed ones
-    (``contact/force``, ``contact/min_gap``, ``loads/in_plane``, ``error/q``) list their instances
-    (``pressures`` and ``measured/probes`` are named by the rig's channels and given as ``()``).
+    (``contact/force``, ``contact/min_gap_um``, ``loads/in_plane``, ``error/q``) list their instances
+    (``pressures_bar`` and ``measured/probes_um`` are named by the rig's channels and given as ``()``).
+    Units: the last part of the path says it (wobble in µm and mrad, :data:`COORD_ENTITIES`; ``error/q`` as the
+    wobble; the contact force and loads in N and N·m; pressures in bar).
     """
-    out: dict[str, tuple[str, ...]] = {"model/wobble/tilt_rad": ("tilt_rad",)}
+    out: dict[str, tuple[str, ...]] = {f"model/wobble/{TILT_ENTITY}": (TILT_ENTITY,)}
     out.update({f"model/wobble/{c}": (c,) for c in COORD_ENTITIES})
     if measured:
-        out["measured/wobble/tilt_rad"] = ("tilt_rad",)
+        out[f"measured/wobble/{TILT_ENTITY}"] = (TILT_ENTITY,)
         out.update({f"measured/wobble/{c}": (c,) for c in COORD_ENTITIES})
         out["error/q"] = COORD_ENTITIES
     out["contact/force"] = FAMILIES
-    out["contact/min_gap"] = FAMILIES
+    out[GAP_ENTITY] = FAMILIES
     if loads:
         out.update({f"loads/{LOAD_COLUMNS[k]}": (LOAD_COLUMNS[k],) for k in _MAIN_LOADS})
         out["loads/in_plane"] = tuple(LOAD_COLUMNS[k] for k in _IN_PLANE_LOADS)
     if rig:
-        out["pressures"] = ()
+        out[PRESSURE_ENTITY] = ()
     if probes:
-        out["measured/probes"] = ()
+        out[PROBE_ENTITY] = ()
     return out
