@@ -34,7 +34,8 @@ typical session:
   orbiter replay                      replay a bundled rig bag through the model -> out/replay/
   orbiter replay BAG --spawn          ... your own bag, watched live in a Rerun viewer
 
-Units are SI throughout (m, rad, N, N m, Pa, s). Frames and sign conventions: docs/model.md.
+Units are SI throughout (m, rad, N, N m, Pa, s), except in the Rerun recording, which shows µm, mrad
+and bar (named in its entity paths, e.g. model/wobble/z_o_um). Frames and sign conventions: docs/model.md.
 """
 
 
