@@ -65,6 +65,9 @@ class ReplayOptions:
     connect_url: str | None = None
     report: bool = True
     results_bag: bool = True
+    rrd_every: int = 1
+    """The Rerun recording (and viewer) gets every ``rrd_every``-th sample of the per-sample signals (run-wide sample
+    index ``% rrd_every == 0``); contact-state changes and events are logged exactly (``RerunLogger.decimate``)."""
     chunk_samples: int = 512
     """Samples per chunk through the pipeline (memory and the output latency scale with it)."""
     threaded: bool = True
@@ -476,7 +479,7 @@ def _start_rerun(design: Design, opts: ReplayOptions, pressure_names: tuple[str,
         return None
     from orbiter_ros.adapters.rerun_log import RerunLogger
 
-    lg = RerunLogger(design, batch_samples=RERUN_BATCH_SAMPLES)
+    lg = RerunLogger(design, batch_samples=RERUN_BATCH_SAMPLES, decimate=opts.rrd_every)
     lg.start(path=opts.out_dir / "recording.rrd" if opts.rrd else None, spawn=opts.spawn,
              connect_url=opts.connect_url)
     lg.log_static(pressure_names, probe_names)

@@ -161,6 +161,25 @@ def test_rrd_entity_paths_and_timelines(run: Run, rrd: dict[str, list[Any]]) -> 
     assert np.array_equal(times(b, "crank"), np.floor(np.degrees(cum)).astype(np.int64))
 
 
+def test_rrd_every_n(tmp_path: Path) -> None:
+    """``--rrd-every 4``: the recording holds every 4th sample (run-wide index) of the results bag's values, with
+    their stamps; the contact events stay complete; the results bag keeps every sample."""
+    out = tmp_path / "every"
+    r = orbiter("replay", str(BAG), "--out", str(out), "--quiet", "--max-samples", "600", "--rrd-every", "4")
+    assert r.returncode == 0, r.stderr[-3000:]
+    run = Run(out, BAG)
+    rrd = read_rrd(out / "recording.rrd")
+    z = run.values(outputs.STATE_TOPIC, "position")[:, 0]
+    assert len(z) == 600
+    got = column(rrd["/model/wobble/z_o_um"], "Scalars:scalars")[:, 0]
+    np.testing.assert_array_equal(got, z[::4] * 1e6)
+    np.testing.assert_array_equal(times(rrd["/model/wobble/z_o_um"], "time"), run.stamps(outputs.STATE_TOPIC)[::4])
+    n_status = sum(len(m.status) for _, m in run.topics[outputs.EVENTS_TOPIC])
+    assert len(column(rrd["/contact/events"], "TextLog:text")) == n_status > 0
+    bad = orbiter("replay", str(BAG), "--out", str(tmp_path / "bad"), "--quiet", "--rrd-every", "0")
+    assert bad.returncode != 0 and "--rrd-every must be >= 1" in bad.stderr and "Traceback" not in bad.stderr
+
+
 def test_rrd_values_equal_results_bag(run: Run, rrd: dict[str, list[Any]]) -> None:
     def sc(entity: str) -> np.ndarray:
         v = column(rrd[entity], "Scalars:scalars")

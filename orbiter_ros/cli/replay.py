@@ -42,6 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     g.add_argument("--spawn", action="store_true", help="also stream to a newly spawned Rerun viewer")
     g.add_argument("--connect", metavar="URL", default=None, help="also stream to a running Rerun viewer at URL")
     p.add_argument("--no-rrd", action="store_true", help="do not write recording.rrd")
+    p.add_argument("--rrd-every", type=int, default=1, metavar="N",
+                   help="Rerun recording/viewer: every N-th sample of the per-sample signals (contact changes and "
+                        "events stay exact; the results bag and report keep every sample). An hour of rig data "
+                        "is ~2.6 GB of .rrd at N=1; N=4 still draws 4-5 points per revolution at 60 Hz and 1080 Hz "
+                        "sampling, so it suits long bags watched for trends (default 1)")
     p.add_argument("--scheme", choices=("stabilised", "paper"), default=None,
                    help="time-integration scheme (default: the design's, normally 'stabilised')")
     p.add_argument("--max-samples", type=int, default=0, help="stop after N samples (0 = whole bag)")
@@ -56,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
     from orbiter_ros.replay import ReplayOptions, replay
     from orbiter_ros.report import PLOT_FILES
 
+    if args.rrd_every < 1:
+        raise OrbiterError(f"--rrd-every must be >= 1, got {args.rrd_every}")
     design = load_design(args.config)
     bag = Path(args.bag) if args.bag else default_bag()
     out = Path(args.out) if args.out else Path("out") / "replay" / bag.name
@@ -71,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
             elif t.exists():
                 t.unlink()
     opts = ReplayOptions(out_dir=out, rrd=not args.no_rrd, spawn=args.spawn, connect_url=args.connect,
-                         scheme=args.scheme, max_samples=args.max_samples, progress=not args.quiet)
+                         scheme=args.scheme, max_samples=args.max_samples, progress=not args.quiet,
+                         rrd_every=args.rrd_every)
     s = replay(bag, design, opts)
     status = f"INTERRUPTED by {s['stopped_by']} after" if s["interrupted"] else "replayed"
     print(f"{status} {s['samples']} samples ({s['duration_s']:.3f} s of rig data) of {bag} in "
