@@ -146,11 +146,13 @@ def node_stats(suite: Suite) -> dict[str, Any]:
 def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "", window: int = 200,
                domain_id: int | None = None, record: bool = True, timeout_s: float = 1800.0,
                extra_replay_params: dict[str, Any] | None = None,
-               node_params: dict[str, Any] | None = None, composed: bool = False) -> dict[str, Any]:
+               node_params: dict[str, Any] | None = None, composed: bool = False,
+               monitor_params: dict[str, Any] | None = None) -> dict[str, Any]:
     """Start the suite, replay ``bag`` through it, stop it; returns the replayer's summary.
 
     The results bag goes to ``out_dir/results`` (when ``record``), node logs to ``out_dir/logs``.
-    ``composed``: the three processing nodes in one process (``orbiter_ros.nodes.composed``).
+    ``composed``: the three processing nodes in one process (``orbiter_ros.nodes.composed``). ``node_params`` go
+    to every processing node, ``monitor_params`` to the monitor only (e.g. ``{"rerun": "live.rrd"}``).
     """
     from orbiter_ros.adapters.bag import bag_summary
     from orbiter_ros.contract import PROBES_TOPIC
@@ -161,7 +163,8 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     if record and results.exists():
         raise OrbiterError(f"{results} exists already; not overwriting (choose another --out)")
     suite = start_nodes(out_dir / "logs", design_file, PROBES_TOPIC in summ.topics, domain_id,
-                        node_params=node_params, nodes=("composed",) if composed else NODES)
+                        monitor_params=monitor_params, node_params=node_params,
+                        nodes=("composed",) if composed else NODES)
     summary_file = out_dir / "suite_summary.json"
     params: dict[str, Any] = {"bag": str(bag), "rate": rate, "window": window, "summary_file": str(summary_file),
                               "record": str(results) if record else ""}

@@ -45,12 +45,13 @@ from orbiter_ros.records import FAMILIES, ContactEvent, StateChunk
 class LiveRerun:
     """A node's samples to Rerun, gathered ``every`` samples per logging call (Rerun's cost is per call)."""
 
-    def __init__(self, design: Any, target: str, probe_names: tuple[str, ...], every: int = 54) -> None:
+    def __init__(self, design: Any, target: str, probe_names: tuple[str, ...], every: int = 54,
+                 decimate: int = 1) -> None:
         from pathlib import Path
 
         from orbiter_ros.adapters.rerun_log import RerunLogger
 
-        self.log = RerunLogger(design, application_id="orbiter_ros_monitor", batch_samples=every)
+        self.log = RerunLogger(design, application_id="orbiter_ros_monitor", batch_samples=every, decimate=decimate)
         if target == "spawn":
             self.log.start(spawn=True)
         elif target == "connect":
@@ -82,6 +83,12 @@ class Monitor(SampleNode):
         self.declare_parameter("rerun", "", ParameterDescriptor(
             description="Rerun logging: '' (off), 'spawn' (start a viewer), 'connect' (default viewer URL), "
             "'connect:URL', or a path ending in .rrd", read_only=True))
+        from rcl_interfaces.msg import IntegerRange
+
+        self.declare_parameter("rerun_every_n", 1, ParameterDescriptor(
+            description="Rerun: every N-th sample of the per-sample signals (contact changes and events exact; the "
+            "published topics keep every sample)", read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=1000)]))
         self.declare_parameter("inputs", "block", ParameterDescriptor(
             description="'block': the dynamics node's samples in blocks on /orbiter/_dynamics_block (the suite: "
             "fewer messages), and the outputs of each sample in blocks on /orbiter/_record for bag_replay's results "
@@ -116,7 +123,7 @@ class Monitor(SampleNode):
         self.rerun: LiveRerun | None = None
         target = str(self.get_parameter("rerun").value)
         if target:
-            self.rerun = LiveRerun(self.design, target, probes)
+            self.rerun = LiveRerun(self.design, target, probes, decimate=int(self.get_parameter("rerun_every_n").value))
 
     def _on_block(self, raw: bytes) -> None:
         """A block from dynamics: each sample's (loads, state, contact, timing) is this sample's input 0."""
