@@ -125,3 +125,27 @@ def test_events_match(runs: dict) -> None:
 def test_summary_is_json(runs: dict) -> None:
     json.dumps(runs["ros"])
     assert runs["ros"]["realtime_factor"] > 0
+
+
+def test_orbiter_suite_cli_live_rerun_log(tmp_path: Path) -> None:
+    """``orbiter suite --composed --rrd FILE --rrd-every 5``: the composed nodes' monitor writes the Rerun log, every
+    5th sample of the bag (its stamps), the suite still lossless; a bad --rrd is a clean error."""
+    import os
+    import subprocess
+    import sys
+
+    from test_rerun import read_rrd, times
+
+    bag = bundled_bags_dir() / BAG
+    live = tmp_path / "live.rrd"
+    env = {**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(7))}
+    r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--out", str(tmp_path / "s"),
+                        "--no-record", "--composed", "--rrd", str(live), "--rrd-every", "5"],
+                       capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert json.loads(r.stdout)["messages_lost"] == 0
+    crank = np.array([stamp(m) for _, m in read_topics(bag)["/rig/crank"]], dtype=np.int64)
+    np.testing.assert_array_equal(times(read_rrd(live)["/model/wobble/z_o_um"], "time"), crank[::5])
+    bad = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--rrd", str(tmp_path / "x.txt")],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert bad.returncode != 0 and "ends in .rrd" in bad.stderr and "Traceback" not in bad.stderr

@@ -18,6 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  orbiter suite                         # bundled bag, as fast as lossless allows\n"
         "  orbiter suite BAG --rate 1.0          # real time\n"
+        "  orbiter suite BAG --spawn             # watch the monitor's model vs measured wobble live in Rerun\n"
+        "  orbiter suite BAG --rrd-every 4 --connect rerun+http://HOST:9876/proxy   # a viewer elsewhere\n"
         "  ROS_DOMAIN_ID=7 orbiter suite BAG     # on another ROS domain\n\n"
         "The nodes also run on their own: pressure_ingest, dynamics, monitor, bag_replay (console scripts,\n"
         "parameters with --ros-args -p NAME:=VALUE or --params-file config/nodes.yaml).",
@@ -29,6 +31,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="playback rate factor: 1.0 real time, 0 = as fast as lossless lock-step allows (default)")
     p.add_argument("--window", type=int, default=200, help="samples in flight for flow control (default 200)")
     p.add_argument("--no-record", action="store_true", help="do not write the results bag")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--spawn", action="store_true",
+                   help="the monitor node logs to a newly spawned Rerun viewer (the offline recording's layout)")
+    g.add_argument("--connect", metavar="URL", default=None, help="... to a running Rerun viewer at URL")
+    g.add_argument("--rrd", metavar="FILE", default=None, help="... to a Rerun recording FILE (.rrd)")
+    p.add_argument("--rrd-every", type=int, default=1, metavar="N",
+                   help="the monitor's Rerun log: every N-th sample of the per-sample signals (events exact; the "
+                   "topics and results bag keep every sample; default 1)")
     p.add_argument("--composed", action="store_true",
                    help="run pressure_ingest, dynamics and monitor as three nodes in ONE process (component-"
                    "container style: less CPU on a small machine); default: three processes")
@@ -36,11 +46,19 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
+    from orbiter_ros.errors import OrbiterError
     from orbiter_ros.suite import run_replay
 
+    if args.rrd_every < 1:
+        raise OrbiterError(f"--rrd-every must be >= 1, got {args.rrd_every}")
+    if args.rrd is not None and not args.rrd.endswith(".rrd"):
+        raise OrbiterError(f"--rrd: a Rerun recording file name ends in .rrd, got {args.rrd!r}")
+    target = "spawn" if args.spawn else f"connect:{args.connect}" if args.connect else \
+        str(Path(args.rrd).resolve()) if args.rrd else ""
     bag = Path(args.bag) if args.bag else default_bag()
     out = Path(args.out) if args.out else Path("out") / "suite" / bag.name
     summary = run_replay(bag, out, rate=args.rate, design_file=args.config or "", window=args.window,
-                         record=not args.no_record, composed=args.composed)
+                         record=not args.no_record, composed=args.composed,
+                         monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None)
     print(json.dumps(summary, indent=2))
     return 0 if summary["messages_lost"] == 0 else 1
