@@ -25,6 +25,7 @@ monitor:
     use_probes: true           # pair samples with /rig/probes and publish the measured wobble
     rerun: ""                  # "" off | spawn | connect | connect:URL | path/to/file.rrd
     rerun_every_n: 1           # Rerun: every N-th sample of the per-sample signals (events, contact changes exact)
+    rerun_pressures_topic: /rig/pressures   # with rerun: the rig pressures for the pressure view ("" none)
     event_threshold_N: 0.001   # a contact family is "in contact" above this resultant force (N)
     inputs: block              # block (from dynamics, and outputs to bag_replay in blocks) | topics (/orbiter/state, /orbiter/contact)
     queue_depth: 5000

@@ -155,9 +155,13 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     to every processing node, ``monitor_params`` to the monitor only (e.g. ``{"rerun": "live.rrd"}``).
     """
     from orbiter_ros.adapters.bag import bag_summary
-    from orbiter_ros.contract import PROBES_TOPIC
+    from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
 
     summ = bag_summary(bag)
+    if monitor_params and monitor_params.get("rerun") and "rerun_pressures_topic" not in monitor_params:
+        # the monitor's Rerun log shows the pressures the bag has (pairing with an absent topic would stall it)
+        p_topic = next((t for t in (PRESSURES_TOPIC, CHAMBER_PRESSURES_TOPIC) if t in summ.topics), "")
+        monitor_params = {**monitor_params, "rerun_pressures_topic": p_topic}
     out_dir.mkdir(parents=True, exist_ok=True)
     results = out_dir / "results"
     if record and results.exists():

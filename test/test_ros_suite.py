@@ -29,7 +29,7 @@ COMPARED = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, out
 @pytest.fixture(scope="module")
 def offline(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, object]]:
     base = tmp_path_factory.mktemp("offline")
-    off = replay(bundled_bags_dir() / BAG, load_design(), ReplayOptions(out_dir=base, rrd=False, report=False,
+    off = replay(bundled_bags_dir() / BAG, load_design(), ReplayOptions(out_dir=base, rrd=True, report=False,
                                                                          progress=False))
     return base, off
 
@@ -41,13 +41,13 @@ def runs(request: pytest.FixtureRequest, offline: tuple[Path, dict[str, object]]
     base = tmp_path_factory.mktemp("suite")
     off_dir, off = offline
     topics = request.param == "topics"
-    live = base / "monitor.rrd"  # the monitor's live Rerun log (the block run: every 3rd sample)
+    live = base / "monitor.rrd"  # the monitor's live Rerun log (every 3rd sample)
     ros = run_replay(bag, base / "ros", domain_id=isolated_domain(1 if topics else 0),
                      node_params={"inputs": "topics"} if topics else None,
                      extra_replay_params={"record_source": "topics"} if topics else None,
-                     monitor_params=None if topics else {"rerun": str(live), "rerun_every_n": 3})
+                     monitor_params={"rerun": str(live), "rerun_every_n": 3})
     return {"bag": bag, "offline": off, "ros": ros, "off_bag": off_dir / "results",
-            "ros_bag": base / "ros" / "results", "live_rrd": None if topics else live}
+            "ros_bag": base / "ros" / "results", "live_rrd": live}
 
 
 def test_lossless_and_nodes_alive(runs: dict) -> None:
@@ -79,27 +79,27 @@ def test_ros_outputs_identical_to_offline(runs: dict) -> None:
             assert list(ma[0][1].name) == list(mb[0][1].name)
 
 
-@pytest.mark.parametrize("runs", ["block"], indirect=True)  # the live Rerun log is written in the block run
-def test_monitor_logs_the_recording_layout_live(runs: dict) -> None:
-    """The monitor node's Rerun log (``rerun:=monitor.rrd``, ``rerun_every_n:=3``) has the offline recording's
-    entities for what the monitor sees (no rig pressures or loads) and holds every 3rd sample of the offline
-    results, in the recording's display units (µm, mrad)."""
+def test_monitor_logs_the_recording_layout_live(runs: dict, offline: tuple[Path, dict[str, object]]) -> None:
+    """The monitor node's Rerun log (``rerun:=monitor.rrd``, ``rerun_every_n:=3``) is the offline recording's
+    layout, every 3rd sample: the same entities (pressures and forcing functions included: from the dynamics
+    blocks, or with ``inputs:=topics`` from /orbiter/loads) and, entity by entity,
+    every 3rd row of the offline ``recording.rrd`` (its stamps; values to 1e-12 of their scale: ROS and offline give
+    the same numbers), and an events line per episode the monitor published."""
     from test_rerun import column, read_rrd, times
 
     from orbiter_ros.adapters.rerun_log import entity_paths
 
     rec = read_rrd(runs["live_rrd"])
-    expected = {"/" + p for p in entity_paths(measured=True, rig=False, loads=False)}
-    expected |= {"/model/tilt_trajectory", "/measured/tilt_trajectory", "/contact/events", "/scene/orbiting_scroll"}
-    assert not expected - set(rec), sorted(expected - set(rec))
-    off = read_topics(runs["off_bag"])
-    q = np.array([np.asarray(m.position, dtype=float) for _, m in off[outputs.STATE_TOPIC]])
-    st = np.array([stamp(m) for _, m in off[outputs.STATE_TOPIC]])
-    np.testing.assert_array_equal(times(rec["/model/wobble/z_o_um"], "time"), st[::3])
-    np.testing.assert_allclose(column(rec["/model/wobble/z_o_um"], "Scalars:scalars")[:, 0], q[::3, 0] * 1e6,
-                               rtol=1e-12, atol=1e-12 * np.abs(q[:, 0]).max() * 1e6)
-    np.testing.assert_allclose(column(rec["/model/wobble/theta_y_mrad"], "Scalars:scalars")[:, 0], q[::3, 2] * 1e3,
-                               rtol=1e-12, atol=1e-12 * np.abs(q[:, 2]).max() * 1e3)
+    off = read_rrd(offline[0] / "recording.rrd")
+    paths = ["/" + p for p in entity_paths(measured=True, probes=False)]
+    assert not set(paths) - set(rec), sorted(set(paths) - set(rec))
+    assert {"/model/tilt_trajectory", "/measured/tilt_trajectory", "/scene/orbiting_scroll"} <= set(rec)
+    for p in paths:
+        want = column(off[p], "Scalars:scalars")[::3]
+        got = column(rec[p], "Scalars:scalars")
+        np.testing.assert_array_equal(times(rec[p], "time"), times(off[p], "time")[::3], err_msg=p)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * max(float(np.abs(want).max()), 1e-300),
+                                   err_msg=p)
     # one text line per episode the monitor published (the offline run also closes the episode still open at the
     # end of the bag; a node cannot know the bag ended)
     published = sum(len(m.status) for _, m in read_topics(runs["ros_bag"])[outputs.EVENTS_TOPIC])

@@ -6,7 +6,10 @@ pairs them by stamp and publishes ``/orbiter/wobble`` (tilt magnitude and direct
 and the motion reconstructed from the proximity probes with the model-minus-measured error) and
 ``/orbiter/events`` (diagnostic_msgs: one status per finished contact episode). With ``rerun``
 set (``spawn``, ``connect`` or a ``.rrd`` path) it logs the same recording layout as
-``orbiter replay``. The analysis is ``orbiter_ros.pipeline.MonitorStage``.
+``orbiter replay``: then it also subscribes the rig's pressures (``rerun_pressures_topic``, default
+``/rig/pressures``; ``''``: none) for the pressure view, and the forcing functions come with the
+dynamics blocks (``inputs: topics``: it subscribes ``/orbiter/loads``). The analysis is
+``orbiter_ros.pipeline.MonitorStage``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
@@ -37,9 +41,10 @@ from orbiter_ros.nodes._codec import (
     ChannelPicker,
     JointStateDecoder,
     JointStateEncoder,
+    WrenchCodec,
 )
 from orbiter_ros.pipeline import MonitorStage
-from orbiter_ros.records import FAMILIES, ContactEvent, StateChunk
+from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk, RigChunk, StateChunk
 
 
 class LiveRerun:
@@ -65,8 +70,8 @@ class LiveRerun:
                                f"got {target!r}")
         self.log.log_static((), probe_names)
 
-    def add(self, st: StateChunk, mon: Any) -> None:
-        self.log.log_chunk(None, None, st, mon)
+    def add(self, st: StateChunk, mon: Any, rig: Any = None, loads: Any = None) -> None:
+        self.log.log_chunk(rig, loads, st, mon)
 
     def close(self) -> None:
         self.log.close()
@@ -85,6 +90,9 @@ class Monitor(SampleNode):
             "'connect:URL', or a path ending in .rrd", read_only=True))
         from rcl_interfaces.msg import IntegerRange
 
+        self.declare_parameter("rerun_pressures_topic", contract.PRESSURES_TOPIC, ParameterDescriptor(
+            description="with rerun: the rig's pressure topic for the recording's pressure view (JointState, Pa; "
+            "e.g. /rig/chamber_pressures), '' for none", read_only=True))
         self.declare_parameter("rerun_every_n", 1, ParameterDescriptor(
             description="Rerun: every N-th sample of the per-sample signals (contact changes and events exact; the "
             "published topics keep every sample)", read_only=True,
@@ -114,6 +122,17 @@ class Monitor(SampleNode):
         self._i_probes = len(inputs)
         if self.stage.has_probes:
             inputs.append((JointState, contract.PROBES_TOPIC, contract.JOINT_STATE))
+        # with a Rerun log: the recording's pressure and forcing views too (paired by stamp like the rest)
+        target = str(self.get_parameter("rerun").value)
+        p_topic = str(self.get_parameter("rerun_pressures_topic").value) if target else ""
+        self._i_press = len(inputs) if p_topic else -1
+        if p_topic:
+            inputs.append((JointState, p_topic, contract.JOINT_STATE))
+        self._i_loads = -1
+        if target and not self.blocks:
+            self._i_loads = len(inputs)
+            inputs.append((WrenchStamped, outputs.LOADS_TOPIC, outputs.WRENCH))
+        self.dec_press = JointStateDecoder()
         self.subscribe_inputs(inputs)
         # outputs after inputs: once an output is visible, this node already listens
         self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, self.qos)
@@ -121,7 +140,6 @@ class Monitor(SampleNode):
         if self.blocks:
             self.enable_blocks(RECORD_BLOCK_TOPIC)
         self.rerun: LiveRerun | None = None
-        target = str(self.get_parameter("rerun").value)
         if target:
             self.rerun = LiveRerun(self.design, target, probes, decimate=int(self.get_parameter("rerun_every_n").value))
 
@@ -177,7 +195,27 @@ class Monitor(SampleNode):
                     b.add(EVENTS, events)
                 self.sample_done()
         if self.rerun is not None:
-            self.rerun.add(st, mon)
+            self.rerun.add(st, mon, *self._rerun_inputs(samples, recs, st))
+
+    def _rerun_inputs(self, samples: list[tuple[int, list[Any]]], recs: list[dict[int, bytes]],
+                      st: StateChunk) -> tuple[RigChunk | None, LoadChunk | None]:
+        """The rig pressures and the loads of the samples, for the Rerun log (``None`` where not subscribed)."""
+        rig = loads = None
+        if self._i_press >= 0:
+            js = [self.dec_press.decode(raws[self._i_press]) for _, raws in samples]
+            rig = RigChunk(st.stamp_ns, st.t_s, st.crank_rad, st.omega_rad_s, js[0].names,
+                           np.array([j.position for j in js], dtype=np.float64))
+        raw_loads = [raws[self._i_loads] for _, raws in samples] if self._i_loads >= 0 else \
+            [rec[LOADS] for rec in recs] if self.blocks and all(LOADS in rec for rec in recs) else None
+        if raw_loads:
+            w = np.array([WrenchCodec.decode(r)[1] for r in raw_loads])  # Fx, Fy, Fz, Mx, My, Mz
+            psi = self.design.wrap.phi_ie_rad - 0.5 * np.pi - st.crank_rad
+            cs, sn = np.cos(psi), np.sin(psi)
+            cols = {"Fz_N": w[:, 2], "Mx_Nm": w[:, 3], "My_Nm": w[:, 4], "Fx_N": w[:, 0], "Fy_N": w[:, 1],
+                    "Mz_Nm": w[:, 5], "Fr_N": w[:, 0] * cs + w[:, 1] * sn, "Ft_N": w[:, 0] * sn - w[:, 1] * cs}
+            loads = LoadChunk(st.stamp_ns, st.t_s, st.crank_rad, st.omega_rad_s,
+                              np.column_stack([cols[c] for c in LOAD_COLUMNS]))
+        return rig, loads
 
     def _publish_events(self, ns: int, events: list[ContactEvent]) -> bytes:
         """Publish the episodes that ended at this sample (one DiagnosticArray); returns its bytes."""
