@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from orbiter_ros.records import FAMILIES, ContactEvent, LoadChunk, MonitorChunk, StateChunk
+from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk, MonitorChunk, StateChunk
 
 LOADS_TOPIC = "/orbiter/loads"
 STATE_TOPIC = "/orbiter/state"
@@ -75,6 +75,19 @@ def wrench_fields(loads: LoadChunk) -> NDArray[np.float64]:
     """``(N, 6)``: force x, y, z then torque x, y, z for ``/orbiter/loads``."""
     c = loads.column
     return np.column_stack([c("Fx_N"), c("Fy_N"), c("Fz_N"), c("Mx_Nm"), c("My_Nm"), c("Mz_Nm")])
+
+
+def loads_from_wrench(stamp_ns: NDArray[np.int64], t_s: NDArray[np.float64], crank_rad: NDArray[np.float64],
+                      omega_rad_s: NDArray[np.float64], wrench: NDArray[np.float64], phi_ie_rad: float) -> LoadChunk:
+    """The :class:`LoadChunk` of ``/orbiter/loads`` messages (the inverse of :func:`wrench_fields`): ``wrench``
+    ``(N, 6)`` force x, y, z (N), torque x, y, z (N m); ``F_r``, ``F_t`` are ``F_x, F_y`` projected on
+    ``e_r = (cos ψ, sin ψ)``, ``e_t = (sin ψ, −cos ψ)``, ``ψ = φ_ie − π/2 − θ`` (``orbiter_ros.model.loads``)."""
+    w = np.asarray(wrench, dtype=np.float64)
+    psi = phi_ie_rad - 0.5 * np.pi - np.asarray(crank_rad, dtype=np.float64)
+    cs, sn = np.cos(psi), np.sin(psi)
+    cols = {"Fz_N": w[:, 2], "Mx_Nm": w[:, 3], "My_Nm": w[:, 4], "Fx_N": w[:, 0], "Fy_N": w[:, 1],
+            "Mz_Nm": w[:, 5], "Fr_N": w[:, 0] * cs + w[:, 1] * sn, "Ft_N": w[:, 0] * sn - w[:, 1] * cs}
+    return LoadChunk(stamp_ns, t_s, crank_rad, omega_rad_s, np.column_stack([cols[c] for c in LOAD_COLUMNS]))
 
 
 def state_fields(state: StateChunk) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:

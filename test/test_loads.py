@@ -265,3 +265,24 @@ def test_cli_geometry(tmp_path):
     rows = out.read_text().splitlines()
     assert rows[0].startswith("crank_rad,chamber,area_m2,centroid_x_m,centroid_y_m")
     assert png.stat().st_size > 10_000
+
+
+def test_loads_from_wrench_inverts_the_loads_topic(reference_design):
+    """``/orbiter/loads`` carries Fx, Fy, Fz, Mx, My, Mz; ``outputs.loads_from_wrench`` gives back the ingest stage's
+    eight columns, F_r and F_t included (which the load model computes from the gas forces itself), on a bundled
+    bag's samples."""
+    from pathlib import Path as FsPath
+
+    from orbiter_ros import outputs
+    from orbiter_ros.adapters.bag import RigBagStream
+    from orbiter_ros.pipeline import IngestStage
+    from orbiter_ros.records import LOAD_COLUMNS
+
+    bag = FsPath(__file__).resolve().parent.parent / "bags" / "startup"
+    rig = next(iter(RigBagStream(bag, chunk_samples=800)))
+    lo = IngestStage(reference_design, rig.pressure_names).process(rig)
+    back = outputs.loads_from_wrench(lo.stamp_ns, lo.t_s, lo.crank_rad, lo.omega_rad_s, outputs.wrench_fields(lo),
+                                     reference_design.wrap.phi_ie_rad)
+    scale = np.abs(lo.values).max(axis=0)
+    assert np.all(scale[[LOAD_COLUMNS.index(c) for c in ("Fr_N", "Ft_N")]] > 1.0)  # not trivially zero
+    np.testing.assert_allclose(back.values, lo.values, rtol=0, atol=1e-12 * scale.max())

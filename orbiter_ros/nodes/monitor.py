@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
 
@@ -44,7 +44,7 @@ from orbiter_ros.nodes._codec import (
     WrenchCodec,
 )
 from orbiter_ros.pipeline import MonitorStage
-from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk, RigChunk, StateChunk
+from orbiter_ros.records import FAMILIES, ContactEvent, LoadChunk, RigChunk, StateChunk
 
 
 class LiveRerun:
@@ -88,8 +88,6 @@ class Monitor(SampleNode):
         self.declare_parameter("rerun", "", ParameterDescriptor(
             description="Rerun logging: '' (off), 'spawn' (start a viewer), 'connect' (default viewer URL), "
             "'connect:URL', or a path ending in .rrd", read_only=True))
-        from rcl_interfaces.msg import IntegerRange
-
         self.declare_parameter("rerun_pressures_topic", contract.PRESSURES_TOPIC, ParameterDescriptor(
             description="with rerun: the rig's pressure topic for the recording's pressure view (JointState, Pa; "
             "e.g. /rig/chamber_pressures), '' for none", read_only=True))
@@ -208,13 +206,9 @@ class Monitor(SampleNode):
         raw_loads = [raws[self._i_loads] for _, raws in samples] if self._i_loads >= 0 else \
             [rec[LOADS] for rec in recs] if self.blocks and all(LOADS in rec for rec in recs) else None
         if raw_loads:
-            w = np.array([WrenchCodec.decode(r)[1] for r in raw_loads])  # Fx, Fy, Fz, Mx, My, Mz
-            psi = self.design.wrap.phi_ie_rad - 0.5 * np.pi - st.crank_rad
-            cs, sn = np.cos(psi), np.sin(psi)
-            cols = {"Fz_N": w[:, 2], "Mx_Nm": w[:, 3], "My_Nm": w[:, 4], "Fx_N": w[:, 0], "Fy_N": w[:, 1],
-                    "Mz_Nm": w[:, 5], "Fr_N": w[:, 0] * cs + w[:, 1] * sn, "Ft_N": w[:, 0] * sn - w[:, 1] * cs}
-            loads = LoadChunk(st.stamp_ns, st.t_s, st.crank_rad, st.omega_rad_s,
-                              np.column_stack([cols[c] for c in LOAD_COLUMNS]))
+            loads = outputs.loads_from_wrench(st.stamp_ns, st.t_s, st.crank_rad, st.omega_rad_s,
+                                              np.array([WrenchCodec.decode(r)[1] for r in raw_loads]),
+                                              self.design.wrap.phi_ie_rad)
         return rig, loads
 
     def _publish_events(self, ns: int, events: list[ContactEvent]) -> bytes:
