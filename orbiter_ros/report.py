@@ -275,16 +275,19 @@ class RevolutionTrend:
             raise ValueError("max_points must be >= 2")
         self.max_points = max_points
         self.per_point = 1
-        self.revolutions = 0
         self._points: list[_TrendPoint] = []
 
     def __len__(self) -> int:
         return len(self._points)
 
+    @property
+    def revolutions(self) -> int:
+        """Complete revolutions added."""
+        return sum(p.count for p in self._points)
+
     def add(self, r: RevolutionStats) -> None:
         """Add the next complete revolution (in run order)."""
         p = _TrendPoint(r)
-        self.revolutions += 1
         pts = self._points
         if pts and pts[-1].count < self.per_point:
             pts[-1].merge(p)
@@ -575,18 +578,15 @@ class ReportAccumulator:
     def partial_revolutions(self) -> list[RevolutionStats]:
         """The run's partial revolutions: its first (from the first sample to the first crank wrap, e.g. a
         start-up from rest) once finished, and the current one."""
-        out = [] if self._first_partial is None else [self._first_partial]
-        if self._pending is not None:
-            out.append(RevolutionStats(**{**self._pending.__dict__, "complete": False}))
-        return out
+        return ([] if self._first_partial is None else [self._first_partial]) + self._current()
 
     def all_revolutions(self) -> list[RevolutionStats]:
         """Kept per-revolution statistics, including the current (unfinished) revolution."""
-        out = list(self.revolutions)
-        if self._pending is not None:
-            p = self._pending
-            out.append(RevolutionStats(**{**p.__dict__, "complete": False}))
-        return out
+        return list(self.revolutions) + self._current()
+
+    def _current(self) -> list[RevolutionStats]:
+        """The current (unfinished) revolution's statistics so far, as a copy marked partial (none before a sample)."""
+        return [] if self._pending is None else [RevolutionStats(**{**self._pending.__dict__, "complete": False})]
 
     def summary(self, *, run_time_s: float | None = None, realtime_factor: float | None = None,
                 max_revolutions: int = 200) -> dict[str, Any]:

@@ -91,7 +91,10 @@ COORD_ENTITIES = ("z_o_um", "theta_x_mrad", "theta_y_mrad")
 state ``q = (z_o, θx, θy)`` in display units, µm and mrad (:data:`COORD_SCALE` times the SI values; the results
 bag and ``summary.json`` stay in SI). Rerun's plots do not scale an axis: in metres and radians their ticks read
 ``0.000 001`` and ``0.0002``."""
-COORD_SCALE = (1e6, 1e3, 1e3)
+UM_PER_M = 1e6
+MRAD_PER_RAD = 1e3
+BAR_PER_PA = 1e-5
+COORD_SCALE = (UM_PER_M, MRAD_PER_RAD, MRAD_PER_RAD)
 """Display unit per SI unit of :data:`COORD_ENTITIES`: µm per m, mrad per rad."""
 TILT_ENTITY = "tilt_mrad"
 """The tilt magnitude ``|θ|`` series under ``model/wobble`` and ``measured/wobble``, in mrad (as the 2D trajectory)."""
@@ -462,20 +465,20 @@ class RerunLogger:
         q = np.asarray(state.q, dtype=np.float64)
         sc = cols.scalars
         scale = np.asarray(COORD_SCALE)
-        sc(f"model/wobble/{TILT_ENTITY}", np.asarray(monitor.tilt_rad, dtype=np.float64) * 1e3)
+        sc(f"model/wobble/{TILT_ENTITY}", np.asarray(monitor.tilt_rad, dtype=np.float64) * MRAD_PER_RAD)
         for k, name in enumerate(COORD_ENTITIES):
             sc(f"model/wobble/{name}", q[:, k] * scale[k])
         self._trajectory("model", cols, cum, stamp, q)
         if monitor.measured_q is not None:
             mq = np.asarray(monitor.measured_q, dtype=np.float64)
-            sc(f"measured/wobble/{TILT_ENTITY}", np.hypot(mq[:, 1], mq[:, 2]) * 1e3)
+            sc(f"measured/wobble/{TILT_ENTITY}", np.hypot(mq[:, 1], mq[:, 2]) * MRAD_PER_RAD)
             for k, name in enumerate(COORD_ENTITIES):
                 sc(f"measured/wobble/{name}", mq[:, k] * scale[k])
             err = np.asarray(monitor.error_q if monitor.error_q is not None else q - mq, dtype=np.float64)
             sc("error/q", err * scale[None, :])
             self._trajectory("measured", cols, cum, stamp, mq)
         sc("contact/force", np.asarray(state.contact_force_N, dtype=np.float64))
-        sc(GAP_ENTITY, np.asarray(state.min_gap_m, dtype=np.float64) * 1e6)
+        sc(GAP_ENTITY, np.asarray(state.min_gap_m, dtype=np.float64) * UM_PER_M)
         if loads is not None:
             vals = np.asarray(loads.values, dtype=np.float64)
             for k in _MAIN_LOADS:
@@ -483,10 +486,10 @@ class RerunLogger:
             sc("loads/in_plane", vals[:, _IN_PLANE_LOADS])
         if rig is not None:
             self._check_names(PRESSURE_ENTITY, rig.pressure_names)
-            sc(PRESSURE_ENTITY, np.asarray(rig.pressures_pa, dtype=np.float64) * 1e-5)
+            sc(PRESSURE_ENTITY, np.asarray(rig.pressures_pa, dtype=np.float64) * BAR_PER_PA)
             if rig.probes_m is not None:
                 self._check_names(PROBE_ENTITY, rig.probe_names)
-                sc(PROBE_ENTITY, np.asarray(rig.probes_m, dtype=np.float64) * 1e6)
+                sc(PROBE_ENTITY, np.asarray(rig.probes_m, dtype=np.float64) * UM_PER_M)
         # 3D: orbiter pose per sample
         cx, cy = orbit_centre_m(self.design, state.crank_rad)
         cols.add("scene/orbiting_scroll", rr.Transform3D.columns(
@@ -504,7 +507,7 @@ class RerunLogger:
         """
         import rerun as rr
 
-        xy = np.column_stack([q[:, 1] * 1e3, -q[:, 2] * 1e3])  # mrad, y negated (2D view: +y down)
+        xy = np.column_stack([q[:, 1] * MRAD_PER_RAD, -q[:, 2] * MRAD_PER_RAD])  # mrad, y negated (2D view: +y down)
         cols.add(f"{src}/tilt_trajectory/current", rr.Points2D.columns(positions=xy))
         prev_cum, prev_xy = self._traj.get(src, (np.zeros(0), np.zeros((0, 2))))
         bc = np.concatenate([prev_cum, cum])

@@ -354,7 +354,7 @@ class LoadModel:
     def __init__(self, design: Design, step_deg: float = 0.25) -> None:
         self.design = design
         g = self.geometry = geometry_of(design)
-        self.channels: tuple[str, ...] = (*g.names, "sa", "backchamber")
+        self.channels = _load_channels(g)
         R = design.body.baseplate_radius_m
         f_out = g.wrap_outlines(0.0, 0.01)[0]
         r_max = float(np.max(np.hypot(f_out[:, 0], f_out[:, 1])))
@@ -491,6 +491,11 @@ def _load_tables(design: Design, step_deg: float) -> tuple[NDArray[np.float64], 
     return a["nodes_rad"], np.ascontiguousarray(a["table"])
 
 
+def _load_channels(g: ScrollGeometry) -> tuple[str, ...]:
+    """The pressure channels of a :class:`LoadModel`'s tables: the chambers, the suction annulus, the backchamber."""
+    return (*g.names, "sa", "backchamber")
+
+
 def _node_counts(theta_d_rad: float, step_deg: float) -> tuple[int, int]:
     """Table intervals before and after the discharge angle (``[0, θ_d]``, ``[θ_d, 2π]``) at ``step_deg`` at most."""
     step = math.radians(step_deg)
@@ -500,7 +505,7 @@ def _node_counts(theta_d_rad: float, step_deg: float) -> tuple[int, int]:
 def _build_load_tables(design: Design, step_deg: float) -> dict[str, NDArray[np.float64]]:
     """The crank-angle nodes (rad) of both regimes and the per-unit-pressure tables on them (~0.12 s)."""
     g = geometry_of(design)
-    channels = (*g.names, "sa", "backchamber")
+    channels = _load_channels(g)
     th_d = g.theta_d
     n0, n1 = _node_counts(th_d, step_deg)
     t0 = np.linspace(0.0, th_d, n0 + 1)
