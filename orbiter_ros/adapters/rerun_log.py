@@ -4,7 +4,7 @@ An adapter (no physics): :class:`RerunLogger` turns the chunks of :mod:`orbiter_
 a Rerun recording (``.rrd`` file and/or a live viewer), laid out by
 :func:`orbiter_ros.adapters.blueprint.make_blueprint`. The per-sample signals of a chunk are sent
 columnar, all entities in one Arrow record batch (``rr.send_record_batch``; no per-sample ``rr.log``);
-contact-state changes, revolution strips and events with an ``rr.send_columns`` call each.
+contact-state changes (per family), revolution strips and events in a record batch each.
 
 Timelines
 ---------
@@ -176,9 +176,10 @@ class _Columns:
 
     ``rr.send_record_batch`` (Rerun splits it into a chunk per entity, exactly what ``rr.send_columns`` per
     entity would log) instead of a ``send_columns`` call per entity: on the bundled bag ~150 µs of Python and
-    ~250 µs of Rerun's encoder per call, about 25 calls per chunk. Scalars columns are built directly as Arrow
-    ``list<float64>`` (one row per sample, one value per instance); other archetypes' columns come from their
-    ``.columns()`` (descriptors included). Timelines ``time`` (timestamp, ns) and ``crank`` (sequence).
+    ~250 µs of Rerun's encoder per call, about 25 calls per chunk. Every column is built directly as Arrow with
+    Rerun's own descriptor and type (:func:`_component`): Scalars as ``list<float64>`` (one row per sample, one
+    value per instance), the others one instance per row (:meth:`one_per_row`; ``rr.<Archetype>.columns`` costs
+    ~0.2 ms a call). Timelines ``time`` (timestamp, ns) and ``crank`` (sequence).
     """
 
     def __init__(self, stamp_ns: NDArray[np.int64], crank_deg: NDArray[np.int64]) -> None:
@@ -204,13 +205,27 @@ class _Columns:
         v = np.ascontiguousarray(values, dtype=np.float64)
         k = 1 if v.ndim == 1 else int(v.shape[1])
         off = pa.array(np.arange(0, self.n * k + 1, k, dtype=np.int32))
-        self._field(path, *_descriptor("Scalars"), pa.ListArray.from_arrays(off, pa.array(v.reshape(-1))))
+        desc, _ = _component("Scalars:scalars")
+        self._field(path, *desc, pa.ListArray.from_arrays(off, pa.array(v.reshape(-1))))
 
-    def add(self, path: str, columns: Any) -> None:
-        """The component columns of ``Archetype.columns(...)`` (one row per sample) for entity ``path``."""
-        for c in columns:
-            d = c.component_descriptor()
-            self._field(path, d.archetype or "", d.component, d.component_type or "", c.as_arrow_array())
+    def one_per_row(self, path: str, component: str, values: Any) -> None:
+        """One instance per row of Rerun's ``component`` (e.g. ``"Points2D:positions"``), built as Arrow directly
+        with Rerun's own descriptor and types (what ``rr.<Archetype>.columns`` builds, without its per-call cost):
+        ``values`` ``(N,)`` for a primitive item (radius, colour as packed RGBA ``uint32``, text) or ``(N, d)`` for
+        a fixed-size vector (positions, translations, quaternions; stored as float32, as Rerun does)."""
+        import pyarrow as pa
+
+        desc, list_type = _component(component)
+        item = list_type.value_type
+        if pa.types.is_fixed_size_list(item):
+            flat = np.ascontiguousarray(values, dtype=item.value_type.to_pandas_dtype()).reshape(-1)
+            inner = pa.FixedSizeListArray.from_arrays(pa.array(flat), type=item)
+        elif pa.types.is_string(item):
+            inner = pa.array(values, type=item)
+        else:
+            inner = pa.array(np.ascontiguousarray(values, dtype=item.to_pandas_dtype()))
+        off = pa.array(np.arange(self.n + 1, dtype=np.int32))
+        self._field(path, *desc, pa.ListArray.from_arrays(off, inner, type=list_type))
 
     def send(self, rec: Any) -> None:
         import pyarrow as pa
@@ -235,19 +250,38 @@ def _strips_rows(strips: Sequence[F64]) -> Any:
                                     type=pa.list_(pa.field("item", strip, nullable=True)))
 
 
-_DESCRIPTOR_SAMPLES: dict[str, dict[str, Any]] = {"Scalars": {"scalars": [0.0]},
-                                                   "LineStrips2D": {"strips": [[[0.0, 0.0], [1.0, 1.0]]]}}
+_COMPONENT_SAMPLES: dict[str, dict[str, Any]] = {
+    "Scalars": {"scalars": [0.0]},
+    "LineStrips2D": {"strips": [[[0.0, 0.0], [1.0, 1.0]]]},
+    "Points2D": {"positions": [[0.0, 0.0]]},
+    "Points3D": {"colors": np.zeros((1, 4), dtype=np.uint8), "radii": [1.0]},
+    "Transform3D": {"translation": [[0.0, 0.0, 0.0]], "quaternion": [[0.0, 0.0, 0.0, 1.0]]},
+    "TextLog": {"text": ["a"], "level": ["INFO"]},
+}
 
 
 @functools.cache
-def _descriptor(archetype: str) -> tuple[str, str, str]:
-    """(archetype, component, component type) of ``rr.<archetype>``'s column built directly here (``Scalars``'
-    scalars, ``LineStrips2D``' strips), from Rerun itself."""
+def _component(component: str) -> tuple[tuple[str, str, str], Any]:
+    """``((archetype, component, component type), Arrow list type)`` of Rerun's column for ``component``
+    (``"Archetype:field"``), taken from Rerun itself (``rr.<Archetype>.columns`` on a sample)."""
     import rerun as rr
 
-    d = next(iter(getattr(rr, archetype).columns(**_DESCRIPTOR_SAMPLES[archetype]))).component_descriptor()
-    return d.archetype or "", d.component, d.component_type or ""
+    archetype = component.split(":", 1)[0]
+    for c in getattr(rr, archetype).columns(**_COMPONENT_SAMPLES[archetype]):
+        d = c.component_descriptor()
+        if d.component == component:
+            return (d.archetype or "", d.component, d.component_type or ""), c.as_arrow_array().type
+    raise KeyError(component)
 
+
+def _rgba_u32(rgb: NDArray[np.integer]) -> NDArray[np.uint32]:
+    """Rerun's packed colour ``0xRRGGBBAA`` of opaque RGB rows ``(N, 3)``."""
+    c = np.asarray(rgb, dtype=np.uint32)
+    return ((c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | np.uint32(0xFF)).astype(np.uint32)
+
+
+_FAMILY_RGBA = _rgba_u32(np.array([FAMILY_COLORS[f] for f in FAMILIES]))
+_INACTIVE_RGBA = _rgba_u32(np.array([INACTIVE_COLOR]))[0]
 
 class RerunLogger:
     """Logs a run to Rerun: static scene, per-chunk signals (columnar), contact events.
@@ -443,7 +477,6 @@ class RerunLogger:
 
     def _log_chunk(self, rig: RigChunk | None, loads: LoadChunk | None, state: StateChunk,
                    monitor: MonitorChunk) -> None:
-        import rerun as rr
 
         n = len(state)
         cum = self._crank.unwrap(state.crank_rad)
@@ -492,9 +525,10 @@ class RerunLogger:
                 sc(PROBE_ENTITY, np.asarray(rig.probes_m, dtype=np.float64) * UM_PER_M)
         # 3D: orbiter pose per sample
         cx, cy = orbit_centre_m(self.design, state.crank_rad)
-        cols.add("scene/orbiting_scroll", rr.Transform3D.columns(
-            translation=np.column_stack([cx, cy, self.exaggeration * q[:, 0]]),
-            quaternion=tilt_quaternions(q[:, 1], q[:, 2], self.exaggeration)))
+        cols.one_per_row("scene/orbiting_scroll", "Transform3D:translation",
+                         np.column_stack([cx, cy, self.exaggeration * q[:, 0]]))
+        cols.one_per_row("scene/orbiting_scroll", "Transform3D:quaternion",
+                         tilt_quaternions(q[:, 1], q[:, 2], self.exaggeration))
         cols.send(self.rec)
         self.log_events(monitor.events)
         self._maybe_flush()
@@ -505,10 +539,9 @@ class RerunLogger:
         Each strip is logged where its revolution completes (the next one's first sample), so the 2D view, showing
         the last 360° up to the time cursor, draws the latest complete revolution wherever the cursor is.
         """
-        import rerun as rr
 
         xy = np.column_stack([q[:, 1] * MRAD_PER_RAD, -q[:, 2] * MRAD_PER_RAD])  # mrad, y negated (2D view: +y down)
-        cols.add(f"{src}/tilt_trajectory/current", rr.Points2D.columns(positions=xy))
+        cols.one_per_row(f"{src}/tilt_trajectory/current", "Points2D:positions", xy)
         prev_cum, prev_xy = self._traj.get(src, (np.zeros(0), np.zeros((0, 2))))
         bc = np.concatenate([prev_cum, cum])
         bxy = np.concatenate([prev_xy, xy])
@@ -526,14 +559,13 @@ class RerunLogger:
         if strips:  # one row per strip, the Arrow column built directly (rr.LineStrips2D.columns: ~9 µs a strip)
             ix = np.asarray(at) - first_new
             sc = _Columns(stamp[ix], np.floor(np.degrees(bc[at])).astype(np.int64))
-            sc._field(f"{src}/tilt_trajectory", *_descriptor("LineStrips2D"), _strips_rows(strips))
+            sc._field(f"{src}/tilt_trajectory", *_component("LineStrips2D:strips")[0], _strips_rows(strips))
             sc.send(self.rec)
         keep = rev >= rev[-1] - 1  # the current and the previous revolution (bounded)
         self._traj[src] = (bc[keep][-20000:], bxy[keep][-20000:])
 
     def _contacts(self, stamp: NDArray[np.int64], crank_deg: NDArray[np.int64], active: NDArray[np.bool_]) -> None:
         """Recolour the 3D contact points of a family only where its contact state changes."""
-        import rerun as rr
 
         prev = self._active if self._active_known else ~active[0]
         change = np.vstack([prev[None, :], active]).astype(np.int8)
@@ -543,19 +575,16 @@ class RerunLogger:
             if rows.size == 0:
                 continue
             on = active[rows, f]
-            colors = np.where(on[:, None], np.array(FAMILY_COLORS[FAMILIES[f]]), np.array(INACTIVE_COLOR))
-            radii = np.where(on, 1.5e-3, 5e-4)
-            rr.send_columns(path, indexes=[rr.TimeColumn("time", timestamp=stamp[rows].astype("datetime64[ns]")),
-                                           rr.TimeColumn("crank", sequence=crank_deg[rows])],
-                            columns=rr.Points3D.columns(colors=colors.astype(np.uint8), radii=radii),
-                            recording=self.rec)
+            cols = _Columns(stamp[rows], crank_deg[rows])
+            cols.one_per_row(path, "Points3D:colors", np.where(on, _FAMILY_RGBA[f], _INACTIVE_RGBA))
+            cols.one_per_row(path, "Points3D:radii", np.where(on, 1.5e-3, 5e-4))
+            cols.send(self.rec)
         self._active = active[-1].copy()
         self._active_known = True
 
     # ------------------------------------------------------------------ events
     def log_events(self, events: Sequence[ContactEvent]) -> None:
         """One TextLog line per finished contact episode, at its release time and crank angle."""
-        import rerun as rr
 
         if self._batch:
             self._log_batch()  # the events are located on the last logged chunk
@@ -567,10 +596,10 @@ class RerunLogger:
         texts = [f"{e.family}: contact {math.degrees(e.onset_crank_rad) % 360:.1f}° → "
                  f"{math.degrees(e.release_crank_rad) % 360:.1f}°, {e.duration_s * 1e3:.3f} ms, "
                  f"peak {e.peak_force_N:.4g} N" for e in events]
-        rr.send_columns("contact/events",
-                        indexes=[rr.TimeColumn("time", timestamp=stamps.astype("datetime64[ns]")),
-                                 rr.TimeColumn("crank", sequence=np.floor(np.degrees(cum)).astype(np.int64))],
-                        columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts)), recording=self.rec)
+        cols = _Columns(stamps, np.floor(np.degrees(cum)).astype(np.int64))
+        cols.one_per_row("contact/events", "TextLog:text", texts)
+        cols.one_per_row("contact/events", "TextLog:level", ["INFO"] * len(texts))
+        cols.send(self.rec)
 
     def _locate(self, t_s: F64, crank_rad: F64) -> tuple[NDArray[np.int64], F64]:
         """Stamps (ns) and cumulative crank angles (rad) of run times ``t_s``.
