@@ -198,12 +198,26 @@ def test_live_stream_that_outruns_the_suite_is_reported(tmp_path: Path) -> None:
     """A paced replay without flow control into tiny queues: drops are counted, not absorbed."""
     dom = _next_domain()
     s = run_replay(_suite_bag(), tmp_path / "out", rate=50.0, domain_id=dom, record=False,
-                   extra_replay_params={"flow_control": False, "stall_timeout_s": 5.0},
+                   extra_replay_params={"flow_control": False, "stall_timeout_s": 5.0,
+                                        "end_of_stream_service": "/nobody/end_of_stream"},
                    node_params={"queue_depth": 2})
     assert s["messages_lost"] > 0
     assert s["late_samples"] > 0 or s["messages_lost"] > 0
     logs = "".join(p.read_text(errors="replace") for p in (tmp_path / "out" / "logs").glob("*.log"))
     assert "lost" in logs  # the nodes said so on /diagnostics (and in their logs)
+    # an end-of-stream service nobody offers: said, and the replay still ends
+    assert s["episodes_closed_at_end"] is None
+    assert "/nobody/end_of_stream: no monitor answered" in logs
+
+
+def test_end_of_stream_reply_round_trip() -> None:
+    from orbiter_ros import outputs
+
+    for n, ns in ((0, None), (1, 1704067200000000000), (12, 5)):
+        assert outputs.end_of_stream_count(outputs.end_of_stream_reply(n, ns)) == n
+    for bad in ("", "closed", "x open contact episode(s) closed", "3 episodes"):
+        with pytest.raises(ValueError, match="not an end-of-stream reply"):
+            outputs.end_of_stream_count(bad)
 
 
 def test_params_file_is_loaded_and_bad_values_named(tmp_path: Path) -> None:

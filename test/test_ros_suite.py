@@ -107,7 +107,9 @@ def test_monitor_logs_the_recording_layout_live(runs: dict, offline: tuple[Path,
 
 
 def test_events_match(runs: dict) -> None:
-    """Every contact episode the ROS monitor reported is one the offline run reported too."""
+    """The ROS suite reports the same contact episodes as the offline run, the last one too: at the end of the bag
+    the replayer calls the monitor's end-of-stream service, which closes the episodes still open at the last sample
+    (as the offline replay does)."""
     def episodes(bag: Path) -> set[tuple[str, ...]]:
         out = set()
         for _, arr in read_topics(bag).get(outputs.EVENTS_TOPIC, []):
@@ -118,8 +120,8 @@ def test_events_match(runs: dict) -> None:
 
     ea, eb = episodes(runs["off_bag"]), episodes(runs["ros_bag"])
     assert eb, "the reference bag has contact episodes"
-    assert eb <= ea
-    assert len(ea) - len(eb) <= 8  # the offline run also closes the episodes still open at the end
+    assert eb == ea
+    assert runs["ros"]["episodes_closed_at_end"] >= 1  # on this bag a contact is open at the end
 
 
 def test_summary_is_json(runs: dict) -> None:

@@ -116,6 +116,10 @@ class BagReplay(Node):
             description="where the outputs come from: 'block' = the monitor's blocks of samples on /orbiter/_record "
             "(the suite's monitor with inputs:=block; one message per block instead of ~4 per sample), 'topics' = "
             "a subscription to every output topic (any nodes)"))
+        p("end_of_stream_service", outputs.END_OF_STREAM_SERVICE, ParameterDescriptor(
+            description="at the end of the bag, call this std_srvs/Trigger of the monitor: it closes the contact "
+            "episodes still open at the last sample (as the offline replay does) and publishes them, and they are "
+            "recorded before the results bag is closed; '' = do not"))
         p("summary_file", "", ParameterDescriptor(description="write the JSON summary here; empty = stdout only"))
         p("wait_for_nodes_s", 120.0, ParameterDescriptor(
             description="how long to wait for the suite's nodes (s; a numba compile after a cache miss takes "
@@ -140,6 +144,8 @@ class BagReplay(Node):
         if self.record_source not in ("block", "topics"):
             raise OrbiterError(f"parameter 'record_source' must be 'block' or 'topics', got {self.record_source!r}")
         self.summary_file = str(g("summary_file").value)
+        self.end_of_stream_service = str(g("end_of_stream_service").value)
+        self.event_messages = 0  # /orbiter/events messages received (recorded)
         self.wait_for_nodes_s = float(g("wait_for_nodes_s").value)
         self.stall_timeout_s = float(g("stall_timeout_s").value)
         self.late_s = float(g("late_ms").value) * 1e-3
@@ -206,6 +212,8 @@ class BagReplay(Node):
         """One output message: recorded; the wobble of a sample marks it done (flow control, lateness)."""
         if self.recorder is not None:
             self.recorder.write(topic, raw)
+        if topic == outputs.EVENTS_TOPIC:
+            self.event_messages += 1
         if topic == outputs.WOBBLE_TOPIC:
             ns = header_stamp_ns(raw)
             if ns > self.acked_ns:
@@ -300,6 +308,7 @@ class BagReplay(Node):
         t_end = time.monotonic()
         for _ in range(20):  # let the last events/diagnostics arrive
             executor.spin_once(timeout_sec=0.01)
+        closed_at_end = self._end_of_stream(executor) if n_pub else None
         span_s = (last - t0_bag) * 1e-9 + 1.0 / contract.SAMPLE_RATE_HZ if t0_bag is not None else 0.0
         wall = t_end - wall0
         lat = np.array(self.latency_s) * 1e3
@@ -310,6 +319,7 @@ class BagReplay(Node):
             "messages_per_s_published": n_pub * len(topics) / wall if wall > 0 else 0.0,
             "latency_median_ms": float(np.median(lat)) if lat.size else None,
             "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
+            "episodes_closed_at_end": closed_at_end,
             "recorded_messages": self.recorder.count if self.recorder else 0,
             "record": self.record or None,
             "cpu": self.meter.report(),
@@ -318,6 +328,47 @@ class BagReplay(Node):
             self.recorder.close()
             self.recorder = None
         return summary
+
+    def _end_of_stream(self, executor: Any) -> int | None:
+        """Call the monitor's ``end_of_stream_service`` and wait until the episodes it closes are received (so they
+        are in the results bag). Returns how many it closed; ``None`` (and a diagnostic) when no monitor answered."""
+        from std_srvs.srv import Trigger
+
+        name = self.end_of_stream_service
+        if not name:
+            return None
+        cli = self.create_client(Trigger, name)
+        try:
+            t_give_up = time.monotonic() + 2.0
+            while not cli.service_is_ready():
+                if time.monotonic() > t_give_up:
+                    self.health.problem(f"{name}: no monitor answered; the contact episodes still open at the end of "
+                                        "the bag are not closed")
+                    return None
+                executor.spin_once(timeout_sec=0.05)
+            before = self.event_messages
+            fut = cli.call_async(Trigger.Request())
+            t_give_up = time.monotonic() + 5.0
+            while not fut.done() and time.monotonic() < t_give_up:
+                executor.spin_once(timeout_sec=0.02)
+            res = fut.result() if fut.done() else None
+            if res is None:
+                self.health.problem(f"{name}: no reply within 5 s; the episodes still open are not closed")
+                return None
+            try:
+                n = outputs.end_of_stream_count(res.message)
+            except ValueError as e:
+                self.health.problem(f"{name}: {e}")
+                return None
+            # the closed episodes come as one events message (reliable): wait for it, as for the samples' outputs
+            t_give_up = time.monotonic() + 5.0
+            while n and self.event_messages == before and time.monotonic() < t_give_up:
+                executor.spin_once(timeout_sec=0.02)
+            if n and self.event_messages == before:
+                self.health.problem(f"{name}: the {n} episode(s) closed at the end did not arrive within 5 s")
+            return n
+        finally:
+            self.destroy_client(cli)
 
     def _stall(self, n_pub: int, ns: int) -> None:
         """No output for ``stall_timeout_s``: declare the in-flight samples lost and go on (a node restart)."""

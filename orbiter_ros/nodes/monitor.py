@@ -8,8 +8,10 @@ and the motion reconstructed from the proximity probes with the model-minus-meas
 set (``spawn``, ``connect`` or a ``.rrd`` path) it logs the same recording layout as
 ``orbiter replay``: then it also subscribes the rig's pressures (``rerun_pressures_topic``, default
 ``/rig/pressures``; ``''``: none) for the pressure view, and the forcing functions come with the
-dynamics blocks (``inputs: topics``: it subscribes ``/orbiter/loads``). The analysis is
-``orbiter_ros.pipeline.MonitorStage``.
+dynamics blocks (``inputs: topics``: it subscribes ``/orbiter/loads``). The service
+``/monitor/end_of_stream`` (std_srvs/Trigger; ``bag_replay`` calls it when its bag ends) closes the contact
+episodes still open at the last sample and publishes them, as the offline replay does at the end of a bag. The
+analysis is ``orbiter_ros.pipeline.MonitorStage``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
+from std_srvs.srv import Trigger
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
@@ -137,6 +140,8 @@ class Monitor(SampleNode):
         self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, self.qos)
         if self.blocks:
             self.enable_blocks(RECORD_BLOCK_TOPIC)
+        self._last_ns: int | None = None  # the last sample processed (the stamp of the episodes closed at the end)
+        self.create_service(Trigger, outputs.END_OF_STREAM_SERVICE, self._on_end_of_stream)
         self.rerun: LiveRerun | None = None
         if target:
             self.rerun = LiveRerun(self.design, target, probes, decimate=int(self.get_parameter("rerun_every_n").value))
@@ -171,6 +176,7 @@ class Monitor(SampleNode):
             recs.append(rec)
         st = StateChunk(stamps, t_s, crank, omega, q, qd, qdd, force, gap, act.astype(np.int64))
         mon = self.stage.process(st, probes)
+        self._last_ns = int(stamps[-1])
         wob = outputs.wobble_fields(mon)
         ended: dict[int, list[ContactEvent]] = {}
         if mon.events:
@@ -220,6 +226,24 @@ class Monitor(SampleNode):
         raw = contact_events_cdr(ns, events)  # level OK (0) per episode
         self.emit(self.pub_events, raw)
         return raw
+
+    def _on_end_of_stream(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """``/monitor/end_of_stream``: the contact episodes still open are closed at the last sample and published
+        (``/orbiter/events``, the record block, the Rerun log), as the offline replay closes them at the end of a
+        bag (``MonitorStage.finish``); the detector starts afresh for a next stream."""
+        self.flush_pending()
+        events = self.stage.finish()
+        ns = self._last_ns
+        if events and ns is not None:
+            raw = self._publish_events(ns, events)
+            if self.block is not None:  # after the samples' records still held, in one block
+                self.block.add(EVENTS, raw)
+                self.emit(self.block_pub, self.block.take())
+            if self.rerun is not None:
+                self.rerun.log.log_events(events)
+        response.success = True
+        response.message = outputs.end_of_stream_reply(len(events) if ns is not None else 0, ns)
+        return response
 
     def close(self) -> None:
         if self.rerun is not None:
