@@ -688,6 +688,15 @@ def _layout(fig: Any) -> None:
     fig.set_layout_engine(None)
 
 
+PNG_COMPRESS_LEVEL = 1
+"""zlib level of the PNGs (Pillow's default is 6): the four plots' encoding 133 -> 33 ms, files 672 -> 721 kB."""
+
+
+def _save(plt: Any, fig: Any, path: str | Path) -> None:
+    fig.savefig(path, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+    plt.close(fig)
+
+
 def _crank_axis(ax: Any) -> None:
     ax.set_xlim(0, 360)
     ax.set_xticks(np.arange(0, 361, 60))
@@ -729,8 +738,7 @@ def plot_pressures(w: ReportWindow, path: str | Path) -> Path:
     ax.set_title(_title(w, "Pressures"))
     ax.legend(loc="upper left", ncol=min(len(w.pressure_names), 4), fontsize="small", title="channel")
     _layout(fig)
-    fig.savefig(path)
-    plt.close(fig)
+    _save(plt, fig, path)
     return Path(path)
 
 
@@ -754,8 +762,7 @@ def plot_loads(w: ReportWindow, path: str | Path) -> Path:
     axes[0].legend(loc="best", fontsize="small")
     axes[0].set_title(_title(w, "Forcing functions about $O_o$"))
     _layout(fig)
-    fig.savefig(path)
-    plt.close(fig)
+    _save(plt, fig, path)
     return Path(path)
 
 
@@ -853,8 +860,7 @@ def plot_revolutions(tr: dict[str, F64], design_name: str, path: str | Path,
     per = f"; up to {int(np.nanmax(tr['revolutions']))} per point" if folded else ""
     axes[0].set_title(f"Per-revolution trends — {design_name} ({n} complete revolutions, {r0}–{r1}{per})")
     _layout(fig)
-    fig.savefig(path)
-    plt.close(fig)
+    _save(plt, fig, path)
     return Path(path)
 
 
@@ -899,6 +905,5 @@ def plot_wobble(w: ReportWindow, path: str | Path) -> Path:
     _crank_axis(ax_z)
     fig.suptitle(_title(w, "Orbiter wobble"))
     _layout(fig)
-    fig.savefig(path)
-    plt.close(fig)
+    _save(plt, fig, path)
     return Path(path)
