@@ -283,6 +283,7 @@ def _rgba_u32(rgb: NDArray[np.integer]) -> NDArray[np.uint32]:
 _FAMILY_RGBA = _rgba_u32(np.array([FAMILY_COLORS[f] for f in FAMILIES]))
 _INACTIVE_RGBA = _rgba_u32(np.array([INACTIVE_COLOR]))[0]
 
+
 class RerunLogger:
     """Logs a run to Rerun: static scene, per-chunk signals (columnar), contact events.
 
@@ -477,7 +478,6 @@ class RerunLogger:
 
     def _log_chunk(self, rig: RigChunk | None, loads: LoadChunk | None, state: StateChunk,
                    monitor: MonitorChunk) -> None:
-
         n = len(state)
         cum = self._crank.unwrap(state.crank_rad)
         stamp = np.asarray(state.stamp_ns, dtype=np.int64)
@@ -539,7 +539,6 @@ class RerunLogger:
         Each strip is logged where its revolution completes (the next one's first sample), so the 2D view, showing
         the last 360° up to the time cursor, draws the latest complete revolution wherever the cursor is.
         """
-
         xy = np.column_stack([q[:, 1] * MRAD_PER_RAD, -q[:, 2] * MRAD_PER_RAD])  # mrad, y negated (2D view: +y down)
         cols.one_per_row(f"{src}/tilt_trajectory/current", "Points2D:positions", xy)
         prev_cum, prev_xy = self._traj.get(src, (np.zeros(0), np.zeros((0, 2))))
@@ -566,7 +565,6 @@ class RerunLogger:
 
     def _contacts(self, stamp: NDArray[np.int64], crank_deg: NDArray[np.int64], active: NDArray[np.bool_]) -> None:
         """Recolour the 3D contact points of a family only where its contact state changes."""
-
         prev = self._active if self._active_known else ~active[0]
         change = np.vstack([prev[None, :], active]).astype(np.int8)
         ch = np.diff(change, axis=0) != 0
@@ -585,7 +583,6 @@ class RerunLogger:
     # ------------------------------------------------------------------ events
     def log_events(self, events: Sequence[ContactEvent]) -> None:
         """One TextLog line per finished contact episode, at its release time and crank angle."""
-
         if self._batch:
             self._log_batch()  # the events are located on the last logged chunk
         if not events:
