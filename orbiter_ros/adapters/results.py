@@ -57,8 +57,9 @@ def statuses_cdr(stamp_ns: int, frame_id: str, levels: Sequence[int], n_values: 
     """:func:`diagnostic_array_cdr` from flat lists: status ``i`` has level ``levels[i]`` and ``n_values[i]``
     key-values; ``strings`` holds, status after status, name, message, hardware id, then key, value, ...
 
-    All strings at once with numpy (~0.2 µs per string; building the bytes piece by piece in Python costs
-    ~0.6 µs per string). CDR, counted after the 4-byte encapsulation header: a string is a uint32 length
+    All strings joined and encoded at once, their bytes placed by a compiled loop (:mod:`._cdr`; 0.36 ms for the
+    519 episodes of a bundled 2 s bag, ~9,000 strings, against 1.7 ms with numpy's fancy indexing and ~0.6 µs a
+    string piece by piece in Python). CDR, counted after the 4-byte encapsulation header: a string is a uint32 length
     (aligned to 4; length includes the NUL), its UTF-8 bytes and a NUL; a status starts with its level byte
     (no alignment), its key-value count is a uint32; nothing pads the end of the message.
     """
@@ -84,32 +85,12 @@ def statuses_cdr(stamp_ns: int, frame_id: str, levels: Sequence[int], n_values: 
     starts = np.empty_like(ends)
     starts[0] = 0
     starts[1:] = ends[:-1] + 1
-    lens = ends - starts
-    first = np.cumsum(per) - per  # first piece of each status
-    is_count = np.zeros(int(per.sum()), dtype=bool)
-    is_count[first + 3] = True
-    sp = np.flatnonzero(~is_count)  # the string pieces, in the order of ``strings``
-    u = np.full(len(is_count), 4, dtype=np.int64)  # unpadded size of each piece
-    u[sp] = 5 + lens
-    tail = np.zeros(len(u), dtype=np.int64)
-    tail[first[1:] - 1] = 1  # the next status's level byte follows this piece before the alignment
-    size = (u + tail + 3) & ~3
-    size[-1] = u[-1]
-    h = len(head)
-    pos = h + 4 + np.cumsum(size) - size  # status 0's level at h (aligned), its name at h + 4
-    out = np.zeros(int(pos[-1] + u[-1]), dtype=np.uint8)
-    out[:h] = np.frombuffer(bytes(head), dtype=np.uint8)
-    lvl = np.asarray(levels, dtype=np.int64) & 0xFF
-    out[h] = lvl[0]
-    out[pos[first[1:] - 1] + u[first[1:] - 1]] = lvl[1:]
-    four = np.arange(4)
-    out[pos[sp][:, None] + four] = (lens + 1).astype("<u4").view(np.uint8).reshape(-1, 4)
-    out[pos[first + 3][:, None] + four] = nkv.astype("<u4").view(np.uint8).reshape(-1, 4)
-    nch = int(lens.sum())
-    if nch:
-        k = np.arange(nch) - np.repeat(np.cumsum(lens) - lens, lens)
-        out[np.repeat(pos[sp] + 4, lens) + k] = blob[np.repeat(starts, lens) + k]
-    return out.tobytes()
+    from orbiter_ros.adapters._cdr import status_bytes
+
+    out = np.zeros(len(head) + len(blob) + 8 * len(strings) + 8 * ns, dtype=np.uint8)  # >= the message
+    n = status_bytes(np.frombuffer(bytes(head), dtype=np.uint8), blob, starts.astype(np.int64),
+                     (ends - starts).astype(np.int64), np.asarray(levels, dtype=np.int64), nkv, out)
+    return out[:n].tobytes()
 
 
 def contact_events_cdr(stamp_ns: int, events: Sequence[ContactEvent]) -> bytes:
@@ -318,6 +299,7 @@ class ResultsBag:
         self._wobble_tmpl, self._wobble_lay = _js_build(outputs.ORBITER_FRAME, wn, 0, 0)
         self.messages = 0
         self._block = _McapBlockWriter(self.w._w) if batched and _McapBlockWriter.supported(self.w._w) else None
+        statuses_cdr(0, "", [0], [0], ("", "", ""))  # the compiled assembly loads now, not at the first episode
 
     def write(self, loads: LoadChunk, state: StateChunk, mon: MonitorChunk) -> None:
         """Write N samples of loads, state, contact and wobble (and their events)."""

@@ -107,6 +107,9 @@ class Monitor(SampleNode):
         probes = contract.probe_channels(self.design) if self.get_parameter("use_probes").value else ()
         self.stage = MonitorStage(self.design, probes, float(self.get_parameter("event_threshold_N").value))
         self.stage.warm_up()  # load the compiled kernels before the first sample arrives
+        from orbiter_ros.adapters.results import statuses_cdr
+
+        statuses_cdr(0, "", [0], [0], ("", "", ""))  # and the events' compiled CDR assembly
         self.wobble_names = outputs.wobble_names(self.stage.has_probes)
         self.dec = (JointStateDecoder(), JointStateDecoder(), JointStateDecoder())
         self.pick_state = ChannelPicker(outputs.STATE_CHANNELS, outputs.STATE_TOPIC)
