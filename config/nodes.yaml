@@ -42,6 +42,7 @@ bag_replay:
     flow_control: true         # false: publish on schedule like a live rig (needs rate > 0)
     record: ""                 # results bag (MCAP) to write; "" = none
     record_source: block       # block (the monitor's /orbiter/_record) | topics (subscribe every output topic)
+    end_of_stream_service: /monitor/end_of_stream   # called at the bag's end: the monitor closes open contact episodes ("" none)
     summary_file: ""
     wait_for_nodes_s: 120.0     # a numba compile after a cache miss: 30-70 s on a busy 2-core machine
     stall_timeout_s: 10.0

@@ -119,18 +119,18 @@ END_OF_STREAM_SERVICE = "/monitor/end_of_stream"
 """The monitor's ``std_srvs/srv/Trigger``: the stream has ended, close the contact episodes still open (at the last
 sample, as the offline replay does at the end of a bag) and publish them. ``bag_replay`` calls it when its bag ends;
 after a live run, call it by hand."""
-_END_OF_STREAM_REPLY = "{n} open contact episode(s) closed at the last sample (stamp {ns} ns)"
+_END_OF_STREAM_CLOSED = " open contact episode(s) closed"
 
 
 def end_of_stream_reply(n: int, stamp_ns: int | None) -> str:
     """The :data:`END_OF_STREAM_SERVICE` reply's message: how many episodes were closed, and at which stamp."""
-    return _END_OF_STREAM_REPLY.format(n=n, ns=stamp_ns if stamp_ns is not None else "none")
+    return f"{n}{_END_OF_STREAM_CLOSED} at the last sample (stamp {stamp_ns if stamp_ns is not None else 'none'} ns)"
 
 
 def end_of_stream_count(message: str) -> int:
     """The episode count of an :func:`end_of_stream_reply` message (ValueError if it is not one)."""
     head = message.split(" ", 1)[0]
-    if not head.isdigit() or not message.startswith(f"{head} open contact episode(s) closed"):
+    if not head.isdigit() or not message.startswith(head + _END_OF_STREAM_CLOSED):
         raise ValueError(f"not an end-of-stream reply: {message!r}")
     return int(head)
 

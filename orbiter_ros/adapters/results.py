@@ -93,6 +93,12 @@ def statuses_cdr(stamp_ns: int, frame_id: str, levels: Sequence[int], n_values: 
     return out[:n].tobytes()
 
 
+def warm_up_cdr() -> None:
+    """Load :func:`statuses_cdr`'s compiled assembly now (5 ms from numba's cache), with the array types it passes:
+    in a set-up, not at the first contact episode."""
+    statuses_cdr(0, "", [0], [0], ("", "", ""))
+
+
 def contact_events_cdr(stamp_ns: int, events: Sequence[ContactEvent]) -> bytes:
     """The ``/orbiter/contact_events`` DiagnosticArray (one OK status per episode, :func:`outputs.event_strings`)."""
     strings: list[str] = []
@@ -299,7 +305,7 @@ class ResultsBag:
         self._wobble_tmpl, self._wobble_lay = _js_build(outputs.ORBITER_FRAME, wn, 0, 0)
         self.messages = 0
         self._block = _McapBlockWriter(self.w._w) if batched and _McapBlockWriter.supported(self.w._w) else None
-        statuses_cdr(0, "", [0], [0], ("", "", ""))  # the compiled assembly loads now, not at the first episode
+        warm_up_cdr()
 
     def write(self, loads: LoadChunk, state: StateChunk, mon: MonitorChunk) -> None:
         """Write N samples of loads, state, contact and wobble (and their events)."""

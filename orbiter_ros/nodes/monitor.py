@@ -107,9 +107,9 @@ class Monitor(SampleNode):
         probes = contract.probe_channels(self.design) if self.get_parameter("use_probes").value else ()
         self.stage = MonitorStage(self.design, probes, float(self.get_parameter("event_threshold_N").value))
         self.stage.warm_up()  # load the compiled kernels before the first sample arrives
-        from orbiter_ros.adapters.results import statuses_cdr
+        from orbiter_ros.adapters.results import warm_up_cdr
 
-        statuses_cdr(0, "", [0], [0], ("", "", ""))  # and the events' compiled CDR assembly
+        warm_up_cdr()  # and the events' compiled CDR assembly
         self.wobble_names = outputs.wobble_names(self.stage.has_probes)
         self.dec = (JointStateDecoder(), JointStateDecoder(), JointStateDecoder())
         self.pick_state = ChannelPicker(outputs.STATE_CHANNELS, outputs.STATE_TOPIC)
@@ -235,7 +235,7 @@ class Monitor(SampleNode):
         (``/orbiter/events``, the record block, the Rerun log), as the offline replay closes them at the end of a
         bag (``MonitorStage.finish``); the detector starts afresh for a next stream."""
         self.flush_pending()
-        events = self.stage.finish()
+        events = self.stage.finish()  # none without a sample processed (then no stamp either)
         ns = self._last_ns
         if events and ns is not None:
             raw = self._publish_events(ns, events)
@@ -245,7 +245,7 @@ class Monitor(SampleNode):
             if self.rerun is not None:
                 self.rerun.log.log_events(events)
         response.success = True
-        response.message = outputs.end_of_stream_reply(len(events) if ns is not None else 0, ns)
+        response.message = outputs.end_of_stream_reply(len(events), ns)
         return response
 
     def close(self) -> None:
