@@ -17,6 +17,8 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
 	$(PY) -m pip install -q -r requirements-dev.txt 2>&1 | $(QUIET)
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e . 2>&1 | $(QUIET)
 	$(PY) -c "import rclpy, rosbags, rerun, numba, orbiter_ros"
+	@# numba compiles the model's kernels once (~1.5 min on 2 cores), here rather than in the first run
+	$(VENV)/bin/orbiter compile
 	@touch $@
 
 venv: $(STAMP)

@@ -26,6 +26,7 @@ SUBCOMMANDS = (
     "bag_info",
     "replay",
     "suite",
+    "compile",
 )
 
 EPILOG = """\
@@ -33,6 +34,7 @@ typical session:
   orbiter modes                       natural frequencies of the bundled reference design
   orbiter replay                      replay a bundled rig bag through the model -> out/replay/
   orbiter replay BAG --spawn          ... your own bag, watched live in a Rerun viewer
+  orbiter compile                     the model's numba kernels, ahead (first run after an install: ~1.5 min)
 
 Units are SI throughout (m, rad, N, N m, Pa, s), except in the Rerun recording, which shows µm, mrad
 and bar (named in its entity paths, e.g. model/wobble/z_o_um). Frames and sign conventions: docs/model.md.

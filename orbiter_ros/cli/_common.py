@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from orbiter_ros.errors import OrbiterError
@@ -34,3 +36,17 @@ def default_bag() -> Path:
     if not (p / "metadata.yaml").is_file():
         raise OrbiterError(f"bundled bag {p} missing: regenerate it with `make bags`")
     return p
+
+
+def compiles(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """``run`` with numba's compiles of this package's kernels reported on stderr as they start
+    (:mod:`orbiter_ros.kernels`): the first run after an install compiles for ~1.5 min."""
+
+    @functools.wraps(run)
+    def wrapped(args: argparse.Namespace) -> int:
+        from orbiter_ros.kernels import compile_notice, say_on_stderr
+
+        with compile_notice(say_on_stderr):
+            return run(args)
+
+    return wrapped

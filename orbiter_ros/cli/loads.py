@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orbiter_ros.cli._common import add_config_arg
+from orbiter_ros.cli._common import add_config_arg, compiles
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.model.loads import COLUMNS, CONTRIBUTIONS, LoadModel, LoadSet, synthetic_chamber_pressures
@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--write-pressures", metavar="CSV", help="write the synthetic pressure CSV here")
     p.add_argument("--out", metavar="CSV", help="write the loads here")
     p.add_argument("--plot", metavar="PNG", help="plot Fz, Mx, My, Fr, Ft over crank angle (paper Fig. 6 analogue)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=compiles(run))
 
 
 def read_pressure_csv(path: str) -> dict[str, np.ndarray]:

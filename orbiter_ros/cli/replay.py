@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, default_bag
+from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, compiles, default_bag
 from orbiter_ros.errors import OrbiterError
 
 EPILOG = f"""\
@@ -51,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="time-integration scheme (default: the design's, normally 'stabilised')")
     p.add_argument("--max-samples", type=int, default=0, help="stop after N samples (0 = whole bag)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
+    p.set_defaults(func=compiles(run))
 
 
 def run(args: argparse.Namespace) -> int:

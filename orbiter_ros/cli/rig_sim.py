@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from orbiter_ros import __version__, contract
-from orbiter_ros.cli._common import add_config_arg
+from orbiter_ros.cli._common import add_config_arg, compiles
 from orbiter_ros.errors import InputDataError
 
 if TYPE_CHECKING:  # the simulator (CoolProp, ~2.5 s to import) loads only when rig-sim runs
@@ -57,7 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--scenarios", metavar="FILE", default=None,
                    help="scenarios YAML (default: the bundled config/scenarios.yaml)")
     add_config_arg(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=compiles(run))
 
 
 def sidecar(run: RigRun, storage: str, chamber_pressures: bool) -> dict[str, Any]:

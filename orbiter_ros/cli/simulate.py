@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from orbiter_ros.cli._common import add_config_arg
+from orbiter_ros.cli._common import add_config_arg, compiles
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.constraints import FAMILIES
 from orbiter_ros.model.design import Design, load_design
@@ -41,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--scheme", choices=SCHEMES, default=None, help="time-integration scheme (default: design's)")
     p.add_argument("--out", metavar="CSV", help="write the state and contact forces per sample")
     p.add_argument("--plot", metavar="PNG", help="wobble plot (paper Fig. 7 analogue) of the last revolution")
-    p.set_defaults(func=run)
+    p.set_defaults(func=compiles(run))
 
 
 def synthetic_loads(d: Design, n: int = 360) -> dict[str, NDArray[np.float64]]:

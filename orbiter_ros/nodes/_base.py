@@ -22,6 +22,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from orbiter_ros.errors import OrbiterError
+from orbiter_ros.kernels import compile_notice
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.nodes._codec import BlockWriter, split_block, stamp_of
 from orbiter_ros.nodes._ros import ERROR, STATS_PREFIX, WARN, CpuMeter, Health, StampSync, declare_queue_depth, spin
@@ -76,6 +77,12 @@ class SampleNode(Node):
         self.batch_inputs = False
         self._held_since: float | None = None  # the block is held (no matched subscriber) since (monotonic s)
         self._pending: list[tuple[int, list[Any]]] = []
+
+    def warm_up(self, stage: Any) -> None:
+        """``stage.warm_up()``: its compiled kernels load before the first sample arrives. If numba has to compile
+        them (the first run after an install or a code change: ~1.5 min), the log says so, kernel by kernel."""
+        with compile_notice(self.get_logger().info):
+            stage.warm_up()
 
     def subscribe_inputs(self, inputs: Sequence[tuple[Any, ...]]) -> None:
         """Subscribe (raw CDR) to ``[(msg_class, topic, 'pkg/msg/Type'[, callback]), ...]``, paired by stamp.

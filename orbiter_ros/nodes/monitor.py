@@ -106,7 +106,7 @@ class Monitor(SampleNode):
             description="a family is in contact while its resultant force exceeds this (N)", read_only=True))
         probes = contract.probe_channels(self.design) if self.get_parameter("use_probes").value else ()
         self.stage = MonitorStage(self.design, probes, float(self.get_parameter("event_threshold_N").value))
-        self.stage.warm_up()  # load the compiled kernels before the first sample arrives
+        self.warm_up(self.stage)
         from orbiter_ros.adapters.results import warm_up_cdr
 
         warm_up_cdr()  # and the events' compiled CDR assembly
