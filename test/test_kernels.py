@@ -69,3 +69,29 @@ def test_orbiter_compile_lists_the_kernels() -> None:
     first = runs[0].stdout
     n_compiled = int(first.split(" compiled\n")[0].rsplit(", ", 1)[1])  # "... from the cache, N compiled"
     assert (NOTICE in runs[0].stderr) == (n_compiled > 0)
+
+
+_MONITOR_NODE = """
+import rclpy
+rclpy.init()
+from orbiter_ros.nodes.monitor import Monitor
+node = Monitor()
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_node_logs_its_compiles(tmp_path: Path) -> None:
+    """A real monitor node started on an empty numba cache says in its log what it compiles; on the filled
+    cache, nothing."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    logs = []
+    for _ in range(2):
+        p = subprocess.run([sys.executable, "-c", _MONITOR_NODE], capture_output=True, text=True, env=env,
+                           timeout=300)
+        assert p.returncode == 0, p.stderr
+        logs.append(p.stdout + p.stderr)
+    assert f"[monitor]: {NOTICE}" in logs[0]
+    assert "[monitor]:   compiling adapters._cdr.status_bytes ..." in logs[0]
+    assert "[monitor]: compiled " in logs[0]
+    assert "compil" not in logs[1]

@@ -78,11 +78,13 @@ class SampleNode(Node):
         self._held_since: float | None = None  # the block is held (no matched subscriber) since (monotonic s)
         self._pending: list[tuple[int, list[Any]]] = []
 
-    def warm_up(self, stage: Any) -> None:
-        """``stage.warm_up()``: its compiled kernels load before the first sample arrives. If numba has to compile
-        them (the first run after an install or a code change: ~1.5 min), the log says so, kernel by kernel."""
+    def warm_up(self, *warm_ups: Callable[[], None]) -> None:
+        """Call each of ``warm_ups`` (e.g. a stage's ``warm_up``): the compiled kernels load before the first sample
+        arrives. If numba has to compile them (the first run after an install or a code change: ~1.5 min), the
+        log says so, kernel by kernel."""
         with compile_notice(self.get_logger().info):
-            stage.warm_up()
+            for f in warm_ups:
+                f()
 
     def subscribe_inputs(self, inputs: Sequence[tuple[Any, ...]]) -> None:
         """Subscribe (raw CDR) to ``[(msg_class, topic, 'pkg/msg/Type'[, callback]), ...]``, paired by stamp.

@@ -56,7 +56,7 @@ class Dynamics(SampleNode):
             description="time-integration scheme: 'stabilised' (default, contact-stabilised Newmark) or 'paper' "
             "(position-level Newmark as printed, for comparison only)", read_only=True))
         self.stage = DynamicsStage(self.design, str(self.get_parameter("scheme").value))
-        self.warm_up(self.stage)
+        self.warm_up(self.stage.warm_up)
         self.dec = JointStateDecoder()
         self.enc_state = JointStateEncoder(outputs.ORBITER_FRAME, outputs.STATE_CHANNELS)
         self.enc_contact = JointStateEncoder(outputs.ORBITER_FRAME, FAMILIES)

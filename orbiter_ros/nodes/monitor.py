@@ -106,10 +106,9 @@ class Monitor(SampleNode):
             description="a family is in contact while its resultant force exceeds this (N)", read_only=True))
         probes = contract.probe_channels(self.design) if self.get_parameter("use_probes").value else ()
         self.stage = MonitorStage(self.design, probes, float(self.get_parameter("event_threshold_N").value))
-        self.warm_up(self.stage)
         from orbiter_ros.adapters.results import warm_up_cdr
 
-        warm_up_cdr()  # and the events' compiled CDR assembly
+        self.warm_up(self.stage.warm_up, warm_up_cdr)  # and the events' compiled CDR assembly
         self.wobble_names = outputs.wobble_names(self.stage.has_probes)
         self.dec = (JointStateDecoder(), JointStateDecoder(), JointStateDecoder())
         self.pick_state = ChannelPicker(outputs.STATE_CHANNELS, outputs.STATE_TOPIC)

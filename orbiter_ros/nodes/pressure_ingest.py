@@ -45,7 +45,7 @@ class PressureIngest(SampleNode):
         else:
             raise OrbiterError(f"parameter 'source' must be 'transducers' or 'chambers', got {source!r}")
         self.stage = IngestStage(self.design, names, source, self.topic)
-        self.warm_up(self.stage)
+        self.warm_up(self.stage.warm_up)
         self.wrench = WrenchCodec(outputs.ORBITER_FRAME)
         self.dec = (JointStateDecoder(), JointStateDecoder())
         self.pick_p = ChannelPicker(self.stage.names, self.topic)
