@@ -117,7 +117,10 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     from orbiter_ros.pipeline import Pipeline
 
     out = opts.out_dir
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OrbiterError(f"{out}: cannot create the output directory ({e.strerror or e})") from None
     for name in ("results", "recording.rrd"):
         if (out / name).exists():
             raise OrbiterError(f"{out / name} exists already; not overwriting (remove it or choose another --out)")

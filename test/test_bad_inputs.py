@@ -192,3 +192,64 @@ def test_design_errors_through_replay_cli(tmp_path: Path) -> None:
     procs = run_both([[*ORBITER, "replay", "--config", jobs[i][0], "--out", jobs[i][1], "--quiet"] for i in picks])
     for i, p in zip(picks, procs, strict=True):
         assert_clean_error(p, "replay", (jobs[i][0], f"'{CASES[i][2]}'", CASES[i][3]))
+
+
+# ------------------------------------------------------------------------------------------------
+# output paths that cannot be written: every subcommand's output options, checked before any work
+# ------------------------------------------------------------------------------------------------
+_ARGV_DRIVER = textwrap.dedent("""
+    import contextlib, io, json, sys
+    from orbiter_ros.cli import main
+    res = []
+    for argv in json.loads(sys.argv[1]):
+        err, out = io.StringIO(), io.StringIO()
+        try:
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+                rc = main(argv)
+        except BaseException as e:  # anything escaping main() is what a user would see as a traceback
+            rc, err = -1, io.StringIO(f"ESCAPED {type(e).__name__}: {e}")
+        res.append([rc, err.getvalue(), out.getvalue()])
+    print(json.dumps(res))
+""")
+
+
+def test_unwritable_outputs_are_clean_errors(tmp_path: Path) -> None:
+    """A file where a folder must be, or a folder where a file must be: exit 2 and one line naming the option
+    and the path, nothing computed or written (before, most of these were tracebacks, and ``geometry --plot DIR``
+    wrote ``DIR.png`` while saying it wrote ``DIR``)."""
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a folder\n")
+    a_dir = tmp_path / "a_dir"
+    a_dir.mkdir()
+    f, d = str(a_file), str(a_dir)
+    cases = [
+        (["replay", "--out", f], "--out", f"{f} is a file"),
+        (["replay", "--out", f"{f}/sub"], "--out", f"{f} is a file"),
+        (["suite", "--out", f], "--out", f"{f} is a file"),
+        (["suite", "--rrd", f"{f}/x.rrd"], "--rrd", f"{f} is a file"),
+        (["simulate", "--revs", "1", "--out", f"{f}/x.csv"], "--out", f"{f} is a file"),
+        (["simulate", "--revs", "1", "--plot", d], "--plot", "is a folder"),
+        (["loads", "--synthetic", "--out", d], "--out", "is a folder"),
+        (["loads", "--synthetic", "--plot", f"{f}/p.png"], "--plot", f"{f} is a file"),
+        (["loads", "--synthetic", "--write-pressures", f"{f}/p.csv"], "--write-pressures", f"{f} is a file"),
+        (["geometry", "--plot", d], "--plot", "is a folder"),
+        (["geometry", "--out", f"{f}/g.csv"], "--out", f"{f} is a file"),
+        (["rig-sim", "--scenario", "startup", "--duration", "0.05", "--out", f"{f}/bag"], "--out", f"{f} is a file"),
+        (["rig-sim", "--all", "--out-dir", f], "--out-dir", f"{f} is a file"),
+    ]
+    r = subprocess.run([sys.executable, "-c", _ARGV_DRIVER, json.dumps([c[0] for c in cases])],
+                       capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for (argv, option, words), (rc, err, out) in zip(cases, json.loads(r.stdout.strip().splitlines()[-1]),
+                                                     strict=True):
+        lines = err.strip().splitlines()
+        assert rc == 2 and len(lines) == 1, (argv, rc, err)
+        assert lines[0].startswith(f"orbiter {argv[0]}: error: {option} "), (argv, lines[0])
+        assert words in lines[0], (argv, lines[0])
+        assert "wrote" not in out and "replayed" not in out, (argv, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_dir", "a_file"] and not any(a_dir.iterdir())
+    assert a_file.read_text() == "not a folder\n"
+    # and one as a real process: exit code and stderr end to end
+    p = subprocess.run([*ORBITER, "geometry", "--plot", d], capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert_clean_error(p, "geometry", ("--plot", d, "is a folder"))
+    assert not Path(d + ".png").exists()

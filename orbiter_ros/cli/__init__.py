@@ -75,6 +75,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OrbiterError as e:
         print(f"orbiter {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # the file system refused (a full disk, permissions): say which file, not a traceback
+        where = ": ".join(str(f) for f in (e.filename, e.filename2) if f is not None)
+        print(f"orbiter {args.command}: error: {where + ': ' if where else ''}{e.strerror or e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"orbiter {args.command}: interrupted", file=sys.stderr)
         return 130

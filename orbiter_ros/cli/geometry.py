@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 import numpy as np
 
-from orbiter_ros.cli._common import add_config_arg
+from orbiter_ros.cli._common import add_config_arg, output_file
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.model.geometry import ScrollGeometry, geometry_of
@@ -91,13 +90,13 @@ def run(args: argparse.Namespace) -> int:
     g = geometry_of(d)
     if not (math.isfinite(args.step_deg) and 0 < args.step_deg <= 90):
         raise InputDataError(f"--step-deg must be in (0, 90] deg, got {args.step_deg}")
+    out_csv, plot = output_file(args.out, "--out"), output_file(args.plot, "--plot", ".png")
     for line in summary(d, g):
         print(line)
-    if args.out:
+    if out_csv:
         th = np.arange(0.0, 2 * math.pi - 1e-12, math.radians(args.step_deg))
         cs = g.chambers(th)
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.out, "w", encoding="utf-8") as f:
+        with open(out_csv, "w", encoding="utf-8") as f:
             f.write(CSV_HEADER + "\n")
             for r in range(th.size):
                 for i, name in enumerate(cs.names):
@@ -106,8 +105,8 @@ def run(args: argparse.Namespace) -> int:
                     f.write(f"{th[r]:.9g},{name},{cs.area_m2[r, i]:.9g},{cs.centroid_x_m[r, i]:.9g},"
                             f"{cs.centroid_y_m[r, i]:.9g},{cs.volume_m3[r, i]:.9g},"
                             f"{cs.dvolume_dcrank_m3_per_rad[r, i]:.9g},{cs.orbit_x_m[r]:.9g},{cs.orbit_y_m[r]:.9g}\n")
-        print(f"wrote {args.out} ({th.size} crank angles)")
-    if args.plot:
-        plot_wraps(d, g, args.plot)
-        print(f"wrote {args.plot}")
+        print(f"wrote {out_csv} ({th.size} crank angles)")
+    if plot:
+        plot_wraps(d, g, str(plot))
+        print(f"wrote {plot}")
     return 0

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orbiter_ros.cli._common import add_config_arg, compiles
+from orbiter_ros.cli._common import add_config_arg, compiles, output_file
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.model.loads import COLUMNS, CONTRIBUTIONS, LoadModel, LoadSet, synthetic_chamber_pressures
@@ -186,12 +186,14 @@ def run(args: argparse.Namespace) -> int:
     d = load_design(args.config)
     if bool(args.pressures) == bool(args.synthetic):
         raise InputDataError("give exactly one of --pressures FILE or --synthetic")
+    out_csv, plot = output_file(args.out, "--out"), output_file(args.plot, "--plot", ".png")
+    written = output_file(args.write_pressures, "--write-pressures") if args.synthetic else None
     if args.synthetic:
         cols = synthetic_columns(d, args)
         src = "synthetic"
-        if args.write_pressures:
-            write_csv(args.write_pressures, cols)
-            print(f"wrote {args.write_pressures}")
+        if written:
+            write_csv(str(written), cols)
+            print(f"wrote {written}")
     else:
         cols = read_pressure_csv(args.pressures)
         src = args.pressures
@@ -207,10 +209,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"chambers no transducer sees: {', '.join(cov['never_seen']) or 'none'}")
         for stage, a0, a1 in cov["uncovered"]:
             print(f"  stage {stage}: crank {math.degrees(a0):.1f}-{math.degrees(a1):.1f} deg interpolated in age")
-    if args.out:
-        write_csv(args.out, output_columns(ls))
-        print(f"wrote {args.out}")
-    if args.plot:
-        plot_loads(ls, f"{d.name} ({src})", args.plot)
-        print(f"wrote {args.plot}")
+    if out_csv:
+        write_csv(str(out_csv), output_columns(ls))
+        print(f"wrote {out_csv}")
+    if plot:
+        plot_loads(ls, f"{d.name} ({src})", str(plot))
+        print(f"wrote {plot}")
     return 0

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, compiles, default_bag
+from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, compiles, default_bag, output_dir
 from orbiter_ros.errors import OrbiterError
 
 EPILOG = f"""\
@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"--rrd-every must be >= 1, got {args.rrd_every}")
     design = load_design(args.config)
     bag = Path(args.bag) if args.bag else default_bag()
-    out = Path(args.out) if args.out else Path("out") / "replay" / bag.name
+    out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bag.name, "--out")
     earlier = [n for n in ("results", "recording.rrd") if (out / n).exists()]
     if earlier and not args.force:
         raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); "

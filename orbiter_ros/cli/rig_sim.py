@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from orbiter_ros import __version__, contract
-from orbiter_ros.cli._common import add_config_arg, compiles
+from orbiter_ros.cli._common import add_config_arg, compiles, output_dir
 from orbiter_ros.errors import InputDataError
 
 if TYPE_CHECKING:  # the simulator (CoolProp, ~2.5 s to import) loads only when rig-sim runs
@@ -156,8 +156,7 @@ def run(args: argparse.Namespace) -> int:
 
     sc = load_scenarios(args.scenarios)
     if args.all:
-        outdir = Path(args.out_dir)
-        outdir.mkdir(parents=True, exist_ok=True)
+        outdir = output_dir(Path(args.out_dir), "--out-dir")
         for name, s in sc.items():
             generate(s, outdir / name, duration=args.duration, seed=args.seed, storage=args.format,
                      chamber_pressures=args.chamber_pressures, config=args.config, force=args.force,
@@ -169,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputDataError(f"unknown scenario {args.scenario!r}; known: {', '.join(sc)}")
     if not args.out:
         raise InputDataError("give --out BAG (the bag directory to write)")
-    generate(sc[args.scenario], Path(args.out), duration=args.duration, seed=args.seed, storage=args.format,
+    out = output_dir(Path(args.out), "--out")
+    generate(sc[args.scenario], out, duration=args.duration, seed=args.seed, storage=args.format,
              chamber_pressures=args.chamber_pressures, config=args.config, force=args.force, write_sidecar=True)
     return 0

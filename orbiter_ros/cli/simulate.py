@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from orbiter_ros.cli._common import add_config_arg, compiles
+from orbiter_ros.cli._common import add_config_arg, compiles, output_file
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.constraints import FAMILIES
 from orbiter_ros.model.design import Design, load_design
@@ -150,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
     speed = args.speed_hz if args.speed_hz is not None else d.shaft_speed_hz
     if not (math.isfinite(speed) and speed > 0):
         raise InputDataError(f"--speed-hz must be > 0, got {speed}")
+    out_csv, plot = output_file(args.out, "--out"), output_file(args.plot, "--plot", ".png")
     loads = read_loads_csv(args.loads) if args.loads else synthetic_loads(d)
     r = run_periodic(d, loads, args.revs, speed, args.scheme)
     n = loads["crank_rad"].size
@@ -161,10 +162,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'family':>11}  {'peak [N]':>9}  {'duty':>6}")
     for f, name in enumerate(FAMILIES):
         print(f"{name:>11}  {r.contact_force_N[last, f].max():9.2f}  {np.mean(r.active_points[last, f] > 0):6.1%}")
-    if args.out:
-        write_result_csv(args.out, r)
-        print(f"wrote {args.out}")
-    if args.plot:
-        plot_wobble(args.plot, r, n, f"{d.name}: wobble, last of {args.revs} revolutions")
-        print(f"wrote {args.plot}")
+    if out_csv:
+        write_result_csv(str(out_csv), r)
+        print(f"wrote {out_csv}")
+    if plot:
+        plot_wobble(str(plot), r, n, f"{d.name}: wobble, last of {args.revs} revolutions")
+        print(f"wrote {plot}")
     return 0

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from orbiter_ros.cli._common import add_config_arg, default_bag
+from orbiter_ros.cli._common import add_config_arg, default_bag, output_dir, output_file
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -53,10 +53,12 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"--rrd-every must be >= 1, got {args.rrd_every}")
     if args.rrd is not None and not args.rrd.endswith(".rrd"):
         raise OrbiterError(f"--rrd: a Rerun recording file name ends in .rrd, got {args.rrd!r}")
+    if args.rrd is not None:
+        output_file(args.rrd, "--rrd")
     target = "spawn" if args.spawn else f"connect:{args.connect}" if args.connect else \
         str(Path(args.rrd).resolve()) if args.rrd else ""
     bag = Path(args.bag) if args.bag else default_bag()
-    out = Path(args.out) if args.out else Path("out") / "suite" / bag.name
+    out = output_dir(Path(args.out) if args.out else Path("out") / "suite" / bag.name, "--out")
     summary = run_replay(bag, out, rate=args.rate, design_file=args.config or "", window=args.window,
                          record=not args.no_record, composed=args.composed,
                          monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None)
