@@ -253,3 +253,23 @@ def test_unwritable_outputs_are_clean_errors(tmp_path: Path) -> None:
     p = subprocess.run([*ORBITER, "geometry", "--plot", d], capture_output=True, text=True, timeout=TIMEOUT_S)
     assert_clean_error(p, "geometry", ("--plot", d, "is a folder"))
     assert not Path(d + ".png").exists()
+
+
+def test_bad_numeric_options_are_clean_errors(tmp_path: Path) -> None:
+    """Out-of-range numbers a user can type: exit 2 and one line naming the option (``--seed -3`` was a numpy
+    traceback; ``--max-samples -5`` replayed the whole bag)."""
+    cases = [
+        (["rig-sim", "--scenario", "startup", "--seed", "-3", "--out", str(tmp_path / "b1")], "--seed"),
+        (["rig-sim", "--scenario", "startup", "--duration", "nan", "--out", str(tmp_path / "b2")], "--duration"),
+        (["rig-sim", "--scenario", "startup", "--duration", "0", "--out", str(tmp_path / "b3")], "--duration"),
+        (["replay", "--max-samples", "-5", "--quiet", "--out", str(tmp_path / "r")], "--max-samples"),
+        (["replay", "--rrd-every", "0", "--quiet", "--out", str(tmp_path / "r")], "--rrd-every"),
+    ]
+    r = subprocess.run([sys.executable, "-c", _ARGV_DRIVER, json.dumps([c[0] for c in cases])],
+                       capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for (argv, option), (rc, err, _out) in zip(cases, json.loads(r.stdout.strip().splitlines()[-1]), strict=True):
+        lines = err.strip().splitlines()
+        assert rc == 2 and len(lines) == 1, (argv, rc, err)
+        assert lines[0].startswith(f"orbiter {argv[0]}: error: {option} must be"), (argv, lines[0])
+    assert not any(tmp_path.iterdir())  # nothing written

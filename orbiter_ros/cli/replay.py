@@ -61,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
     from orbiter_ros.replay import ReplayOptions, replay
     from orbiter_ros.report import PLOT_FILES
 
+    if args.max_samples < 0:
+        raise OrbiterError(f"--max-samples must be >= 0 (0 = the whole bag), got {args.max_samples}")
     if args.rrd_every < 1:
         raise OrbiterError(f"--rrd-every must be >= 1, got {args.rrd_every}")
     design = load_design(args.config)

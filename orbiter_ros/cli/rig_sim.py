@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import time
 from pathlib import Path
@@ -154,6 +155,10 @@ def generate(s: Scenario, out: Path, *, duration: float | None, seed: int | None
 def run(args: argparse.Namespace) -> int:
     from orbiter_ros.model.rig import load_scenarios
 
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise InputDataError(f"--duration must be > 0 s, got {args.duration}")
+    if args.seed is not None and args.seed < 0:
+        raise InputDataError(f"--seed must be a non-negative integer, got {args.seed}")
     sc = load_scenarios(args.scenarios)
     if args.all:
         outdir = output_dir(Path(args.out_dir), "--out-dir")
