@@ -264,6 +264,9 @@ def test_bad_numeric_options_are_clean_errors(tmp_path: Path) -> None:
         (["rig-sim", "--scenario", "startup", "--duration", "0", "--out", str(tmp_path / "b3")], "--duration"),
         (["replay", "--max-samples", "-5", "--quiet", "--out", str(tmp_path / "r")], "--max-samples"),
         (["replay", "--rrd-every", "0", "--quiet", "--out", str(tmp_path / "r")], "--rrd-every"),
+        (["suite", "--rate", "-1", "--out", str(tmp_path / "s")], "--rate"),
+        (["suite", "--rate", "nan", "--out", str(tmp_path / "s")], "--rate"),
+        (["suite", "--window", "0", "--out", str(tmp_path / "s")], "--window"),
     ]
     r = subprocess.run([sys.executable, "-c", _ARGV_DRIVER, json.dumps([c[0] for c in cases])],
                        capture_output=True, text=True, timeout=TIMEOUT_S)

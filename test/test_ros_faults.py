@@ -230,6 +230,26 @@ def test_params_file_is_loaded_and_bad_values_named(tmp_path: Path) -> None:
     assert "'source'" in p.stderr and "bogus" in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.parametrize(("node", "params", "words"), [
+    ("dynamics", {"queue_depth": -5}, ("queue_depth", "out of range", "-5")),
+    ("bag_replay", {"rate": -2.0}, ("rate", "out of range", "-2.0")),
+    ("monitor", {"event_threshold_N": "abc"}, ("event_threshold_N", "'abc'", "DOUBLE")),
+    ("composed", {"queue_depth": 0}, ("queue_depth", "out of range")),
+])
+def test_parameter_outside_its_descriptor_is_one_line(node: str, params: dict[str, Any],
+                                                      words: tuple[str, ...]) -> None:
+    """A value the parameter's descriptor rejects (range, type): exit 2, one line naming the parameter (before:
+    rclpy's traceback, and exit 0 from the composed process)."""
+    p = subprocess.run(node_cmd(node, params), capture_output=True, text=True, env=ros_env(_next_domain()),
+                       timeout=120)
+    assert p.returncode == 2, p.stdout + p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert lines[0].startswith(f"{'orbiter_nodes' if node == 'composed' else node}: error: bad parameter: ")
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
 @pytest.mark.parametrize("value", ["250", "abc"])
 def test_bad_domain_id_is_named(value: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """An invalid ROS_DOMAIN_ID: one line naming it, exit 2 (Fast DDS alone exits on 250 without saying why);

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from orbiter_ros.cli._common import add_config_arg, default_bag, output_dir, output_file
@@ -47,8 +48,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 def run(args: argparse.Namespace) -> int:
     from orbiter_ros.errors import OrbiterError
+    from orbiter_ros.nodes.bag_replay import RATE_MAX, WINDOW_MAX
     from orbiter_ros.suite import run_replay
 
+    if not (math.isfinite(args.rate) and 0.0 <= args.rate <= RATE_MAX):
+        raise OrbiterError(f"--rate must be in [0, {RATE_MAX:g}] (1 = real time, 0 = as fast as lossless lock-step "
+                           f"allows), got {args.rate}")
+    if not 1 <= args.window <= WINDOW_MAX:
+        raise OrbiterError(f"--window must be in [1, {WINDOW_MAX}] samples in flight, got {args.window}")
     if args.rrd_every < 1:
         raise OrbiterError(f"--rrd-every must be >= 1, got {args.rrd_every}")
     if args.rrd is not None and not args.rrd.endswith(".rrd"):

@@ -18,6 +18,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
@@ -254,6 +255,20 @@ class SampleNode(Node):
         print(STATS_PREFIX + json.dumps({"node": self.get_name(), **self.meter.report()}), flush=True)
 
 
+STARTUP_ERRORS = (OrbiterError, ParameterException)
+"""What a node's constructor raises for a bad design or parameter (a value outside its descriptor's range, or of
+the wrong type): :func:`refuse_to_start` says it in one line."""
+
+
+def refuse_to_start(name: str, e: Exception) -> int:
+    """One line on stderr saying why node ``name`` did not start (one of :data:`STARTUP_ERRORS`), shut rclpy down;
+    returns the exit code, 2."""
+    print(f"{name}: error: {'bad parameter: ' if isinstance(e, ParameterException) else ''}{e}", file=sys.stderr)
+    if rclpy.ok():
+        rclpy.shutdown()
+    return 2
+
+
 def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = None) -> int:
     """``main()`` of a node: init, construct (a bad parameter or design: one line, exit 2), spin, clean up."""
     from orbiter_ros.suite import domain_id_error
@@ -265,10 +280,8 @@ def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = No
     rclpy.init(args=argv if argv is not None else sys.argv)
     try:
         node = factory()
-    except OrbiterError as e:
-        print(f"{name}: error: {e}", file=sys.stderr)
-        rclpy.shutdown()
-        return 2
+    except STARTUP_ERRORS as e:
+        return refuse_to_start(name, e)
     except KeyboardInterrupt:  # stopped while starting (e.g. during the first numba compile)
         if rclpy.ok():
             rclpy.shutdown()

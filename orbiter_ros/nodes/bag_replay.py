@@ -42,6 +42,7 @@ from sensor_msgs.msg import JointState
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
+from orbiter_ros.nodes._base import STARTUP_ERRORS, refuse_to_start
 from orbiter_ros.nodes._codec import (
     CONTACT,
     DYNAMICS_BLOCK_TOPIC,
@@ -88,6 +89,12 @@ class ResultsRecorder:
         self.w.__exit__(None, None, None)
 
 
+RATE_MAX = 1000.0
+"""The largest playback rate factor the ``rate`` parameter takes (0 = as fast as lossless lock-step allows)."""
+WINDOW_MAX = QUEUE_DEPTH // 2
+"""The most samples in flight the ``window`` parameter takes (half the queue depth)."""
+
+
 class BagReplay(Node):
     """Publishes a rig bag sample by sample with flow control; optionally records the outputs."""
 
@@ -97,10 +104,10 @@ class BagReplay(Node):
         p("bag", "", ParameterDescriptor(description="rig bag to play (directory with metadata.yaml, MCAP or sqlite3)"))
         p("rate", 0.0, ParameterDescriptor(
             description="playback rate factor: 1.0 = real time, 2.0 = twice as fast, 0.0 = as fast as lossless "
-            "lock-step allows", floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0)]))
+            "lock-step allows", floating_point_range=[FloatingPointRange(from_value=0.0, to_value=RATE_MAX)]))
         p("window", 200, ParameterDescriptor(
             description="max samples in flight (published, not yet seen on /orbiter/wobble); must stay below the "
-            f"queue depth {QUEUE_DEPTH}", integer_range=[IntegerRange(from_value=1, to_value=QUEUE_DEPTH // 2)]))
+            f"queue depth {QUEUE_DEPTH}", integer_range=[IntegerRange(from_value=1, to_value=WINDOW_MAX)]))
         p("burst", 50, ParameterDescriptor(
             description="flow control: once the window is full, wait until this many samples are done, then publish "
             "them back to back (fewer wake-ups per sample in every node than one-in-one-out)",
@@ -445,7 +452,10 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.experimental import EventsExecutor
 
     rclpy.init(args=argv if argv is not None else sys.argv)
-    node = BagReplay()
+    try:
+        node = BagReplay()
+    except STARTUP_ERRORS as e:
+        return refuse_to_start("bag_replay", e)
     ex = EventsExecutor()
     ex.add_node(node)
     rc = 0

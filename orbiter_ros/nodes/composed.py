@@ -13,7 +13,7 @@ import sys
 import rclpy
 from rclpy.experimental import EventsExecutor
 
-from orbiter_ros.errors import OrbiterError
+from orbiter_ros.nodes._base import STARTUP_ERRORS, refuse_to_start
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,10 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv if argv is not None else sys.argv)
     try:
         nodes = [PressureIngest(), Dynamics(), Monitor()]
-    except OrbiterError as e:
-        print(f"orbiter_nodes: error: {e}", file=sys.stderr)
-        rclpy.shutdown()
-        return 2
+    except STARTUP_ERRORS as e:
+        return refuse_to_start("orbiter_nodes", e)
     ex = EventsExecutor()
     for n in nodes:
         ex.add_node(n)
