@@ -223,3 +223,22 @@ def test_rig_motion_starts_settled(reference_design):
     gaps = build_constraints(reference_design).gaps_m(q[0], psi)
     assert gaps.min() > 1e-9  # no contact at rest: the equilibrium is the unconstrained one
     np.testing.assert_allclose(stiffness_matrix(reference_design) @ q[0], Q, rtol=1e-9, atol=1e-9 * np.abs(Q).max())
+
+
+def test_progress_reports_the_same_motion(reference_design, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``simulate_rig(progress=...)`` runs the orbiter model in consecutive batches and reports each: counts rise
+    to the total, and the motion is bit for bit the one-call run's."""
+    from orbiter_ros.model import rig
+
+    s = get_scenario("steady-high-load-a")
+    monkeypatch.setattr(rig, "PROGRESS_POINTS", 500)  # several batches in a short run
+    calls: list[tuple[int, int]] = []
+    a = simulate_rig(s, reference_design, duration_s=0.06, seed=3)
+    b = simulate_rig(s, reference_design, duration_s=0.06, seed=3, progress=lambda d, n: calls.append((d, n)))
+    n = len(a.t_s)
+    total = (n - 1) * rig.PHYSICS_OVERSAMPLE + 1
+    assert len(calls) == -(-total // rig.PROGRESS_POINTS) >= 2
+    assert [c[1] for c in calls] == [total] * len(calls) and calls[-1][0] == total
+    assert all(x[0] < y[0] for x, y in zip(calls, calls[1:], strict=False))
+    np.testing.assert_array_equal(a.q_true, b.q_true)
+    np.testing.assert_array_equal(a.probes_m, b.probes_m)

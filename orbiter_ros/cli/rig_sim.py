@@ -134,9 +134,19 @@ def generate(s: Scenario, out: Path, *, duration: float | None, seed: int | None
     design = load_design(config) if config else None
     _prepare(out, force)
     t0 = time.perf_counter()
+    from tqdm import tqdm
+
     from orbiter_ros.model.rig import simulate_rig
 
-    run = simulate_rig(s, design, duration_s=duration, seed=seed, t0_ns=contract.SYNTHETIC_EPOCH_NS)
+    # the orbiter model is most of the time (~0.6 s per second of rig data): a bar on a terminal, none in a log
+    with tqdm(desc=f"rig-sim {s.name}: orbiter motion", unit="pt", unit_scale=True, leave=False,
+              disable=None) as bar:
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        run = simulate_rig(s, design, duration_s=duration, seed=seed, t0_ns=contract.SYNTHETIC_EPOCH_NS,
+                           progress=progress)
     run.extra["seed"] = s.seed if seed is None else seed
     t1 = time.perf_counter()
     write_rig_bag(run, out, storage, chamber_pressures)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -565,11 +565,13 @@ def port_timeline(design: Design, port_xy_m: tuple[float, float]) -> Timeline:
 
 def simulate_rig(s: Scenario, design: Design | None = None, *, duration_s: float | None = None,
                  seed: int | None = None, t0_ns: int = 0, ideal_sensors: bool = False,
-                 motion: bool = True) -> RigRun:
+                 motion: bool = True, progress: Callable[[int, int], None] | None = None) -> RigRun:
     """Simulate the rig for a scenario: DAQ samples of crank, pressures and probes (SYNTHETIC).
 
     ``ideal_sensors``: no noise/offset/drift/runout/tilt (the tests' noise-free rig). ``motion``:
     False skips the orbiter model (probes then read zero motion + rig effects; for pressure studies).
+    ``progress(done, total)``: called as the orbiter model advances over the fine time base (most of the time;
+    ~0.6 s per second of rig data on 2 cores), with its points done and in all.
     """
     from orbiter_ros.model.design import load_design
     from orbiter_ros.model.geometry import orbit_centre_m
@@ -608,7 +610,7 @@ def simulate_rig(s: Scenario, design: Design | None = None, *, duration_s: float
     pbf = first_order_lag(tf, target, s.backchamber.tau_s, y0)
     # "measured" motion
     if motion:
-        qf, source = measured_motion(d, s, tf, thf, omf, accf, cm.names, chf, pbf)
+        qf, source = measured_motion(d, s, tf, thf, omf, accf, cm.names, chf, pbf, progress)
     else:
         qf, source = np.zeros((nf, 3)), "none (motion=False)"
     sl = slice(0, nf, PHYSICS_OVERSAMPLE)
@@ -666,9 +668,13 @@ def _volume_ratio(d: Design) -> float:
     return float(geometry_of(d).volume_ratio)
 
 
+PROGRESS_POINTS = 50_000
+"""Fine-time-base points per progress report of :func:`measured_motion` (~0.3 s of work at 0.1° steps on 2 cores)."""
+
+
 def measured_motion(d: Design, s: Scenario, t_s: F64, crank_unwrapped_rad: F64, omega_rad_s: F64,
                     accel_rad_s2: F64, chamber_names: tuple[str, ...], chamber_p_pa: F64,
-                    p_bc_pa: F64) -> tuple[F64, str]:
+                    p_bc_pa: F64, progress: Callable[[int, int], None] | None = None) -> tuple[F64, str]:
     """The "measured" orbiter motion ``q`` (n, 3): the loads of the true chamber pressures
     (:class:`orbiter_ros.model.loads.LoadModel`, per-chamber input) driving the constrained solver
     (:class:`orbiter_ros.model.solver.OrbiterSolver`) with substeps of at most ``s.max_step_s``
@@ -677,7 +683,8 @@ def measured_motion(d: Design, s: Scenario, t_s: F64, crank_unwrapped_rad: F64, 
     starts: a rig at rest has settled (before: ``q = 0``, from which the "measured" motion fell and rang for
     ~15 ms, e.g. ``z_o`` −0.3 → −7.6 → −4.4 µm at the start-up bag's start).
 
-    Returns ``(q, source)``; ``source`` says which load model produced it.
+    Returns ``(q, source)``; ``source`` says which load model produced it. ``progress(done, total)``: called
+    after each :data:`PROGRESS_POINTS` points (the solver runs them as consecutive batches: the same numbers).
     """
     from orbiter_ros.model.solver import OrbiterSolver
     from orbiter_ros.model.statics import static_equilibrium
@@ -688,8 +695,15 @@ def measured_motion(d: Design, s: Scenario, t_s: F64, crank_unwrapped_rad: F64, 
     q0, _ = static_equilibrium(d, sol.constraints, float(th[0]), float(omega_rad_s[0]),
                                float(F[0, 0]), float(F[0, 1]), float(F[0, 2]))
     sol.reset(float(t_s[0]), float(th[0]), float(omega_rad_s[0]), q=q0)
-    res = sol.advance_many(t_s, th, omega_rad_s, F)
-    return np.asarray(res.q, dtype=float), f"OrbiterSolver(max_step_s={s.max_step_s:g}, step_deg=0.1) + {source}"
+    n = len(t_s)
+    step = n if progress is None else PROGRESS_POINTS
+    q = np.empty((n, 3))
+    for i in range(0, n, step):
+        j = min(n, i + step)
+        q[i:j] = sol.advance_many(t_s[i:j], th[i:j], omega_rad_s[i:j], F[i:j]).q
+        if progress is not None:
+            progress(j, n)
+    return q, f"OrbiterSolver(max_step_s={s.max_step_s:g}, step_deg=0.1) + {source}"
 
 
 def rig_loads(d: Design, crank_rad: F64, omega_rad_s: F64, accel_rad_s2: F64, chamber_names: tuple[str, ...],
