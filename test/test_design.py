@@ -173,5 +173,7 @@ def test_cli_rejects_unreadable_and_non_yaml(tmp_path: Path) -> None:
     f.write_text("wrap: [unclosed\n")
     p = _cli("modes", "--config", str(f))
     assert p.returncode == 2 and "YAML" in p.stderr and "Traceback" not in p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "at line 2, column 1" in lines[0], p.stderr  # one line, with where (not yaml's excerpt)
     p = _cli("modes", "--config", str(tmp_path / "missing.yaml"))
     assert p.returncode == 2 and "cannot read" in p.stderr

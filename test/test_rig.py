@@ -5,6 +5,7 @@ kinematics, the backchamber lag, and the start-up contact sequence."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import CoolProp.CoolProp as CP  # noqa: N817 - CoolProp's documented alias
@@ -239,6 +240,6 @@ def test_progress_reports_the_same_motion(reference_design, monkeypatch: pytest.
     total = (n - 1) * rig.PHYSICS_OVERSAMPLE + 1
     assert len(calls) == -(-total // rig.PROGRESS_POINTS) >= 2
     assert [c[1] for c in calls] == [total] * len(calls) and calls[-1][0] == total
-    assert all(x[0] < y[0] for x, y in zip(calls, calls[1:], strict=False))
+    assert all(x[0] < y[0] for x, y in itertools.pairwise(calls))
     np.testing.assert_array_equal(a.q_true, b.q_true)
     np.testing.assert_array_equal(a.probes_m, b.probes_m)

@@ -7,7 +7,7 @@ import json
 import math
 from pathlib import Path
 
-from orbiter_ros.cli._common import add_config_arg, default_bag, output_dir, output_file
+from orbiter_ros.cli._common import add_config_arg, compiles, default_bag, output_dir, output_file
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--composed", action="store_true",
                    help="run pressure_ingest, dynamics and monitor as three nodes in ONE process (component-"
                    "container style: less CPU on a small machine); default: three processes")
-    p.set_defaults(func=run)
+    p.set_defaults(func=compiles(run))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,6 +66,10 @@ def run(args: argparse.Namespace) -> int:
         str(Path(args.rrd).resolve()) if args.rrd else ""
     bag = Path(args.bag) if args.bag else default_bag()
     out = output_dir(Path(args.out) if args.out else Path("out") / "suite" / bag.name, "--out")
+    from orbiter_ros.kernels import load_all
+    from orbiter_ros.model.design import load_design
+
+    load_all(load_design(args.config))  # compiled here if stale (said on stderr), so the nodes load them from the cache
     summary = run_replay(bag, out, rate=args.rate, design_file=args.config or "", window=args.window,
                          record=not args.no_record, composed=args.composed,
                          monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None)

@@ -617,7 +617,10 @@ def load_design(path: str | Path | None = None) -> Design:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise DesignError("<file>", f"not valid YAML: {e}", src) from None
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        what = getattr(e, "problem", None) or " ".join(str(e).split())  # one line, not yaml's excerpt
+        raise DesignError("<file>", f"not valid YAML: {what}{where}", src) from None
     return design_from_mapping(data, src)
 
 
