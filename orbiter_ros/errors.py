@@ -24,3 +24,10 @@ class InputDataError(OrbiterError):
 
 class SolverError(OrbiterError):
     """The solver cannot continue (divergence, penetration, non-finite loads): names time and crank angle."""
+
+
+def yaml_error_text(e: Exception) -> str:
+    """A YAML parser error in one line: what and where (``line L, column C``), not the parser's excerpt."""
+    mark = getattr(e, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return (getattr(e, "problem", None) or " ".join(str(e).split())) + where

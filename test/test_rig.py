@@ -243,3 +243,16 @@ def test_progress_reports_the_same_motion(reference_design, monkeypatch: pytest.
     assert all(x[0] < y[0] for x, y in itertools.pairwise(calls))
     np.testing.assert_array_equal(a.q_true, b.q_true)
     np.testing.assert_array_equal(a.probes_m, b.probes_m)
+
+
+def test_bad_scenarios_file_is_one_line(tmp_path) -> None:
+    """A scenarios file that is not YAML, or not there: one line saying what and where."""
+    from orbiter_ros.model.rig import load_scenarios
+
+    f = tmp_path / "s.yaml"
+    f.write_text("scenarios: [unclosed\n")
+    with pytest.raises(InputDataError, match=r"not valid YAML: .* at line 2, column 1$") as e:
+        load_scenarios(f)
+    assert "\n" not in str(e.value)
+    with pytest.raises(InputDataError, match="cannot read scenarios: No such file"):
+        load_scenarios(tmp_path / "missing.yaml")

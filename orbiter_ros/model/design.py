@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from orbiter_ros.errors import DesignError
+from orbiter_ros.errors import DesignError, yaml_error_text
 
 IN_TO_M = 0.0254
 
@@ -617,10 +617,7 @@ def load_design(path: str | Path | None = None) -> Design:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        what = getattr(e, "problem", None) or " ".join(str(e).split())  # one line, not yaml's excerpt
-        raise DesignError("<file>", f"not valid YAML: {what}{where}", src) from None
+        raise DesignError("<file>", f"not valid YAML: {yaml_error_text(e)}", src) from None
     return design_from_mapping(data, src)
 
 

@@ -37,7 +37,7 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from orbiter_ros.contract import SAMPLE_RATE_HZ  # the DAQ rate is part of the topic contract
-from orbiter_ros.errors import InputDataError
+from orbiter_ros.errors import InputDataError, yaml_error_text
 from orbiter_ros.model.design import Design, config_path
 from orbiter_ros.model.thermo import (
     CompressionCurve,
@@ -232,8 +232,10 @@ def load_scenarios(path: str | Path | None = None) -> dict[str, Scenario]:
     p = Path(path) if path is not None else config_path("scenarios.yaml")
     try:
         data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as e:
-        raise InputDataError(f"{p}: cannot read scenarios: {e}") from None
+    except OSError as e:
+        raise InputDataError(f"{p}: cannot read scenarios: {e.strerror or e}") from None
+    except yaml.YAMLError as e:
+        raise InputDataError(f"{p}: scenarios not valid YAML: {yaml_error_text(e)}") from None
     if not isinstance(data, Mapping) or not isinstance(data.get("scenarios"), Mapping):
         raise InputDataError(f"{p}: needs a 'scenarios' mapping")
     defaults = data.get("defaults") or {}
