@@ -230,6 +230,22 @@ def test_params_file_is_loaded_and_bad_values_named(tmp_path: Path) -> None:
     assert "'source'" in p.stderr and "bogus" in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.parametrize("node", ["dynamics", "bag_replay", "composed"])
+def test_unparsable_params_file_is_one_line(node: str, tmp_path: Path) -> None:
+    """A --params-file rcl cannot parse, or that is not there: our one line (rcl's own log line may precede it),
+    exit 2, no traceback (before: rclpy's RCLError traceback from rclpy.init, exit 1)."""
+    bad = tmp_path / "p.yaml"
+    bad.write_text("wrap: [unclosed\n")
+    name = "orbiter_nodes" if node == "composed" else node
+    for f, words in ((bad, "Couldn't parse params file"), (tmp_path / "missing.yaml", "Error opening YAML file")):
+        p = subprocess.run(node_cmd(node, {}, params_file=f), capture_output=True, text=True,
+                           env=ros_env(_next_domain()), timeout=120)
+        assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+        ours = [ln for ln in p.stderr.splitlines() if ln.startswith(f"{name}: error: ")]
+        assert len(ours) == 1 and words in ours[0] and str(f) in ours[0], p.stderr
+        assert ", at /" not in ours[0]  # rcl's source locations left out
+
+
 @pytest.mark.parametrize(("node", "params", "words"), [
     ("dynamics", {"queue_depth": -5}, ("queue_depth", "out of range", "-5")),
     ("bag_replay", {"rate": -2.0}, ("rate", "out of range", "-2.0")),

@@ -255,6 +255,18 @@ class SampleNode(Node):
         print(STATS_PREFIX + json.dumps({"node": self.get_name(), **self.meter.report()}), flush=True)
 
 
+def init_ros(name: str, argv: list[str] | None) -> int | None:
+    """``rclpy.init`` with the node's command line; None, or the exit code (2) after one line on stderr if rcl
+    refuses it (a ``--params-file`` that is missing or not a parameter file, a malformed ``--ros-args``)."""
+    try:
+        rclpy.init(args=argv if argv is not None else sys.argv)
+    except RuntimeError as e:  # rclpy's RCLError: "failed to initialize rcl: ..., at /project/src/...c:841, ..."
+        text = " ".join(str(e).split(", at /")[0].split())
+        print(f"{name}: error: {text}", file=sys.stderr)
+        return 2
+    return None
+
+
 STARTUP_ERRORS = (OrbiterError, ParameterException)
 """What a node's constructor raises for a bad design or parameter (a value outside its descriptor's range, or of
 the wrong type): :func:`refuse_to_start` says it in one line."""
@@ -277,7 +289,8 @@ def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = No
     if err is not None:
         print(f"{name}: error: {err}", file=sys.stderr)
         return 2
-    rclpy.init(args=argv if argv is not None else sys.argv)
+    if (rc := init_ros(name, argv)) is not None:
+        return rc
     try:
         node = factory()
     except STARTUP_ERRORS as e:

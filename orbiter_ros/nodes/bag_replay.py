@@ -42,7 +42,7 @@ from sensor_msgs.msg import JointState
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.errors import OrbiterError
-from orbiter_ros.nodes._base import STARTUP_ERRORS, refuse_to_start
+from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start
 from orbiter_ros.nodes._codec import (
     CONTACT,
     DYNAMICS_BLOCK_TOPIC,
@@ -451,7 +451,8 @@ def main(argv: list[str] | None = None) -> int:
     """Console script ``bag_replay``: ``bag_replay --ros-args -p bag:=BAG [-p rate:=1.0] [-p record:=OUT]``."""
     from rclpy.experimental import EventsExecutor
 
-    rclpy.init(args=argv if argv is not None else sys.argv)
+    if (rc := init_ros("bag_replay", argv)) is not None:
+        return rc
     try:
         node = BagReplay()
     except STARTUP_ERRORS as e:

@@ -13,7 +13,7 @@ import sys
 import rclpy
 from rclpy.experimental import EventsExecutor
 
-from orbiter_ros.nodes._base import STARTUP_ERRORS, refuse_to_start
+from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,7 +22,8 @@ def main(argv: list[str] | None = None) -> int:
     from orbiter_ros.nodes.monitor import Monitor
     from orbiter_ros.nodes.pressure_ingest import PressureIngest
 
-    rclpy.init(args=argv if argv is not None else sys.argv)
+    if (rc := init_ros("orbiter_nodes", argv)) is not None:
+        return rc
     try:
         nodes = [PressureIngest(), Dynamics(), Monitor()]
     except STARTUP_ERRORS as e:
