@@ -271,9 +271,10 @@ def test_bad_domain_id_is_named(value: str, monkeypatch: pytest.MonkeyPatch) -> 
     """An invalid ROS_DOMAIN_ID: one line naming it, exit 2 (Fast DDS alone exits on 250 without saying why);
     the suite's launcher refuses it too."""
     monkeypatch.setenv("ROS_DOMAIN_ID", value)
-    p = subprocess.run(node_cmd("pressure_ingest", {}), capture_output=True, text=True, timeout=120)
-    assert p.returncode == 2, p.stdout + p.stderr
-    assert f"ROS_DOMAIN_ID={value}" in p.stderr.replace("'", "") and "Traceback" not in p.stderr
+    for node in ("pressure_ingest", "bag_replay", "composed"):  # every kind of node process
+        p = subprocess.run(node_cmd(node, {}), capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2, (node, p.stdout + p.stderr)
+        assert f"ROS_DOMAIN_ID={value}" in p.stderr.replace("'", "") and "Traceback" not in p.stderr, node
     with pytest.raises(OrbiterError, match="ROS_DOMAIN_ID"):
         ros_env()
 

@@ -257,7 +257,14 @@ class SampleNode(Node):
 
 def init_ros(name: str, argv: list[str] | None) -> int | None:
     """``rclpy.init`` with the node's command line; None, or the exit code (2) after one line on stderr if rcl
-    refuses it (a ``--params-file`` that is missing or not a parameter file, a malformed ``--ros-args``)."""
+    refuses it (a ``--params-file`` that is missing or not a parameter file, a malformed ``--ros-args``) or
+    ``ROS_DOMAIN_ID`` is invalid (Fast DDS would exit without saying why)."""
+    from orbiter_ros.suite import domain_id_error
+
+    err = domain_id_error(os.environ.get("ROS_DOMAIN_ID"))
+    if err is not None:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        return 2
     try:
         rclpy.init(args=argv if argv is not None else sys.argv)
     except RuntimeError as e:  # rclpy's RCLError: "failed to initialize rcl: ..., at /project/src/...c:841, ..."
@@ -283,12 +290,6 @@ def refuse_to_start(name: str, e: Exception) -> int:
 
 def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = None) -> int:
     """``main()`` of a node: init, construct (a bad parameter or design: one line, exit 2), spin, clean up."""
-    from orbiter_ros.suite import domain_id_error
-
-    err = domain_id_error(os.environ.get("ROS_DOMAIN_ID"))  # else Fast DDS exits without saying why
-    if err is not None:
-        print(f"{name}: error: {err}", file=sys.stderr)
-        return 2
     if (rc := init_ros(name, argv)) is not None:
         return rc
     try:
