@@ -146,6 +146,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     last_stamp = None
     last_t = 0.0
     notes: list[str] = []
+    warnings: list[str] = []  # about the outputs (not the data): e.g. a live viewer that never answered
     stopped = None
     bar: Any = None
     if opts.progress:
@@ -320,8 +321,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         if results is not None and closing is None:
             results.close()
         t1 = clock()
-        if rr is not None:
-            rr.close()
+        if rr is not None and (w := rr.close()) is not None:
+            warnings.append(w)
         t2 = clock()
         if work is not None:
             work.shutdown(wait=True, cancel_futures=True)
@@ -341,7 +342,7 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         "duration_s": duration, "run_time_s": wall, "realtime_factor": duration / wall if wall > 0 else None,
         "interrupted": stopped is not None, "stopped_by": stopped,
         "last_sample_stamp_ns": last_stamp, "last_sample_t_s": last_t,
-        "notes": notes[:100], "notes_total": len(notes),
+        "notes": notes[:100], "notes_total": len(notes), "warnings": warnings,
         "outputs": {"results_bag": str(out / "results") if results is not None else None,
                     "recording": str(out / "recording.rrd") if opts.rrd else None},
         **opts.extra_summary,

@@ -339,3 +339,36 @@ def test_interrupted_run_leaves_readable_rrd(tmp_path: Path) -> None:
     z = column(rec["/model/wobble/z_o_um"], "Scalars:scalars")[:, 0]
     np.testing.assert_array_equal(z, closed_form(np.arange(800, dtype=float))["q"][:, 0] * 1e6)
     assert os.path.getsize(path) > 0
+
+
+def test_viewer_url_checked_and_unreachable_viewer_warned() -> None:
+    """``--connect URL``: not a Rerun endpoint is an error naming it; a real listening socket passes silently; a
+    port nobody listens on gives a warning (the run goes on)."""
+    import socket
+
+    from orbiter_ros.adapters.rerun_log import check_viewer_url, viewer_warning
+    from orbiter_ros.errors import OrbiterError
+
+    for bad in ("notaurl", "http://127.0.0.1:9876/proxy", "rerun+http://127.0.0.1:notaport/proxy"):
+        with pytest.raises(OrbiterError, match="is not a Rerun viewer URL"):
+            check_viewer_url(bad)
+    assert check_viewer_url("rerun+http://10.1.2.3:9000/proxy") == ("10.1.2.3", 9000)
+    assert check_viewer_url("rerun://example.org/proxy") == ("example.org", 9876)
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen()
+        port = srv.getsockname()[1]
+        assert viewer_warning(f"rerun+http://127.0.0.1:{port}/proxy") is None
+    w = viewer_warning(f"rerun+http://127.0.0.1:{port}/proxy")  # closed now
+    assert w is not None and f"127.0.0.1:{port}" in w and "going on" in w
+
+
+def test_replay_rejects_a_bad_viewer_url(tmp_path: Path) -> None:
+    """Before any work: exit 2, one line naming the URL, nothing written (was a Rerun RuntimeError traceback)."""
+    out = tmp_path / "r"
+    p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--connect", "notaurl", "--out", str(out),
+                        "--quiet"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "'notaurl' is not a Rerun viewer URL" in lines[0]
+    assert not out.exists()

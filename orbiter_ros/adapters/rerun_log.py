@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from orbiter_ros.errors import InputDataError
+from orbiter_ros.errors import InputDataError, OrbiterError
 from orbiter_ros.model.design import Design
 from orbiter_ros.records import (
     FAMILIES,
@@ -358,7 +358,11 @@ class RerunLogger:
             self.rec.spawn(port=spawn_port, connect=False)
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
         if connect_url is not None:
-            sinks.append(rr.GrpcSink(connect_url))
+            check_viewer_url(connect_url)
+            try:
+                sinks.append(rr.GrpcSink(connect_url))
+            except RuntimeError as e:  # Rerun's own check of the endpoint
+                raise OrbiterError(f"{connect_url!r} is not a Rerun viewer URL ({e})") from None
         if not sinks:
             raise ValueError("RerunLogger.start: give a path, spawn=True or a connect_url")
         bp = make_blueprint(self.design, exaggeration=self.exaggeration)
@@ -629,22 +633,61 @@ class RerunLogger:
         self._log_batch()
         self.rec.flush(timeout_sec=timeout_s)
 
-    def close(self) -> None:
-        """Flush and close the sinks (writes the ``.rrd`` footer). Idempotent."""
+    def close(self) -> str | None:
+        """Flush and close the sinks (writes the ``.rrd`` footer). Idempotent. Returns a warning if a sink could not
+        take everything (a viewer that never answered: Rerun drops its messages after ~5 s), else None; the
+        ``.rrd`` file is complete either way."""
         if self._closed:
-            return
+            return None
         if self._batch:
             self._log_batch()
         self._closed = True
+        warning = None
         if self._started:
-            self.rec.flush(timeout_sec=30.0)
+            try:
+                self.rec.flush(timeout_sec=30.0)
+            except RuntimeError as e:  # "Flush timed out - not all log messages were sent"
+                warning = f"Rerun: {e} (a live viewer that could not be reached; any .rrd file is complete)"
             self.rec.disconnect()
+        return warning
 
     def __enter__(self) -> RerunLogger:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+VIEWER_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
+"""The URL schemes of a Rerun viewer's gRPC endpoint (``rr.GrpcSink``), e.g. ``rerun+http://127.0.0.1:9876/proxy``."""
+
+
+def check_viewer_url(url: str) -> tuple[str, int]:
+    """``(host, port)`` of a Rerun viewer's gRPC endpoint ``url``; OrbiterError naming it if it is not one."""
+    from urllib.parse import urlsplit
+
+    if not url.startswith(VIEWER_SCHEMES):
+        raise OrbiterError(f"{url!r} is not a Rerun viewer URL (it starts with {', '.join(VIEWER_SCHEMES)}; "
+                           "e.g. rerun+http://127.0.0.1:9876/proxy)")
+    try:
+        u = urlsplit(url.replace("rerun+", "", 1).replace("rerun://", "http://", 1))
+        return u.hostname or "127.0.0.1", u.port or 9876
+    except ValueError as e:
+        raise OrbiterError(f"{url!r} is not a Rerun viewer URL ({e})") from None
+
+
+def viewer_warning(url: str) -> str | None:
+    """A warning if nothing answers at the viewer ``url`` now (a TCP connect within 1 s), else None. Only a
+    warning: Rerun keeps trying while the run goes on, so a viewer started a moment later still gets the stream
+    (one that never comes costs ~5 s at the end, and Rerun logs that it dropped the messages)."""
+    import socket
+
+    host, port = check_viewer_url(url)
+    try:
+        with socket.create_connection((host, port), timeout=1.0):
+            return None
+    except OSError as e:
+        return f"no Rerun viewer answers at {url} ({e.strerror or e}); going on (a viewer started there soon gets it)"
 
 
 def entity_paths(measured: bool = False, probes: bool = False, rig: bool = True,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, compiles, default_bag, output_dir
@@ -40,7 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--force", action="store_true", help="replace the outputs of an earlier run in --out")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true", help="also stream to a newly spawned Rerun viewer")
-    g.add_argument("--connect", metavar="URL", default=None, help="also stream to a running Rerun viewer at URL")
+    g.add_argument("--connect", metavar="URL", default=None,
+                   help="also stream to a running Rerun viewer at URL (rerun+http://HOST:9876/proxy). If none answers "
+                   "there, a warning at the start; the replay goes on (a viewer started soon still gets it) and its "
+                   "end waits up to ~35 s for one, then warns again; the .rrd is complete either way")
     p.add_argument("--no-rrd", action="store_true", help="do not write recording.rrd")
     p.add_argument("--rrd-every", type=int, default=1, metavar="N",
                    help="Rerun recording/viewer: every N-th sample of the per-sample signals (contact changes and "
@@ -65,6 +69,11 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"--max-samples must be >= 0 (0 = the whole bag), got {args.max_samples}")
     if args.rrd_every < 1:
         raise OrbiterError(f"--rrd-every must be >= 1, got {args.rrd_every}")
+    if args.connect is not None:
+        from orbiter_ros.adapters.rerun_log import viewer_warning
+
+        if (warn := viewer_warning(args.connect)) is not None:
+            print(f"orbiter replay: warning: {warn}", file=sys.stderr)
     design = load_design(args.config)
     bag = Path(args.bag) if args.bag else default_bag()
     out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bag.name, "--out")
@@ -83,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
                          scheme=args.scheme, max_samples=args.max_samples, progress=not args.quiet,
                          rrd_every=args.rrd_every)
     s = replay(bag, design, opts)
+    for w in s.get("warnings", []):
+        print(f"orbiter replay: warning: {w}", file=sys.stderr)
     status = f"INTERRUPTED by {s['stopped_by']} after" if s["interrupted"] else "replayed"
     print(f"{status} {s['samples']} samples ({s['duration_s']:.3f} s of rig data) of {bag} in "
           f"{s['run_time_s']:.2f} s: {s['realtime_factor']:.1f}x real time end to end")
