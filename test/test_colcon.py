@@ -64,26 +64,31 @@ def test_cli_runs_from_install_space(install: Path, tmp_path: Path) -> None:
 
 
 def test_node_runs_from_install_space(install: Path, tmp_path: Path) -> None:
-    """The dynamics node from the install space starts, finds its config through ament, and stops on SIGINT."""
+    """A node from the install space (pressure_ingest: its kernels compile in seconds, the solver's in ~70 s) starts,
+    finds its config through ament, says that numba compiles its kernels (the install space's own copy of the code
+    has an empty cache), and stops on SIGINT."""
     import signal
     import time
 
     from rosutil import isolated_domain
 
+    from orbiter_ros.kernels import NOTICE
+
     env = _env(install)
     env["ROS_DOMAIN_ID"] = str(isolated_domain(1))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
-    exe = install / "orbiter_ros" / "lib" / "orbiter_ros" / "dynamics"
-    log = tmp_path / "dynamics.log"
+    exe = install / "orbiter_ros" / "lib" / "orbiter_ros" / "pressure_ingest"
+    log = tmp_path / "pressure_ingest.log"
     with log.open("wb") as f:
         proc = subprocess.Popen([sys.executable, str(exe)], stdout=f, stderr=subprocess.STDOUT, env=env, cwd=tmp_path)
-        t_end = time.monotonic() + 300  # a fresh machine compiles the solver first (numba, ~1 min)
-        while time.monotonic() < t_end and proc.poll() is None and "dynamics ready" not in log.read_text():
+        t_end = time.monotonic() + 300
+        while time.monotonic() < t_end and proc.poll() is None and "pressure_ingest ready" not in log.read_text():
             time.sleep(0.5)
         alive = proc.poll() is None
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
     out = log.read_text(errors="replace")
-    assert alive and "dynamics ready" in out, out
+    assert alive and "pressure_ingest ready" in out, out
+    assert NOTICE in out and "compiling model.loads._kernel" in out, out
     assert proc.returncode == 0, out
