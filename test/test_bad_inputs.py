@@ -276,3 +276,20 @@ def test_bad_numeric_options_are_clean_errors(tmp_path: Path) -> None:
         assert rc == 2 and len(lines) == 1, (argv, rc, err)
         assert lines[0].startswith(f"orbiter {argv[0]}: error: {option} must be"), (argv, lines[0])
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_closed_stdout_is_quiet() -> None:
+    """``orbiter ... | head``: stdout closed under the command is exit 141 (SIGPIPE's) and nothing on stderr, not
+    ``error: Broken pipe`` or a traceback."""
+    code = textwrap.dedent("""
+        import os, sys
+        r, w = os.pipe()
+        os.close(r)
+        os.dup2(w, 1)  # stdout: a pipe nobody reads any more
+        sys.stdout = os.fdopen(1, "w", buffering=1)
+        from orbiter_ros.cli import main
+        sys.exit(main(["modes"]))
+    """)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert p.returncode == 141, (p.returncode, p.stderr)
+    assert p.stderr == ""

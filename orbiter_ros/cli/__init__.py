@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -75,6 +76,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OrbiterError as e:
         print(f"orbiter {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # stdout closed early (e.g. `orbiter ... | head`): quiet, as a shell tool is
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at the interpreter's exit
+        return 141
     except OSError as e:  # the file system refused (a full disk, permissions): say which file, not a traceback
         where = ": ".join(str(f) for f in (e.filename, e.filename2) if f is not None)
         print(f"orbiter {args.command}: error: {where + ': ' if where else ''}{e.strerror or e}", file=sys.stderr)
