@@ -266,6 +266,28 @@ def test_parameter_outside_its_descriptor_is_one_line(node: str, params: dict[st
         assert w in lines[0], (w, lines[0])
 
 
+@pytest.mark.parametrize(("node", "param", "sub"), [("monitor", "rerun", "live.rrd"), ("bag_replay", "record", "res")])
+def test_unwritable_node_output_is_one_line(node: str, param: str, sub: str, tmp_path: Path) -> None:
+    """A node's output path under a file (the monitor's .rrd, the replayer's results bag), or a folder where the
+    .rrd file must be: one line naming the path, exit 2 (before: an OSError or Rerun RuntimeError traceback)."""
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x\n")
+    targets = [(a_file / sub, f"{a_file} is a file, not a folder")]
+    if node == "monitor":
+        (tmp_path / "a_dir.rrd").mkdir()
+        targets.append((tmp_path / "a_dir.rrd", "is a folder"))
+    for target, words in targets:
+        params: dict[str, Any] = {param: str(target)}
+        if node == "bag_replay":
+            params["bag"] = str(bundled_bags_dir() / "startup")
+        p = subprocess.run(node_cmd(node, params), capture_output=True, text=True, env=ros_env(_next_domain()),
+                           timeout=120)
+        assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"{node}: error: {target}: ") and words in lines[0], p.stderr
+    assert a_file.read_text() == "x\n"
+
+
 @pytest.mark.parametrize("value", ["250", "abc"])
 def test_bad_domain_id_is_named(value: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """An invalid ROS_DOMAIN_ID: one line naming it, exit 2 (Fast DDS alone exits on 250 without saying why);

@@ -49,6 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from orbiter_ros.contract import CRANK_TOPIC, JOINT_STATE
 from orbiter_ros.errors import InputDataError
+from orbiter_ros.paths import check_folder
 from orbiter_ros.records import RigChunk
 
 STORAGE_FORMATS = ("mcap", "sqlite3")
@@ -196,7 +197,11 @@ class BagWriter:
         self._open = False
 
     def __enter__(self) -> BagWriter:
-        self._w.open()
+        check_folder(self.path.parent, f"{self.path}: the bag")
+        try:
+            self._w.open()
+        except OSError as e:  # a full disk, a race with another writer
+            raise InputDataError(f"{self.path}: cannot create the bag ({e.strerror or e})") from None
         self._open = True
         return self
 

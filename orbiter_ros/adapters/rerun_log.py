@@ -72,6 +72,7 @@ from numpy.typing import NDArray
 
 from orbiter_ros.errors import InputDataError, OrbiterError
 from orbiter_ros.model.design import Design
+from orbiter_ros.paths import check_output_file
 from orbiter_ros.records import (
     FAMILIES,
     LOAD_COLUMNS,
@@ -351,8 +352,7 @@ class RerunLogger:
 
         sinks: list[Any] = []
         if path is not None:
-            p = Path(path)
-            p.parent.mkdir(parents=True, exist_ok=True)
+            p = check_output_file(Path(path), f"{path}: the Rerun recording")
             sinks.append(rr.FileSink(str(p), write_footer=self.write_footer))
         if spawn:
             self.rec.spawn(port=spawn_port, connect=False)
@@ -366,7 +366,10 @@ class RerunLogger:
         if not sinks:
             raise ValueError("RerunLogger.start: give a path, spawn=True or a connect_url")
         bp = make_blueprint(self.design, exaggeration=self.exaggeration)
-        self.rec.set_sinks(*sinks, default_blueprint=bp)
+        try:
+            self.rec.set_sinks(*sinks, default_blueprint=bp)
+        except RuntimeError as e:  # Rerun could not open a sink (e.g. create the .rrd file)
+            raise OrbiterError(f"Rerun: {e}") from None
         if spawn or connect_url is not None:
             self.rec.send_blueprint(bp, make_active=True, make_default=True)
         self._started = True

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import functools
-import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from orbiter_ros.errors import OrbiterError
+from orbiter_ros.paths import check_folder, check_output_file
 
 DEFAULT_BAG = "steady-high-load-a"
 """The bundled bag replayed when none is given."""
@@ -53,21 +53,6 @@ def compiles(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
     return wrapped
 
 
-def _check_folder(folder: Path, option: str, given: str, create: bool) -> None:
-    """Raise OrbiterError if ``folder`` (for ``option``'s value ``given``) cannot be created or written: a file on
-    its way, or its nearest existing folder not writable. ``create``: then create it (and its parents)."""
-    existing = next(a for a in (folder, *folder.parents) if a.exists())
-    if not existing.is_dir():
-        raise OrbiterError(f"{option} {given}: {existing} is a file, not a folder")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise OrbiterError(f"{option} {given}: the folder {existing} is not writable")
-    if create:
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise OrbiterError(f"{option} {given}: cannot create the folder {folder} ({e.strerror or e})") from None
-
-
 def output_file(given: str | None, option: str, suffix: str = "") -> Path | None:
     """Check an output file option before any work is done, and create its folder: ``given`` must not be a
     folder. ``suffix``: the one a name without any gets (matplotlib's ``savefig`` adds ``.png``), so the path
@@ -75,17 +60,12 @@ def output_file(given: str | None, option: str, suffix: str = "") -> Path | None
     if not given:
         return None
     p = Path(given)
-    if p.is_dir():
-        raise OrbiterError(f"{option} {given}: is a folder; give a file name")
-    if suffix and not p.suffix:
+    if suffix and not p.suffix and not p.is_dir():
         p = p.with_name(p.name + suffix)
-        if p.is_dir():
-            raise OrbiterError(f"{option} {given}: {p} (the name with {suffix}) is a folder; give a file name")
-    _check_folder(p.parent, option, given, create=True)
-    return p
+    return check_output_file(p, f"{option} {given}")
 
 
 def output_dir(given: Path, option: str) -> Path:
     """Check an output folder option before any work is done (it is created when the first output is written)."""
-    _check_folder(given, option, str(given), create=False)
+    check_folder(given, f"{option} {given}")
     return given
