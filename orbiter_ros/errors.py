@@ -31,3 +31,8 @@ def yaml_error_text(e: Exception) -> str:
     mark = getattr(e, "problem_mark", None)
     where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
     return (getattr(e, "problem", None) or " ".join(str(e).split())) + where
+
+
+def not_text(e: UnicodeDecodeError) -> str:
+    """A file that is not UTF-8 text, in one line: which byte (e.g. a binary file given as a CSV or YAML)."""
+    return f"not UTF-8 text (byte {e.start} is {e.object[e.start]:#04x})"

@@ -293,3 +293,22 @@ def test_closed_stdout_is_quiet() -> None:
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=TIMEOUT_S)
     assert p.returncode == 141, (p.returncode, p.stderr)
     assert p.stderr == ""
+
+
+def test_binary_input_files_are_clean_errors(tmp_path: Path) -> None:
+    """A binary file where a CSV or YAML is expected: one line naming the file and the first bad byte (was a
+    UnicodeDecodeError traceback)."""
+    b = tmp_path / "binary"
+    b.write_bytes(b"a: \xff\xfe\x00")
+    cases = [(["simulate", "--loads", str(b)], "cannot read loads file"),
+             (["loads", "--pressures", str(b)], "cannot read pressure file"),
+             (["modes", "--config", str(b)], "cannot read design file"),
+             (["rig-sim", "--scenarios", str(b), "--scenario", "x", "--out", str(tmp_path / "o")],
+              "cannot read scenarios")]
+    r = subprocess.run([sys.executable, "-c", _ARGV_DRIVER, json.dumps([c[0] for c in cases])],
+                       capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for (argv, words), (rc, err, _out) in zip(cases, json.loads(r.stdout.strip().splitlines()[-1]), strict=True):
+        lines = err.strip().splitlines()
+        assert rc == 2 and len(lines) == 1, (argv, rc, err)
+        assert str(b) in lines[0] and words in lines[0] and "not UTF-8 text (byte 3 is 0xff)" in lines[0], lines[0]

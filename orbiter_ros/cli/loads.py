@@ -6,11 +6,12 @@ import argparse
 import csv
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from orbiter_ros.cli._common import add_config_arg, compiles, output_file
-from orbiter_ros.errors import InputDataError
+from orbiter_ros.errors import InputDataError, not_text
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.model.loads import COLUMNS, CONTRIBUTIONS, LoadModel, LoadSet, synthetic_chamber_pressures
 
@@ -55,26 +56,30 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 def read_pressure_csv(path: str) -> dict[str, np.ndarray]:
     """Columns of a pressure CSV as float arrays; non-numbers -> InputDataError naming column and row."""
     try:
-        f = open(path, newline="", encoding="utf-8")  # noqa: SIM115
+        with open(path, newline="", encoding="utf-8") as f:
+            return _pressure_columns(path, csv.reader(f))
     except OSError as e:
         raise InputDataError(f"{path}: cannot read pressure file: {e.strerror or e}") from None
-    with f:
-        rd = csv.reader(f)
-        header = next(rd, None)
-        if not header:
-            raise InputDataError(f"{path}: empty file (expected a header row)")
-        header = [h.strip() for h in header]
-        cols: list[list[float]] = [[] for _ in header]
-        for r, row in enumerate(rd):
-            if not row:
-                continue
-            if len(row) != len(header):
-                raise InputDataError(f"{path}: row {r}: {len(row)} fields, header has {len(header)}")
-            for c, v in enumerate(row):
-                try:
-                    cols[c].append(float(v))
-                except ValueError:
-                    raise InputDataError(f"{path}: column '{header[c]}', row {r}: not a number ({v!r})") from None
+    except UnicodeDecodeError as e:
+        raise InputDataError(f"{path}: cannot read pressure file: {not_text(e)}") from None
+
+
+def _pressure_columns(path: str, rd: Any) -> dict[str, np.ndarray]:
+    header = next(rd, None)
+    if not header:
+        raise InputDataError(f"{path}: empty file (expected a header row)")
+    header = [h.strip() for h in header]
+    cols: list[list[float]] = [[] for _ in header]
+    for r, row in enumerate(rd):
+        if not row:
+            continue
+        if len(row) != len(header):
+            raise InputDataError(f"{path}: row {r}: {len(row)} fields, header has {len(header)}")
+        for c, v in enumerate(row):
+            try:
+                cols[c].append(float(v))
+            except ValueError:
+                raise InputDataError(f"{path}: column '{header[c]}', row {r}: not a number ({v!r})") from None
     if not cols or not cols[0]:
         raise InputDataError(f"{path}: no data rows")
     return {h: np.asarray(c) for h, c in zip(header, cols, strict=True)}

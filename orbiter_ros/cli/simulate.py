@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orbiter_ros.cli._common import add_config_arg, compiles, output_file
-from orbiter_ros.errors import InputDataError
+from orbiter_ros.errors import InputDataError, not_text
 from orbiter_ros.model.constraints import FAMILIES
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.model.solver import SCHEMES, BatchResult, OrbiterSolver
@@ -58,6 +58,8 @@ def read_loads_csv(path: str) -> dict[str, NDArray[np.float64]]:
         text = Path(path).read_text(encoding="utf-8").splitlines()
     except OSError as e:
         raise InputDataError(f"{path}: cannot read loads file: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise InputDataError(f"{path}: cannot read loads file: {not_text(e)}") from None
     if len(text) < 3:
         raise InputDataError(f"{path}: needs a header and at least 2 rows")
     header = [h.strip() for h in text[0].split(",")]

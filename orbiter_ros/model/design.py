@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from orbiter_ros.errors import DesignError, yaml_error_text
+from orbiter_ros.errors import DesignError, not_text, yaml_error_text
 
 IN_TO_M = 0.0254
 
@@ -614,6 +614,8 @@ def load_design(path: str | Path | None = None) -> Design:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
         raise DesignError("<file>", f"cannot read design file: {e.strerror or e}", src) from None
+    except UnicodeDecodeError as e:
+        raise DesignError("<file>", f"cannot read design file: {not_text(e)}", src) from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:

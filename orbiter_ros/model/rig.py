@@ -37,7 +37,7 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from orbiter_ros.contract import SAMPLE_RATE_HZ  # the DAQ rate is part of the topic contract
-from orbiter_ros.errors import InputDataError, yaml_error_text
+from orbiter_ros.errors import InputDataError, not_text, yaml_error_text
 from orbiter_ros.model.design import Design, config_path
 from orbiter_ros.model.thermo import (
     CompressionCurve,
@@ -234,6 +234,8 @@ def load_scenarios(path: str | Path | None = None) -> dict[str, Scenario]:
         data = yaml.safe_load(p.read_text(encoding="utf-8"))
     except OSError as e:
         raise InputDataError(f"{p}: cannot read scenarios: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise InputDataError(f"{p}: cannot read scenarios: {not_text(e)}") from None
     except yaml.YAMLError as e:
         raise InputDataError(f"{p}: scenarios not valid YAML: {yaml_error_text(e)}") from None
     if not isinstance(data, Mapping) or not isinstance(data.get("scenarios"), Mapping):
