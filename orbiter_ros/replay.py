@@ -117,10 +117,6 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     from orbiter_ros.pipeline import Pipeline
 
     out = opts.out_dir
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OrbiterError(f"{out}: cannot create the output directory ({e.strerror or e})") from None
     for name in ("results", "recording.rrd"):
         if (out / name).exists():
             raise OrbiterError(f"{out / name} exists already; not overwriting (remove it or choose another --out)")
@@ -137,6 +133,10 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         source, stream, summ = rs.source, rs, rs.summary  # the index only: which pressure topic, how many samples
         n_total = summ.topics[CRANK_TOPIC].count if CRANK_TOPIC in summ.topics else 0
         rs.warm_up()  # its compiled scan loads in the set-up (numba's first load in a process: ~0.3 s)
+    try:  # once the bag opened: a bag that cannot be read leaves no empty output folder behind
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OrbiterError(f"{out}: cannot create the output directory ({e.strerror or e})") from None
     pipe: Pipeline | None = None
     results: ResultsBag | None = None
     rr: Any = None

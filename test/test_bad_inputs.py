@@ -312,3 +312,20 @@ def test_binary_input_files_are_clean_errors(tmp_path: Path) -> None:
         lines = err.strip().splitlines()
         assert rc == 2 and len(lines) == 1, (argv, rc, err)
         assert str(b) in lines[0] and words in lines[0] and "not UTF-8 text (byte 3 is 0xff)" in lines[0], lines[0]
+
+
+def test_unreadable_bag_leaves_no_output_folder(tmp_path: Path) -> None:
+    """A bag that cannot be opened (its metadata.yaml not YAML): one line naming it, and no (empty) output folder
+    left behind."""
+    import shutil
+
+    from orbiter_ros.cli._common import bundled_bags_dir
+
+    bag = tmp_path / "bag"
+    shutil.copytree(bundled_bags_dir() / "startup", bag)
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: [\n")
+    out = tmp_path / "out" / "r"
+    p = subprocess.run([*ORBITER, "replay", str(bag), "--out", str(out), "--quiet"], capture_output=True, text=True,
+                       timeout=TIMEOUT_S)
+    assert_clean_error(p, "replay", (str(bag), "cannot read bag", "metadata.yaml"))
+    assert not (tmp_path / "out").exists()
