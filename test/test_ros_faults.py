@@ -288,6 +288,25 @@ def test_unwritable_node_output_is_one_line(node: str, param: str, sub: str, tmp
     assert a_file.read_text() == "x\n"
 
 
+@pytest.mark.parametrize(("node", "ready"), [("monitor", "monitor ready"), ("composed", "orbiter_nodes ready")])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_processing_node_stops_cleanly(node: str, ready: str, sig: signal.Signals, tmp_path: Path) -> None:
+    """SIGTERM (rclpy: a context shutdown, ExternalShutdownException in the spin) or SIGINT to a processing node:
+    exit 0 with its stats line, no traceback (SIGTERM was a traceback)."""
+    log = tmp_path / "node.log"
+    with log.open("wb") as f:
+        proc = subprocess.Popen(node_cmd(node, {}), stdout=f, stderr=subprocess.STDOUT, env=ros_env(_next_domain()))
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end and proc.poll() is None and ready not in log.read_text(errors="replace"):
+            time.sleep(0.2)
+        assert proc.poll() is None, log.read_text(errors="replace")
+        proc.send_signal(sig)
+        rc = proc.wait(30)
+    out = log.read_text(errors="replace")
+    assert rc == 0 and "Traceback" not in out, out
+    assert '"node": "monitor"' in out  # the stats line, printed on the way out
+
+
 @pytest.mark.parametrize("value", ["250", "abc"])
 def test_bad_domain_id_is_named(value: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """An invalid ROS_DOMAIN_ID: one line naming it, exit 2 (Fast DDS alone exits on 250 without saying why);

@@ -295,6 +295,7 @@ STATS_PREFIX = "orbiter-stats: "
 def spin(node: Node, stop: Callable[[], bool] | None = None) -> None:
     """Spin a node with the EventsExecutor (the fastest here: ~20k msgs/s) until shutdown or ``stop()``."""
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
     ex = EventsExecutor()
@@ -302,7 +303,7 @@ def spin(node: Node, stop: Callable[[], bool] | None = None) -> None:
     try:
         while rclpy.ok() and not (stop and stop()):
             ex.spin_once(timeout_sec=0.1)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):  # SIGINT; SIGTERM (rclpy shuts the context down)
         pass
     finally:
         ex.shutdown()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 
 from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start
@@ -31,10 +32,11 @@ def main(argv: list[str] | None = None) -> int:
     ex = EventsExecutor()
     for n in nodes:
         ex.add_node(n)
+    nodes[-1].get_logger().info("orbiter_nodes ready (pressure_ingest, dynamics, monitor)")
     try:
         while rclpy.ok():
             ex.spin_once(timeout_sec=0.1)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):  # SIGINT; SIGTERM (rclpy shuts the context down)
         pass
     finally:
         ex.shutdown()

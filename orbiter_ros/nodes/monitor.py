@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
 from std_srvs.srv import Trigger
@@ -103,7 +103,8 @@ class Monitor(SampleNode):
             "fewer messages), and the outputs of each sample in blocks on /orbiter/_record for bag_replay's results "
             "bag; 'topics': /orbiter/state and /orbiter/contact (any publisher of them)", read_only=True))
         self.declare_parameter("event_threshold_N", 1e-3, ParameterDescriptor(
-            description="a family is in contact while its resultant force exceeds this (N)", read_only=True))
+            description="a family is in contact while its resultant force exceeds this (N, >= 0)", read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9)]))
         probes = contract.probe_channels(self.design) if self.get_parameter("use_probes").value else ()
         self.stage = MonitorStage(self.design, probes, float(self.get_parameter("event_threshold_N").value))
         from orbiter_ros.adapters.results import warm_up_cdr
