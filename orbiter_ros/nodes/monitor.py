@@ -76,8 +76,9 @@ class LiveRerun:
     def add(self, st: StateChunk, mon: Any, rig: Any = None, loads: Any = None) -> None:
         self.log.log_chunk(rig, loads, st, mon)
 
-    def close(self) -> None:
-        self.log.close()
+    def close(self) -> str | None:
+        """Close the recording; a warning if a viewer could not take everything (:meth:`RerunLogger.close`)."""
+        return self.log.close()
 
 
 class Monitor(SampleNode):
@@ -249,8 +250,8 @@ class Monitor(SampleNode):
         return response
 
     def close(self) -> None:
-        if self.rerun is not None:
-            self.rerun.close()
+        if self.rerun is not None and (warning := self.rerun.close()) is not None:
+            self.get_logger().warning(warning)
 
 
 def main(argv: list[str] | None = None) -> int:
