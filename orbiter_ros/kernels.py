@@ -28,7 +28,7 @@ from numba.core.registry import CPUDispatcher
 from orbiter_ros.model.design import Design
 
 FIRST_COMPILE_S = 90.0
-"""About how long a first compile of every kernel takes on this project's 2-core machine (s; measured 80–93)."""
+"""About how long a first compile of every kernel takes on this project's 2-core machine (s; measured 70–93)."""
 NOTICE = (f"numba is compiling the model's kernels, once after an install or a code change (all of them: about "
           f"{FIRST_COMPILE_S / 60:.1f} min on 2 cores); later runs load them from its cache in under a second. "
           f"`orbiter compile` does this ahead")

@@ -27,10 +27,10 @@ def check_folder(folder: Path, what: str, create: bool = False) -> None:
             raise OrbiterError(f"{what}: cannot create the folder {folder} ({e.strerror or e})") from None
 
 
-def check_output_file(path: Path, what: str, create_folder: bool = True) -> Path:
-    """``path`` if a file can be written there (not a folder, its folder creatable; created if asked), else
-    OrbiterError starting with ``what``."""
+def check_output_file(path: Path, what: str) -> Path:
+    """``path`` if a file can be written there (not a folder; its folder created), else OrbiterError starting
+    with ``what``."""
     if path.is_dir():
         raise OrbiterError(f"{what}: is a folder; give a file name")
-    check_folder(path.parent, what, create=create_folder)
+    check_folder(path.parent, what, create=True)
     return path

@@ -53,6 +53,16 @@ def compiles(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
     return wrapped
 
 
+def warn_if_no_viewer(url: str | None, command: str) -> None:
+    """``--connect URL``: an error if it is not a Rerun viewer URL; a warning on stderr if nothing answers there."""
+    if url is None:
+        return
+    from orbiter_ros.adapters.rerun_log import viewer_warning
+
+    if (warn := viewer_warning(url)) is not None:
+        print(f"orbiter {command}: warning: {warn}", file=sys.stderr)
+
+
 def output_file(given: str | None, option: str, suffix: str = "") -> Path | None:
     """Check an output file option before any work is done, and create its folder: ``given`` must not be a
     folder. ``suffix``: the one a name without any gets (matplotlib's ``savefig`` adds ``.png``), so the path

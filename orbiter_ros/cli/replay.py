@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, compiles, default_bag, output_dir
+from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, compiles, default_bag, output_dir, warn_if_no_viewer
 from orbiter_ros.errors import OrbiterError
 
 EPILOG = f"""\
@@ -69,11 +69,7 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"--max-samples must be >= 0 (0 = the whole bag), got {args.max_samples}")
     if args.rrd_every < 1:
         raise OrbiterError(f"--rrd-every must be >= 1, got {args.rrd_every}")
-    if args.connect is not None:
-        from orbiter_ros.adapters.rerun_log import viewer_warning
-
-        if (warn := viewer_warning(args.connect)) is not None:
-            print(f"orbiter replay: warning: {warn}", file=sys.stderr)
+    warn_if_no_viewer(args.connect, "replay")
     design = load_design(args.config)
     bag = Path(args.bag) if args.bag else default_bag()
     out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bag.name, "--out")

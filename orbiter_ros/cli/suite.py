@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
-from orbiter_ros.cli._common import add_config_arg, compiles, default_bag, output_dir, output_file
+from orbiter_ros.cli._common import add_config_arg, compiles, default_bag, output_dir, output_file, warn_if_no_viewer
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -63,11 +62,7 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"--rrd: a Rerun recording file name ends in .rrd, got {args.rrd!r}")
     if args.rrd is not None:
         output_file(args.rrd, "--rrd")
-    if args.connect is not None:
-        from orbiter_ros.adapters.rerun_log import viewer_warning
-
-        if (warn := viewer_warning(args.connect)) is not None:
-            print(f"orbiter suite: warning: {warn}", file=sys.stderr)
+    warn_if_no_viewer(args.connect, "suite")
     target = "spawn" if args.spawn else f"connect:{args.connect}" if args.connect else \
         str(Path(args.rrd).resolve()) if args.rrd else ""
     bag = Path(args.bag) if args.bag else default_bag()
