@@ -267,6 +267,10 @@ def test_bad_numeric_options_are_clean_errors(tmp_path: Path) -> None:
         (["suite", "--rate", "-1", "--out", str(tmp_path / "s")], "--rate"),
         (["suite", "--rate", "nan", "--out", str(tmp_path / "s")], "--rate"),
         (["suite", "--window", "0", "--out", str(tmp_path / "s")], "--window"),
+        (["loads", "--synthetic", "--p-suction", "2e6", "--p-discharge", "1e6", "--out", str(tmp_path / "l.csv")],
+         "--p-discharge"),
+        (["loads", "--synthetic", "--p-backchamber", "-1", "--out", str(tmp_path / "l.csv")], "--p-backchamber"),
+        (["loads", "--synthetic", "--n-polytropic", "0", "--out", str(tmp_path / "l.csv")], "--n-polytropic"),
     ]
     r = subprocess.run([sys.executable, "-c", _ARGV_DRIVER, json.dumps([c[0] for c in cases])],
                        capture_output=True, text=True, timeout=TIMEOUT_S)

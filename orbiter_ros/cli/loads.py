@@ -121,6 +121,11 @@ def synthetic_columns(d: Design, args: argparse.Namespace) -> dict[str, np.ndarr
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             raise InputDataError(f"--{name.replace('_', '-')} must be a positive number, got {v}")
+    if args.p_discharge < args.p_suction:
+        raise InputDataError(f"--p-discharge must be at least --p-suction ({args.p_suction:g} Pa), got "
+                             f"{args.p_discharge:g} Pa (a compressor raises the pressure)")
+    if args.p_backchamber is not None and not (math.isfinite(args.p_backchamber) and args.p_backchamber > 0):
+        raise InputDataError(f"--p-backchamber must be a positive number (Pa), got {args.p_backchamber}")
     th = np.arange(0.0, 2 * math.pi - 1e-12, math.radians(args.step_deg))
     p = synthetic_chamber_pressures(d, th, args.p_suction, args.p_discharge, args.n_polytropic)
     pb = args.p_backchamber if args.p_backchamber is not None else math.sqrt(args.p_suction * args.p_discharge)
