@@ -232,18 +232,37 @@ def test_params_file_is_loaded_and_bad_values_named(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("node", ["dynamics", "bag_replay", "composed"])
 def test_unparsable_params_file_is_one_line(node: str, tmp_path: Path) -> None:
-    """A --params-file rcl cannot parse, or that is not there: our one line (rcl's own log line may precede it),
-    exit 2, no traceback (before: rclpy's RCLError traceback from rclpy.init, exit 1)."""
+    """A --params-file that is not YAML, not there, or not a parameter file: exactly one line on stderr (ours, with
+    the YAML error's line and column), exit 2 (before: rclpy's RCLError traceback and exit 1; then rcl's own
+    "Failed to parse global arguments" log line before ours; a YAML scalar was taken silently and the node ran)."""
     bad = tmp_path / "p.yaml"
     bad.write_text("wrap: [unclosed\n")
+    scalar = tmp_path / "scalar.yaml"
+    scalar.write_text("just some text\n")
     name = "orbiter_nodes" if node == "composed" else node
-    for f, words in ((bad, "Couldn't parse params file"), (tmp_path / "missing.yaml", "Error opening YAML file")):
+    for f, words in ((bad, "line 2, column 1"), (tmp_path / "missing.yaml", "no such file"),
+                     (scalar, "not a parameter file")):
         p = subprocess.run(node_cmd(node, {}, params_file=f), capture_output=True, text=True,
                            env=ros_env(_next_domain()), timeout=120)
-        assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
-        ours = [ln for ln in p.stderr.splitlines() if ln.startswith(f"{name}: error: ")]
-        assert len(ours) == 1 and words in ours[0] and str(f) in ours[0], p.stderr
-        assert ", at /" not in ours[0]  # rcl's source locations left out
+        lines = p.stderr.splitlines()
+        assert p.returncode == 2 and len(lines) == 1, p.stderr
+        assert lines[0].startswith(f"{name}: error: --params-file {f}: ") and words in lines[0], p.stderr
+
+
+def test_params_file_check_takes_real_parameter_files(tmp_path: Path) -> None:
+    """The check before rcl does not refuse what rcl takes: the bundled config, wildcard and namespaced files."""
+    from orbiter_ros.model.design import config_path
+    from orbiter_ros.nodes._base import params_file_error, params_files
+
+    ok = [config_path("nodes.yaml")]
+    for i, text in enumerate(("/**:\n  ros__parameters:\n    use_sim_time: true\n",
+                              "/rig:\n  dynamics:\n    ros__parameters: {queue_depth: 64}\n")):
+        ok.append(tmp_path / f"ok{i}.yaml")
+        ok[-1].write_text(text)
+    for f in ok:
+        assert params_file_error(str(f)) is None, f
+    assert params_files(["x", "--ros-args", "-p", "a:=1", "--params-file", "a.yaml", "--", "--params-file", "no",
+                         "--ros-args", "--params-file", "b.yaml"]) == ["a.yaml", "b.yaml"]
 
 
 @pytest.mark.parametrize(("node", "params", "words"), [

@@ -14,6 +14,7 @@ import struct
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -255,9 +256,56 @@ class SampleNode(Node):
         print(STATS_PREFIX + json.dumps({"node": self.get_name(), **self.meter.report()}), flush=True)
 
 
+def params_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths in the ``--ros-args`` sections of a command line (``-p``/``--params-file``
+    forms; a section ends at ``--`` or the next ``--ros-args``)."""
+    files: list[str] = []
+    inside = False
+    it = iter(argv)
+    for a in it:
+        if a == "--ros-args":
+            inside = True
+        elif a == "--":
+            inside = False
+        elif inside and a == "--params-file":
+            files.append(next(it, ""))
+    return files
+
+
+def params_file_error(path: str) -> str | None:
+    """Why ``path`` is not a ROS 2 parameter file, in one line (None if it is one): not there or unreadable, a YAML
+    error with its line and column, or not a mapping of node names with ``ros__parameters`` under them. rcl would
+    say the first two with its own log line first, and take the last silently."""
+    import yaml
+
+    from orbiter_ros.errors import not_text, yaml_error_text
+
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return f"--params-file {path}: no such file"
+    except UnicodeDecodeError as e:
+        return f"--params-file {path}: {not_text(e)}"
+    except OSError as e:
+        return f"--params-file {path}: {e.strerror or e}"
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        return f"--params-file {path}: {yaml_error_text(e)}"
+
+    def has_params(d: Any) -> bool:
+        return isinstance(d, dict) and any(k == "ros__parameters" or has_params(v) for k, v in d.items())
+
+    if not has_params(doc):
+        return (f"--params-file {path}: not a parameter file (expected node names, each with its parameters under "
+                "'ros__parameters', e.g. 'dynamics: {ros__parameters: {queue_depth: 64}}')")
+    return None
+
+
 def init_ros(name: str, argv: list[str] | None) -> int | None:
     """``rclpy.init`` with the node's command line; None, or the exit code (2) after one line on stderr if rcl
-    refuses it (a ``--params-file`` that is missing or not a parameter file, a malformed ``--ros-args``) or
+    refuses it (a malformed ``--ros-args``), a ``--params-file`` is not a parameter file
+    (:func:`params_file_error`, checked first so that rcl's own log line does not precede ours) or
     ``ROS_DOMAIN_ID`` is invalid (Fast DDS would exit without saying why)."""
     from orbiter_ros.suite import domain_id_error
 
@@ -265,8 +313,13 @@ def init_ros(name: str, argv: list[str] | None) -> int | None:
     if err is not None:
         print(f"{name}: error: {err}", file=sys.stderr)
         return 2
+    args = argv if argv is not None else sys.argv
+    for f in params_files(args):
+        if (err := params_file_error(f)) is not None:
+            print(f"{name}: error: {err}", file=sys.stderr)
+            return 2
     try:
-        rclpy.init(args=argv if argv is not None else sys.argv)
+        rclpy.init(args=args)
     except RuntimeError as e:  # rclpy's RCLError: "failed to initialize rcl: ..., at /project/src/...c:841, ..."
         text = " ".join(str(e).split(", at /")[0].split())
         print(f"{name}: error: {text}", file=sys.stderr)
