@@ -372,3 +372,27 @@ def test_replay_rejects_a_bad_viewer_url(tmp_path: Path) -> None:
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "'notaurl' is not a Rerun viewer URL" in lines[0]
     assert not out.exists()
+
+
+def test_replay_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Path) -> None:
+    """``orbiter replay --connect`` with nothing listening: one warning saying the recording goes to the ``.rrd``
+    only, and a whole ``.rrd`` (before: Rerun stalled ~5 s at the start and ~35 s at the close, printed its own
+    ERROR lines, and the replay ended with a second warning)."""
+    import json
+    import socket
+
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        port = srv.getsockname()[1]
+    out = tmp_path / "r"
+    p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--connect",
+                        f"rerun+http://127.0.0.1:{port}/proxy", "--out", str(out), "--quiet", "--max-samples", "600"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0] and "not streaming to it" in lines[0], p.stderr
+    assert str(out / "recording.rrd") in lines[0]
+    assert json.loads((out / "summary.json").read_text()).get("warnings", []) == []
+    entities = read_rrd(out / "recording.rrd")
+    z_um = column(entities["/model/wobble/z_o_um"], "Scalars:scalars")
+    assert z_um.shape == (600, 1) and np.isfinite(z_um).all()

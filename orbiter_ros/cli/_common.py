@@ -53,14 +53,20 @@ def compiles(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
     return wrapped
 
 
-def warn_if_no_viewer(url: str | None, command: str) -> None:
-    """``--connect URL``: an error if it is not a Rerun viewer URL; a warning on stderr if nothing answers there."""
+def warn_if_no_viewer(url: str | None, command: str, going_on: str = "") -> bool:
+    """``--connect URL``: an error if it is not a Rerun viewer URL; a warning on stderr if nothing answers there
+    (``going_on``: what the command does then, replacing the warning's default tail). True if a viewer answers
+    (or no URL was given)."""
     if url is None:
-        return
+        return True
     from orbiter_ros.adapters.rerun_log import viewer_warning
 
-    if (warn := viewer_warning(url)) is not None:
-        print(f"orbiter {command}: warning: {warn}", file=sys.stderr)
+    if (warn := viewer_warning(url)) is None:
+        return True
+    if going_on:
+        warn = warn.split("; going on", 1)[0] + "; " + going_on
+    print(f"orbiter {command}: warning: {warn}", file=sys.stderr)
+    return False
 
 
 def output_file(given: str | None, option: str, suffix: str = "") -> Path | None:

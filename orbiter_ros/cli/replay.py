@@ -42,9 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true", help="also stream to a newly spawned Rerun viewer")
     g.add_argument("--connect", metavar="URL", default=None,
-                   help="also stream to a running Rerun viewer at URL (rerun+http://HOST:9876/proxy). If none answers "
-                   "there, a warning at the start; the replay goes on (a viewer started soon still gets it) and its "
-                   "end waits up to ~35 s for one, then warns again; the .rrd is complete either way")
+                   help="also stream to a running Rerun viewer at URL (rerun+http://HOST:9876/proxy); start the "
+                   "viewer first (`rerun`): if none answers there, a warning and the replay writes the .rrd only")
     p.add_argument("--no-rrd", action="store_true", help="do not write recording.rrd")
     p.add_argument("--rrd-every", type=int, default=1, metavar="N",
                    help="Rerun recording/viewer: every N-th sample of the per-sample signals (contact changes and "
@@ -69,10 +68,17 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"--max-samples must be >= 0 (0 = the whole bag), got {args.max_samples}")
     if args.rrd_every < 1:
         raise OrbiterError(f"--rrd-every must be >= 1, got {args.rrd_every}")
-    warn_if_no_viewer(args.connect, "replay")
+    if args.connect is not None:
+        from orbiter_ros.adapters.rerun_log import check_viewer_url
+
+        check_viewer_url(args.connect)  # before any work
     design = load_design(args.config)
     bag = Path(args.bag) if args.bag else default_bag()
     out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bag.name, "--out")
+    # a batch job does not wait for a viewer that is not there (Rerun would stall ~5 s at the start and ~35 s
+    # at the end, then drop the stream): the recording goes to the .rrd only
+    rrd_note = f"open {out / 'recording.rrd'} with `rerun` afterwards" if not args.no_rrd else "no recording (--no-rrd)"
+    connect = args.connect if warn_if_no_viewer(args.connect, "replay", f"not streaming to it: {rrd_note}") else None
     earlier = [n for n in ("results", "recording.rrd") if (out / n).exists()]
     if earlier and not args.force:
         raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); "
@@ -84,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
                 shutil.rmtree(t)
             elif t.exists():
                 t.unlink()
-    opts = ReplayOptions(out_dir=out, rrd=not args.no_rrd, spawn=args.spawn, connect_url=args.connect,
+    opts = ReplayOptions(out_dir=out, rrd=not args.no_rrd, spawn=args.spawn, connect_url=connect,
                          scheme=args.scheme, max_samples=args.max_samples, progress=not args.quiet,
                          rrd_every=args.rrd_every)
     s = replay(bag, design, opts)
