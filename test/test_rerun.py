@@ -343,7 +343,7 @@ def test_interrupted_run_leaves_readable_rrd(tmp_path: Path) -> None:
 
 def test_viewer_url_checked_and_unreachable_viewer_warned() -> None:
     """``--connect URL``: not a Rerun endpoint is an error naming it; a real listening socket passes silently; a
-    port nobody listens on gives a warning (the run goes on)."""
+    port nobody listens on gives a warning (the command then goes on without the viewer)."""
     import socket
 
     from orbiter_ros.adapters.rerun_log import check_viewer_url, viewer_warning
@@ -360,7 +360,7 @@ def test_viewer_url_checked_and_unreachable_viewer_warned() -> None:
         port = srv.getsockname()[1]
         assert viewer_warning(f"rerun+http://127.0.0.1:{port}/proxy") is None
     w = viewer_warning(f"rerun+http://127.0.0.1:{port}/proxy")  # closed now
-    assert w is not None and f"127.0.0.1:{port}" in w and "going on" in w
+    assert w is not None and f"127.0.0.1:{port}" in w and "no Rerun viewer answers" in w
 
 
 def test_replay_rejects_a_bad_viewer_url(tmp_path: Path) -> None:

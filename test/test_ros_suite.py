@@ -151,3 +151,27 @@ def test_orbiter_suite_cli_live_rerun_log(tmp_path: Path) -> None:
     bad = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--rrd", str(tmp_path / "x.txt")],
                          capture_output=True, text=True, timeout=60, env=env)
     assert bad.returncode != 0 and "ends in .rrd" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_orbiter_suite_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Path) -> None:
+    """``orbiter suite --connect URL`` with nothing listening: one warning, the monitor runs without a Rerun log, the
+    suite lossless and every node exits 0 (before: Rerun's connecting sink held the monitor back, the lock-step
+    suite ran at 0.36x real time instead of ~5x, and the monitor was killed at the end, exit -9)."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        port = srv.getsockname()[1]
+    env = {**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(8))}
+    r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / BAG), "--out",
+                        str(tmp_path / "s"), "--no-record", "--connect", f"rerun+http://127.0.0.1:{port}/proxy"],
+                       capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads(r.stdout)
+    assert s["messages_lost"] == 0
+    assert s["node_exit_codes"] == dict.fromkeys(("pressure_ingest", "dynamics", "monitor"), 0), s["node_exit_codes"]
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0] and "not streaming to it" in lines[0], r.stderr

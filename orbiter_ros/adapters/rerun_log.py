@@ -661,6 +661,8 @@ class RerunLogger:
         self.close()
 
 
+DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
+"""Where a Rerun viewer started with ``rerun`` on this machine listens (the monitor's ``rerun: connect``)."""
 VIEWER_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 """The URL schemes of a Rerun viewer's gRPC endpoint (``rr.GrpcSink``), e.g. ``rerun+http://127.0.0.1:9876/proxy``."""
 
@@ -680,9 +682,9 @@ def check_viewer_url(url: str) -> tuple[str, int]:
 
 
 def viewer_warning(url: str) -> str | None:
-    """A warning if nothing answers at the viewer ``url`` now (a TCP connect within 1 s), else None. Only a
-    warning: Rerun keeps trying while the run goes on, so a viewer started a moment later still gets the stream
-    (one that never comes costs ~5 s at the end, and Rerun logs that it dropped the messages)."""
+    """A warning if nothing answers at the viewer ``url`` now (a TCP connect within 1 s), else None. The callers
+    then go on without the viewer: Rerun's gRPC sink would keep connecting, stall the logging (~5 s at the start,
+    ~35 s at the close) and drop the stream in the end."""
     import socket
 
     host, port = check_viewer_url(url)
@@ -690,7 +692,7 @@ def viewer_warning(url: str) -> str | None:
         with socket.create_connection((host, port), timeout=1.0):
             return None
     except OSError as e:
-        return f"no Rerun viewer answers at {url} ({e.strerror or e}); going on (a viewer started there soon gets it)"
+        return f"no Rerun viewer answers at {url} ({e.strerror or e})"
 
 
 def entity_paths(measured: bool = False, probes: bool = False, rig: bool = True,

@@ -53,19 +53,17 @@ def compiles(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
     return wrapped
 
 
-def warn_if_no_viewer(url: str | None, command: str, going_on: str = "") -> bool:
-    """``--connect URL``: an error if it is not a Rerun viewer URL; a warning on stderr if nothing answers there
-    (``going_on``: what the command does then, replacing the warning's default tail). True if a viewer answers
-    (or no URL was given)."""
+def warn_if_no_viewer(url: str | None, command: str, going_on: str) -> bool:
+    """``--connect URL``: an error if it is not a Rerun viewer URL; if nothing answers there, a warning on stderr
+    ending with ``going_on`` (what the command does instead) and False. True if a viewer answers or no URL was
+    given."""
     if url is None:
         return True
     from orbiter_ros.adapters.rerun_log import viewer_warning
 
     if (warn := viewer_warning(url)) is None:
         return True
-    if going_on:
-        warn = warn.split("; going on", 1)[0] + "; " + going_on
-    print(f"orbiter {command}: warning: {warn}", file=sys.stderr)
+    print(f"orbiter {command}: warning: {warn}; {going_on}", file=sys.stderr)
     return False
 
 

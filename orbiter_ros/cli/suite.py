@@ -35,7 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true",
                    help="the monitor node logs to a newly spawned Rerun viewer (the offline recording's layout)")
-    g.add_argument("--connect", metavar="URL", default=None, help="... to a running Rerun viewer at URL")
+    g.add_argument("--connect", metavar="URL", default=None,
+                   help="... to a running Rerun viewer at URL (start it first: if none answers, a warning and the "
+                   "monitor runs without a Rerun log)")
     g.add_argument("--rrd", metavar="FILE", default=None, help="... to a Rerun recording FILE (.rrd)")
     p.add_argument("--rrd-every", type=int, default=1, metavar="N",
                    help="the monitor's Rerun log: every N-th sample of the per-sample signals (events exact; the "
@@ -62,8 +64,12 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"--rrd: a Rerun recording file name ends in .rrd, got {args.rrd!r}")
     if args.rrd is not None:
         output_file(args.rrd, "--rrd")
-    warn_if_no_viewer(args.connect, "suite")
-    target = "spawn" if args.spawn else f"connect:{args.connect}" if args.connect else \
+    # no viewer answering: the monitor goes without (Rerun's gRPC sink, connecting, held the monitor back: the
+    # lock-step suite ran at 0.36x real time and the monitor had to be killed at the end)
+    connect = args.connect if warn_if_no_viewer(
+        args.connect, "suite", "not streaming to it: the monitor runs without a Rerun log (start the viewer first)") \
+        else None
+    target = "spawn" if args.spawn else f"connect:{connect}" if connect else \
         str(Path(args.rrd).resolve()) if args.rrd else ""
     bag = Path(args.bag) if args.bag else default_bag()
     out = output_dir(Path(args.out) if args.out else Path("out") / "suite" / bag.name, "--out")

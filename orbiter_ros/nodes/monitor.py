@@ -57,13 +57,13 @@ class LiveRerun:
                  decimate: int = 1) -> None:
         from pathlib import Path
 
-        from orbiter_ros.adapters.rerun_log import RerunLogger
+        from orbiter_ros.adapters.rerun_log import DEFAULT_VIEWER_URL, RerunLogger
 
         self.log = RerunLogger(design, application_id="orbiter_ros_monitor", batch_samples=every, decimate=decimate)
         if target == "spawn":
             self.log.start(spawn=True)
         elif target == "connect":
-            self.log.start(connect_url="rerun+http://127.0.0.1:9876/proxy")
+            self.log.start(connect_url=DEFAULT_VIEWER_URL)
         elif target.startswith("connect:"):
             self.log.start(connect_url=target[len("connect:"):])
         elif target.endswith(".rrd"):
@@ -147,6 +147,14 @@ class Monitor(SampleNode):
         self._last_ns: int | None = None  # the last sample processed (the stamp of the episodes closed at the end)
         self.create_service(Trigger, outputs.END_OF_STREAM_SERVICE, self._on_end_of_stream)
         self.rerun: LiveRerun | None = None
+        if target == "connect" or target.startswith("connect:"):
+            from orbiter_ros.adapters.rerun_log import DEFAULT_VIEWER_URL, viewer_warning
+
+            url = DEFAULT_VIEWER_URL if target == "connect" else target[len("connect:"):]
+            if (warn := viewer_warning(url)) is not None:
+                # Rerun's connecting sink would hold every logging call back (the node falls behind its stream)
+                self.get_logger().warning(f"{warn}: running without a Rerun log (start the viewer, then this node)")
+                target = ""
         if target:
             self.rerun = LiveRerun(self.design, target, probes, decimate=int(self.get_parameter("rerun_every_n").value))
 
