@@ -342,9 +342,13 @@ def test_interrupted_run_leaves_readable_rrd(tmp_path: Path) -> None:
 
 
 def test_viewer_url_checked_and_unreachable_viewer_warned() -> None:
-    """``--connect URL``: not a Rerun endpoint is an error naming it; a real listening socket passes silently; a
-    port nobody listens on gives a warning (the command then goes on without the viewer)."""
+    """``--connect URL``: not a Rerun endpoint is an error naming it; a real Rerun gRPC server (``serve_grpc``)
+    passes silently; a port that takes connections but does not speak gRPC, one that answers HTTP/1, and a port
+    nobody listens on each give a warning (the command then goes on without the viewer)."""
     import socket
+    import threading
+
+    import rerun as rr
 
     from orbiter_ros.adapters.rerun_log import check_viewer_url, viewer_warning
     from orbiter_ros.errors import OrbiterError
@@ -354,13 +358,38 @@ def test_viewer_url_checked_and_unreachable_viewer_warned() -> None:
             check_viewer_url(bad)
     assert check_viewer_url("rerun+http://10.1.2.3:9000/proxy") == ("10.1.2.3", 9000)
     assert check_viewer_url("rerun://example.org/proxy") == ("example.org", 9876)
-    with socket.socket() as srv:
-        srv.bind(("127.0.0.1", 0))
-        srv.listen()
-        port = srv.getsockname()[1]
-        assert viewer_warning(f"rerun+http://127.0.0.1:{port}/proxy") is None
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        free = probe.getsockname()[1]
+    server = rr.RecordingStream("orbiter_ros_test_viewer")
+    url = server.serve_grpc(grpc_port=free)
+    try:
+        assert viewer_warning(url) is None
+    finally:
+        server.disconnect()
+    with socket.socket() as mute:  # the kernel takes the connection; nobody answers
+        mute.bind(("127.0.0.1", 0))
+        mute.listen()
+        port = mute.getsockname()[1]
+        w = viewer_warning(f"rerun+http://127.0.0.1:{port}/proxy")
+        assert w is not None and "does not answer as a Rerun viewer" in w
     w = viewer_warning(f"rerun+http://127.0.0.1:{port}/proxy")  # closed now
     assert w is not None and f"127.0.0.1:{port}" in w and "no Rerun viewer answers" in w
+    with socket.socket() as http1:
+        http1.bind(("127.0.0.1", 0))
+        http1.listen()
+
+        def answer() -> None:
+            c, _ = http1.accept()
+            with c:
+                c.recv(64)
+                c.sendall(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+
+        th = threading.Thread(target=answer, daemon=True)
+        th.start()
+        w = viewer_warning(f"rerun+http://127.0.0.1:{http1.getsockname()[1]}/proxy")
+        th.join(5)
+        assert w is not None and "not as a Rerun viewer" in w and "HTTP/1.1" in w
 
 
 def test_replay_rejects_a_bad_viewer_url(tmp_path: Path) -> None:
@@ -374,20 +403,29 @@ def test_replay_rejects_a_bad_viewer_url(tmp_path: Path) -> None:
     assert not out.exists()
 
 
-def test_replay_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Path) -> None:
-    """``orbiter replay --connect`` with nothing listening: one warning saying the recording goes to the ``.rrd``
-    only, and a whole ``.rrd`` (before: Rerun stalled ~5 s at the start and ~35 s at the close, printed its own
-    ERROR lines, and the replay ended with a second warning)."""
+@pytest.mark.parametrize("peer", ["closed", "mute"])
+def test_replay_does_not_wait_for_a_viewer_that_is_not_there(peer: str, tmp_path: Path) -> None:
+    """``orbiter replay --connect`` with nothing listening (``closed``), or a port that takes the connection and
+    never answers (``mute``): one warning saying the recording goes to the ``.rrd`` only, and a whole ``.rrd``
+    (before: against nothing, Rerun stalled ~5 s at the start and ~35 s at the close, printed its own ERROR lines,
+    and the replay ended with a second warning; against a mute port, Rerun's ``set_sinks`` never returned)."""
     import json
     import socket
 
-    with socket.socket() as srv:
-        srv.bind(("127.0.0.1", 0))
-        port = srv.getsockname()[1]
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    port = srv.getsockname()[1]
+    if peer == "mute":
+        srv.listen()
+    else:
+        srv.close()
     out = tmp_path / "r"
-    p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--connect",
-                        f"rerun+http://127.0.0.1:{port}/proxy", "--out", str(out), "--quiet", "--max-samples", "600"],
-                       capture_output=True, text=True, timeout=300)
+    try:
+        p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--connect",
+                            f"rerun+http://127.0.0.1:{port}/proxy", "--out", str(out), "--quiet", "--max-samples",
+                            "600"], capture_output=True, text=True, timeout=300)
+    finally:
+        srv.close()
     assert p.returncode == 0, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0] and "not streaming to it" in lines[0], p.stderr
@@ -396,3 +434,24 @@ def test_replay_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Path) -> 
     entities = read_rrd(out / "recording.rrd")
     z_um = column(entities["/model/wobble/z_o_um"], "Scalars:scalars")
     assert z_um.shape == (600, 1) and np.isfinite(z_um).all()
+
+
+def test_replay_streams_to_a_real_viewer_without_a_word(tmp_path: Path) -> None:
+    """A Rerun gRPC server that answers (``serve_grpc``, what a viewer runs): no warning, exit 0, the ``.rrd`` too."""
+    import socket
+
+    import rerun as rr
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        free = probe.getsockname()[1]
+    server = rr.RecordingStream("orbiter_ros_test_viewer")
+    url = server.serve_grpc(grpc_port=free)
+    try:
+        p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--connect", url, "--out",
+                            str(tmp_path / "r"), "--quiet", "--max-samples", "300"], capture_output=True, text=True,
+                           timeout=300)
+    finally:
+        server.disconnect()
+    assert p.returncode == 0 and p.stderr.strip() == "", p.stderr
+    assert (tmp_path / "r" / "recording.rrd").stat().st_size > 0

@@ -636,10 +636,10 @@ class RerunLogger:
         self._log_batch()
         self.rec.flush(timeout_sec=timeout_s)
 
-    def close(self) -> str | None:
-        """Flush and close the sinks (writes the ``.rrd`` footer). Idempotent. Returns a warning if a sink could not
-        take everything (a viewer that never answered: Rerun drops its messages after ~5 s), else None; the
-        ``.rrd`` file is complete either way."""
+    def close(self, timeout_s: float = 30.0) -> str | None:
+        """Flush and close the sinks (writes the ``.rrd`` footer), waiting up to ``timeout_s`` for a viewer to take
+        what is pending. Idempotent. Returns a warning if a sink could not take everything (a viewer that never
+        answered: Rerun drops its messages after ~5 s), else None; the ``.rrd`` file is complete either way."""
         if self._closed:
             return None
         if self._batch:
@@ -648,10 +648,22 @@ class RerunLogger:
         warning = None
         if self._started:
             try:
-                self.rec.flush(timeout_sec=30.0)
+                self.rec.flush(timeout_sec=timeout_s)
             except RuntimeError as e:  # "Flush timed out - not all log messages were sent"
                 warning = f"Rerun: {e} (a live viewer that could not be reached; any .rrd file is complete)"
-            self.rec.disconnect()
+            # Rerun's disconnect waits without end for a gRPC peer that took the connection but never answers: on
+            # a thread, given timeout_s; past it, the process must not wait for it at exit either
+            import threading
+
+            done = threading.Thread(target=self.rec.disconnect, name="rerun-disconnect", daemon=True)
+            done.start()
+            done.join(timeout_s)
+            if done.is_alive():
+                import rerun as rr
+
+                rr.unregister_shutdown()
+                warning = (f"Rerun: the viewer did not close its stream within {timeout_s:g} s; left behind (a "
+                           "live viewer that took the connection but did not answer)")
         return warning
 
     def __enter__(self) -> RerunLogger:
@@ -681,18 +693,37 @@ def check_viewer_url(url: str) -> tuple[str, int]:
         raise OrbiterError(f"{url!r} is not a Rerun viewer URL ({e})") from None
 
 
-def viewer_warning(url: str) -> str | None:
-    """A warning if nothing answers at the viewer ``url`` now (a TCP connect within 1 s), else None. The callers
-    then go on without the viewer: Rerun's gRPC sink would keep connecting, stall the logging (~5 s at the start,
-    ~35 s at the close) and drop the stream in the end."""
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes((0, 0, 0, 4, 0, 0, 0, 0, 0))
+"""The HTTP/2 client connection preface and an empty SETTINGS frame: a gRPC server (a Rerun viewer) answers with
+its own SETTINGS frame (frame type 4 on stream 0) at once."""
+
+
+def viewer_warning(url: str, timeout_s: float = 1.0) -> str | None:
+    """A warning if no Rerun viewer answers at ``url`` now, else None: a TCP connect, then (``rerun+http``) an
+    HTTP/2 handshake, each within ``timeout_s``. The callers then go on without the viewer: against a port that
+    takes the connection but does not speak gRPC, Rerun's sink blocks its recording stream for good (at the
+    start, in ``set_sinks``); against nothing, it stalls the logging (~5 s at the start, ~35 s at the close)."""
     import socket
 
     host, port = check_viewer_url(url)
     try:
-        with socket.create_connection((host, port), timeout=1.0):
-            return None
+        with socket.create_connection((host, port), timeout=timeout_s) as s:
+            if url.startswith("rerun+https://"):  # TLS: the connect is all we check
+                return None
+            s.sendall(_H2_PREFACE)
+            head = b""
+            while len(head) < 9:
+                got = s.recv(9 - len(head))
+                if not got:
+                    break
+                head += got
+    except TimeoutError:
+        return f"something takes connections at {url} but does not answer as a Rerun viewer within {timeout_s:g} s"
     except OSError as e:
         return f"no Rerun viewer answers at {url} ({e.strerror or e})"
+    if len(head) < 9 or head[3] != 4 or head[5:9] != bytes(4):
+        return f"something answers at {url} but not as a Rerun viewer (no HTTP/2 handshake: {head[:9]!r})"
+    return None
 
 
 def entity_paths(measured: bool = False, probes: bool = False, rig: bool = True,

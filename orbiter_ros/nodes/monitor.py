@@ -20,6 +20,7 @@ import sys
 from typing import Any
 
 import numpy as np
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -76,9 +77,14 @@ class LiveRerun:
     def add(self, st: StateChunk, mon: Any, rig: Any = None, loads: Any = None) -> None:
         self.log.log_chunk(rig, loads, st, mon)
 
+    CLOSE_TIMEOUT_S = 3.0
+    """How long the close waits for a viewer to take what is pending: a live viewer has had the stream all along,
+    so only the last batch is left; a viewer that cannot take it in this time is not there (and the suite stops its
+    nodes within 10 s)."""
+
     def close(self) -> str | None:
         """Close the recording; a warning if a viewer could not take everything (:meth:`RerunLogger.close`)."""
-        return self.log.close()
+        return self.log.close(self.CLOSE_TIMEOUT_S)
 
 
 class Monitor(SampleNode):
@@ -259,7 +265,10 @@ class Monitor(SampleNode):
 
     def close(self) -> None:
         if self.rerun is not None and (warning := self.rerun.close()) is not None:
-            self.get_logger().warning(warning)
+            # after a signal the context is shut down: a logger without the node's rosout publisher (whose
+            # publish would fail, and rcl say so)
+            log = self.get_logger() if rclpy.ok() else rclpy.logging.get_logger(f"{self.get_name()}.rerun")
+            log.warning(warning)
 
 
 def main(argv: list[str] | None = None) -> int:
