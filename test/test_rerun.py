@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -97,6 +98,42 @@ def read_rrd(path: Path) -> dict[str, list[Any]]:
     for c in RrdReader(path).stream().to_chunks():
         out.setdefault(c.entity_path, []).append(c.to_record_batch())
     return out
+
+
+@contextlib.contextmanager
+def no_viewer(peer: str) -> Iterator[str]:
+    """A viewer URL where no Rerun viewer answers: ``closed`` (nothing listens) or ``mute`` (the kernel takes the
+    connection, nobody answers)."""
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    url = f"rerun+http://127.0.0.1:{srv.getsockname()[1]}/proxy"
+    if peer == "mute":
+        srv.listen()
+    else:
+        srv.close()
+    try:
+        yield url
+    finally:
+        srv.close()
+
+
+@contextlib.contextmanager
+def grpc_viewer() -> Iterator[str]:
+    """The URL of a real Rerun gRPC server in this process (``serve_grpc``: what a viewer runs) on a free port."""
+    import socket
+
+    import rerun as rr
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        free = probe.getsockname()[1]
+    server = rr.RecordingStream("orbiter_ros_test_viewer")
+    try:
+        yield server.serve_grpc(grpc_port=free)
+    finally:
+        server.disconnect()
 
 
 def column(batches: list[Any], name: str) -> np.ndarray:
@@ -348,8 +385,6 @@ def test_viewer_url_checked_and_unreachable_viewer_warned() -> None:
     import socket
     import threading
 
-    import rerun as rr
-
     from orbiter_ros.adapters.rerun_log import check_viewer_url, viewer_warning
     from orbiter_ros.errors import OrbiterError
 
@@ -358,15 +393,8 @@ def test_viewer_url_checked_and_unreachable_viewer_warned() -> None:
             check_viewer_url(bad)
     assert check_viewer_url("rerun+http://10.1.2.3:9000/proxy") == ("10.1.2.3", 9000)
     assert check_viewer_url("rerun://example.org/proxy") == ("example.org", 9876)
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        free = probe.getsockname()[1]
-    server = rr.RecordingStream("orbiter_ros_test_viewer")
-    url = server.serve_grpc(grpc_port=free)
-    try:
+    with grpc_viewer() as url:
         assert viewer_warning(url) is None
-    finally:
-        server.disconnect()
     with socket.socket() as mute:  # the kernel takes the connection; nobody answers
         mute.bind(("127.0.0.1", 0))
         mute.listen()
@@ -410,25 +438,14 @@ def test_replay_does_not_wait_for_a_viewer_that_is_not_there(peer: str, tmp_path
     (before: against nothing, Rerun stalled ~5 s at the start and ~35 s at the close, printed its own ERROR lines,
     and the replay ended with a second warning; against a mute port, Rerun's ``set_sinks`` never returned)."""
     import json
-    import socket
 
-    srv = socket.socket()
-    srv.bind(("127.0.0.1", 0))
-    port = srv.getsockname()[1]
-    if peer == "mute":
-        srv.listen()
-    else:
-        srv.close()
     out = tmp_path / "r"
-    try:
-        p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--connect",
-                            f"rerun+http://127.0.0.1:{port}/proxy", "--out", str(out), "--quiet", "--max-samples",
-                            "600"], capture_output=True, text=True, timeout=300)
-    finally:
-        srv.close()
+    with no_viewer(peer) as url:
+        p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--connect", url, "--out", str(out),
+                            "--quiet", "--max-samples", "600"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0] and "not streaming to it" in lines[0], p.stderr
+    assert len(lines) == 1 and url in lines[0] and "not streaming to it" in lines[0], p.stderr
     assert str(out / "recording.rrd") in lines[0]
     assert json.loads((out / "summary.json").read_text()).get("warnings", []) == []
     entities = read_rrd(out / "recording.rrd")
@@ -438,20 +455,9 @@ def test_replay_does_not_wait_for_a_viewer_that_is_not_there(peer: str, tmp_path
 
 def test_replay_streams_to_a_real_viewer_without_a_word(tmp_path: Path) -> None:
     """A Rerun gRPC server that answers (``serve_grpc``, what a viewer runs): no warning, exit 0, the ``.rrd`` too."""
-    import socket
-
-    import rerun as rr
-
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        free = probe.getsockname()[1]
-    server = rr.RecordingStream("orbiter_ros_test_viewer")
-    url = server.serve_grpc(grpc_port=free)
-    try:
+    with grpc_viewer() as url:
         p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--connect", url, "--out",
                             str(tmp_path / "r"), "--quiet", "--max-samples", "300"], capture_output=True, text=True,
                            timeout=300)
-    finally:
-        server.disconnect()
     assert p.returncode == 0 and p.stderr.strip() == "", p.stderr
     assert (tmp_path / "r" / "recording.rrd").stat().st_size > 0

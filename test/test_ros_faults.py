@@ -410,35 +410,25 @@ def test_monitor_without_a_viewer_runs_without_rerun(peer: str, tmp_path: Path) 
     connection and never answers): a warning in its log, then it runs without a Rerun log (Rerun's sink would hold
     its logging back, or with the mute port block it for good in ``set_sinks``); a URL that is not a Rerun
     endpoint is still a one-line refusal, exit 2."""
-    import socket
+    from test_rerun import no_viewer
 
-    srv = socket.socket()
-    srv.bind(("127.0.0.1", 0))
-    port = srv.getsockname()[1]
-    if peer == "mute":
-        srv.listen()
-    else:
-        srv.close()
     log = tmp_path / "node.log"
-    try:
-        with log.open("wb") as f:
-            proc = subprocess.Popen(node_cmd("monitor", {"rerun": f"connect:rerun+http://127.0.0.1:{port}/proxy"}),
-                                    stdout=f, stderr=subprocess.STDOUT, env=ros_env(_next_domain()))
-            t_end = time.monotonic() + 120
-            while time.monotonic() < t_end and proc.poll() is None and "monitor ready" not in log.read_text():
-                time.sleep(0.2)
-            alive = proc.poll() is None
-            proc.send_signal(signal.SIGINT)
-            try:
-                rc = proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                rc = proc.wait()
-    finally:
-        srv.close()
+    with no_viewer(peer) as url, log.open("wb") as f:
+        proc = subprocess.Popen(node_cmd("monitor", {"rerun": f"connect:{url}"}),
+                                stdout=f, stderr=subprocess.STDOUT, env=ros_env(_next_domain()))
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end and proc.poll() is None and "monitor ready" not in log.read_text():
+            time.sleep(0.2)
+        alive = proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        try:
+            rc = proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rc = proc.wait()
     out = log.read_text(errors="replace")
     assert alive and rc == 0, out
-    warn = [ln for ln in out.splitlines() if f"127.0.0.1:{port}" in ln]
+    warn = [ln for ln in out.splitlines() if url in ln]
     assert len(warn) == 1 and "WARN" in warn[0] and "running without a Rerun log" in warn[0], out
     if peer == "closed":
         bad = subprocess.run(node_cmd("monitor", {"rerun": "connect:notaurl"}), capture_output=True, text=True,

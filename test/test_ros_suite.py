@@ -158,20 +158,19 @@ def test_orbiter_suite_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Pa
     suite lossless and every node exits 0 (before: Rerun's connecting sink held the monitor back, the lock-step
     suite ran at 0.36x real time instead of ~5x, and the monitor was killed at the end, exit -9)."""
     import os
-    import socket
     import subprocess
     import sys
 
-    with socket.socket() as srv:
-        srv.bind(("127.0.0.1", 0))
-        port = srv.getsockname()[1]
+    from test_rerun import no_viewer
+
     env = {**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(8))}
-    r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / BAG), "--out",
-                        str(tmp_path / "s"), "--no-record", "--connect", f"rerun+http://127.0.0.1:{port}/proxy"],
-                       capture_output=True, text=True, timeout=300, env=env)
+    with no_viewer("closed") as url:
+        r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / BAG), "--out",
+                            str(tmp_path / "s"), "--no-record", "--connect", url],
+                           capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     s = json.loads(r.stdout)
     assert s["messages_lost"] == 0
     assert s["node_exit_codes"] == dict.fromkeys(("pressure_ingest", "dynamics", "monitor"), 0), s["node_exit_codes"]
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0] and "not streaming to it" in lines[0], r.stderr
+    assert len(lines) == 1 and url in lines[0] and "not streaming to it" in lines[0], r.stderr
