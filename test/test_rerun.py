@@ -461,3 +461,26 @@ def test_replay_streams_to_a_real_viewer_without_a_word(tmp_path: Path) -> None:
                            timeout=300)
     assert p.returncode == 0 and p.stderr.strip() == "", p.stderr
     assert (tmp_path / "r" / "recording.rrd").stat().st_size > 0
+
+
+def test_spawn_without_a_display_or_a_working_viewer_writes_the_rrd(tmp_path: Path) -> None:
+    """``orbiter replay --spawn`` where no viewer window can open: with no display, one warning and the ``.rrd``
+    (before: the viewer exited at once, Rerun stalled the replay ~47 s with its ERROR lines, and without the venv's
+    ``bin`` on PATH it was a RuntimeError traceback); with a display that is not there (``DISPLAY=:99``) the viewer
+    is really started, does not answer, and the same follows. A viewer already answering on the port is used."""
+    from orbiter_ros.adapters.rerun_log import spawn_viewer
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PATH"] = "/usr/bin:/bin"  # the viewer executable is found next to Python all the same
+    for extra, words in (({}, "no display here"), ({"DISPLAY": ":99"}, "did not answer")):
+        out = tmp_path / f"r{len(extra)}"
+        p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--spawn", "--out", str(out), "--quiet",
+                            "--max-samples", "300"], capture_output=True, text=True, timeout=300, env={**env, **extra})
+        assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr
+        ours = [ln for ln in p.stderr.splitlines() if ln.startswith("orbiter replay: warning: ")]
+        assert len(ours) == 1 and "not spawning a Rerun viewer" in ours[0] and words in ours[0], p.stderr
+        z_um = column(read_rrd(out / "recording.rrd")["/model/wobble/z_o_um"], "Scalars:scalars")
+        assert z_um.shape == (300, 1)
+    with grpc_viewer() as url:
+        port = int(url.rsplit(":", 1)[1].split("/")[0])
+        assert spawn_viewer(port) == (url, None)

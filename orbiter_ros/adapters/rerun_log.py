@@ -342,7 +342,8 @@ class RerunLogger:
     # ------------------------------------------------------------------ sinks
     def start(self, path: str | Path | None = None, spawn: bool = False, connect_url: str | None = None, *,
               spawn_port: int = 9876) -> None:
-        """Attach sinks: an ``.rrd`` file at ``path``, a spawned viewer, and/or a viewer at ``connect_url``.
+        """Attach sinks: an ``.rrd`` file at ``path``, a spawned viewer (:func:`spawn_viewer`; OrbiterError saying why
+        if none comes up), and/or a viewer at ``connect_url``.
 
         Sends the blueprint (:func:`~orbiter_ros.adapters.blueprint.make_blueprint`) as the default.
         """
@@ -355,8 +356,10 @@ class RerunLogger:
             p = check_output_file(Path(path), f"{path}: the Rerun recording")
             sinks.append(rr.FileSink(str(p), write_footer=self.write_footer))
         if spawn:
-            self.rec.spawn(port=spawn_port, connect=False)
-            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
+            url, why = spawn_viewer(spawn_port)
+            if url is None:
+                raise OrbiterError(f"Rerun: {why}")
+            sinks.append(rr.GrpcSink(url))
         if connect_url is not None:
             check_viewer_url(connect_url)
             try:
@@ -724,6 +727,40 @@ def viewer_warning(url: str, timeout_s: float = 1.0) -> str | None:
     if len(head) < 9 or head[3] != 4 or head[5:9] != bytes(4):
         return f"something answers at {url} but not as a Rerun viewer (no HTTP/2 handshake: {head[:9]!r})"
     return None
+
+
+def spawn_viewer(port: int = 9876, timeout_s: float = 5.0) -> tuple[str | None, str | None]:
+    """Start a Rerun viewer process listening on ``port`` (or use one already answering there): ``(its URL, None)``
+    once it answers (:func:`viewer_warning`), else ``(None, why)`` without spawning when it could not show a window
+    (Linux with neither ``DISPLAY`` nor ``WAYLAND_DISPLAY``: an SSH session or a container) or find the ``rerun``
+    executable (on ``PATH`` or next to this Python, as ``pip install rerun-sdk`` puts it); a viewer that does not
+    answer within ``timeout_s`` after Rerun's own wait for it (~6 s; it exited: no X server, no GPU driver) is
+    ``(None, why)`` too. Rerun's own spawn would
+    raise for a missing executable, and for a viewer that died let the recording stall ~40 s and drop the stream."""
+    import os
+    import shutil
+    import sys
+
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    if viewer_warning(url, timeout_s=0.5) is None:
+        return url, None
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return None, "no display here (DISPLAY and WAYLAND_DISPLAY are unset), so no Rerun viewer window can open"
+    exe = shutil.which("rerun") or next((str(c) for c in (Path(sys.executable).parent / "rerun",) if c.is_file()),
+                                        None)
+    if exe is None:
+        return None, "no Rerun viewer executable ('rerun', from the rerun-sdk package) on PATH or next to Python"
+    import rerun as rr
+
+    # (a recording of its own: rr.spawn ignores the call when no global recording is initialised)
+    rr.spawn(port=port, connect=False, executable_path=exe, hide_welcome_screen=True,
+             recording=rr.RecordingStream("orbiter_ros_viewer"))
+    t_end = time.monotonic() + timeout_s
+    while (why := viewer_warning(url)) is not None and time.monotonic() < t_end:
+        time.sleep(0.2)
+    if why is not None:
+        return None, f"the Rerun viewer started ({exe}) did not answer at {url} within {timeout_s:g} s"
+    return url, None
 
 
 def entity_paths(measured: bool = False, probes: bool = False, rig: bool = True,

@@ -67,6 +67,18 @@ def warn_if_no_viewer(url: str | None, command: str, going_on: str) -> bool:
     return False
 
 
+def spawned_viewer(command: str, going_on: str) -> str | None:
+    """``--spawn``: start a Rerun viewer (:func:`~orbiter_ros.adapters.rerun_log.spawn_viewer`) and return its URL;
+    if none can come up (no display, no executable, it exited), a warning on stderr ending with ``going_on``
+    and None."""
+    from orbiter_ros.adapters.rerun_log import spawn_viewer
+
+    url, why = spawn_viewer()
+    if url is None:
+        print(f"orbiter {command}: warning: not spawning a Rerun viewer: {why}; {going_on}", file=sys.stderr)
+    return url
+
+
 def output_file(given: str | None, option: str, suffix: str = "") -> Path | None:
     """Check an output file option before any work is done, and create its folder: ``given`` must not be a
     folder. ``suffix``: the one a name without any gets (matplotlib's ``savefig`` adds ``.png``), so the path

@@ -7,7 +7,15 @@ import json
 import sys
 from pathlib import Path
 
-from orbiter_ros.cli._common import DEFAULT_BAG, add_config_arg, compiles, default_bag, output_dir, warn_if_no_viewer
+from orbiter_ros.cli._common import (
+    DEFAULT_BAG,
+    add_config_arg,
+    compiles,
+    default_bag,
+    output_dir,
+    spawned_viewer,
+    warn_if_no_viewer,
+)
 from orbiter_ros.errors import OrbiterError
 
 EPILOG = f"""\
@@ -40,7 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--out", default=None, help="output directory (default out/replay/<bag name>)")
     p.add_argument("--force", action="store_true", help="replace the outputs of an earlier run in --out")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--spawn", action="store_true", help="also stream to a newly spawned Rerun viewer")
+    g.add_argument("--spawn", action="store_true",
+                   help="also stream to a newly spawned Rerun viewer (needs a display; without one, or if the viewer "
+                   "does not come up, a warning and the .rrd only)")
     g.add_argument("--connect", metavar="URL", default=None,
                    help="also stream to a running Rerun viewer at URL (rerun+http://HOST:9876/proxy); start the "
                    "viewer first (`rerun`): if none answers there, a warning and the replay writes the .rrd only")
@@ -79,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
     # at the end, then drop the stream): the recording goes to the .rrd only
     rrd_note = f"open {out / 'recording.rrd'} with `rerun` afterwards" if not args.no_rrd else "no recording (--no-rrd)"
     connect = args.connect if warn_if_no_viewer(args.connect, "replay", f"not streaming to it: {rrd_note}") else None
+    if args.spawn:
+        connect = spawned_viewer("replay", rrd_note)
     earlier = [n for n in ("results", "recording.rrd") if (out / n).exists()]
     if earlier and not args.force:
         raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); "
@@ -90,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
                 shutil.rmtree(t)
             elif t.exists():
                 t.unlink()
-    opts = ReplayOptions(out_dir=out, rrd=not args.no_rrd, spawn=args.spawn, connect_url=connect,
+    opts = ReplayOptions(out_dir=out, rrd=not args.no_rrd, connect_url=connect,
                          scheme=args.scheme, max_samples=args.max_samples, progress=not args.quiet,
                          rrd_every=args.rrd_every)
     s = replay(bag, design, opts)

@@ -7,7 +7,15 @@ import json
 import math
 from pathlib import Path
 
-from orbiter_ros.cli._common import add_config_arg, compiles, default_bag, output_dir, output_file, warn_if_no_viewer
+from orbiter_ros.cli._common import (
+    add_config_arg,
+    compiles,
+    default_bag,
+    output_dir,
+    output_file,
+    spawned_viewer,
+    warn_if_no_viewer,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -69,8 +77,9 @@ def run(args: argparse.Namespace) -> int:
     connect = args.connect if warn_if_no_viewer(
         args.connect, "suite", "not streaming to it: the monitor runs without a Rerun log (start the viewer first)") \
         else None
-    target = "spawn" if args.spawn else f"connect:{connect}" if connect else \
-        str(Path(args.rrd).resolve()) if args.rrd else ""
+    if args.spawn:  # started here (the viewer outlives the nodes), the monitor connects to it
+        connect = spawned_viewer("suite", "the monitor runs without a Rerun log (give --rrd FILE to keep one)")
+    target = f"connect:{connect}" if connect else str(Path(args.rrd).resolve()) if args.rrd else ""
     bag = Path(args.bag) if args.bag else default_bag()
     out = output_dir(Path(args.out) if args.out else Path("out") / "suite" / bag.name, "--out")
     from orbiter_ros.kernels import load_all

@@ -153,6 +153,13 @@ class Monitor(SampleNode):
         self._last_ns: int | None = None  # the last sample processed (the stamp of the episodes closed at the end)
         self.create_service(Trigger, outputs.END_OF_STREAM_SERVICE, self._on_end_of_stream)
         self.rerun: LiveRerun | None = None
+        if target == "spawn":
+            from orbiter_ros.adapters.rerun_log import spawn_viewer
+
+            url, why = spawn_viewer()
+            if url is None:
+                self.get_logger().warning(f"not spawning a Rerun viewer: {why}; running without a Rerun log")
+            target = f"connect:{url}" if url is not None else ""
         if target == "connect" or target.startswith("connect:"):
             from orbiter_ros.adapters.rerun_log import DEFAULT_VIEWER_URL, viewer_warning
 
