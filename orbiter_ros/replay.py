@@ -304,7 +304,13 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                  "last_sample_stamp_ns": last_stamp, "last_sample_t_s": last_t, "notes": notes[:100],
                  "notes_total": len(notes)}, indent=2) + "\n", encoding="utf-8")
         raise
+    except OSError as e:  # the outputs' file system refused (a full disk): which folder, where it stopped
+        raise OrbiterError(f"{e.filename or out}: {e.strerror or e} while writing the outputs; stopped after {n_done}"
+                           + (f" of {n_total}" if n_total else "") + " samples (the files there are incomplete)"
+                           ) from None
     finally:
+        # an exception on its way out: the closes below must not replace it (on a full disk they fail too)
+        failing = contextlib.suppress(OSError) if sys.exc_info()[1] is not None else contextlib.nullcontext()
         if bar is not None:
             bar.close()
         # close both sinks at once: the results bag's close (Python: last chunk's zstd, summary, metadata.yaml)
@@ -319,7 +325,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
             if results is not None and rr is not None:
                 closing = work.submit(results.close)
         if results is not None and closing is None:
-            results.close()
+            with failing:
+                results.close()
         t1 = clock()
         if rr is not None and (w := rr.close()) is not None:
             warnings.append(w)
@@ -328,7 +335,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
             work.shutdown(wait=True, cancel_futures=True)
             sys.setswitchinterval(switch)
         if closing is not None:
-            closing.result()
+            with failing:
+                closing.result()
         tm["rerun_s"] += t2 - t1
         tm["results_bag_s"] += (t1 - t0) + (clock() - t2)
         t_loop = clock() - t_loop0

@@ -333,3 +333,25 @@ def test_unreadable_bag_leaves_no_output_folder(tmp_path: Path) -> None:
                        timeout=TIMEOUT_S)
     assert_clean_error(p, "replay", (str(bag), "cannot read bag", "metadata.yaml"))
     assert not (tmp_path / "out").exists()
+
+
+def test_full_disk_mid_replay_is_one_line(tmp_path: Path) -> None:
+    """The outputs' file system refusing a write mid-replay (a real write failure: the process's file-size limit,
+    RLIMIT_FSIZE, at 200 kB, as a full disk would): exit 2, one line from us naming the folder and where it stopped,
+    no traceback (before: ``error: No space left on device`` with no file named; a close failing on the same disk
+    could replace the error)."""
+    import resource
+    import signal
+
+    def limit() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    out = tmp_path / "r"
+    p = subprocess.run([*ORBITER, "replay", "--out", str(out), "--quiet"], capture_output=True, text=True,
+                       timeout=TIMEOUT_S, preexec_fn=limit)
+    assert "Traceback" not in p.stderr and p.returncode == 2, p.stderr
+    ours = [ln for ln in p.stderr.splitlines() if ln.startswith("orbiter replay: ")]  # (Rerun logs its own too)
+    assert len(ours) == 1, p.stderr
+    assert ours[0].startswith(f"orbiter replay: error: {out}") and "File too large while writing the outputs" in ours[0]
+    assert "stopped after" in ours[0] and " of 2161 samples" in ours[0], ours[0]
