@@ -111,6 +111,48 @@ def node_cmd(name: str, params: dict[str, Any], params_file: Path | None = None)
     return cmd
 
 
+def shared_domain(what: str, domain_id: str | None = None) -> str:
+    """The error for a replay whose ROS domain (``domain_id``, default ``ROS_DOMAIN_ID``) another orbiter suite,
+    replayer or live rig shares (``what``: how it showed): their samples would mix, and every figure of both runs
+    would be wrong."""
+    dom = (domain_id if domain_id is not None else os.environ.get("ROS_DOMAIN_ID", "")) or "0"
+    return (f"ROS domain {dom} is shared: {what}. Another orbiter suite, bag_replay or a live rig is on it, and "
+            "their samples would mix; give this run a ROS domain of its own (e.g. ROS_DOMAIN_ID=7 orbiter suite ...)")
+
+
+_PROBE = """
+import sys, time
+import rclpy
+from rclpy.node import Node
+rclpy.init()
+n = Node("orbiter_suite_probe")
+t_end = time.monotonic() + float(sys.argv[1])
+names = set()
+while time.monotonic() < t_end:
+    rclpy.spin_once(n, timeout_sec=0.1)
+names = sorted(set(n.get_node_names()) & set(sys.argv[2].split(",")))
+topics = sorted(t for t in sys.argv[3].split(",") if n.count_publishers(t) > 0)
+print(",".join(names) + ";" + ",".join(topics))
+"""
+
+
+def domain_in_use(env: dict[str, str], wait_s: float = 1.5) -> str | None:
+    """What is already on the ROS domain of ``env`` that would mix with a replay (another suite's nodes, a replayer
+    or a live rig publishing the rig topics), after ``wait_s`` of discovery; None if nothing. A probe node in a
+    process of its own (this process may hold rclpy contexts of its own)."""
+    from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, CRANK_TOPIC, PRESSURES_TOPIC
+
+    ours = (*NODES, "bag_replay", "orbiter_nodes")
+    topics = (CRANK_TOPIC, PRESSURES_TOPIC, CHAMBER_PRESSURES_TOPIC, "/orbiter/wobble")
+    r = subprocess.run([sys.executable, "-c", _PROBE, str(wait_s), ",".join(ours), ",".join(topics)],
+                       capture_output=True, text=True, env=env, timeout=60, check=False)
+    if r.returncode != 0 or ";" not in r.stdout:
+        return None  # the probe itself failed: the replayer's own check still stands
+    names, pubs = (x for x in r.stdout.strip().rsplit("\n", 1)[-1].split(";"))
+    found = ([f"node(s) {names}"] if names else []) + ([f"publishers on {pubs}"] if pubs else [])
+    return " and ".join(found) or None
+
+
 def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, domain_id: int | None = None,
                 monitor_params: dict[str, Any] | None = None, nodes: tuple[str, ...] = NODES,
                 node_params: dict[str, Any] | None = None) -> Suite:
@@ -166,6 +208,9 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     results = out_dir / "results"
     if record and results.exists():
         raise OrbiterError(f"{results} exists already; not overwriting (choose another --out)")
+    env = ros_env(domain_id)
+    if (busy := domain_in_use(env)) is not None:  # before any node of this run is there to mix with it
+        raise OrbiterError(shared_domain(busy, env.get("ROS_DOMAIN_ID")))
     suite = start_nodes(out_dir / "logs", design_file, PROBES_TOPIC in summ.topics, domain_id,
                         monitor_params=monitor_params, node_params=node_params,
                         nodes=("composed",) if composed else NODES)

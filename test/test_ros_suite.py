@@ -174,3 +174,57 @@ def test_orbiter_suite_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Pa
     assert s["node_exit_codes"] == dict.fromkeys(("pressure_ingest", "dynamics", "monitor"), 0), s["node_exit_codes"]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and url in lines[0] and "not streaming to it" in lines[0], r.stderr
+
+
+def test_suite_refuses_a_shared_ros_domain(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Something already publishing the rig topics on the run's ROS domain (a live rig, another replay: here a real
+    rclpy publisher on /rig/crank in this process): ``orbiter suite`` refuses before starting a node, one line naming
+    the domain and what is on it (before: the two runs' samples mixed, 5273 samples acknowledged of 2161 published,
+    ``messages_lost: -3112``)."""
+    import os
+    import subprocess
+    import sys
+
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    dom = isolated_domain(9)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # as the suite's processes discover
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=dom)
+    try:
+        node = Node("live_rig", context=ctx)
+        node.create_publisher(JointState, "/rig/crank", 10)
+        env = {**os.environ, "ROS_DOMAIN_ID": str(dom), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+        r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / BAG), "--out",
+                            str(tmp_path / "s"), "--no-record"], capture_output=True, text=True, timeout=300, env=env)
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr[-3000:]
+    assert f"ROS domain {dom} is shared" in lines[0] and "/rig/crank" in lines[0], lines[0]
+    assert not (tmp_path / "s" / "logs").exists()  # no node was started
+
+
+def test_two_suites_on_one_domain_never_mix(tmp_path: Path) -> None:
+    """Two ``orbiter suite`` runs started together on one ROS domain: each either finishes lossless on its own
+    samples or stops with the shared-domain error; never a mixed result (the replayer's check of the graph before
+    sample 0, and of the answers' stamp order after it)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(10))}
+    runs = [subprocess.Popen([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / bag), "--out",
+                              str(tmp_path / bag), "--no-record"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=env) for bag in (BAG, "startup")]
+    done = [p.communicate(timeout=300) for p in runs]
+    for p, (out, err) in zip(runs, done, strict=True):
+        if p.returncode == 0:
+            s = json.loads(out)
+            assert s["messages_lost"] == 0 and s["samples_acknowledged"] == s["samples_published"], s
+        else:
+            assert p.returncode == 2 and "is shared" in err and "Traceback" not in err, err[-3000:]
+    assert any(p.returncode == 2 for p in runs)  # they cannot both have had the domain to themselves

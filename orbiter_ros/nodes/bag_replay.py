@@ -56,6 +56,7 @@ from orbiter_ros.nodes._codec import (
     block_records,
 )
 from orbiter_ros.nodes._ros import DATA_QOS, QUEUE_DEPTH, CpuMeter, Health, to_time
+from orbiter_ros.suite import shared_domain
 
 RECORD_TOPICS = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC,
                  outputs.EVENTS_TOPIC)
@@ -162,6 +163,7 @@ class BagReplay(Node):
         self.pubs: dict[str, Any] = {}
         self.acked_ns = -1
         self.acked = 0
+        self.foreign = 0  # wobble samples out of stamp order: another replay's, on the same ROS domain
         self.last_ack_wall = time.monotonic()
         self.sent_wall: dict[int, float] = {}
         self.latency_s: list[float] = []
@@ -223,8 +225,10 @@ class BagReplay(Node):
             self.event_messages += 1
         if topic == outputs.WOBBLE_TOPIC:
             ns = header_stamp_ns(raw)
-            if ns > self.acked_ns:
-                self.acked_ns = ns
+            if ns <= self.acked_ns:  # the suite answers in stamp order: an older or repeated sample is not ours
+                self.foreign += 1
+                return
+            self.acked_ns = ns
             self.acked += 1
             self.stalls = 0
             self.last_ack_wall = time.monotonic()
@@ -277,6 +281,9 @@ class BagReplay(Node):
                 self._clock_ns = ns
                 self.clock_pub.publish(Clock(clock=to_time(ns)))
                 self.meter.publishes += 1
+            if self.foreign:
+                raise OrbiterError(shared_domain(f"{self.foreign} /orbiter/wobble sample(s) arrived out of stamp "
+                                                 "order, which this replay's suite never does"))
             self.sent_wall[ns] = time.monotonic_ns()
             for topic, raw in group:
                 self.pubs[topic].publish(raw)
@@ -315,6 +322,9 @@ class BagReplay(Node):
         t_end = time.monotonic()
         for _ in range(20):  # let the last events/diagnostics arrive
             executor.spin_once(timeout_sec=0.01)
+        if self.foreign:
+            raise OrbiterError(shared_domain(f"{self.foreign} /orbiter/wobble sample(s) arrived out of stamp order, "
+                                             "which this replay's suite never does"))
         closed_at_end = self._end_of_stream(executor) if n_pub else None
         span_s = (last - t0_bag) * 1e-9 + 1.0 / contract.SAMPLE_RATE_HZ if t0_bag is not None else 0.0
         wall = t_end - wall0
@@ -413,6 +423,10 @@ class BagReplay(Node):
             if ready:
                 for _ in range(10):
                     executor.spin_once(timeout_sec=0.05)
+                # one replayer and one suite on this domain: a second would feed these nodes (and they its)
+                for topic in (contract.CRANK_TOPIC, outputs.WOBBLE_TOPIC):
+                    if (n := self.count_publishers(topic)) > 1:
+                        raise OrbiterError(shared_domain(f"{topic} has {n} publishers"))
                 return
             executor.spin_once(timeout_sec=0.1)
         raise OrbiterError(f"the node suite did not come up within {self.wait_for_nodes_s:g} s (no subscriber on "
