@@ -135,24 +135,6 @@ class Monitor(SampleNode):
             inputs.append((JointState, contract.PROBES_TOPIC, contract.JOINT_STATE))
         # with a Rerun log: the recording's pressure and forcing views too (paired by stamp like the rest)
         target = str(self.get_parameter("rerun").value)
-        p_topic = str(self.get_parameter("rerun_pressures_topic").value) if target else ""
-        self._i_press = len(inputs) if p_topic else -1
-        if p_topic:
-            inputs.append((JointState, p_topic, contract.JOINT_STATE))
-        self._i_loads = -1
-        if target and not self.blocks:
-            self._i_loads = len(inputs)
-            inputs.append((WrenchStamped, outputs.LOADS_TOPIC, outputs.WRENCH))
-        self.dec_press = JointStateDecoder()
-        self.subscribe_inputs(inputs)
-        # outputs after inputs: once an output is visible, this node already listens
-        self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, self.qos)
-        self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, self.qos)
-        if self.blocks:
-            self.enable_blocks(RECORD_BLOCK_TOPIC)
-        self._last_ns: int | None = None  # the last sample processed (the stamp of the episodes closed at the end)
-        self.create_service(Trigger, outputs.END_OF_STREAM_SERVICE, self._on_end_of_stream)
-        self.rerun: LiveRerun | None = None
         if target == "spawn":
             from orbiter_ros.adapters.rerun_log import spawn_viewer
 
@@ -168,8 +150,28 @@ class Monitor(SampleNode):
                 # Rerun's connecting sink would hold every logging call back (the node falls behind its stream)
                 self.get_logger().warning(f"{warn}: running without a Rerun log (start the viewer, then this node)")
                 target = ""
-        if target:
+        p_topic = str(self.get_parameter("rerun_pressures_topic").value) if target else ""
+        self._i_press = len(inputs) if p_topic else -1
+        if p_topic:
+            inputs.append((JointState, p_topic, contract.JOINT_STATE))
+        self._i_loads = -1
+        if target and not self.blocks:
+            self._i_loads = len(inputs)
+            inputs.append((WrenchStamped, outputs.LOADS_TOPIC, outputs.WRENCH))
+        self.dec_press = JointStateDecoder()
+        self.subscribe_inputs(inputs)
+        self.rerun: LiveRerun | None = None
+        if target:  # (slow: before the outputs, so the suite does not start while this node is still busy)
             self.rerun = LiveRerun(self.design, target, probes, decimate=int(self.get_parameter("rerun_every_n").value))
+        # outputs last: once an output is visible, this node listens and its set-up is done (bag_replay starts
+        # when it sees them; a slow set-up after them had let its first samples pass before the subscriptions
+        # above were matched: 200 samples lost in CI)
+        self.pub_wobble = self.create_publisher(JointState, outputs.WOBBLE_TOPIC, self.qos)
+        self.pub_events = self.create_publisher(DiagnosticArray, outputs.EVENTS_TOPIC, self.qos)
+        if self.blocks:
+            self.enable_blocks(RECORD_BLOCK_TOPIC)
+        self._last_ns: int | None = None  # the last sample processed (the stamp of the episodes closed at the end)
+        self.create_service(Trigger, outputs.END_OF_STREAM_SERVICE, self._on_end_of_stream)
 
     def _on_block(self, raw: bytes) -> None:
         """A block from dynamics: each sample's (loads, state, contact, timing) is this sample's input 0."""
