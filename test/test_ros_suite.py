@@ -178,9 +178,9 @@ def test_orbiter_suite_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Pa
 
 def test_suite_refuses_a_shared_ros_domain(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Something already publishing the rig topics on the run's ROS domain (a live rig, another replay: here a real
-    rclpy publisher on /rig/crank in this process): ``orbiter suite`` refuses before starting a node, one line naming
-    the domain and what is on it (before: the two runs' samples mixed, 5273 samples acknowledged of 2161 published,
-    ``messages_lost: -3112``)."""
+    rclpy publisher on /rig/crank in this process): ``orbiter suite`` refuses, one line naming the domain and what is
+    on it, before starting a node (or, when its look missed it, bag_replay before its first sample). Before: the two
+    runs' samples mixed, 5273 samples acknowledged of 2161 published, ``messages_lost: -3112``."""
     import os
     import subprocess
     import sys
@@ -202,10 +202,15 @@ def test_suite_refuses_a_shared_ros_domain(tmp_path: Path, monkeypatch: pytest.M
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-3000:]
     lines = r.stderr.strip().splitlines()
-    assert r.returncode == 2 and len(lines) == 1, r.stderr[-3000:]
-    assert f"ROS domain {dom} is shared" in lines[0] and "/rig/crank" in lines[0], lines[0]
-    assert not (tmp_path / "s" / "logs").exists()  # no node was started
+    assert f"ROS domain {dom} is shared" in lines[-1] and "/rig/crank" in lines[-1], r.stderr[-3000:]
+    if len(lines) > 1:  # the launcher's look (1.5 s of discovery) missed it, so bag_replay's check refused, still
+        # before its first sample
+        assert lines[0] == "orbiter suite: error: bag_replay failed (exit 2); log tail:", r.stderr[-3000:]
+        assert "samples_published" not in (tmp_path / "s" / "logs" / "bag_replay.log").read_text()
+    else:
+        assert not (tmp_path / "s" / "logs").exists()  # no node was started
 
 
 def test_two_suites_on_one_domain_never_mix(tmp_path: Path) -> None:
