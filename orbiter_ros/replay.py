@@ -310,7 +310,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                            ) from None
     finally:
         # an exception on its way out: the closes below must not replace it (on a full disk they fail too)
-        failing = contextlib.suppress(OSError) if sys.exc_info()[1] is not None else contextlib.nullcontext()
+        in_flight = sys.exc_info()[1] is not None
+        failing = contextlib.suppress(OSError) if in_flight else contextlib.nullcontext()
         if bar is not None:
             bar.close()
         # close both sinks at once: the results bag's close (Python: last chunk's zstd, summary, metadata.yaml)
@@ -328,7 +329,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
             with failing:
                 results.close()
         t1 = clock()
-        if rr is not None and (w := rr.close()) is not None:
+        # (a failing replay does not wait for a sink that cannot take more: a full disk held it 60 s here)
+        if rr is not None and (w := rr.close(timeout_s=2.0 if in_flight else 30.0)) is not None:
             warnings.append(w)
         t2 = clock()
         if work is not None:
