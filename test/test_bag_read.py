@@ -128,3 +128,25 @@ def test_mcap_record_scan_fields_and_short_records() -> None:
     assert [len(x) for x in short] == [100] * 4
     assert not short[1].any() and not short[2].any() and not short[3].any()
     assert message_records(a[:-3]) is None  # the last record runs past the end
+
+
+def test_a_bag_folder_without_its_metadata_reads_from_its_mcap(tmp_path: Path) -> None:
+    """A rosbag2 folder whose recording stopped before ``metadata.yaml`` was written (only the ``.mcap``), and the
+    ``.mcap`` file given alone: the same samples as the complete bag (rosbags' own reader for the reference). Before:
+    ``cannot read bag (FileNotFoundError: Expected metadata file ...)``."""
+    import shutil
+
+    from orbiter_ros.adapters.bag import bag_summary
+
+    src = ROOT / "bags" / "startup"
+    bare = tmp_path / "startup"
+    bare.mkdir()
+    (mcap,) = src.glob("*.mcap")
+    shutil.copy(mcap, bare / mcap.name)
+    ref = _reference(src)
+    for bag in (bare, bare / mcap.name):
+        s = bag_summary(bag)
+        assert {t: s.topics[t].count for t in TOPICS} == {t: len(ref[t][0]) for t in TOPICS}
+        chunks = list(iter_samples(bag, TOPICS, chunk_samples=500))
+        for t in TOPICS:
+            np.testing.assert_array_equal(np.concatenate([c.position[t] for c in chunks]), ref[t][1])

@@ -317,7 +317,7 @@ class BagSummary:
 def _bag_error(path: Path, e: BaseException) -> InputDataError:
     msg = str(e).strip() or type(e).__name__
     return InputDataError(f"{path}: cannot read bag ({type(e).__name__}: {msg.splitlines()[0]}); "
-                          "is it a complete rosbag2 directory (metadata.yaml + .mcap/.db3)?")
+                          "is it a complete rosbag2 directory (metadata.yaml + .mcap/.db3) or an .mcap file?")
 
 
 def _open_reader(path: str | Path) -> Any:
@@ -326,6 +326,8 @@ def _open_reader(path: str | Path) -> Any:
     p = Path(path)
     if not p.exists():
         raise InputDataError(f"{p}: no such bag")
+    if p.is_dir() and not (p / "metadata.yaml").exists() and len(mcaps := sorted(p.glob("*.mcap"))) == 1:
+        p = mcaps[0]  # a recording stopped before rosbag2 wrote its metadata.yaml: the MCAP file describes itself
     try:
         r = Reader(p)
         r.open()
