@@ -335,6 +335,17 @@ def test_unreadable_bag_leaves_no_output_folder(tmp_path: Path) -> None:
     assert not (tmp_path / "out").exists()
 
 
+def test_a_folder_of_bags_is_named_as_such() -> None:
+    """``orbiter replay bags`` (the folder holding the bags, not a bag): one line listing them and how to give one
+    (was: ``cannot read bag (FileNotFoundError: Expected metadata file 'bags' does not exist.)``)."""
+    from orbiter_ros.cli._common import bundled_bags_dir
+
+    d = bundled_bags_dir()
+    p = subprocess.run([*ORBITER, "replay", str(d), "--quiet"], capture_output=True, text=True, timeout=TIMEOUT_S)
+    line = assert_clean_error(p, "replay", (str(d), "a folder of bags", "startup", "steady-high-load-a"))
+    assert f"e.g. {d / 'startup'}" in line
+
+
 def test_full_disk_mid_replay_is_one_line(tmp_path: Path) -> None:
     """The outputs' file system refusing a write mid-replay (a real write failure: the process's file-size limit,
     RLIMIT_FSIZE, at 200 kB, as a full disk would): exit 2, one line from us naming the folder and where it stopped,

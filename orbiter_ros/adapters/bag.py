@@ -328,6 +328,11 @@ def _open_reader(path: str | Path) -> Any:
         raise InputDataError(f"{p}: no such bag")
     if p.is_dir() and not (p / "metadata.yaml").exists() and len(mcaps := sorted(p.glob("*.mcap"))) == 1:
         p = mcaps[0]  # a recording stopped before rosbag2 wrote its metadata.yaml: the MCAP file describes itself
+    if p.is_dir() and not (p / "metadata.yaml").exists() and \
+            (inner := sorted(d.name for d in p.iterdir() if (d / "metadata.yaml").is_file())):
+        more = f", … ({len(inner)} in all)" if len(inner) > 5 else ""
+        raise InputDataError(f"{p}: a folder of bags ({', '.join(inner[:5])}{more}), not a bag: give one of them, "
+                             f"e.g. {p / inner[0]}")
     try:
         r = Reader(p)
         r.open()
