@@ -127,7 +127,6 @@ from rclpy.node import Node
 rclpy.init()
 n = Node("orbiter_suite_probe")
 t_end = time.monotonic() + float(sys.argv[1])
-names = set()
 while time.monotonic() < t_end:
     rclpy.spin_once(n, timeout_sec=0.1)
 names = sorted(set(n.get_node_names()) & set(sys.argv[2].split(",")))
@@ -141,14 +140,15 @@ def domain_in_use(env: dict[str, str], wait_s: float = 1.5) -> str | None:
     or a live rig publishing the rig topics), after ``wait_s`` of discovery; None if nothing. A probe node in a
     process of its own (this process may hold rclpy contexts of its own)."""
     from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, CRANK_TOPIC, PRESSURES_TOPIC
+    from orbiter_ros.outputs import WOBBLE_TOPIC
 
     ours = (*NODES, "bag_replay", "orbiter_nodes")
-    topics = (CRANK_TOPIC, PRESSURES_TOPIC, CHAMBER_PRESSURES_TOPIC, "/orbiter/wobble")
+    topics = (CRANK_TOPIC, PRESSURES_TOPIC, CHAMBER_PRESSURES_TOPIC, WOBBLE_TOPIC)
     r = subprocess.run([sys.executable, "-c", _PROBE, str(wait_s), ",".join(ours), ",".join(topics)],
                        capture_output=True, text=True, env=env, timeout=60, check=False)
     if r.returncode != 0 or ";" not in r.stdout:
         return None  # the probe itself failed: the replayer's own check still stands
-    names, pubs = (x for x in r.stdout.strip().rsplit("\n", 1)[-1].split(";"))
+    names, pubs = r.stdout.strip().rsplit("\n", 1)[-1].split(";")
     found = ([f"node(s) {names}"] if names else []) + ([f"publishers on {pubs}"] if pubs else [])
     return " and ".join(found) or None
 

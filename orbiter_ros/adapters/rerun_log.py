@@ -731,12 +731,12 @@ def viewer_warning(url: str, timeout_s: float = 1.0) -> str | None:
 
 def spawn_viewer(port: int = 9876, timeout_s: float = 5.0) -> tuple[str | None, str | None]:
     """Start a Rerun viewer process listening on ``port`` (or use one already answering there): ``(its URL, None)``
-    once it answers (:func:`viewer_warning`), else ``(None, why)`` without spawning when it could not show a window
-    (Linux with neither ``DISPLAY`` nor ``WAYLAND_DISPLAY``: an SSH session or a container) or find the ``rerun``
-    executable (on ``PATH`` or next to this Python, as ``pip install rerun-sdk`` puts it); a viewer that does not
-    answer within ``timeout_s`` after Rerun's own wait for it (~6 s; it exited: no X server, no GPU driver) is
-    ``(None, why)`` too. Rerun's own spawn would
-    raise for a missing executable, and for a viewer that died let the recording stall ~40 s and drop the stream."""
+    once it answers (:func:`viewer_warning`), else ``(None, why)``. Nothing is spawned where no window can open
+    (Linux with neither ``DISPLAY`` nor ``WAYLAND_DISPLAY``: an SSH session, a container) or without the ``rerun``
+    executable (on ``PATH`` or next to this Python, where ``pip install rerun-sdk`` puts it); a viewer that does not
+    answer within ``timeout_s`` after Rerun's own wait for it (~6 s: it exited, e.g. no X server or GPU driver) is
+    given up. Rerun's own spawn raises for a missing executable, and for a viewer that died let the recording stall
+    ~40 s and then drop the stream."""
     import os
     import shutil
     import sys
@@ -746,8 +746,8 @@ def spawn_viewer(port: int = 9876, timeout_s: float = 5.0) -> tuple[str | None, 
         return url, None
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         return None, "no display here (DISPLAY and WAYLAND_DISPLAY are unset), so no Rerun viewer window can open"
-    exe = shutil.which("rerun") or next((str(c) for c in (Path(sys.executable).parent / "rerun",) if c.is_file()),
-                                        None)
+    beside = Path(sys.executable).parent / "rerun"
+    exe = shutil.which("rerun") or (str(beside) if beside.is_file() else None)
     if exe is None:
         return None, "no Rerun viewer executable ('rerun', from the rerun-sdk package) on PATH or next to Python"
     import rerun as rr

@@ -257,8 +257,7 @@ class SampleNode(Node):
 
 
 def params_files(argv: Sequence[str]) -> list[str]:
-    """The ``--params-file`` paths in the ``--ros-args`` sections of a command line (``-p``/``--params-file``
-    forms; a section ends at ``--`` or the next ``--ros-args``)."""
+    """The ``--params-file`` paths in the ``--ros-args`` sections of a command line (a section ends at ``--``)."""
     files: list[str] = []
     inside = False
     it = iter(argv)

@@ -281,9 +281,7 @@ class BagReplay(Node):
                 self._clock_ns = ns
                 self.clock_pub.publish(Clock(clock=to_time(ns)))
                 self.meter.publishes += 1
-            if self.foreign:
-                raise OrbiterError(shared_domain(f"{self.foreign} /orbiter/wobble sample(s) arrived out of stamp "
-                                                 "order, which this replay's suite never does"))
+            self._check_foreign()
             self.sent_wall[ns] = time.monotonic_ns()
             for topic, raw in group:
                 self.pubs[topic].publish(raw)
@@ -322,9 +320,7 @@ class BagReplay(Node):
         t_end = time.monotonic()
         for _ in range(20):  # let the last events/diagnostics arrive
             executor.spin_once(timeout_sec=0.01)
-        if self.foreign:
-            raise OrbiterError(shared_domain(f"{self.foreign} /orbiter/wobble sample(s) arrived out of stamp order, "
-                                             "which this replay's suite never does"))
+        self._check_foreign()
         closed_at_end = self._end_of_stream(executor) if n_pub else None
         span_s = (last - t0_bag) * 1e-9 + 1.0 / contract.SAMPLE_RATE_HZ if t0_bag is not None else 0.0
         wall = t_end - wall0
@@ -407,6 +403,12 @@ class BagReplay(Node):
             self._inflight.popleft()
             self._done += 1
         return self._done
+
+    def _check_foreign(self) -> None:
+        """Stop if an answer came out of stamp order: the suite answers in order, so it was another replay's."""
+        if self.foreign:
+            raise OrbiterError(shared_domain(f"{self.foreign} {outputs.WOBBLE_TOPIC} sample(s) arrived out of stamp "
+                                             "order, which this replay's suite never does"))
 
     def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
         t_end = time.monotonic() + self.wait_for_nodes_s
