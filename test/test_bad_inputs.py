@@ -213,6 +213,14 @@ _ARGV_DRIVER = textwrap.dedent("""
 """)
 
 
+def run_in_one_process(argvs: list[list[str]]) -> list[tuple[int, str, str]]:
+    """``(exit code, stderr, stdout)`` of ``orbiter`` with each command line, all in one process (_ARGV_DRIVER)."""
+    r = subprocess.run([sys.executable, "-c", _ARGV_DRIVER, json.dumps(argvs)], capture_output=True, text=True,
+                       timeout=TIMEOUT_S)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return [tuple(x) for x in json.loads(r.stdout.strip().splitlines()[-1])]
+
+
 def test_unwritable_outputs_are_clean_errors(tmp_path: Path) -> None:
     """A file where a folder must be, or a folder where a file must be: exit 2 and one line naming the option
     and the path, nothing computed or written (before, most of these were tracebacks, and ``geometry --plot DIR``
@@ -237,11 +245,7 @@ def test_unwritable_outputs_are_clean_errors(tmp_path: Path) -> None:
         (["rig-sim", "--scenario", "startup", "--duration", "0.05", "--out", f"{f}/bag"], "--out", f"{f} is a file"),
         (["rig-sim", "--all", "--out-dir", f], "--out-dir", f"{f} is a file"),
     ]
-    r = subprocess.run([sys.executable, "-c", _ARGV_DRIVER, json.dumps([c[0] for c in cases])],
-                       capture_output=True, text=True, timeout=TIMEOUT_S)
-    assert r.returncode == 0, r.stderr[-3000:]
-    for (argv, option, words), (rc, err, out) in zip(cases, json.loads(r.stdout.strip().splitlines()[-1]),
-                                                     strict=True):
+    for (argv, option, words), (rc, err, out) in zip(cases, run_in_one_process([c[0] for c in cases]), strict=True):
         lines = err.strip().splitlines()
         assert rc == 2 and len(lines) == 1, (argv, rc, err)
         assert lines[0].startswith(f"orbiter {argv[0]}: error: {option} "), (argv, lines[0])
@@ -272,10 +276,7 @@ def test_bad_numeric_options_are_clean_errors(tmp_path: Path) -> None:
         (["loads", "--synthetic", "--p-backchamber", "-1", "--out", str(tmp_path / "l.csv")], "--p-backchamber"),
         (["loads", "--synthetic", "--n-polytropic", "0", "--out", str(tmp_path / "l.csv")], "--n-polytropic"),
     ]
-    r = subprocess.run([sys.executable, "-c", _ARGV_DRIVER, json.dumps([c[0] for c in cases])],
-                       capture_output=True, text=True, timeout=TIMEOUT_S)
-    assert r.returncode == 0, r.stderr[-3000:]
-    for (argv, option), (rc, err, _out) in zip(cases, json.loads(r.stdout.strip().splitlines()[-1]), strict=True):
+    for (argv, option), (rc, err, _out) in zip(cases, run_in_one_process([c[0] for c in cases]), strict=True):
         lines = err.strip().splitlines()
         assert rc == 2 and len(lines) == 1, (argv, rc, err)
         assert lines[0].startswith(f"orbiter {argv[0]}: error: {option} must be"), (argv, lines[0])
@@ -309,10 +310,7 @@ def test_binary_input_files_are_clean_errors(tmp_path: Path) -> None:
              (["modes", "--config", str(b)], "cannot read design file"),
              (["rig-sim", "--scenarios", str(b), "--scenario", "x", "--out", str(tmp_path / "o")],
               "cannot read scenarios")]
-    r = subprocess.run([sys.executable, "-c", _ARGV_DRIVER, json.dumps([c[0] for c in cases])],
-                       capture_output=True, text=True, timeout=TIMEOUT_S)
-    assert r.returncode == 0, r.stderr[-3000:]
-    for (argv, words), (rc, err, _out) in zip(cases, json.loads(r.stdout.strip().splitlines()[-1]), strict=True):
+    for (argv, words), (rc, err, _out) in zip(cases, run_in_one_process([c[0] for c in cases]), strict=True):
         lines = err.strip().splitlines()
         assert rc == 2 and len(lines) == 1, (argv, rc, err)
         assert str(b) in lines[0] and words in lines[0] and "not UTF-8 text (byte 3 is 0xff)" in lines[0], lines[0]

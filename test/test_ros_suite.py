@@ -176,32 +176,30 @@ def test_orbiter_suite_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Pa
     assert len(lines) == 1 and url in lines[0] and "not streaming to it" in lines[0], r.stderr
 
 
-def test_suite_refuses_a_shared_ros_domain(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_suite_refuses_a_shared_ros_domain(tmp_path: Path) -> None:
     """Something already publishing the rig topics on the run's ROS domain (a live rig, another replay: here a real
-    rclpy publisher on /rig/crank in this process): ``orbiter suite`` refuses, one line naming the domain and what is
-    on it, before starting a node (or, when its look missed it, bag_replay before its first sample). Before: the two
-    runs' samples mixed, 5273 samples acknowledged of 2161 published, ``messages_lost: -3112``."""
+    rclpy publisher on /rig/crank in a process of its own): ``orbiter suite`` refuses, one line naming the domain and
+    what is on it, before starting a node (or, when its look missed it, bag_replay before its first sample).
+    Before: the two runs' samples mixed, 5273 samples acknowledged of 2161 published, ``messages_lost: -3112``."""
     import os
     import subprocess
     import sys
 
-    import rclpy
-    from rclpy.node import Node
-    from sensor_msgs.msg import JointState
+    from orbiter_ros.suite import ros_env
 
     dom = isolated_domain(9)
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # as the suite's processes discover
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=dom)
+    env = ros_env(dom)  # the discovery settings of the suite's own processes
+    rig = subprocess.Popen([sys.executable, "-c", (
+        "import rclpy, sys\nfrom rclpy.node import Node\nfrom sensor_msgs.msg import JointState\nrclpy.init()\n"
+        "n = Node('live_rig')\nn.create_publisher(JointState, '/rig/crank', 10)\nprint('up', flush=True)\n"
+        "sys.stdin.read()\n")], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
     try:
-        node = Node("live_rig", context=ctx)
-        node.create_publisher(JointState, "/rig/crank", 10)
-        env = {**os.environ, "ROS_DOMAIN_ID": str(dom), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+        assert rig.stdout is not None and rig.stdout.readline().strip() == "up"
         r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / BAG), "--out",
-                            str(tmp_path / "s"), "--no-record"], capture_output=True, text=True, timeout=300, env=env)
-        node.destroy_node()
+                            str(tmp_path / "s"), "--no-record"], capture_output=True, text=True, timeout=300,
+                           env={**os.environ, "ROS_DOMAIN_ID": str(dom)})
     finally:
-        rclpy.shutdown(context=ctx)
+        rig.communicate(timeout=30)  # its stdin closed: it exits
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-3000:]
     lines = r.stderr.strip().splitlines()
     assert f"ROS domain {dom} is shared" in lines[-1] and "/rig/crank" in lines[-1], r.stderr[-3000:]

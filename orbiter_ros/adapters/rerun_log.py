@@ -763,6 +763,18 @@ def spawn_viewer(port: int = 9876, timeout_s: float = 5.0) -> tuple[str | None, 
     return url, None
 
 
+def live_viewer(spawn: bool = False, url: str | None = None) -> tuple[str | None, str | None]:
+    """The live viewer to stream to: ``(its URL, None)`` for a viewer spawned now (``spawn``,
+    :func:`spawn_viewer`) or the one answering at ``url`` (:func:`viewer_warning`); ``(None, why)`` when none
+    answers, and ``(None, None)`` when none was asked for. A caller given ``why`` goes on without a viewer."""
+    if spawn:
+        got, why = spawn_viewer()
+        return (got, None) if got is not None else (None, f"not spawning a Rerun viewer: {why}")
+    if url is None:
+        return None, None
+    return (url, None) if (warn := viewer_warning(url)) is None else (None, warn)
+
+
 def entity_paths(measured: bool = False, probes: bool = False, rig: bool = True,
                  loads: bool = True) -> dict[str, tuple[str, ...]]:
     """The per-sample scalar entities :meth:`RerunLogger.log_chunk` writes -> instance names.

@@ -53,30 +53,16 @@ def compiles(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
     return wrapped
 
 
-def warn_if_no_viewer(url: str | None, command: str, going_on: str) -> bool:
-    """``--connect URL``: an error if it is not a Rerun viewer URL; if nothing answers there, a warning on stderr
-    ending with ``going_on`` (what the command does instead) and False. True if a viewer answers or no URL was
-    given."""
-    if url is None:
-        return True
-    from orbiter_ros.adapters.rerun_log import viewer_warning
+def live_viewer_url(spawn: bool, url: str | None, command: str, going_on: str) -> str | None:
+    """``--spawn`` / ``--connect URL``: the URL of the viewer to stream to
+    (:func:`~orbiter_ros.adapters.rerun_log.live_viewer`); if none answers, a warning on stderr ending with
+    ``going_on`` (what the command does instead) and None. An error if ``url`` is not a Rerun viewer URL."""
+    from orbiter_ros.adapters.rerun_log import live_viewer
 
-    if (warn := viewer_warning(url)) is None:
-        return True
-    print(f"orbiter {command}: warning: {warn}; {going_on}", file=sys.stderr)
-    return False
-
-
-def spawned_viewer(command: str, going_on: str) -> str | None:
-    """``--spawn``: start a Rerun viewer (:func:`~orbiter_ros.adapters.rerun_log.spawn_viewer`) and return its URL;
-    if none can come up (no display, no executable, it exited), a warning on stderr ending with ``going_on``
-    and None."""
-    from orbiter_ros.adapters.rerun_log import spawn_viewer
-
-    url, why = spawn_viewer()
-    if url is None:
-        print(f"orbiter {command}: warning: not spawning a Rerun viewer: {why}; {going_on}", file=sys.stderr)
-    return url
+    got, why = live_viewer(spawn, url)
+    if why is not None:
+        print(f"orbiter {command}: warning: {why}; {going_on}", file=sys.stderr)
+    return got
 
 
 def output_file(given: str | None, option: str, suffix: str = "") -> Path | None:

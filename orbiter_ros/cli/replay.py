@@ -12,9 +12,8 @@ from orbiter_ros.cli._common import (
     add_config_arg,
     compiles,
     default_bag,
+    live_viewer_url,
     output_dir,
-    spawned_viewer,
-    warn_if_no_viewer,
 )
 from orbiter_ros.errors import OrbiterError
 
@@ -88,9 +87,7 @@ def run(args: argparse.Namespace) -> int:
     # a batch job does not wait for a viewer that is not there (Rerun would stall ~5 s at the start and ~35 s
     # at the end, then drop the stream): the recording goes to the .rrd only
     rrd_note = f"open {out / 'recording.rrd'} with `rerun` afterwards" if not args.no_rrd else "no recording (--no-rrd)"
-    connect = args.connect if warn_if_no_viewer(args.connect, "replay", f"not streaming to it: {rrd_note}") else None
-    if args.spawn:
-        connect = spawned_viewer("replay", rrd_note)
+    connect = live_viewer_url(args.spawn, args.connect, "replay", f"not streaming to it: {rrd_note}")
     earlier = [n for n in ("results", "recording.rrd") if (out / n).exists()]
     if earlier and not args.force:
         raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); "

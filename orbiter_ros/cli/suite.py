@@ -11,10 +11,9 @@ from orbiter_ros.cli._common import (
     add_config_arg,
     compiles,
     default_bag,
+    live_viewer_url,
     output_dir,
     output_file,
-    spawned_viewer,
-    warn_if_no_viewer,
 )
 
 
@@ -74,11 +73,9 @@ def run(args: argparse.Namespace) -> int:
         output_file(args.rrd, "--rrd")
     # no viewer answering: the monitor goes without (Rerun's gRPC sink, connecting, held the monitor back: the
     # lock-step suite ran at 0.36x real time and the monitor had to be killed at the end)
-    connect = args.connect if warn_if_no_viewer(
-        args.connect, "suite", "not streaming to it: the monitor runs without a Rerun log (start the viewer first)") \
-        else None
-    if args.spawn:  # started here (the viewer outlives the nodes), the monitor connects to it
-        connect = spawned_viewer("suite", "the monitor runs without a Rerun log (give --rrd FILE to keep one)")
+    # a spawned viewer is started here (it outlives the nodes), and the monitor connects to it
+    connect = live_viewer_url(args.spawn, args.connect, "suite",
+                              "not streaming to it: the monitor runs without a Rerun log (start the viewer first)")
     target = f"connect:{connect}" if connect else str(Path(args.rrd).resolve()) if args.rrd else ""
     bag = Path(args.bag) if args.bag else default_bag()
     out = output_dir(Path(args.out) if args.out else Path("out") / "suite" / bag.name, "--out")

@@ -58,14 +58,10 @@ class LiveRerun:
                  decimate: int = 1) -> None:
         from pathlib import Path
 
-        from orbiter_ros.adapters.rerun_log import DEFAULT_VIEWER_URL, RerunLogger
+        from orbiter_ros.adapters.rerun_log import RerunLogger
 
         self.log = RerunLogger(design, application_id="orbiter_ros_monitor", batch_samples=every, decimate=decimate)
-        if target == "spawn":
-            self.log.start(spawn=True)
-        elif target == "connect":
-            self.log.start(connect_url=DEFAULT_VIEWER_URL)
-        elif target.startswith("connect:"):
+        if target.startswith("connect:"):  # (the monitor resolves 'spawn' and 'connect' to a URL that answers)
             self.log.start(connect_url=target[len("connect:"):])
         elif target.endswith(".rrd"):
             self.log.start(path=Path(target))
@@ -135,21 +131,16 @@ class Monitor(SampleNode):
             inputs.append((JointState, contract.PROBES_TOPIC, contract.JOINT_STATE))
         # with a Rerun log: the recording's pressure and forcing views too (paired by stamp like the rest)
         target = str(self.get_parameter("rerun").value)
-        if target == "spawn":
-            from orbiter_ros.adapters.rerun_log import spawn_viewer
+        if target in ("spawn", "connect") or target.startswith("connect:"):
+            # a viewer that does not answer: without it (Rerun's sink would hold every logging call back, and
+            # against a mute port block for good)
+            from orbiter_ros.adapters.rerun_log import DEFAULT_VIEWER_URL, live_viewer
 
-            url, why = spawn_viewer()
-            if url is None:
-                self.get_logger().warning(f"not spawning a Rerun viewer: {why}; running without a Rerun log")
+            asked = {"spawn": None, "connect": DEFAULT_VIEWER_URL}.get(target, target[len("connect:"):])
+            url, why = live_viewer(target == "spawn", asked)
+            if why is not None:
+                self.get_logger().warning(f"{why}; running without a Rerun log (start the viewer, then this node)")
             target = f"connect:{url}" if url is not None else ""
-        if target == "connect" or target.startswith("connect:"):
-            from orbiter_ros.adapters.rerun_log import DEFAULT_VIEWER_URL, viewer_warning
-
-            url = DEFAULT_VIEWER_URL if target == "connect" else target[len("connect:"):]
-            if (warn := viewer_warning(url)) is not None:
-                # Rerun's connecting sink would hold every logging call back (the node falls behind its stream)
-                self.get_logger().warning(f"{warn}: running without a Rerun log (start the viewer, then this node)")
-                target = ""
         p_topic = str(self.get_parameter("rerun_pressures_topic").value) if target else ""
         self._i_press = len(inputs) if p_topic else -1
         if p_topic:
