@@ -45,6 +45,7 @@ bag_replay:
     end_of_stream_service: /monitor/end_of_stream   # called at the bag's end: the monitor closes open contact episodes ("" none)
     summary_file: ""
     wait_for_nodes_s: 120.0     # a numba compile after a cache miss: 30-70 s on a busy 2-core machine
+    discovery_s: 3.5           # look for another replayer/rig/suite on the domain no sooner than this after start (s)
     stall_timeout_s: 10.0
     late_ms: 50.0
     max_samples: 0

@@ -10,6 +10,7 @@ the documented per-sample topics only (``inputs:=topics``, ``record_source:=topi
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -207,6 +208,7 @@ def test_suite_refuses_a_shared_ros_domain(tmp_path: Path) -> None:
         # before its first sample
         assert lines[0] == "orbiter suite: error: bag_replay failed (exit 2); log tail:", r.stderr[-3000:]
         assert "samples_published" not in (tmp_path / "s" / "logs" / "bag_replay.log").read_text()
+        assert "(seen after sample 0)" in lines[-1], lines[-1]
     else:
         assert not (tmp_path / "s" / "logs").exists()  # no node was started
 
@@ -231,3 +233,38 @@ def test_two_suites_on_one_domain_never_mix(tmp_path: Path) -> None:
         else:
             assert p.returncode == 2 and "is shared" in err and "Traceback" not in err, err[-3000:]
     assert any(p.returncode == 2 for p in runs)  # they cannot both have had the domain to themselves
+
+
+def test_a_suite_that_comes_up_mid_replay_stops_the_replay(tmp_path: Path) -> None:
+    """A second suite's nodes coming up on the domain while a replay runs (they take its samples, and their
+    monitor answers it): the replay stops with the shared-domain error once the graph shows them, instead of
+    finishing with mixed numbers (the replayer looks at the graph every 0.25 s over the whole replay, not only
+    before sample 0; CI once saw a mixed run exit 1 with no word why). Paced at 0.05x: played to its end it
+    would take 40 s, time for the other nodes to come up on a slow machine."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from orbiter_ros.suite import start_nodes
+
+    dom = isolated_domain(11)
+    a = subprocess.Popen([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / BAG), "--out",
+                          str(tmp_path / "a"), "--no-record", "--rate", "0.05"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env={**os.environ, "ROS_DOMAIN_ID": str(dom)})
+    log = tmp_path / "a" / "logs" / "bag_replay.log"
+    t_end = time.monotonic() + 180
+    while a.poll() is None and time.monotonic() < t_end and not (log.exists() and "the suite is up" in
+                                                                  log.read_text(errors="replace")):
+        time.sleep(0.1)
+    assert a.poll() is None, a.communicate()
+    other = start_nodes(tmp_path / "b", domain_id=dom)  # another suite's nodes, without their launcher's look
+    try:
+        out, err = a.communicate(timeout=120)
+    finally:
+        other.stop()
+    assert a.returncode == 2 and "Traceback" not in err, (a.returncode, err[-3000:], out[-1000:])
+    line = err.strip().splitlines()[-1]
+    assert f"ROS domain {dom} is shared" in line, err[-3000:]
+    m = re.search(r"seen after sample (\d+)", line)
+    assert m is not None and int(m.group(1)) < 2000, line  # mid-replay, not at the end of the bag's 2161 samples

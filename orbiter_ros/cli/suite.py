@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 from orbiter_ros.cli._common import (
@@ -87,4 +88,10 @@ def run(args: argparse.Namespace) -> int:
                          record=not args.no_record, composed=args.composed,
                          monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None)
     print(json.dumps(summary, indent=2))
-    return 0 if summary["messages_lost"] == 0 else 1
+    lost = int(summary["messages_lost"])
+    if lost:
+        what = (f"{lost} of {summary['samples_published']} samples got no answer from the suite" if lost > 0 else
+                f"{-lost} more answers than the {summary['samples_published']} samples published")
+        print(f"suite: not lossless: {what} (messages_lost); the node logs in {out / 'logs'} say why",
+              file=sys.stderr)
+    return 0 if lost == 0 else 1

@@ -95,12 +95,19 @@ RATE_MAX = 1000.0
 WINDOW_MAX = QUEUE_DEPTH // 2
 """The most samples in flight the ``window`` parameter takes (half the queue depth)."""
 
+DISCOVERY_S = 3.5
+"""Default of the ``discovery_s`` parameter: one Fast DDS participant announcement period (3 s) and a margin."""
+SHARED_CHECK_PERIOD_S = 0.25
+"""How often (wall s) the replay looks at the ROS graph for a second ``/rig/crank`` or ``/orbiter/wobble``
+publisher (both counts: 0.11 ms on a slow 2-core VM, i.e. 0.04 % of the replay)."""
+
 
 class BagReplay(Node):
     """Publishes a rig bag sample by sample with flow control; optionally records the outputs."""
 
     def __init__(self) -> None:
         super().__init__("bag_replay")
+        self._t_started = time.monotonic()  # when this node (its DDS participant) came up
         p = self.declare_parameter
         p("bag", "", ParameterDescriptor(description="rig bag to play (directory with metadata.yaml, MCAP or sqlite3)"))
         p("rate", 0.0, ParameterDescriptor(
@@ -132,6 +139,11 @@ class BagReplay(Node):
         p("wait_for_nodes_s", 120.0, ParameterDescriptor(
             description="how long to wait for the suite's nodes (s; a numba compile after a cache miss takes "
             "30-70 s on a busy 2-core machine)"))
+        p("discovery_s", DISCOVERY_S, ParameterDescriptor(
+            description="before sample 0, look at the ROS graph for another replayer, rig or suite on this domain "
+            "no sooner than this long after this node started (s): Fast DDS's participants announce themselves "
+            "every 3 s, and one that was there first took up to 2.4 s to be seen (26 of 60 tries took > 0.3 s)",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)]))
         p("stall_timeout_s", 10.0, ParameterDescriptor(description="give up when nothing comes back for this long (s)"))
         p("late_ms", 50.0, ParameterDescriptor(description="paced replay: a sample acknowledged later than this "
                                                "behind schedule counts as late (ms)"))
@@ -155,6 +167,7 @@ class BagReplay(Node):
         self.end_of_stream_service = str(g("end_of_stream_service").value)
         self.event_messages = 0  # /orbiter/events messages received (recorded)
         self.wait_for_nodes_s = float(g("wait_for_nodes_s").value)
+        self.discovery_s = float(g("discovery_s").value)
         self.stall_timeout_s = float(g("stall_timeout_s").value)
         self.late_s = float(g("late_ms").value) * 1e-3
         self.max_samples = int(g("max_samples").value)
@@ -164,6 +177,7 @@ class BagReplay(Node):
         self.acked_ns = -1
         self.acked = 0
         self.foreign = 0  # wobble samples out of stamp order: another replay's, on the same ROS domain
+        self._graph_checked = 0.0  # when the graph was last looked at for a second replayer or suite (monotonic s)
         self.last_ack_wall = time.monotonic()
         self.sent_wall: dict[int, float] = {}
         self.latency_s: list[float] = []
@@ -255,6 +269,8 @@ class BagReplay(Node):
         for t in topics:
             self.pubs[t] = self.create_publisher(JointState, t, DATA_QOS)
         self._wait_for_suite(executor, topics)
+        self.get_logger().info(f"the suite is up: replaying {self.bag} ({summ.duration_s:.3g} s of "
+                               f"{', '.join(topics)}" + (f" at {self.rate:g}x real time)" if self.rate else ")"))
         n_pub = 0
         t0_bag: int | None = None
         wall0 = time.monotonic()
@@ -268,6 +284,7 @@ class BagReplay(Node):
                 # window full: wait until a burst's worth is done, then publish that many back to back
                 while n_pub - self._acked_samples() > self.window - self.burst:
                     executor.spin_once(timeout_sec=0.05)
+                    self._check_shared()
                     if time.monotonic() - self.last_ack_wall > self.stall_timeout_s:
                         self._stall(n_pub, ns)
             if self.rate > 0 and t0_bag is not None:
@@ -281,7 +298,7 @@ class BagReplay(Node):
                 self._clock_ns = ns
                 self.clock_pub.publish(Clock(clock=to_time(ns)))
                 self.meter.publishes += 1
-            self._check_foreign()
+            self._check_shared()
             self.sent_wall[ns] = time.monotonic_ns()
             for topic, raw in group:
                 self.pubs[topic].publish(raw)
@@ -317,10 +334,11 @@ class BagReplay(Node):
         self.last_ack_wall = time.monotonic()
         while self.acked_ns < last and time.monotonic() - self.last_ack_wall < min(self.stall_timeout_s, 5.0):
             executor.spin_once(timeout_sec=0.05)
+            self._check_shared()
         t_end = time.monotonic()
         for _ in range(20):  # let the last events/diagnostics arrive
             executor.spin_once(timeout_sec=0.01)
-        self._check_foreign()
+        self._check_shared(force=True)
         closed_at_end = self._end_of_stream(executor) if n_pub else None
         span_s = (last - t0_bag) * 1e-9 + 1.0 / contract.SAMPLE_RATE_HZ if t0_bag is not None else 0.0
         wall = t_end - wall0
@@ -404,11 +422,23 @@ class BagReplay(Node):
             self._done += 1
         return self._done
 
-    def _check_foreign(self) -> None:
-        """Stop if an answer came out of stamp order: the suite answers in order, so it was another replay's."""
+    def _check_shared(self, force: bool = False) -> None:
+        """Stop when another replayer, rig or suite shares this ROS domain: an answer came out of stamp order (the
+        suite answers in order, so it was another replay's), or the graph has a second publisher of the rig's crank
+        or of the wobble. The graph is looked at whenever ``force`` and otherwise at most every
+        :data:`SHARED_CHECK_PERIOD_S` over the whole replay, not only before sample 0: a process that was there
+        first can take seconds to be discovered, and two suites started together check before the other is up."""
+        at = f"seen after sample {self.n_published}"
         if self.foreign:
             raise OrbiterError(shared_domain(f"{self.foreign} {outputs.WOBBLE_TOPIC} sample(s) arrived out of stamp "
-                                             "order, which this replay's suite never does"))
+                                             f"order, which this replay's suite never does ({at})"))
+        now = time.monotonic()
+        if not force and now - self._graph_checked < SHARED_CHECK_PERIOD_S:
+            return
+        self._graph_checked = now
+        for topic in (contract.CRANK_TOPIC, outputs.WOBBLE_TOPIC):
+            if (n := self.count_publishers(topic)) > 1:
+                raise OrbiterError(shared_domain(f"{topic} has {n} publishers ({at})"))
 
     def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
         t_end = time.monotonic() + self.wait_for_nodes_s
@@ -425,10 +455,10 @@ class BagReplay(Node):
             if ready:
                 for _ in range(10):
                     executor.spin_once(timeout_sec=0.05)
+                while time.monotonic() - self._t_started < self.discovery_s:  # a participant there before us
+                    executor.spin_once(timeout_sec=0.05)  # announces itself only every 3 s
                 # one replayer and one suite on this domain: a second would feed these nodes (and they its)
-                for topic in (contract.CRANK_TOPIC, outputs.WOBBLE_TOPIC):
-                    if (n := self.count_publishers(topic)) > 1:
-                        raise OrbiterError(shared_domain(f"{topic} has {n} publishers"))
+                self._check_shared(force=True)
                 return
             executor.spin_once(timeout_sec=0.1)
         raise OrbiterError(f"the node suite did not come up within {self.wait_for_nodes_s:g} s (no subscriber on "
