@@ -135,8 +135,10 @@ def test_against_shapely_polygons(geo):
         # absent chambers have zero area; present ones have polygons
         present = {n for n in geo.names if cs.area_m2[0, cs.column(n)] > 0}
         assert present <= set(outl)
-        # wraps and chambers do not overlap (the wraps never interfere)
-        overlap = sum(p.area for p in polys) - shapely.union_all(polys).area
+        # wraps and chambers do not overlap (the wraps never interfere): the pairwise intersections' areas, an upper
+        # bound of sum(areas) - union's area (equal to 8 digits here, and 4x faster than shapely.union_all)
+        a, b = shapely.STRtree(polys).query(polys, predicate="intersects")
+        overlap = sum(shapely.intersection(polys[i], polys[j]).area for i, j in zip(a, b, strict=True) if i < j)
         assert overlap < 1e-6 * sum(p.area for p in polys), th
 
 
