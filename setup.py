@@ -28,7 +28,7 @@ setup(
         *bag_files(),
     ],
     include_package_data=True,
-    install_requires=["setuptools", "numpy", "scipy", "numba", "pyyaml", "rosbags", "rerun-sdk", "pyarrow",
+    install_requires=["setuptools", "numpy", "scipy", "numba", "pyyaml", "rosbags", "mcap", "rerun-sdk", "pyarrow",
                       "shapely", "CoolProp", "matplotlib", "tqdm"],
     zip_safe=False,
     maintainer="orbiter_ros developers",

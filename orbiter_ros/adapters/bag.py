@@ -70,6 +70,12 @@ def typestore() -> Any:
 # --------------------------------------------------------------------------------------------
 # JointState CDR layout (little-endian CDR: 4-byte encapsulation header, alignment relative to byte 4)
 # --------------------------------------------------------------------------------------------
+def header_stamp_ns(raw: bytes | memoryview) -> int:
+    """``header.stamp`` (ns) of a serialised (CDR little-endian) stamped message: the header is its first field."""
+    sec, nsec = struct.unpack_from("<iI", raw, 4)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
 def _align(off: int, n: int) -> int:
     rel = off - 4
     return 4 + ((rel + n - 1) // n) * n
@@ -216,9 +222,10 @@ class BagWriter:
         tmpl, lay = _js_build(frame_id, names, len(names) if with_velocity else 0)
         return TopicHandle(topic, conn, tmpl, lay)
 
-    def add_topic(self, topic: str, msgtype: str) -> Any:
-        """Register a topic of any type in the typestore; write with :meth:`write_message`."""
-        return self._w.add_connection(topic, msgtype, typestore=typestore())
+    def add_topic(self, topic: str, msgtype: str, store: Any = None) -> Any:
+        """Register a topic of any type of the typestore (``store``, default the ROS 2 Jazzy one); write with
+        :meth:`write_message` or :meth:`write_raw`."""
+        return self._w.add_connection(topic, msgtype, typestore=store if store is not None else typestore())
 
     def write_message(self, connection: Any, stamp_ns: int, msg: Any) -> None:
         """Serialise one message object with the typestore and write it at log time ``stamp_ns``."""
@@ -316,6 +323,10 @@ class BagSummary:
 
 def _bag_error(path: Path, e: BaseException) -> InputDataError:
     msg = str(e).strip() or type(e).__name__
+    if "end magic" in msg.lower():  # rosbags' word for an MCAP file without its footer
+        return InputDataError(f"{path}: cannot read bag ({type(e).__name__}: {msg.splitlines()[0]}): the MCAP file "
+                              "is cut short, as when a recording is killed or loses power before its close; "
+                              f"'orbiter recover {path} OUT' copies its complete messages into a new bag")
     return InputDataError(f"{path}: cannot read bag ({type(e).__name__}: {msg.splitlines()[0]}); "
                           "is it a complete rosbag2 directory (metadata.yaml + .mcap/.db3) or an .mcap file?")
 

@@ -25,6 +25,7 @@ SUBCOMMANDS = (
     "simulate",
     "rig_sim",
     "bag_info",
+    "recover",
     "replay",
     "suite",
     "compile",
@@ -36,6 +37,7 @@ typical session:
   orbiter replay                      replay a bundled rig bag through the model -> out/replay/
   orbiter replay BAG --spawn          ... your own bag, watched live in a Rerun viewer
   orbiter compile                     the model's numba kernels, ahead (first run after an install: ~1.5 min)
+  orbiter recover BAG OUT             a recording cut short (killed, power lost) -> a bag replay reads
 
 Units are SI throughout (m, rad, N, N m, Pa, s), except in the Rerun recording, which shows µm, mrad
 and bar (named in its entity paths, e.g. model/wobble/z_o_um). Frames and sign conventions: docs/model.md.

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from orbiter_ros.adapters.bag import _js_build, _js_parse_layout, _JsLayout
+from orbiter_ros.adapters.bag import _js_build, _js_parse_layout, _JsLayout, header_stamp_ns
 
 F64 = NDArray[np.float64]
 
@@ -34,10 +34,8 @@ class Joint:
     effort: F64
 
 
-def stamp_of(raw: bytes) -> int:
-    """``header.stamp`` (ns) of a serialised stamped message (the header is its first field)."""
-    sec, nsec = struct.unpack_from("<iI", raw, 4)
-    return int(sec) * 1_000_000_000 + int(nsec)
+stamp_of = header_stamp_ns
+"""``header.stamp`` (ns) of a serialised stamped message (:func:`orbiter_ros.adapters.bag.header_stamp_ns`)."""
 
 
 class JointStateDecoder:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import signal
-import struct
 import sys
 import time
 from collections import deque
@@ -41,6 +40,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from orbiter_ros import contract, outputs
+from orbiter_ros.adapters.bag import header_stamp_ns
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start
 from orbiter_ros.nodes._codec import (
@@ -63,12 +63,6 @@ RECORD_TOPICS = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC
 _TYPES = {t.name: t.msgtype for t in outputs.OUTPUT_TOPICS}
 _KIND_TOPIC = {LOADS: outputs.LOADS_TOPIC, STATE: outputs.STATE_TOPIC, CONTACT: outputs.CONTACT_TOPIC,
                WOBBLE: outputs.WOBBLE_TOPIC, EVENTS: outputs.EVENTS_TOPIC}
-
-
-def header_stamp_ns(raw: bytes) -> int:
-    """The ``header.stamp`` (ns) of a serialised stamped message (header is its first field)."""
-    sec, nsec = struct.unpack_from("<iI", raw, 4)
-    return sec * 1_000_000_000 + nsec
 
 
 class ResultsRecorder:

@@ -229,7 +229,8 @@ def _ident(d: RigData) -> RigData:
 
 P, C = contract.PRESSURES_TOPIC, contract.CRANK_TOPIC
 BAG_CASES: list[BagCase] = [
-    BagCase("truncated-mcap", _truncated, "error", "error", ("cannot read bag",), ("cannot read bag",),
+    BagCase("truncated-mcap", _truncated, "error", "error", ("cannot read bag", "cut short", "orbiter recover"),
+            ("cannot read bag", "cut short", "orbiter recover"),
             "a bag still being written or cut by a full disk"),
     BagCase("wrong-type-pressures", _bag(_ident, float_array=(P,)), "error", "error",
             (P, "Float64MultiArray"), (P, "wrong type", "Float64MultiArray")),
