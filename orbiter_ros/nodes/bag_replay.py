@@ -422,17 +422,18 @@ class BagReplay(Node):
         or of the wobble. The graph is looked at whenever ``force`` and otherwise at most every
         :data:`SHARED_CHECK_PERIOD_S` over the whole replay, not only before sample 0: a process that was there
         first can take seconds to be discovered, and two suites started together check before the other is up."""
-        at = f"seen after sample {self.n_published}"
         if self.foreign:
             raise OrbiterError(shared_domain(f"{self.foreign} {outputs.WOBBLE_TOPIC} sample(s) arrived out of stamp "
-                                             f"order, which this replay's suite never does ({at})"))
+                                             f"order, which this replay's suite never does (seen after sample "
+                                             f"{self.n_published})"))
         now = time.monotonic()
         if not force and now - self._graph_checked < SHARED_CHECK_PERIOD_S:
             return
         self._graph_checked = now
         for topic in (contract.CRANK_TOPIC, outputs.WOBBLE_TOPIC):
             if (n := self.count_publishers(topic)) > 1:
-                raise OrbiterError(shared_domain(f"{topic} has {n} publishers ({at})"))
+                raise OrbiterError(shared_domain(f"{topic} has {n} publishers (seen after sample "
+                                                 f"{self.n_published})"))
 
     def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
         t_end = time.monotonic() + self.wait_for_nodes_s
