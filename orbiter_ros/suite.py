@@ -135,7 +135,14 @@ print(",".join(names) + ";" + ",".join(topics))
 """
 
 
-def domain_in_use(env: dict[str, str], wait_s: float = 1.5) -> str | None:
+DOMAIN_PROBE_S = 3.0
+"""How long ``orbiter suite`` looks at its ROS domain before starting a node: Fast DDS participants announce
+themselves every 3 s, and a new one took up to 2.4 s to see one that was there first (26 of 60 tries took more
+than 0.3 s; with 1.5 s, CI once missed a publisher). Missing it would start nodes that take the other run's
+samples and answer it, spoiling that run too (its replayer then stops with the shared-domain error)."""
+
+
+def domain_in_use(env: dict[str, str], wait_s: float = DOMAIN_PROBE_S) -> str | None:
     """What is already on the ROS domain of ``env`` that would mix with a replay (another suite's nodes, a replayer
     or a live rig publishing the rig topics), after ``wait_s`` of discovery; None if nothing. A probe node in a
     process of its own (this process may hold rclpy contexts of its own)."""
