@@ -126,3 +126,15 @@ def test_a_type_the_typestore_does_not_know(tmp_path: Path, capsys: pytest.Captu
     with AnyReader([tmp_path / "rec"]) as r:  # the recovered bag's own definition: no typestore given
         msgs = [r.deserialize(raw, con.msgtype) for con, _t, raw in r.messages()]
     assert [(m.text, m.n, m.header.stamp.sec) for m in msgs] == [(f"note {i}", i, i) for i in range(50)]
+
+
+def test_progress_goes_forward_over_both_passes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from orbiter_ros.adapters import recover
+
+    monkeypatch.setattr(recover, "PROGRESS_EVERY_B", 10_000)
+    cut = _cut(tmp_path, 0.85)
+    size = next(cut.glob("*.mcap")).stat().st_size
+    seen: list[int] = []
+    recover.recover_mcap(cut, tmp_path / "rec", progress=seen.append)
+    assert seen == sorted(seen) and len(seen) >= 2, seen  # one bar, never backwards, over the two passes
+    assert seen[0] <= size < seen[-1] <= 2 * size, (seen, size)

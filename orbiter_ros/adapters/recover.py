@@ -68,6 +68,8 @@ def mcap_file(path: Path) -> Path:
     return files[0]
 
 
+PROGRESS_EVERY_B = 4 << 20
+"""Bytes between two calls of :func:`recover_mcap`'s ``progress``."""
 RIG_TOPICS = (CRANK_TOPIC, PRESSURES_TOPIC, CHAMBER_PRESSURES_TOPIC, PROBES_TOPIC)
 """The rig contract's per-sample topics: a sample is whole when each of them present has its message."""
 
@@ -77,8 +79,8 @@ def recover_mcap(src: str | Path, dst: str | Path, progress: Callable[[int], Non
     rosbag2 MCAP bag ``dst`` (a folder that must not exist), less the last sample(s) some of whose rig topics
     the cut took (``Recovered.dropped``), so that the new bag keeps the rig contract. Two passes over the file:
     the first finds where it stops being readable and each rig topic's last header stamp, the second writes.
-    ``progress(bytes_read)`` is called every ~4 MB of each pass. Raises :class:`InputDataError` when not one
-    message is whole (``dst`` is then not created)."""
+    ``progress(bytes_done)`` is called every ~4 MB, with the bytes read over both passes (up to twice the
+    size). Raises :class:`InputDataError` when not one message is whole (``dst`` is then not created)."""
     from rosbags.typesys import Stores, get_typestore
 
     f_in = mcap_file(Path(src))
@@ -87,7 +89,7 @@ def recover_mcap(src: str | Path, dst: str | Path, progress: Callable[[int], Non
         raise InputDataError(f"{out.bag}: exists already; not overwriting (choose another OUT)")
     last: dict[str, int] = {}
     n_whole = 0
-    for ch, _sc, m in _whole_messages(f_in, out, progress):
+    for ch, _sc, m in _whole_messages(f_in, out, progress, 0):
         n_whole += 1
         if ch.topic in RIG_TOPICS:
             last[ch.topic] = header_stamp_ns(m.data)
@@ -98,7 +100,8 @@ def recover_mcap(src: str | Path, dst: str | Path, progress: Callable[[int], Non
     conns: dict[int, Any] = {}
     store = get_typestore(Stores.ROS2_JAZZY)  # this recovery's own: the recording's unknown types go in it
     with BagWriter(out.bag, custom_data=_custom_data(Path(src), f_in)) as w:
-        for ch, sc, m in _whole_messages(f_in, Recovered(out.source, out.bag), progress):
+        for ch, sc, m in _whole_messages(f_in, Recovered(out.source, out.bag, bytes_total=out.bytes_total), progress,
+                                         out.bytes_total):
             if cut_ns is not None and ch.topic in RIG_TOPICS and header_stamp_ns(m.data) > cut_ns:
                 out.dropped += 1
                 continue
@@ -114,17 +117,18 @@ def recover_mcap(src: str | Path, dst: str | Path, progress: Callable[[int], Non
     return out
 
 
-def _whole_messages(f_in: Path, out: Recovered, progress: Callable[[int], None] | None) -> Iterator[
+def _whole_messages(f_in: Path, out: Recovered, progress: Callable[[int], None] | None, done0: int) -> Iterator[
         tuple[Any, Any, Any]]:
     """(channel, schema or None, message) of every whole message of ``f_in``, in file order; sets
-    ``out.bytes_read`` and ``out.stopped`` (why the rest could not be read; None when read to the end)."""
+    ``out.bytes_read`` and ``out.stopped`` (why the rest could not be read; None when read to the end);
+    ``progress(done0 + bytes read)`` every ~4 MB."""
     from mcap.exceptions import McapError
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
 
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    next_report = 4 << 20
+    next_report = PROGRESS_EVERY_B
     with f_in.open("rb") as fh:
         records = StreamReader(fh, skip_magic=False).records
         while True:
@@ -145,8 +149,8 @@ def _whole_messages(f_in: Path, out: Recovered, progress: Callable[[int], None] 
                 return
             out.bytes_read = fh.tell()
             if progress is not None and out.bytes_read >= next_report:
-                progress(out.bytes_read)
-                next_report = out.bytes_read + (4 << 20)
+                progress(done0 + out.bytes_read)
+                next_report = out.bytes_read + PROGRESS_EVERY_B
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):

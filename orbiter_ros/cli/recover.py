@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from orbiter_ros.adapters.recover import mcap_file, recover_mcap
 
     src = Path(args.bag)
-    total = mcap_file(src).stat().st_size
+    total = 2 * mcap_file(src).stat().st_size  # two passes: where it stops, then the copy
     with tqdm(total=total, unit="B", unit_scale=True, desc=f"recover {src.name}", leave=False,
               dynamic_ncols=True, disable=None) as bar:
         r = recover_mcap(src, Path(args.out), progress=lambda n: bar.update(n - bar.n))
