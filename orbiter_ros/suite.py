@@ -117,7 +117,8 @@ def shared_domain(what: str, domain_id: str | None = None) -> str:
     would be wrong."""
     dom = (domain_id if domain_id is not None else os.environ.get("ROS_DOMAIN_ID", "")) or "0"
     return (f"ROS domain {dom} is shared: {what}. Another orbiter suite, bag_replay or a live rig is on it, and "
-            "their samples would mix; give this run a ROS domain of its own (e.g. ROS_DOMAIN_ID=7 orbiter suite ...)")
+            "their samples would mix; give this run a ROS domain of its own (e.g. ROS_DOMAIN_ID=7 orbiter suite ...)"
+            ", or, if the other was a run just killed with SIGKILL, wait 20 s (Fast DDS's lease) for it to go")
 
 
 _PROBE = """
