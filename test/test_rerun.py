@@ -472,6 +472,8 @@ def test_spawn_without_a_display_or_a_working_viewer_writes_the_rrd(tmp_path: Pa
 
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["PATH"] = "/usr/bin:/bin"  # the viewer executable is found next to Python all the same
+    # with DISPLAY=:99 the viewer either never answers or answers once (its gRPC server is up before its window)
+    # and exits; both are given up, as "did not answer"
     for extra, words in (({}, "no display here"), ({"DISPLAY": ":99"}, "did not answer")):
         out = tmp_path / f"r{len(extra)}"
         p = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--spawn", "--out", str(out), "--quiet",

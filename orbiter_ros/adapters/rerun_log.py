@@ -729,14 +729,20 @@ def viewer_warning(url: str, timeout_s: float = 1.0) -> str | None:
     return None
 
 
+VIEWER_SETTLE_S = 2.0
+"""A spawned viewer must still answer this long after it first did (s): its gRPC server comes up before its
+window, and one that cannot open its window (no X server at ``DISPLAY``) answered once and then exited ~0.25 s
+later (seen in CI on a slow host: the replay then streamed to nothing and waited 40 s at its close)."""
+
+
 def spawn_viewer(port: int = 9876, timeout_s: float = 5.0) -> tuple[str | None, str | None]:
     """Start a Rerun viewer process listening on ``port`` (or use one already answering there): ``(its URL, None)``
     once it answers (:func:`viewer_warning`), else ``(None, why)``. Nothing is spawned where no window can open
     (Linux with neither ``DISPLAY`` nor ``WAYLAND_DISPLAY``: an SSH session, a container) or without the ``rerun``
     executable (on ``PATH`` or next to this Python, where ``pip install rerun-sdk`` puts it); a viewer that does not
-    answer within ``timeout_s`` after Rerun's own wait for it (~6 s: it exited, e.g. no X server or GPU driver) is
-    given up. Rerun's own spawn raises for a missing executable, and for a viewer that died let the recording stall
-    ~40 s and then drop the stream."""
+    answer within ``timeout_s`` after Rerun's own wait for it (~6 s: it exited, e.g. no X server or GPU driver), or
+    no longer answers :data:`VIEWER_SETTLE_S` after it first did, is given up. Rerun's own spawn raises for a
+    missing executable, and for a viewer that died let the recording stall ~40 s and then drop the stream."""
     import os
     import shutil
     import sys
@@ -760,6 +766,10 @@ def spawn_viewer(port: int = 9876, timeout_s: float = 5.0) -> tuple[str | None, 
         time.sleep(0.2)
     if why is not None:
         return None, f"the Rerun viewer started ({exe}) did not answer at {url} within {timeout_s:g} s"
+    time.sleep(VIEWER_SETTLE_S)
+    if viewer_warning(url) is not None:
+        return None, (f"the Rerun viewer started ({exe}) answered at {url}, then did not answer "
+                      f"{VIEWER_SETTLE_S:g} s later (it exited: could it open its window?)")
     return url, None
 
 
