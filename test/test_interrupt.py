@@ -149,3 +149,22 @@ def test_suite_bag_replay_interrupted(sig: signal.Signals, code: int, tmp_path: 
         assert len(st) >= n_done, topic
         np.testing.assert_array_equal(np.sort(st), d.stamp_ns[:len(st)], err_msg=topic)  # a prefix, no hole
     assert read_topics(results)  # the events topic too: the whole bag deserialises
+
+
+def test_node_interrupted_right_after_ready() -> None:
+    """SIGINT the moment a node logs "ready" (before its executor's loop runs; a fresh-clone CI run hit this during
+    the executor's import): a normal stop, exit 0 with its stats, no traceback (before: a KeyboardInterrupt
+    traceback and death by SIGINT, 3 of 3 tries)."""
+    from orbiter_ros.suite import node_cmd, ros_env
+
+    p = subprocess.Popen(node_cmd("pressure_ingest", {}), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         env=ros_env(isolated_domain(70)), text=True)
+    assert p.stdout is not None
+    seen = ""
+    t_end = time.monotonic() + 120
+    while "pressure_ingest ready" not in seen and time.monotonic() < t_end and p.poll() is None:
+        seen += p.stdout.readline()
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 0 and "Traceback" not in out, (p.returncode, seen + out)
+    assert "orbiter-stats: " in out

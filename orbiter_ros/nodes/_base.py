@@ -355,6 +355,8 @@ def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = No
     node.get_logger().info(f"{name} ready")
     try:
         spin(node)
+    except KeyboardInterrupt:  # SIGINT just after "ready", before spin's loop (CI: during its import): a stop
+        pass
     finally:
         if isinstance(node, SampleNode):
             node.close()
