@@ -311,36 +311,16 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     finally:
         # an exception on its way out: the closes below must not replace it (on a full disk they fail too)
         in_flight = sys.exc_info()[1] is not None
-        failing = contextlib.suppress(OSError) if in_flight else contextlib.nullcontext()
         if bar is not None:
             bar.close()
-        # close both sinks at once: the results bag's close (Python: last chunk's zstd, summary, metadata.yaml)
-        # on the worker thread (after a solver call still running, if any; those not started are cancelled)
-        # while Rerun flushes the .rrd (its encoder and file writer run outside the GIL)
-        t0 = clock()
-        closing: Future[None] | None = None
+        t_bag, t_rr, w = _close_sinks(work, [f for *_, f in outstanding if f is not None], results, rr,
+                                      failing=in_flight)
         if work is not None:
-            for *_, f in outstanding:
-                if f is not None:
-                    f.cancel()
-            if results is not None and rr is not None:
-                closing = work.submit(results.close)
-        if results is not None and closing is None:
-            with failing:
-                results.close()
-        t1 = clock()
-        # (a failing replay does not wait for a sink that cannot take more: a full disk held it 60 s here)
-        if rr is not None and (w := rr.close(timeout_s=2.0 if in_flight else 30.0)) is not None:
-            warnings.append(w)
-        t2 = clock()
-        if work is not None:
-            work.shutdown(wait=True, cancel_futures=True)
             sys.setswitchinterval(switch)
-        if closing is not None:
-            with failing:
-                closing.result()
-        tm["rerun_s"] += t2 - t1
-        tm["results_bag_s"] += (t1 - t0) + (clock() - t2)
+        if w is not None:
+            warnings.append(w)
+        tm["rerun_s"] += t_rr
+        tm["results_bag_s"] += t_bag
         t_loop = clock() - t_loop0
         tm["stream_cpu_s"] = time.thread_time() - cpu0
     wall = clock() - t_wall0
@@ -485,6 +465,40 @@ def _rate(n: int, last_t: float) -> float:
     from orbiter_ros.contract import SAMPLE_RATE_HZ
 
     return (n - 1) / last_t if n > 1 and last_t > 0 else SAMPLE_RATE_HZ
+
+
+
+def _close_sinks(work: ThreadPoolExecutor | None, pending: list[Future[Any]], results: Any, rr: Any,
+                 *, failing: bool) -> tuple[float, float, str | None]:
+    """Close the results bag and the Rerun recording, both at once, and stop the worker thread.
+
+    The results bag's close (Python: the last chunk's zstd, the summary, ``metadata.yaml``) runs on the worker,
+    after a solver call still running there, if any (the solver calls not started, ``pending``, are cancelled),
+    while Rerun flushes the ``.rrd`` (its encoder and file writer run outside the GIL). The bag's close is never
+    cancelled: a solver call still running when a failing replay got here once left the bag unclosed (a
+    ``CancelledError`` traceback). ``failing``: an exception is on its way out, which the closes must not replace
+    (on a full disk they fail too), and Rerun gets 2 s, not 30 (a full disk held it 60 s here). Returns the
+    seconds spent on the results bag and on Rerun, and Rerun's warning, if any."""
+    clock = time.perf_counter
+    quiet = contextlib.suppress(OSError) if failing else contextlib.nullcontext()
+    t0 = clock()
+    closing: Future[None] | None = None
+    for f in pending:
+        f.cancel()
+    if work is not None and results is not None and rr is not None:
+        closing = work.submit(results.close)
+    elif results is not None:
+        with quiet:
+            results.close()
+    t1 = clock()
+    w = rr.close(timeout_s=2.0 if failing else 30.0) if rr is not None else None
+    t2 = clock()
+    if work is not None:
+        work.shutdown(wait=True)  # runs the bag's close, queued behind a solver call, to its end
+    if closing is not None:
+        with quiet:
+            closing.result()
+    return (t1 - t0) + (clock() - t2), t2 - t1, w
 
 
 def _start_rerun(design: Design, opts: ReplayOptions, pressure_names: tuple[str, ...],

@@ -475,3 +475,40 @@ def test_threaded_replay_equals_sequential(tmp_path: Path) -> None:
         events.append(len(read_topics(out / "results")[outputs.EVENTS_TOPIC]))
     assert events[0] == events[1] > 0
     assert files[0] == files[1]
+
+
+def test_close_waits_for_a_solver_call_still_running(tmp_path: Path, reference_design: Design) -> None:
+    """A replay failing mid-bag closes its sinks while the worker may still run a solver call: the results bag's
+    close, queued behind that call, must run, not be cancelled (CI once: a ``CancelledError`` traceback on a full
+    disk, the bag left without its summary). Real worker thread, results bag and ``.rrd``; the running call is a
+    job that holds the worker for 1 s, longer than Rerun takes to close an empty recording."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from rosbags.highlevel import AnyReader
+
+    from orbiter_ros.adapters.rerun_log import RerunLogger
+    from orbiter_ros.adapters.results import ResultsBag
+    from orbiter_ros.replay import _close_sinks
+
+    release = threading.Event()
+    work = ThreadPoolExecutor(max_workers=1)
+    running = work.submit(release.wait, 10.0)
+    pending = work.submit(release.wait, 10.0)  # a solver call not started: cancelled
+    results = ResultsBag(tmp_path / "results", False)
+    rr = RerunLogger(reference_design)
+    rr.start(path=tmp_path / "recording.rrd")
+    rr.log_static(("p_suction",), ())
+    timer = threading.Timer(1.0, release.set)
+    timer.start()
+    try:
+        t_bag, t_rr, warning = _close_sinks(work, [pending], results, rr, failing=True)
+    finally:
+        release.set()
+        timer.cancel()
+    assert running.done() and running.result() is True and pending.cancelled()
+    assert warning is None and t_bag >= 0 and t_rr >= 0
+    with AnyReader([tmp_path / "results"]) as r:  # closed: metadata.yaml and the MCAP summary are written
+        assert {c.topic for c in r.connections} == {outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC,
+                                                    outputs.WOBBLE_TOPIC, outputs.EVENTS_TOPIC}
+    assert read_rrd(tmp_path / "recording.rrd")  # the static part logged before the close is in the file
