@@ -87,21 +87,21 @@ def recover_mcap(src: str | Path, dst: str | Path, progress: Callable[[int], Non
     out = Recovered(source=Path(src), bag=Path(dst), bytes_total=f_in.stat().st_size)
     if out.bag.exists():
         raise InputDataError(f"{out.bag}: exists already; not overwriting (choose another OUT)")
-    last: dict[str, int] = {}
+    last: dict[str, bytes] = {}  # each rig topic's last whole message
     n_whole = 0
     for ch, _sc, m in _whole_messages(f_in, out, progress, 0):
         n_whole += 1
         if ch.topic in RIG_TOPICS:
-            last[ch.topic] = header_stamp_ns(m.data)
+            last[ch.topic] = m.data
     if not n_whole:
         raise InputDataError(f"{f_in}: not one complete message to recover"
                              + (f" (stopped at byte {out.bytes_read}: {out.stopped})" if out.stopped else ""))
-    cut_ns = min(last.values()) if last else None  # the last stamp every rig topic reached
+    # the last stamp every rig topic reached
+    cut_ns = min(header_stamp_ns(raw) for raw in last.values()) if last else None
     conns: dict[int, Any] = {}
     store = get_typestore(Stores.ROS2_JAZZY)  # this recovery's own: the recording's unknown types go in it
     with BagWriter(out.bag, custom_data=_custom_data(Path(src), f_in)) as w:
-        for ch, sc, m in _whole_messages(f_in, Recovered(out.source, out.bag, bytes_total=out.bytes_total), progress,
-                                         out.bytes_total):
+        for ch, sc, m in _whole_messages(f_in, out, progress, out.bytes_total):  # stops where the first pass did
             if cut_ns is not None and ch.topic in RIG_TOPICS and header_stamp_ns(m.data) > cut_ns:
                 out.dropped += 1
                 continue

@@ -23,10 +23,11 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from orbiter_ros.adapters.bag import header_stamp_ns
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.kernels import compile_notice
 from orbiter_ros.model.design import Design, load_design
-from orbiter_ros.nodes._codec import BlockWriter, split_block, stamp_of
+from orbiter_ros.nodes._codec import BlockWriter, split_block
 from orbiter_ros.nodes._ros import ERROR, STATS_PREFIX, WARN, CpuMeter, Health, StampSync, declare_queue_depth, spin
 
 BAD_SAMPLE_ERRORS = (OrbiterError, ValueError, KeyError, IndexError, struct.error)
@@ -104,7 +105,7 @@ class SampleNode(Node):
     def _make_cb(self, i: int) -> Callable[[Any], None]:
         def cb(raw: Any) -> None:  # raw=True subscriptions deliver the serialised bytes
             self.meter.takes += 1
-            self.put(i, stamp_of(raw), raw)
+            self.put(i, header_stamp_ns(raw), raw)
         return cb
 
     def put(self, i: int, ns: int, payload: Any) -> None:

@@ -34,10 +34,6 @@ class Joint:
     effort: F64
 
 
-stamp_of = header_stamp_ns
-"""``header.stamp`` (ns) of a serialised stamped message (:func:`orbiter_ros.adapters.bag.header_stamp_ns`)."""
-
-
 class JointStateDecoder:
     """Decodes raw JointState messages of one topic, caching the byte layout of the last one."""
 
@@ -57,7 +53,7 @@ class JointStateDecoder:
         def arr(off: int, n: int) -> F64:
             return np.frombuffer(buf, dtype="<f8", count=n, offset=off).astype(np.float64)
 
-        return Joint(stamp_of(raw), lay.names, arr(lay.pos_off, lay.n_pos), arr(lay.vel_off, lay.n_vel),
+        return Joint(header_stamp_ns(raw), lay.names, arr(lay.pos_off, lay.n_pos), arr(lay.vel_off, lay.n_vel),
                      arr(lay.eff_off, lay.n_eff))
 
 
@@ -112,7 +108,7 @@ class WrenchCodec:
         off += (-(off - 4)) % 8
         if len(raw) < off + 48:
             raise ValueError("WrenchStamped too short")
-        return stamp_of(raw), np.frombuffer(raw, dtype="<f8", count=6, offset=off).astype(np.float64)
+        return header_stamp_ns(raw), np.frombuffer(raw, dtype="<f8", count=6, offset=off).astype(np.float64)
 
 
 class ChannelPicker:

@@ -23,6 +23,7 @@ from std_msgs.msg import UInt8MultiArray
 from std_srvs.srv import Trigger
 
 from orbiter_ros import contract, outputs
+from orbiter_ros.adapters.bag import header_stamp_ns
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.nodes._base import SampleNode, run_node
 from orbiter_ros.nodes._codec import (
@@ -38,7 +39,6 @@ from orbiter_ros.nodes._codec import (
     JointStateDecoder,
     JointStateEncoder,
     WrenchCodec,
-    stamp_of,
 )
 from orbiter_ros.nodes._ros import WARN
 from orbiter_ros.pipeline import DynamicsStage
@@ -90,7 +90,7 @@ class Dynamics(SampleNode):
 
     def _on_block(self, raw: bytes) -> None:
         """A block from pressure_ingest: each sample's crank and loads messages."""
-        self.take_block(raw, INGEST_BLOCK_TOPIC, LOADS, (CRANK,), stamp_of)
+        self.take_block(raw, INGEST_BLOCK_TOPIC, LOADS, (CRANK,), header_stamp_ns)
 
     def process_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
         """Advance over the samples (one stage call), then publish each sample's state and contact."""
