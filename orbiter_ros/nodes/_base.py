@@ -353,10 +353,10 @@ def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = No
         if rclpy.ok():
             rclpy.shutdown()
         return 130
-    node.get_logger().info(f"{name} ready")
     try:
+        node.get_logger().info(f"{name} ready")
         spin(node)
-    except KeyboardInterrupt:  # SIGINT just after "ready", before spin's loop (CI: during its import): a stop
+    except KeyboardInterrupt:  # SIGINT at "ready" (in the logging call itself), or before spin's loop: a stop
         pass
     finally:
         if isinstance(node, SampleNode):
