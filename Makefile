@@ -35,8 +35,10 @@ lint: venv
 	$(VENV)/bin/ruff check orbiter_ros test bench
 	$(VENV)/bin/mypy orbiter_ros bench
 
+# Two workers (pytest-xdist), each test file on one of them: much of the suite waits (DDS discovery, nodes
+# starting, a viewer), so two run in ~60 % of the time of one. Each worker has ROS domains of its own.
 pytest: venv sysdeps
-	$(PY) -m pytest -q --durations=15 test
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 test
 
 # pytest exits 5 when it collects no test: make then fails, and so does CI.
 test: lint pytest

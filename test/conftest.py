@@ -17,6 +17,10 @@ _OWN_CACHE: str | None = None
 def pytest_configure(config: pytest.Config) -> None:
     """Tests (and the processes they start) share a fresh cache of design tables, not the user's ~/.cache."""
     global _OWN_CACHE
+    if "ROS_DOMAIN_ID" not in os.environ:  # nodes a test starts without a domain of its own: not on the user's 0
+        from rosutil import isolated_domain
+
+        os.environ["ROS_DOMAIN_ID"] = str(isolated_domain(90))
     if CACHE_ENV not in os.environ:
         _OWN_CACHE = tempfile.mkdtemp(prefix="orbiter-test-cache-")
         os.environ[CACHE_ENV] = _OWN_CACHE

@@ -15,8 +15,12 @@ ids up to 101 keep the ports out of Linux's ephemeral range (ROS 2 docs, "The RO
 
 def isolated_domain(offset: int = 0) -> int:
     """A ROS domain id of this test process, ``offset`` ids on (so parallel runs do not see each other's topics);
-    always a valid id in 1..:data:`DOMAIN_IDS`."""
-    return 1 + (os.getpid() + offset) % DOMAIN_IDS
+    always a valid id in 1..:data:`DOMAIN_IDS`. Under pytest-xdist each of the N workers has ids of its own (the
+    ids congruent to its number modulo N), so that two workers never share one, whatever their pids."""
+    n = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    w = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0) % n
+    span = DOMAIN_IDS - DOMAIN_IDS % n  # a multiple of n: the modulo keeps each worker's residue
+    return 1 + ((os.getpid() + offset) * n + w) % span
 
 
 def read_topics(bag: Path) -> dict[str, list[tuple[int, Any]]]:
