@@ -192,13 +192,13 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
                                                f"design's probes {', '.join(probe_channels(design))}")
                         pipe = Pipeline(design, rig.pressure_names, probes, source, opts.scheme)
                         pipe.warm_up()  # the compiled kernels load in the set-up, not in the first chunk's time
-                        if bar is not None:
-                            bar.reset(total=n_total)  # its rate and time left count from here, not from the set-up
                         if opts.results_bag:
                             results = ResultsBag(out / "results", pipe.monitor.has_probes,
                                                  {"producer": "orbiter replay", "source_bag": str(bag)})
                         rr = _start_rerun(design, opts, rig.pressure_names, probes)
                         acc = _start_report(design, opts, pipe.monitor.events.threshold_N)
+                        if bar is not None:  # its rate and time left count from here, not from the set-up (the
+                            bar.reset(total=n_total)  # sinks' start: ~1 s here, which read as "53 s left" at 3 %)
                         tm["setup_s"] += clock() - t0
                         cpu0 += time.thread_time() - c_setup  # the loop's CPU time without this set-up
                     if rig is not None and opts.max_samples and n_read + len(rig) >= opts.max_samples:
@@ -339,7 +339,13 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     }
     if acc is not None:
         t0 = clock()
-        acc.write(out, run_time_s=wall, realtime_factor=summary["realtime_factor"])  # plots (+ its summary)
+        if opts.progress and sys.stderr.isatty():  # the bar is gone; the plots take ~1-3 s
+            print(f"replay {bag.name}: writing the plots ...", end="\r", file=sys.stderr, flush=True)
+        try:
+            acc.write(out, run_time_s=wall, realtime_factor=summary["realtime_factor"])  # plots (+ its summary)
+        finally:
+            if opts.progress and sys.stderr.isatty():
+                print(" " * (len(bag.name) + 30), end="\r", file=sys.stderr, flush=True)
         tm["plots_s"] = clock() - t0
         wall = clock() - t_wall0
         summary["run_time_s"], summary["realtime_factor"] = wall, duration / wall
