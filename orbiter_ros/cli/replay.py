@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from orbiter_ros.cli._common import (
     DEFAULT_BAG,
@@ -17,12 +18,16 @@ from orbiter_ros.cli._common import (
 )
 from orbiter_ros.errors import OrbiterError
 
+if TYPE_CHECKING:
+    from orbiter_ros.model.design import Design
+
 EPILOG = f"""\
 examples:
   orbiter replay                          # the bundled {DEFAULT_BAG} bag -> out/replay/{DEFAULT_BAG}/
   orbiter replay bags/startup --out out/startup
   orbiter replay BAG --spawn              # ... and watch it in a live Rerun viewer
   orbiter replay BAG --connect rerun+http://127.0.0.1:9876/proxy
+  orbiter replay bags/*/ --out out/sweep   # several bags: out/sweep/<bag name>/ each, and out/sweep/runs.csv
 
 writes into --out:
   results/          rosbag2 (MCAP) with the node suite's output topics (/orbiter/state, ...)
@@ -31,6 +36,10 @@ writes into --out:
   pressures.png, loads.png, wobble.png   the analogues of the paper's Fig. 5, 6 and 7
   revolutions.png   per-revolution trends over the whole run: shaft speed, max tilt, z_o range,
                     contact duty (the partial first revolution, e.g. a start from rest, marked)
+
+With several bags, each gets its own folder under --out, a bag that fails is reported and the others
+still run (exit 2 if any failed), and runs.csv compares them: one row per bag (max tilt, z_o range,
+contact duty / events / peak force per family, model-vs-measured RMS; SI units, named in the header).
 
 Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
@@ -42,9 +51,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description="Run the pipeline (pressure ingest -> constrained Newmark dynamics -> monitor) over a rig "
         "bag in one process, without DDS; the same numbers as the ROS node suite.",
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
-    p.add_argument("bag", nargs="?", default=None, help=f"rig bag directory (default: bundled {DEFAULT_BAG})")
+    p.add_argument("bag", nargs="*", default=None, metavar="BAG",
+                   help=f"rig bag directory, or several (default: bundled {DEFAULT_BAG})")
     add_config_arg(p)
-    p.add_argument("--out", default=None, help="output directory (default out/replay/<bag name>)")
+    p.add_argument("--out", default=None, help="output directory (default out/replay/<bag name>); with several bags "
+                   "their parent (default out/replay): <out>/<bag name>/ each, and <out>/runs.csv")
     p.add_argument("--force", action="store_true", help="replace the outputs of an earlier run in --out")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true",
@@ -67,11 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
-    import shutil
-
     from orbiter_ros.model.design import load_design
-    from orbiter_ros.replay import ReplayOptions, replay
-    from orbiter_ros.report import PLOT_FILES
 
     if args.max_samples < 0:
         raise OrbiterError(f"--max-samples must be >= 0 (0 = the whole bag), got {args.max_samples}")
@@ -82,12 +89,58 @@ def run(args: argparse.Namespace) -> int:
 
         check_viewer_url(args.connect)  # before any work
     design = load_design(args.config)
-    bag = Path(args.bag) if args.bag else default_bag()
-    out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bag.name, "--out")
+    bags = [Path(b) for b in args.bag] if args.bag else [default_bag()]
+    if len(bags) == 1:
+        out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bags[0].name, "--out")
+        connect = _connect(args, out)
+        return _replay_one(args, design, bags[0], out, connect)[0]
+    missing = [str(b) for b in bags if not b.exists()]
+    if missing:  # before any work: not found after the others' minutes
+        raise OrbiterError(f"no such bag: {', '.join(missing)}")
+    names = [b.resolve().name for b in bags]
+    if len(set(names)) < len(names):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise OrbiterError(f"several bags named {', '.join(twice)}: each bag's outputs go to <out>/<bag name>/; "
+                           "replay them in separate runs with their own --out")
+    parent = output_dir(Path(args.out) if args.out else Path("out") / "replay", "--out")
+    connect = _connect(args, parent / "<bag name>")
+    rows: list[dict[str, object]] = []
+    rc = 0
+    for i, bag in enumerate(bags):
+        print(f"[{i + 1}/{len(bags)}] {bag}", flush=True)
+        try:
+            code, s = _replay_one(args, design, bag, parent / names[i], connect)
+        except OrbiterError as e:
+            print(f"orbiter replay: error: {e}", file=sys.stderr, flush=True)
+            rows.append({"bag": str(bag), "error": str(e)})
+            rc = 2
+            continue
+        rows.append(runs_row(bag, s))
+        if code == 130:  # Ctrl-C: the bags after this one are not started
+            rc = 130
+            break
+    csv_path = parent / "runs.csv"
+    write_runs_csv(csv_path, rows)
+    print(runs_table(rows))
+    print(f"{sum('error' not in r for r in rows)} of {len(bags)} bags replayed; comparison in {csv_path}")
+    return rc
+
+
+def _connect(args: argparse.Namespace, out: Path) -> str | None:
     # a batch job does not wait for a viewer that is not there (Rerun would stall ~5 s at the start and ~35 s
     # at the end, then drop the stream): the recording goes to the .rrd only
     rrd_note = f"open {out / 'recording.rrd'} with `rerun` afterwards" if not args.no_rrd else "no recording (--no-rrd)"
-    connect = live_viewer_url(args.spawn, args.connect, "replay", f"not streaming to it: {rrd_note}")
+    return live_viewer_url(args.spawn, args.connect, "replay", f"not streaming to it: {rrd_note}")
+
+
+def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
+                connect: str | None) -> tuple[int, dict[str, Any]]:
+    """One bag into ``out``; prints its summary lines. Returns (exit code, summary)."""
+    import shutil
+
+    from orbiter_ros.replay import ReplayOptions, replay
+    from orbiter_ros.report import PLOT_FILES
+
     earlier = [n for n in ("results", "recording.rrd") if (out / n).exists()]
     if earlier and not args.force:
         raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); "
@@ -132,4 +185,68 @@ def run(args: argparse.Namespace) -> int:
     if s["interrupted"]:
         print(f"  stopped at sample stamp {s['last_sample_stamp_ns']} (t = {s['last_sample_t_s']:.4f} s)")
     json.dumps(s)  # summary is JSON-safe
-    return 130 if s["interrupted"] else 0
+    return (130 if s["interrupted"] else 0), s
+
+
+RUNS_COLUMNS_FIXED = ("bag", "samples", "duration_s", "max_tilt_rad", "z_o_min_m", "z_o_max_m",
+                      "rms_z_o_m", "rms_theta_x_rad", "rms_theta_y_rad")
+"""runs.csv's first columns; then duty (0-1), events and peak_force_N of each contact family, then error."""
+
+
+def runs_row(bag: Path, s: dict[str, Any]) -> dict[str, object]:
+    """One bag's row of ``runs.csv`` from its replay summary (SI units; empty where the summary has no value)."""
+    w = s.get("wobble") or {}
+    mvm = s.get("model_vs_measured") or {}
+    row: dict[str, object] = {"bag": str(bag), "samples": s["samples"], "duration_s": s["duration_s"],
+                              "max_tilt_rad": w.get("max_tilt_rad"), "z_o_min_m": w.get("z_o_min_m"),
+                              "z_o_max_m": w.get("z_o_max_m")}
+    for k in ("z_o_m", "theta_x_rad", "theta_y_rad"):
+        row[f"rms_{k}"] = (mvm.get(k) or {}).get("rms")
+    for fam, c in (s.get("contacts") or {}).items():
+        row[f"duty_{fam}"], row[f"events_{fam}"], row[f"peak_force_N_{fam}"] = (c["duty"], c["events"],
+                                                                                c["peak_force_N"])
+    if s["interrupted"]:
+        row["error"] = f"interrupted by {s['stopped_by']}"
+    return row
+
+
+def runs_table(rows: list[dict[str, object]]) -> str:
+    """The comparison for the terminal: per bag, max tilt (mrad), z_o range (um), the tip and thrust duty (%) and
+    the model-vs-measured tilt RMS (mrad, the larger of theta_x and theta_y)."""
+    def num(r: dict[str, object], k: str, scale: float, fmt: str) -> str:
+        v = r.get(k)
+        return format(float(v) * scale, fmt) if isinstance(v, (int, float)) else "-"
+
+    width = max(len(Path(str(r["bag"])).name) for r in rows)
+    lines = [f"{'bag':{width}s}  max tilt [mrad]  z_o range [um]  tip duty [%]  thrust duty [%]  tilt RMS err [mrad]"]
+    for r in rows:
+        name = Path(str(r["bag"])).name
+        if "samples" not in r:
+            lines.append(f"{name:{width}s}  error: {r.get('error')}")
+            continue
+        lo, hi = r.get("z_o_min_m"), r.get("z_o_max_m")
+        zr = format((float(hi) - float(lo)) * 1e6, "14.2f") if isinstance(lo, float) and isinstance(hi, float) \
+            else f"{'-':>14s}"
+        ex, ey = r.get("rms_theta_x_rad"), r.get("rms_theta_y_rad")
+        err = format(max(float(ex), float(ey)) * 1e3, "19.4f") if isinstance(ex, float) and isinstance(ey, float) \
+            else f"{'-':>19s}"
+        lines.append(f"{name:{width}s}  {num(r, 'max_tilt_rad', 1e3, '15.4f')}  {zr}  "
+                     f"{num(r, 'duty_tip', 100, '12.1f')}  {num(r, 'duty_thrust', 100, '15.1f')}  {err}"
+                     + (f"  ({r['error']})" if r.get("error") else ""))
+    return "\n".join(lines)
+
+
+def write_runs_csv(path: Path, rows: list[dict[str, object]]) -> None:
+    """``runs.csv``: one row per bag, the columns of every row (:data:`RUNS_COLUMNS_FIXED` first)."""
+    import csv
+
+    cols = list(RUNS_COLUMNS_FIXED)
+    for r in rows:
+        cols += [k for k in r if k not in cols and k != "error"]
+    cols.append("error")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        wr = csv.DictWriter(f, fieldnames=cols, restval="")
+        wr.writeheader()
+        for r in rows:
+            wr.writerow({k: ("" if v is None else v) for k, v in r.items()})

@@ -1,0 +1,74 @@
+"""``orbiter replay BAG BAG ...``: several bags in one run, each in its own folder, compared in ``runs.csv``.
+
+Real replays of the bundled bags (the first samples of each), a real damaged bag (a recording cut short), and the
+CSV read back with the csv module and checked against each bag's own ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BAGS = ROOT / "bags"
+N = 150
+
+
+def orbiter(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "orbiter_ros", *args], capture_output=True, text=True, timeout=300)
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def test_several_bags_each_in_its_folder_and_compared(tmp_path: Path) -> None:
+    """Two bags and one cut short between them: the two replay, the damaged one is one error line and a row with
+    its error, exit 2; every number of runs.csv is the bag's own summary.json's."""
+    cut = tmp_path / "cut-short"
+    shutil.copytree(BAGS / "startup", cut)
+    mcap = next(cut.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    (cut / "metadata.yaml").unlink()
+    out = tmp_path / "sweep"
+    p = orbiter("replay", str(BAGS / "steady-high-load-a"), str(cut), str(BAGS / "startup"), "--out", str(out),
+                "--max-samples", str(N), "--quiet", "--no-rrd")
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr
+    assert p.stderr.count("orbiter replay: error: ") == 1 and str(cut) in p.stderr, p.stderr
+    assert "[3/3]" in p.stdout and "2 of 3 bags replayed" in p.stdout
+    assert not (out / "cut-short" / "summary.json").exists()
+    table = rows(out / "runs.csv")
+    assert [Path(r["bag"]).name for r in table] == ["steady-high-load-a", "cut-short", "startup"]
+    assert table[1]["error"] and table[1]["samples"] == ""
+    for r in (table[0], table[2]):
+        s = json.loads((out / Path(r["bag"]).name / "summary.json").read_text())
+        assert r["error"] == "" and int(r["samples"]) == s["samples"] == N
+        assert float(r["max_tilt_rad"]) == s["wobble"]["max_tilt_rad"]
+        assert float(r["z_o_min_m"]) == s["wobble"]["z_o_min_m"] and float(r["z_o_max_m"]) == s["wobble"]["z_o_max_m"]
+        assert float(r["rms_theta_x_rad"]) == s["model_vs_measured"]["theta_x_rad"]["rms"]
+        for fam, c in s["contacts"].items():
+            assert float(r[f"duty_{fam}"]) == c["duty"] and int(r[f"events_{fam}"]) == c["events"]
+            assert float(r[f"peak_force_N_{fam}"]) == c["peak_force_N"]
+    # the two bags differ (not one summary written twice): the start from rest has the larger axial range
+    assert float(table[2]["z_o_min_m"]) < float(table[0]["z_o_min_m"])
+    # the terminal table has the same max tilt, in mrad
+    line = next(ln for ln in p.stdout.splitlines() if ln.startswith("steady-high-load-a "))
+    assert f"{float(table[0]['max_tilt_rad']) * 1e3:.4f}" in line
+
+
+def test_several_bags_refused_before_any_work(tmp_path: Path) -> None:
+    """A missing bag, or two bags with one name (one output folder), are refused before anything is written."""
+    out = tmp_path / "sweep"
+    p = orbiter("replay", str(BAGS / "startup"), str(tmp_path / "nope"), "--out", str(out), "--quiet")
+    assert p.returncode == 2 and "no such bag" in p.stderr and str(tmp_path / "nope") in p.stderr, p.stderr
+    twin = tmp_path / "other" / "startup"
+    shutil.copytree(BAGS / "startup", twin)
+    p = orbiter("replay", str(BAGS / "startup"), str(twin), "--out", str(out), "--quiet")
+    assert p.returncode == 2 and "several bags named startup" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr and not out.exists()
