@@ -343,7 +343,7 @@ def _open_reader(path: str | Path) -> Any:
             (inner := sorted(d.name for d in p.iterdir() if (d / "metadata.yaml").is_file())):
         more = f", … ({len(inner)} in all)" if len(inner) > 5 else ""
         raise InputDataError(f"{p}: a folder of bags ({', '.join(inner[:5])}{more}), not a bag: give one of them, "
-                             f"e.g. {p / inner[0]}")
+                             f"e.g. {p / inner[0]} (orbiter replay takes several: {p}/*/)")
     try:
         r = Reader(p)
         r.open()
