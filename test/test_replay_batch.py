@@ -60,6 +60,11 @@ def test_several_bags_each_in_its_folder_and_compared(tmp_path: Path) -> None:
     # the terminal table has the same max tilt, in mrad
     line = next(ln for ln in p.stdout.splitlines() if ln.startswith("steady-high-load-a "))
     assert f"{float(table[0]['max_tilt_rad']) * 1e3:.4f}" in line
+    # the same run again without --force: refused at once, for the bags with outputs, nothing touched
+    before = (out / "runs.csv").read_bytes()
+    p = orbiter("replay", str(BAGS / "steady-high-load-a"), str(BAGS / "startup"), "--out", str(out), "--quiet")
+    assert p.returncode == 2 and "earlier run exist for steady-high-load-a, startup" in p.stderr, p.stderr
+    assert "[1/2]" not in p.stdout and (out / "runs.csv").read_bytes() == before
 
 
 def test_several_bags_refused_before_any_work(tmp_path: Path) -> None:
@@ -72,3 +77,27 @@ def test_several_bags_refused_before_any_work(tmp_path: Path) -> None:
     p = orbiter("replay", str(BAGS / "startup"), str(twin), "--out", str(out), "--quiet")
     assert p.returncode == 2 and "several bags named startup" in p.stderr, p.stderr
     assert "Traceback" not in p.stderr and not out.exists()
+
+
+def test_ctrl_c_stops_the_batch_and_keeps_the_comparison(tmp_path: Path) -> None:
+    """SIGINT while the second of two bags replays: exit 130, the first bag's row complete in runs.csv, the second
+    marked interrupted, no traceback."""
+    import signal
+    import time
+
+    out = tmp_path / "sweep"
+    p = subprocess.Popen([sys.executable, "-m", "orbiter_ros", "replay", str(BAGS / "startup"),
+                          str(BAGS / "steady-high-load-a"), "--out", str(out), "--no-rrd"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout is not None
+    seen = ""
+    t_end = time.monotonic() + 240
+    while "[2/2]" not in seen and p.poll() is None and time.monotonic() < t_end:
+        seen += p.stdout.readline()
+    p.send_signal(signal.SIGINT)
+    rest, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and "Traceback" not in err, (p.returncode, err)
+    table = rows(out / "runs.csv")
+    assert [Path(r["bag"]).name for r in table] == ["startup", "steady-high-load-a"], seen + rest
+    assert table[0]["error"] == "" and int(table[0]["samples"]) == 3241
+    assert table[1]["error"].startswith("interrupted")

@@ -103,6 +103,10 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"several bags named {', '.join(twice)}: each bag's outputs go to <out>/<bag name>/; "
                            "replay them in separate runs with their own --out")
     parent = output_dir(Path(args.out) if args.out else Path("out") / "replay", "--out")
+    taken = [n for n in names if any((parent / n / f).exists() for f in ("results", "recording.rrd"))]
+    if taken and not args.force:  # before any work, not one error per bag
+        raise OrbiterError(f"{parent}: outputs of an earlier run exist for {', '.join(taken)}; add --force to replace "
+                           "them or choose another --out")
     connect = _connect(args, parent / "<bag name>")
     rows: list[dict[str, object]] = []
     rc = 0
@@ -115,6 +119,10 @@ def run(args: argparse.Namespace) -> int:
             rows.append({"bag": str(bag), "error": str(e)})
             rc = 2
             continue
+        except KeyboardInterrupt:  # Ctrl-C outside a replay's loop (its set-up): the bags done are compared
+            rows.append({"bag": str(bag), "error": "interrupted"})
+            rc = 130
+            break
         rows.append(runs_row(bag, s))
         if code == 130:  # Ctrl-C: the bags after this one are not started
             rc = 130
