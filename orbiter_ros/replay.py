@@ -473,7 +473,6 @@ def _rate(n: int, last_t: float) -> float:
     return (n - 1) / last_t if n > 1 and last_t > 0 else SAMPLE_RATE_HZ
 
 
-
 def _close_sinks(work: ThreadPoolExecutor | None, pending: list[Future[Any]], results: Any, rr: Any,
                  *, failing: bool) -> tuple[float, float, str | None]:
     """Close the results bag and the Rerun recording, both at once, and stop the worker thread.
