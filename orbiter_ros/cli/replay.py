@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         raise OrbiterError(f"several bags named {', '.join(twice)}: each bag's outputs go to <out>/<bag name>/; "
                            "replay them in separate runs with their own --out")
     parent = output_dir(Path(args.out) if args.out else Path("out") / "replay", "--out")
-    taken = [n for n in names if any((parent / n / f).exists() for f in ("results", "recording.rrd"))]
+    taken = [n for n in names if _earlier_outputs(parent / n)]
     if taken and not args.force:  # before any work, not one error per bag
         raise OrbiterError(f"{parent}: outputs of an earlier run exist for {', '.join(taken)}; add --force to replace "
                            "them or choose another --out")
@@ -141,6 +141,11 @@ def _connect(args: argparse.Namespace, out: Path) -> str | None:
     return live_viewer_url(args.spawn, args.connect, "replay", f"not streaming to it: {rrd_note}")
 
 
+def _earlier_outputs(out: Path) -> list[str]:
+    """The outputs of an earlier run in ``out`` that this one would not replace without ``--force``."""
+    return [n for n in ("results", "recording.rrd") if (out / n).exists()]
+
+
 def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
                 connect: str | None) -> tuple[int, dict[str, Any]]:
     """One bag into ``out``; prints its summary lines. Returns (exit code, summary)."""
@@ -149,7 +154,7 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
     from orbiter_ros.replay import ReplayOptions, replay
     from orbiter_ros.report import PLOT_FILES
 
-    earlier = [n for n in ("results", "recording.rrd") if (out / n).exists()]
+    earlier = _earlier_outputs(out)
     if earlier and not args.force:
         raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); "
                            "add --force to replace them or choose another --out")
@@ -220,10 +225,13 @@ def runs_row(bag: Path, s: dict[str, Any]) -> dict[str, object]:
 
 def runs_table(rows: list[dict[str, object]]) -> str:
     """The comparison for the terminal: per bag, max tilt (mrad), z_o range (um), the tip and thrust duty (%) and
-    the model-vs-measured tilt RMS (mrad, the larger of theta_x and theta_y)."""
-    def num(r: dict[str, object], k: str, scale: float, fmt: str) -> str:
+    the model-vs-measured tilt RMS (mrad, the larger of theta_x and theta_y); "-" where a value is missing."""
+    def val(r: dict[str, object], k: str) -> float | None:
         v = r.get(k)
-        return format(float(v) * scale, fmt) if isinstance(v, (int, float)) else "-"
+        return float(v) if isinstance(v, (int, float)) else None
+
+    def cell(v: float | None, scale: float, width: int, prec: int) -> str:
+        return f"{v * scale:{width}.{prec}f}" if v is not None else f"{'-':>{width}s}"
 
     width = max(len(Path(str(r["bag"])).name) for r in rows)
     lines = [f"{'bag':{width}s}  max tilt [mrad]  z_o range [um]  tip duty [%]  thrust duty [%]  tilt RMS err [mrad]"]
@@ -232,15 +240,13 @@ def runs_table(rows: list[dict[str, object]]) -> str:
         if "samples" not in r:
             lines.append(f"{name:{width}s}  error: {r.get('error')}")
             continue
-        lo, hi = r.get("z_o_min_m"), r.get("z_o_max_m")
-        zr = format((float(hi) - float(lo)) * 1e6, "14.2f") if isinstance(lo, float) and isinstance(hi, float) \
-            else f"{'-':>14s}"
-        ex, ey = r.get("rms_theta_x_rad"), r.get("rms_theta_y_rad")
-        err = format(max(float(ex), float(ey)) * 1e3, "19.4f") if isinstance(ex, float) and isinstance(ey, float) \
-            else f"{'-':>19s}"
-        lines.append(f"{name:{width}s}  {num(r, 'max_tilt_rad', 1e3, '15.4f')}  {zr}  "
-                     f"{num(r, 'duty_tip', 100, '12.1f')}  {num(r, 'duty_thrust', 100, '15.1f')}  {err}"
-                     + (f"  ({r['error']})" if r.get("error") else ""))
+        lo, hi = val(r, "z_o_min_m"), val(r, "z_o_max_m")
+        ex, ey = val(r, "rms_theta_x_rad"), val(r, "rms_theta_y_rad")
+        z_range = hi - lo if lo is not None and hi is not None else None
+        tilt_err = max(ex, ey) if ex is not None and ey is not None else None
+        lines.append(f"{name:{width}s}  {cell(val(r, 'max_tilt_rad'), 1e3, 15, 4)}  {cell(z_range, 1e6, 14, 2)}  "
+                     f"{cell(val(r, 'duty_tip'), 100, 12, 1)}  {cell(val(r, 'duty_thrust'), 100, 15, 1)}  "
+                     f"{cell(tilt_err, 1e3, 19, 4)}" + (f"  ({r['error']})" if r.get("error") else ""))
     return "\n".join(lines)
 
 
