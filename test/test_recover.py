@@ -55,6 +55,10 @@ def test_recovers_the_complete_part(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["recover", str(cut), str(tmp_path / "rec"), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["stopped"] and rep["bytes_read"] < rep["bytes_total"], rep
+    # the messages left out (the last sample's, incomplete) are in the JSON as in the terminal line
+    assert main(["recover", str(cut), str(tmp_path / "rec-line")]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert (f"; {rep['dropped']} message(s) of the last sample(s)" in line) == (rep["dropped"] > 0), (line, rep)
     got = _messages(tmp_path / "rec")
     assert set(got) == set(original)
     total = sum(len(v) for v in original.values())

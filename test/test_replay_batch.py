@@ -68,10 +68,20 @@ def test_several_bags_each_in_its_folder_and_compared(tmp_path: Path) -> None:
 
 
 def test_several_bags_refused_before_any_work(tmp_path: Path) -> None:
-    """A missing bag, or two bags with one name (one output folder), are refused before anything is written."""
+    """A missing bag, a file or folder that is not a bag, or two bags with one name (one output folder), are refused
+    before anything is written."""
     out = tmp_path / "sweep"
     p = orbiter("replay", str(BAGS / "startup"), str(tmp_path / "nope"), "--out", str(out), "--quiet")
     assert p.returncode == 2 and "no such bag" in p.stderr and str(tmp_path / "nope") in p.stderr, p.stderr
+    # bags/* takes the .json sidecars and any other file or folder along: each named, with what it is
+    (tmp_path / "empty").mkdir()
+    p = orbiter("replay", str(BAGS / "startup"), str(BAGS / "startup.json"), str(tmp_path / "empty"), str(BAGS),
+                "--out", str(out), "--quiet")
+    assert p.returncode == 2 and p.stderr.count("orbiter replay: error: not a bag: ") == 1, p.stderr
+    for what in (f"{BAGS / 'startup.json'} (a .json file", f"{tmp_path / 'empty'} (a folder with no metadata.yaml",
+                 f"{BAGS} (a folder of bags"):
+        assert what in p.stderr, p.stderr
+    assert f"{BAGS / 'startup'} (" not in p.stderr
     twin = tmp_path / "other" / "startup"
     shutil.copytree(BAGS / "startup", twin)
     p = orbiter("replay", str(BAGS / "startup"), str(twin), "--out", str(out), "--quiet")

@@ -331,6 +331,22 @@ def _bag_error(path: Path, e: BaseException) -> InputDataError:
                           "is it a complete rosbag2 directory (metadata.yaml + .mcap/.db3) or an .mcap file?")
 
 
+def not_a_bag(path: str | Path) -> str | None:
+    """Why ``path`` cannot be a bag, from its name and listing alone (nothing is read), or None if it may be one:
+    a file that is not ``.mcap``/``.db3``, or a folder with neither ``metadata.yaml`` nor such a file (a folder of
+    bags included). A bag that passes can still fail to read (a damaged file)."""
+    p = Path(path)
+    if not p.exists():
+        return "no such bag"
+    if p.is_file():
+        return None if p.suffix in (".mcap", ".db3") else f"a {p.suffix or 'plain'} file, not an .mcap/.db3 bag file"
+    if (p / "metadata.yaml").is_file() or any(p.glob("*.mcap")) or any(p.glob("*.db3")):
+        return None
+    if any((d / "metadata.yaml").is_file() for d in p.iterdir()):
+        return "a folder of bags, not a bag"
+    return "a folder with no metadata.yaml and no .mcap/.db3 file"
+
+
 def _open_reader(path: str | Path) -> Any:
     from rosbags.rosbag2 import Reader
 

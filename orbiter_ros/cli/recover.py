@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"source": str(r.source), "bag": str(r.bag), "messages": r.messages, "topics": r.topics,
                           "start_ns": r.start_ns, "end_ns": r.end_ns, "bytes_read": r.bytes_read,
-                          "bytes_total": r.bytes_total, "stopped": r.stopped}))
+                          "bytes_total": r.bytes_total, "stopped": r.stopped, "dropped": r.dropped}))
     else:
         print(r.line())
         for t, n in sorted(r.topics.items()):

@@ -78,6 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
+    from orbiter_ros.adapters.bag import not_a_bag
     from orbiter_ros.model.design import load_design
 
     if args.max_samples < 0:
@@ -94,9 +95,10 @@ def run(args: argparse.Namespace) -> int:
         out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bags[0].name, "--out")
         connect = _connect(args, out)
         return _replay_one(args, design, bags[0], out, connect)[0]
-    missing = [str(b) for b in bags if not b.exists()]
-    if missing:  # before any work: not found after the others' minutes
-        raise OrbiterError(f"no such bag: {', '.join(missing)}")
+    # before any work, not found after the others' minutes: a missing bag, or bags/* with the .json sidecars
+    if odd := [f"{b} ({why})" for b in bags if (why := not_a_bag(b))]:
+        raise OrbiterError(f"not a bag: {'; '.join(odd)}; a bag is a rosbag2 folder or an .mcap/.db3 file "
+                           "(bags/*/ picks the folders only)")
     names = [b.resolve().name for b in bags]
     if len(set(names)) < len(names):
         twice = sorted({n for n in names if names.count(n) > 1})
