@@ -23,6 +23,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -168,3 +169,29 @@ def test_node_interrupted_right_after_ready() -> None:
     out, _ = p.communicate(timeout=60)
     assert p.returncode == 0 and "Traceback" not in out, (p.returncode, seen + out)
     assert "orbiter-stats: " in out
+
+
+def test_ctrl_c_while_the_command_imports_is_held(monkeypatch: pytest.MonkeyPatch,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """Ctrl-C while ``orbiter`` imports numpy and numba (``build_parser``, ~1 s): held until the imports are done
+    (a KeyboardInterrupt inside a C extension's import can come out as an ImportError, a traceback), then one
+    line and exit 130; the SIGINT handler is given back."""
+    import os
+
+    import orbiter_ros.cli as cli
+
+    real, done = cli.build_parser, []
+
+    def interrupted_mid_import() -> Any:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)  # the handler runs meanwhile: a KeyboardInterrupt here if it were not held
+        parser = real()
+        done.append(True)
+        return parser
+
+    before = signal.getsignal(signal.SIGINT)
+    monkeypatch.setattr(cli, "build_parser", interrupted_mid_import)
+    assert cli.main(["modes"]) == 130
+    assert done == [True]
+    assert capsys.readouterr().err == "orbiter: interrupted\n"
+    assert signal.getsignal(signal.SIGINT) is before

@@ -11,7 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from orbiter_ros import __version__
@@ -68,7 +70,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``orbiter`` command; returns the process exit code."""
-    parser = build_parser()
+    # build_parser imports numpy and numba (~1 s). A Ctrl-C inside a C extension's import can come out as an
+    # ImportError or kill the process, so it is held until the imports are done: then "interrupted", exit 130
+    held: list[int] = []
+    main_thread = threading.current_thread() is threading.main_thread()
+    prev = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum)) if main_thread else None
+    try:
+        parser = build_parser()
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, prev)
+    if held:
+        print("orbiter: interrupted", file=sys.stderr)
+        return 130
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
