@@ -4,4 +4,5 @@ import sys
 
 from orbiter_ros.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not in a process that multiprocessing's spawn starts (the plot worker)
+    sys.exit(main())

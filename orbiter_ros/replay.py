@@ -49,10 +49,13 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from orbiter_ros.errors import InputDataError, OrbiterError
 from orbiter_ros.model.design import Design
+
+if TYPE_CHECKING:
+    from orbiter_ros.report import PlotWorker
 
 
 @dataclass
@@ -86,6 +89,9 @@ class ReplayOptions:
     """Pressure source of ``rig_chunks``: ``"transducers"`` or ``"chambers"``."""
     total_samples: int = 0
     """Number of samples in ``rig_chunks`` (progress bar only; 0 = unknown)."""
+    plotter: PlotWorker | None = None
+    """A second process that draws half of the plots meanwhile (:class:`orbiter_ros.report.PlotWorker`, the
+    caller's to start ahead and close; the same files); None: all drawn here."""
 
 
 class _Stop:
@@ -342,7 +348,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         if opts.progress and sys.stderr.isatty():  # the bar is gone; the plots take ~1-3 s
             print(f"replay {bag.name}: writing the plots ...", end="\r", file=sys.stderr, flush=True)
         try:
-            acc.write(out, run_time_s=wall, realtime_factor=summary["realtime_factor"])  # plots (+ its summary)
+            acc.write(out, run_time_s=wall, realtime_factor=summary["realtime_factor"],  # plots (+ its summary)
+                      plotter=opts.plotter)
         finally:
             if opts.progress and sys.stderr.isatty():
                 print(" " * (len(bag.name) + 30), end="\r", file=sys.stderr, flush=True)

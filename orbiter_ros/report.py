@@ -30,8 +30,11 @@ from __future__ import annotations
 
 import json
 import math
+import signal
+import threading
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -643,10 +646,11 @@ class ReportAccumulator:
         }
 
     def write(self, out_dir: str | Path, *, run_time_s: float | None = None,
-              realtime_factor: float | None = None) -> dict[str, Path]:
+              realtime_factor: float | None = None, plotter: PlotWorker | None = None) -> dict[str, Path]:
         """Write ``summary.json`` and the plots (:data:`PLOT_FILES`) into ``out_dir``.
 
-        Plots with nothing to draw (no rig pressures, no loads) are skipped. Returns name -> path.
+        Plots with nothing to draw (no rig pressures, no loads) are skipped. ``plotter``: a second process that
+        draws every other plot meanwhile (:class:`PlotWorker`; the same files). Returns name -> path.
         """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -656,16 +660,19 @@ class ReportAccumulator:
         p.write_text(json.dumps(summ, indent=2, allow_nan=False) + "\n", encoding="utf-8")
         paths["summary"] = p
         w = self.window()
+        jobs: list[tuple[str, Callable[..., Path], tuple[Any, ...]]] = []
         if len(w):
             if w.pressures_pa is not None:
-                paths["pressures"] = plot_pressures(w, out / PLOT_FILES["pressures"])
+                jobs.append(("pressures", plot_pressures, (w, out / PLOT_FILES["pressures"])))
             if w.loads is not None:
-                paths["loads"] = plot_loads(w, out / PLOT_FILES["loads"])
-            paths["wobble"] = plot_wobble(w, out / PLOT_FILES["wobble"])
+                jobs.append(("loads", plot_loads, (w, out / PLOT_FILES["loads"])))
+            jobs.append(("wobble", plot_wobble, (w, out / PLOT_FILES["wobble"])))
         tr = revolution_trends(self.trend)
         if len(tr["t_s"]) >= 2:
-            paths["revolutions"] = plot_revolutions(tr, w.design_name, out / PLOT_FILES["revolutions"],
-                                                    revolution_trends(self.partial_revolutions(), partial=True))
+            jobs.append(("revolutions", plot_revolutions, (tr, w.design_name, out / PLOT_FILES["revolutions"],
+                                                           revolution_trends(self.partial_revolutions(),
+                                                                             partial=True))))
+        paths.update(draw_plots(jobs, plotter))
         return paths
 
 
@@ -679,6 +686,83 @@ def _pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _plot_worker_init() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops after the plot at hand
+    _pyplot()  # the imports (~1-1.5 s) now, while the parent sets up and replays
+
+
+def _ready() -> bool:
+    return True
+
+
+class PlotWorker:
+    """A second process (``spawn``) that draws some of a report's plots while this one draws the others: matplotlib
+    is pure Python, one core per figure, and the plots are most of a short bag's replay (~2.5 s of ~3 s here).
+
+    Started ahead, so that its imports overlap the caller's set-up; :meth:`close` ends it. If it dies, the
+    plots it had are drawn here (:func:`draw_plots`): the files are the same either way.
+    """
+
+    def __init__(self) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._ex: Executor | None = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                                        initializer=_plot_worker_init)
+        # the first submit starts the process: born with Ctrl-C ignored (inherited through exec), so that a
+        # Ctrl-C during its imports is not its KeyboardInterrupt traceback
+        main = threading.current_thread() is threading.main_thread()
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            self._ex.submit(_ready)
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, old)
+
+    def submit(self, fn: Callable[..., Path], *args: Any) -> Future[Path] | None:
+        """``fn(*args)`` in the worker, or None if it is gone (the caller draws it)."""
+        if self._ex is None:
+            return None
+        try:
+            return self._ex.submit(fn, *args)
+        except RuntimeError:  # BrokenProcessPool (a RuntimeError) or shut down
+            self._ex = None
+            return None
+
+    def close(self) -> None:
+        """End the worker (waits for a plot it is drawing; the plots not started are dropped)."""
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+            self._ex = None
+
+    def __enter__(self) -> PlotWorker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def draw_plots(jobs: Sequence[tuple[str, Callable[..., Path], tuple[Any, ...]]],
+               plotter: PlotWorker | None = None) -> dict[str, Path]:
+    """Run the plot ``jobs`` (name, plot function, its arguments): every other one in ``plotter`` if given, the
+    rest here meanwhile. A plot's own error is raised as if it were drawn here; a worker that died only moves
+    its plots back here."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    away: dict[str, Future[Path]] = {}
+    for name, fn, args in jobs[1::2]:
+        if plotter is not None and (f := plotter.submit(fn, *args)) is not None:
+            away[name] = f
+    paths = {name: fn(*args) for name, fn, args in jobs if name not in away}
+    for name, fn, args in jobs:
+        if name in away:
+            try:
+                paths[name] = away[name].result()
+            except BrokenProcessPool:
+                paths[name] = fn(*args)
+    return {name: paths[name] for name, _, _ in jobs}
 
 
 def _layout(fig: Any) -> None:

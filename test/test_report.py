@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ from test_rerun import FS_HZ, OMEGA, PEAK_TIP_N, closed_form, synthetic_run, tip
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.eom import modes
 from orbiter_ros.records import FAMILIES
-from orbiter_ros.report import CrankCounter, ReportAccumulator
+from orbiter_ros.report import CrankCounter, PlotWorker, ReportAccumulator, draw_plots
 
 N_CHUNKS, CHUNK = 12, 450
 
@@ -260,3 +261,36 @@ def test_pngs(run: tuple[ReportAccumulator, dict[str, np.ndarray]], tmp_path: Pa
         dark = float((img.mean(axis=-1) < 0.6).mean())
         assert colours > 100, f"{name}.png has only {colours} colours"
         assert 0.01 < dark < 0.5, f"{name}.png: {dark:.1%} of the pixels are drawn"
+
+
+def test_plot_worker_draws_the_same_files(run: tuple[ReportAccumulator, dict[str, np.ndarray]],
+                                          tmp_path: Path) -> None:
+    """Half of the plots drawn in a second process: the same PNG files, byte for byte, as all drawn here."""
+    acc, _ = run
+    here = acc.write(tmp_path / "here", run_time_s=1.0)
+    with PlotWorker() as w:
+        # every other job goes to the worker, a process of its own
+        pids = draw_plots([(str(k), os.getpid, ()) for k in range(4)], w)
+        assert [pids[k] == os.getpid() for k in "0123"] == [True, False, True, False], pids
+        both = acc.write(tmp_path / "both", run_time_s=1.0, plotter=w)
+    assert set(both) == set(here)
+    for name in ("pressures", "loads", "wobble", "revolutions"):
+        assert both[name].read_bytes() == here[name].read_bytes(), name
+
+
+def _exit_in_worker(parent_pid: int, path: Path) -> Path:
+    if os.getpid() != parent_pid:
+        os._exit(3)  # the worker dies (as if killed)
+    path.write_text("drawn here")
+    return path
+
+
+def test_plot_worker_that_dies_leaves_its_plots_to_this_process(tmp_path: Path) -> None:
+    """A worker that dies mid-plot: its plots are drawn here, and later ones too (no error, no hang)."""
+    with PlotWorker() as w:
+        jobs = [(n, _exit_in_worker, (os.getpid(), tmp_path / n)) for n in ("a", "b", "c", "d")]
+        got = draw_plots(jobs, w)
+        assert list(got) == ["a", "b", "c", "d"]
+        assert all(p.read_text() == "drawn here" for p in got.values())
+        assert w.submit(os.getpid) is None  # gone: the caller draws
+        assert draw_plots([("e", os.getpid, ()), ("f", os.getpid, ())], w) == {"e": os.getpid(), "f": os.getpid()}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -20,6 +21,7 @@ from orbiter_ros.errors import OrbiterError
 
 if TYPE_CHECKING:
     from orbiter_ros.model.design import Design
+    from orbiter_ros.report import PlotWorker
 
 EPILOG = f"""\
 examples:
@@ -78,6 +80,17 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
+
+    from orbiter_ros.report import PlotWorker
+
+    # the plots are most of a short bag's time: half of them in a second process, started now so that its imports
+    # overlap ours and the set-up (one core: all drawn here)
+    with PlotWorker() if len(os.sched_getaffinity(0)) > 1 else contextlib.nullcontext() as plotter:
+        return _run(args, plotter)
+
+
+def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
     from orbiter_ros.adapters.bag import not_a_bag
     from orbiter_ros.model.design import load_design
 
@@ -94,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     if len(bags) == 1:
         out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bags[0].name, "--out")
         connect = _connect(args, out)
-        return _replay_one(args, design, bags[0], out, connect)[0]
+        return _replay_one(args, design, bags[0], out, connect, plotter)[0]
     # before any work, not found after the others' minutes: a missing bag, or bags/* with the .json sidecars
     if odd := [f"{b} ({why})" for b in bags if (why := not_a_bag(b))]:
         raise OrbiterError(f"not a bag: {'; '.join(odd)}; a bag is a rosbag2 folder or an .mcap/.db3 file "
@@ -115,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     for i, bag in enumerate(bags):
         print(f"[{i + 1}/{len(bags)}] {bag}", flush=True)
         try:
-            code, s = _replay_one(args, design, bag, parent / names[i], connect)
+            code, s = _replay_one(args, design, bag, parent / names[i], connect, plotter)
         except OrbiterError as e:
             print(f"orbiter replay: error: {e}", file=sys.stderr, flush=True)
             rows.append({"bag": str(bag), "error": str(e)})
@@ -149,7 +162,7 @@ def _earlier_outputs(out: Path) -> list[str]:
 
 
 def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
-                connect: str | None) -> tuple[int, dict[str, Any]]:
+                connect: str | None, plotter: PlotWorker | None = None) -> tuple[int, dict[str, Any]]:
     """One bag into ``out``; prints its summary lines. Returns (exit code, summary)."""
     import shutil
 
@@ -169,7 +182,7 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
                 t.unlink()
     opts = ReplayOptions(out_dir=out, rrd=not args.no_rrd, connect_url=connect,
                          scheme=args.scheme, max_samples=args.max_samples, progress=not args.quiet,
-                         rrd_every=args.rrd_every)
+                         rrd_every=args.rrd_every, plotter=plotter)
     s = replay(bag, design, opts)
     for w in s.get("warnings", []):
         print(f"orbiter replay: warning: {w}", file=sys.stderr)
