@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import threading
 from collections import deque
@@ -720,6 +721,17 @@ class PlotWorker:
         finally:
             if main:
                 signal.signal(signal.SIGINT, old)
+
+    @classmethod
+    def start(cls) -> PlotWorker | None:
+        """A worker, or None where there is one core or no process can be started (no ``/dev/shm``, say): then
+        every plot is drawn here."""
+        if len(os.sched_getaffinity(0)) < 2:
+            return None
+        try:
+            return cls()
+        except (OSError, ImportError, NotImplementedError):
+            return None
 
     def submit(self, fn: Callable[..., Path], *args: Any) -> Future[Path] | None:
         """``fn(*args)`` in the worker, or None if it is gone (the caller draws it)."""

@@ -80,13 +80,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
-    import os
-
     from orbiter_ros.report import PlotWorker
 
     # the plots are most of a short bag's time: half of them in a second process, started now so that its imports
     # overlap ours and the set-up (one core: all drawn here)
-    with PlotWorker() if len(os.sched_getaffinity(0)) > 1 else contextlib.nullcontext() as plotter:
+    plotter = PlotWorker.start()
+    with plotter if plotter is not None else contextlib.nullcontext():
         return _run(args, plotter)
 
 
