@@ -257,4 +257,5 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     summary["node_cpu"] = node_stats(suite)
     summary["nodes_alive_at_end"] = alive_before_stop
     summary["node_exit_codes"] = codes
+    summary_file.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")  # the nodes' part too
     return summary

@@ -143,10 +143,13 @@ def test_orbiter_suite_cli_live_rerun_log(tmp_path: Path) -> None:
     live = tmp_path / "live.rrd"
     env = {**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(7))}
     r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--out", str(tmp_path / "s"),
-                        "--no-record", "--composed", "--rrd", str(live), "--rrd-every", "5"],
+                        "--no-record", "--composed", "--rrd", str(live), "--rrd-every", "5", "--json"],
                        capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads(r.stdout)["messages_lost"] == 0
+    # the printed summary is the file's, the nodes' part included
+    assert json.loads((tmp_path / "s" / "suite_summary.json").read_text()) == json.loads(r.stdout)
+    assert json.loads(r.stdout)["node_exit_codes"] == {"composed": 0}  # the three nodes in one process
     crank = np.array([stamp(m) for _, m in read_topics(bag)["/rig/crank"]], dtype=np.int64)
     np.testing.assert_array_equal(times(read_rrd(live)["/model/wobble/z_o_um"], "time"), crank[::5])
     bad = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--rrd", str(tmp_path / "x.txt")],
@@ -170,11 +173,24 @@ def test_orbiter_suite_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Pa
                             str(tmp_path / "s"), "--no-record", "--connect", url],
                            capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
-    s = json.loads(r.stdout)
+    s = json.loads((tmp_path / "s" / "suite_summary.json").read_text())
     assert s["messages_lost"] == 0
     assert s["node_exit_codes"] == dict.fromkeys(("pressure_ingest", "dynamics", "monitor"), 0), s["node_exit_codes"]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and url in lines[0] and "not streaming to it" in lines[0], r.stderr
+    # the terminal's summary: lines, with the file's numbers
+    out = r.stdout.splitlines()
+    assert out[0].startswith(f"replayed {s['samples_published']} samples (") and out[0].endswith(
+        f"{s['realtime_factor']:.2f}x real time, lossless"), r.stdout
+    assert f"median {s['latency_median_ms']:.1f} ms" in out[1] and "CPU per sample (us): bag_replay " in out[2]
+    assert "results/" not in out[3] and "suite_summary.json" in out[3], r.stdout  # --no-record
+    # again into the same --out: refused before any node starts, the first run's outputs untouched
+    before = (tmp_path / "s" / "suite_summary.json").read_bytes()
+    again = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / BAG), "--out",
+                            str(tmp_path / "s"), "--no-record"], capture_output=True, text=True, timeout=120, env=env)
+    assert again.returncode == 2 and "outputs of an earlier run exist (logs, suite_summary.json); add --force" in \
+        again.stderr and "Traceback" not in again.stderr, again.stderr
+    assert (tmp_path / "s" / "suite_summary.json").read_bytes() == before
 
 
 def test_suite_refuses_a_shared_ros_domain(tmp_path: Path) -> None:

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 from pathlib import Path
+from typing import Any
 
 from orbiter_ros.cli._common import (
     add_config_arg,
@@ -16,6 +18,34 @@ from orbiter_ros.cli._common import (
     output_dir,
     output_file,
 )
+
+EARLIER = ("results", "logs", "suite_summary.json")
+"""What a run writes into OUT (the results bag, the node logs, the summary)."""
+
+
+def summary_lines(s: dict[str, Any], out: Path, args: argparse.Namespace) -> str:
+    """The summary for a terminal: what was replayed, how fast, lossless or not, latency, CPU per node, outputs."""
+    lost = int(s["messages_lost"])
+    how = "three nodes in one process" if args.composed else "three node processes"
+    lines = [f"replayed {s['samples_published']} samples ({s['bag_duration_s']:.3f} s of rig data) of {s['bag']} "
+             f"through the node suite ({how}) in {s['wall_s']:.2f} s: {s['realtime_factor']:.2f}x real time, "
+             + ("lossless" if lost == 0 else f"NOT lossless ({lost} messages lost)"),
+             f"  latency crank sample -> state: median {s['latency_median_ms']:.1f} ms, p99 "
+             f"{s['latency_p99_ms']:.1f} ms; late samples {s['late_samples']}"]
+    cpu = {n: c["cpu_us_per_sample"] for n, c in {"bag_replay": s.get("cpu", {}), **s.get("node_cpu", {})}.items()
+           if c.get("cpu_us_per_sample") is not None}
+    if args.composed and len(cpu) > 1:  # each node's report is of the process they share: one figure
+        cpu = {"bag_replay": cpu.get("bag_replay"),
+               "the three nodes' process": max(v for n, v in cpu.items() if n != "bag_replay")}
+    per = [f"{n} {v:.0f}" for n, v in cpu.items() if v is not None]
+    if per:
+        lines.append(f"  CPU per sample (us): {', '.join(per)}")
+    bad = {n: c for n, c in s.get("node_exit_codes", {}).items() if c != 0}
+    if bad:
+        lines.append(f"  node exit codes: {', '.join(f'{n} {c}' for n, c in bad.items())} (logs in {out / 'logs'})")
+    rec = f"results/ ({s['recorded_messages']} messages) " if s.get("record") else ""
+    lines.append(f"  outputs in {out}/: {rec}suite_summary.json logs/")
+    return "\n".join(lines)
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -40,6 +70,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="playback rate factor: 1.0 real time, 0 = as fast as lossless lock-step allows (default)")
     p.add_argument("--window", type=int, default=200, help="samples in flight for flow control (default 200)")
     p.add_argument("--no-record", action="store_true", help="do not write the results bag")
+    p.add_argument("--force", action="store_true",
+                   help="replace the outputs of an earlier run in OUT (results/, logs/, suite_summary.json)")
+    p.add_argument("--json", action="store_true",
+                   help="print the whole summary as JSON (as in OUT/suite_summary.json) instead of the lines")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true",
                    help="the monitor node logs to a newly spawned Rerun viewer (the offline recording's layout)")
@@ -80,6 +114,15 @@ def run(args: argparse.Namespace) -> int:
     target = f"connect:{connect}" if connect else str(Path(args.rrd).resolve()) if args.rrd else ""
     bag = Path(args.bag) if args.bag else default_bag()
     out = output_dir(Path(args.out) if args.out else Path("out") / "suite" / bag.name, "--out")
+    earlier = [n for n in EARLIER if (out / n).exists()]
+    if earlier and not args.force:  # before the nodes start, not after their discovery
+        raise OrbiterError(f"{out}: outputs of an earlier run exist ({', '.join(earlier)}); add --force to replace "
+                           "them or choose another --out")
+    for n in earlier:
+        if (out / n).is_dir():
+            shutil.rmtree(out / n)
+        else:
+            (out / n).unlink()
     from orbiter_ros.kernels import load_all
     from orbiter_ros.model.design import load_design
 
@@ -87,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     summary = run_replay(bag, out, rate=args.rate, design_file=args.config or "", window=args.window,
                          record=not args.no_record, composed=args.composed,
                          monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None)
-    print(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2) if args.json else summary_lines(summary, out, args))
     lost = int(summary["messages_lost"])
     if lost:
         what = (f"{lost} of {summary['samples_published']} samples got no answer from the suite" if lost > 0 else
