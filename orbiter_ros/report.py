@@ -423,6 +423,11 @@ class ReportAccumulator:
         self._event_count = np.zeros(len(FAMILIES), dtype=np.int64)
         self._event_peak = np.zeros(len(FAMILIES))
         self._event_time = np.zeros(len(FAMILIES))
+        # per family: in contact at the first / the latest sample, the first closing and the last opening
+        self._active_first: NDArray[np.bool_] | None = None
+        self._active_last: NDArray[np.bool_] | None = None
+        self._first_onset: list[dict[str, float | None] | None] = [None] * len(FAMILIES)
+        self._last_release: list[dict[str, float | None] | None] = [None] * len(FAMILIES)
 
     def _add_err_sq(self, sq: F64) -> None:
         """Sum squared errors in blocks of :data:`_ERR_BLOCK` samples of the run: the sums (and the RMS in the
@@ -482,6 +487,8 @@ class ReportAccumulator:
             self._add_err_sq(err * err)
             self._err_max = np.maximum(self._err_max, np.abs(err).max(axis=0))
 
+        self._contact_changes(active, t, cum, np.asarray(state.omega_rad_s, dtype=np.float64), z, loads)
+
         # per-revolution statistics
         rev = np.floor(cum / TWO_PI).astype(np.int64)
         mtilt = None if mq is None else np.hypot(mq[:, 1], mq[:, 2])
@@ -509,6 +516,50 @@ class ReportAccumulator:
         self._nwin += n
         self._trim()
         self.add_events(monitor.events)
+
+    def _contact_changes(self, active: NDArray[np.bool_], t: F64, cum: F64, omega: F64, z: F64,
+                         loads: LoadChunk | None) -> None:
+        """Each family's first closing and last opening, with the state at that sample (see ``contact_changes``
+        in :meth:`summary`); a change across two chunks counts at the later chunk's first sample."""
+        if self._active_first is None:
+            self._active_first = active[0].copy()
+            self._active_last = active[0].copy()
+        assert self._active_last is not None
+        a = np.vstack([self._active_last[None, :], active])
+        on, off = ~a[:-1] & a[1:], a[:-1] & ~a[1:]
+        fz = None if loads is None else np.asarray(loads.values, dtype=np.float64)[:, LOAD_COLUMNS.index("Fz_N")]
+
+        def at(i: int) -> dict[str, float | None]:
+            return {"t_s": float(t[i]), "revolution": float(cum[i] / TWO_PI),
+                    "shaft_speed_hz": float(omega[i] / TWO_PI), "z_o_m": float(z[i]),
+                    "F_z_N": None if fz is None else float(fz[i])}
+
+        for k in np.flatnonzero(on.any(axis=0)):
+            if self._first_onset[k] is None:
+                self._first_onset[k] = at(int(np.argmax(on[:, k])))
+        for k in np.flatnonzero(off.any(axis=0)):
+            self._last_release[k] = at(len(t) - 1 - int(np.argmax(off[::-1, k])))
+        self._active_last = active[-1].copy()
+
+    def contact_changes(self) -> dict[str, dict[str, Any]]:
+        """Per family: in contact at the first and at the last sample, the first closing (``first_onset``: the
+        first sample in contact after one out of it) and the last opening (``last_release``: the first sample out
+        of contact after the last one in it), each with ``t_s``, ``revolution`` (unwrapped crank angle / 2π),
+        ``shaft_speed_hz``, ``z_o_m`` and the axial load ``F_z_N`` at that sample, or None. A start from rest on
+        the crank case lifts off at the crank case's ``last_release`` (:meth:`lift_off`)."""
+        first, last = self._active_first, self._active_last
+        return {f: {"in_contact_at_start": None if first is None else bool(first[k]),
+                    "in_contact_at_end": None if last is None else bool(last[k]),
+                    "first_onset": self._first_onset[k], "last_release": self._last_release[k]}
+                for k, f in enumerate(FAMILIES)}
+
+    def lift_off(self) -> dict[str, float | None] | None:
+        """Where the orbiter left the crank case for good (its seat at rest), if it did: the crank case's last
+        opening, when it is out of contact at the end; None if it never touched it or ends on it."""
+        k = FAMILIES.index("crank_case")
+        if self._active_last is None or self._active_last[k]:
+            return None
+        return self._last_release[k]
 
     @staticmethod
     def _load_cols(loads: LoadChunk | None) -> F64 | None:
@@ -641,6 +692,8 @@ class ReportAccumulator:
                     "peak_force_t_s": None if math.isnan(self._peak_force_t[k]) else float(self._peak_force_t[k]),
                     "event_peak_force_N": float(self._event_peak[k])}
                 for k, f in enumerate(FAMILIES)},
+            "contact_changes": self.contact_changes(),
+            "lift_off": self.lift_off(),
             "model_vs_measured": mvm,
             "revolutions": [r.as_dict() for r in revs],
             "first_revolution": None if self._first_partial is None else self._first_partial.as_dict(),

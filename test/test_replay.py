@@ -512,3 +512,54 @@ def test_close_waits_for_a_solver_call_still_running(tmp_path: Path, reference_d
         assert {c.topic for c in r.connections} == {outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC,
                                                     outputs.WOBBLE_TOPIC, outputs.EVENTS_TOPIC}
     assert read_rrd(tmp_path / "recording.rrd")  # the static part logged before the close is in the file
+
+
+def test_startup_lift_off_and_first_contacts_from_the_results_bag(tmp_path: Path) -> None:
+    """The start-up bag: each family's first closing and last opening (``contact_changes``) and the lift-off from
+    the crank case, recomputed from the results bag's contact forces, the rig's crank topic (shaft speed) and the
+    loads; the terminal line and runs.csv say the same."""
+    import csv
+
+    bag = ROOT / "bags" / "startup"
+    out = tmp_path / "sweep"
+    r = orbiter("replay", str(bag), str(BAG), "--out", str(out), "--quiet", "--no-rrd")
+    assert r.returncode == 0, r.stderr[-3000:]
+    run = Run(out / "startup", bag)
+    s = run.summary
+    st = run.stamps(outputs.CONTACT_TOPIC)
+    t_s = s["last_sample_t_s"] + (st - s["last_sample_stamp_ns"]) * 1e-9
+    active = run.values(outputs.CONTACT_TOPIC, "effort") > 1e-3  # the monitor's criterion
+    crank = np.unwrap(run.values(outputs.STATE_TOPIC, "position")[:, 3])
+    omega = np.array([m.velocity[0] for _, m in run.rig["/rig/crank"]])
+    fz = np.array([m.wrench.force.z for _, m in run.topics[outputs.LOADS_TOPIC]])
+    z = run.values(outputs.STATE_TOPIC, "position")[:, 0]
+    assert len(omega) == len(t_s) == len(fz)
+
+    def at(i: int) -> dict[str, float]:
+        return {"t_s": t_s[i], "revolution": crank[i] / (2 * math.pi), "shaft_speed_hz": omega[i] / (2 * math.pi),
+                "z_o_m": z[i], "F_z_N": fz[i]}
+
+    for f, fam in enumerate(FAMILIES):
+        a = active[:, f]
+        on, off = np.flatnonzero(~a[:-1] & a[1:]) + 1, np.flatnonzero(a[:-1] & ~a[1:]) + 1
+        got = s["contact_changes"][fam]
+        assert got["in_contact_at_start"] == bool(a[0]) and got["in_contact_at_end"] == bool(a[-1]), fam
+        for key, idx in (("first_onset", on[:1]), ("last_release", off[-1:])):
+            if not idx.size:
+                assert got[key] is None, (fam, key)
+                continue
+            want = at(int(idx[0]))
+            assert got[key] == {k: pytest.approx(v, rel=1e-9, abs=1e-12) for k, v in want.items()}, (fam, key)
+    # a start-up: it lands on the crank case and leaves it for good at its last opening, at ~14 Hz
+    lo = s["lift_off"]
+    assert lo == s["contact_changes"]["crank_case"]["last_release"] and 1.0 < lo["shaft_speed_hz"] < 50.0
+    line = next(ln for ln in r.stdout.splitlines() if "lift-off" in ln)
+    assert f"t = {lo['t_s']:.4f} s" in line and f"shaft {lo['shaft_speed_hz']:.2f} Hz" in line, line
+    first = next(ln for ln in r.stdout.splitlines() if ln.strip().startswith("contact tip"))
+    assert first.endswith(f"first at {s['contact_changes']['tip']['first_onset']['t_s']:.4f} s"), first
+    with (out / "runs.csv").open(newline="") as fh:
+        rows = {Path(row["bag"]).name: row for row in csv.DictReader(fh)}
+    assert float(rows["startup"]["lift_off_t_s"]) == lo["t_s"]
+    assert float(rows["startup"]["lift_off_shaft_speed_hz"]) == lo["shaft_speed_hz"]
+    assert rows[BAG.name]["lift_off_t_s"] == ""  # steady: never on the crank case
+    assert json.loads((out / BAG.name / "summary.json").read_text())["lift_off"] is None

@@ -294,3 +294,51 @@ def test_plot_worker_that_dies_leaves_its_plots_to_this_process(tmp_path: Path) 
         assert all(p.read_text() == "drawn here" for p in got.values())
         assert w.submit(os.getpid) is None  # gone: the caller draws
         assert draw_plots([("e", os.getpid, ()), ("f", os.getpid, ())], w) == {"e": os.getpid(), "f": os.getpid()}
+
+
+def test_contact_changes_whatever_the_chunking(reference_design: Design) -> None:
+    """First closing and last opening per family, and the lift-off, streamed in chunks of 2000, 400, 80 and 1
+    samples: those of the whole run's contact pattern, found on it at once with numpy (a change across two chunks
+    included)."""
+    n = 2000
+    rng = np.random.default_rng(11)
+    act = np.zeros((n, len(FAMILIES)), dtype=bool)
+    for k in range(len(FAMILIES)):
+        for _ in range(int(rng.integers(0, 4))):
+            a = int(rng.integers(0, n))
+            act[a:a + int(rng.integers(1, 300)), k] = True
+    cc = FAMILIES.index("crank_case")
+    act[:, cc] = False
+    act[:1200, cc] = True  # seated at the start, off for good at sample 1200 (a chunk boundary for 400 and 80)
+    act[1500:, FAMILIES.index("tip")] = True  # in contact at the end
+    ref = closed_form(np.arange(n, dtype=float))
+    cum = np.unwrap(ref["crank"])
+
+    def at(i: int) -> dict[str, float]:
+        return {"t_s": ref["t"][i], "revolution": cum[i] / (2 * math.pi), "shaft_speed_hz": OMEGA / (2 * math.pi),
+                "z_o_m": ref["q"][i, 0], "F_z_N": ref["loads"][i, 0]}
+
+    want = {}
+    for k, fam in enumerate(FAMILIES):
+        a = act[:, k]
+        on, off = np.flatnonzero(~a[:-1] & a[1:]) + 1, np.flatnonzero(a[:-1] & ~a[1:]) + 1
+        want[fam] = {"in_contact_at_start": bool(a[0]), "in_contact_at_end": bool(a[-1]),
+                     "first_onset": at(int(on[0])) if on.size else None,
+                     "last_release": at(int(off[-1])) if off.size else None}
+    for chunk in (2000, 400, 80, 1):
+        acc = ReportAccumulator(reference_design, keep_revolutions=1)
+        for rig, loads, state, mon in synthetic_run(n // chunk, chunk):
+            k0 = round(float(state.t_s[0]) * FS_HZ)
+            force = np.where(act[k0:k0 + len(state)], 50.0, 0.0)
+            acc.add(rig, loads, dataclasses.replace(state, contact_force_N=force), mon)
+        got = acc.contact_changes()
+        for fam in FAMILIES:
+            for key in ("in_contact_at_start", "in_contact_at_end"):
+                assert got[fam][key] == want[fam][key], (chunk, fam, key)
+            for key in ("first_onset", "last_release"):
+                w = want[fam][key]
+                assert (got[fam][key] is None) == (w is None), (chunk, fam, key)
+                if w is not None:
+                    assert got[fam][key] == {c: pytest.approx(v, rel=1e-12, abs=1e-15) for c, v in w.items()}, \
+                        (chunk, fam, key)
+        assert acc.lift_off() == got["crank_case"]["last_release"] and acc.lift_off()["t_s"] == ref["t"][1200]

@@ -197,10 +197,19 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
     if w.get("max_tilt_rad") is not None:
         print(f"  max tilt {w['max_tilt_rad'] * 1e3:.4f} mrad, z_o in [{w['z_o_min_m'] * 1e6:.2f}, "
               f"{w['z_o_max_m'] * 1e6:.2f}] um over {w['complete_revolutions']} complete revolutions")
+    changes = s.get("contact_changes") or {}
     for fam, c in (s.get("contacts") or {}).items():
         if c["duty"] > 0:
+            ch = changes.get(fam) or {}
+            first = ("  in contact from the start" if ch.get("in_contact_at_start") else
+                     f"  first at {ch['first_onset']['t_s']:.4f} s" if ch.get("first_onset") else "")
             print(f"  contact {fam:10s} duty {c['duty'] * 100:5.1f} %  events {c['events']:5d}  "
-                  f"peak {c['peak_force_N']:9.1f} N")
+                  f"peak {c['peak_force_N']:9.1f} N{first}")
+    lo = s.get("lift_off")
+    if lo:
+        fz = f", F_z {lo['F_z_N'] / 1e3:.2f} kN" if lo.get("F_z_N") is not None else ""
+        print(f"  lift-off: off the crank case for good at t = {lo['t_s']:.4f} s (revolution {lo['revolution']:.2f}, "
+              f"shaft {lo['shaft_speed_hz']:.2f} Hz{fz})")
     mvm = s.get("model_vs_measured")
     if mvm:
         print("  model - measured RMS: " + ", ".join(
@@ -216,7 +225,8 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
 
 
 RUNS_COLUMNS_FIXED = ("bag", "samples", "duration_s", "max_tilt_rad", "z_o_min_m", "z_o_max_m",
-                      "rms_z_o_m", "rms_theta_x_rad", "rms_theta_y_rad")
+                      "rms_z_o_m", "rms_theta_x_rad", "rms_theta_y_rad", "lift_off_t_s", "lift_off_shaft_speed_hz",
+                      "lift_off_F_z_N")
 """runs.csv's first columns; then duty (0-1), events and peak_force_N of each contact family, then error."""
 
 
@@ -229,6 +239,9 @@ def runs_row(bag: Path, s: dict[str, Any]) -> dict[str, object]:
                               "z_o_max_m": w.get("z_o_max_m")}
     for k in ("z_o_m", "theta_x_rad", "theta_y_rad"):
         row[f"rms_{k}"] = (mvm.get(k) or {}).get("rms")
+    lo = s.get("lift_off") or {}
+    row["lift_off_t_s"], row["lift_off_shaft_speed_hz"], row["lift_off_F_z_N"] = (
+        lo.get("t_s"), lo.get("shaft_speed_hz"), lo.get("F_z_N"))
     for fam, c in (s.get("contacts") or {}).items():
         row[f"duty_{fam}"], row[f"events_{fam}"], row[f"peak_force_N_{fam}"] = (c["duty"], c["events"],
                                                                                 c["peak_force_N"])
@@ -238,8 +251,9 @@ def runs_row(bag: Path, s: dict[str, Any]) -> dict[str, object]:
 
 
 def runs_table(rows: list[dict[str, object]]) -> str:
-    """The comparison for the terminal: per bag, max tilt (mrad), z_o range (um), the tip and thrust duty (%) and
-    the model-vs-measured tilt RMS (mrad, the larger of theta_x and theta_y); "-" where a value is missing."""
+    """The comparison for the terminal: per bag, max tilt (mrad), z_o range (um), the tip and thrust duty (%), the
+    model-vs-measured tilt RMS (mrad, the larger of theta_x and theta_y) and the lift-off from the crank case (s);
+    "-" where a value is missing."""
     def val(r: dict[str, object], k: str) -> float | None:
         v = r.get(k)
         return float(v) if isinstance(v, (int, float)) else None
@@ -248,7 +262,8 @@ def runs_table(rows: list[dict[str, object]]) -> str:
         return f"{v * scale:{width}.{prec}f}" if v is not None else f"{'-':>{width}s}"
 
     width = max(len(Path(str(r["bag"])).name) for r in rows)
-    lines = [f"{'bag':{width}s}  max tilt [mrad]  z_o range [um]  tip duty [%]  thrust duty [%]  tilt RMS err [mrad]"]
+    lines = [f"{'bag':{width}s}  max tilt [mrad]  z_o range [um]  tip duty [%]  thrust duty [%]  tilt RMS err [mrad]"
+             "  lift-off [s]"]
     for r in rows:
         name = Path(str(r["bag"])).name
         if "samples" not in r:
@@ -260,7 +275,8 @@ def runs_table(rows: list[dict[str, object]]) -> str:
         tilt_err = max(ex, ey) if ex is not None and ey is not None else None
         lines.append(f"{name:{width}s}  {cell(val(r, 'max_tilt_rad'), 1e3, 15, 4)}  {cell(z_range, 1e6, 14, 2)}  "
                      f"{cell(val(r, 'duty_tip'), 100, 12, 1)}  {cell(val(r, 'duty_thrust'), 100, 15, 1)}  "
-                     f"{cell(tilt_err, 1e3, 19, 4)}" + (f"  ({r['error']})" if r.get("error") else ""))
+                     f"{cell(tilt_err, 1e3, 19, 4)}  {cell(val(r, 'lift_off_t_s'), 1, 12, 4)}"
+                     + (f"  ({r['error']})" if r.get("error") else ""))
     return "\n".join(lines)
 
 
