@@ -51,8 +51,10 @@ F64 = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 COORDS = ("z_o_m", "theta_x_rad", "theta_y_rad")
 PLOT_FILES = {"pressures": "pressures.png", "loads": "loads.png", "wobble": "wobble.png",
-              "revolutions": "revolutions.png"}
+              "revolutions": "revolutions.png", "startup": "startup.png"}
 """The PNGs :meth:`ReportAccumulator.write` can write, by name (a plot with nothing to draw is not written)."""
+START_PRESSURES = ("backchamber", "suction", "discharge")
+"""The rig's pressure channels ``startup.png`` draws (those the rig has)."""
 _ERR_BLOCK = 4096
 """Samples per block of the model-vs-measured squared-error sums (blocks of the run, not of its chunks)."""
 
@@ -381,7 +383,7 @@ class ReportAccumulator:
 
     def __init__(self, design: Design, *, keep_revolutions: int = 4, max_samples: int = 100_000,
                  max_revolution_stats: int = 2000, contact_threshold_N: float = 1e-3,
-                 max_trend_points: int = 2000) -> None:
+                 max_trend_points: int = 2000, start_samples: int = 20_000) -> None:
         if keep_revolutions < 1 or max_samples < 1 or max_revolution_stats < 1:
             raise ValueError("keep_revolutions, max_samples and max_revolution_stats must be >= 1")
         self.design = design
@@ -428,6 +430,12 @@ class ReportAccumulator:
         self._active_last: NDArray[np.bool_] | None = None
         self._first_onset: list[dict[str, float | None] | None] = [None] * len(FAMILIES)
         self._last_release: list[dict[str, float | None] | None] = [None] * len(FAMILIES)
+        # the run's first samples at full resolution (startup.png), and the shaft speed's first and largest value
+        self.start_samples = start_samples
+        self._start: list[dict[str, Any]] = []
+        self._start_n = 0
+        self._omega_first: float | None = None
+        self._omega_max = 0.0
 
     def _add_err_sq(self, sq: F64) -> None:
         """Sum squared errors in blocks of :data:`_ERR_BLOCK` samples of the run: the sums (and the RMS in the
@@ -487,7 +495,22 @@ class ReportAccumulator:
             self._add_err_sq(err * err)
             self._err_max = np.maximum(self._err_max, np.abs(err).max(axis=0))
 
-        self._contact_changes(active, t, cum, np.asarray(state.omega_rad_s, dtype=np.float64), z, loads)
+        omega = np.asarray(state.omega_rad_s, dtype=np.float64)
+        self._contact_changes(active, t, cum, omega, z, loads)
+        if self._omega_first is None:
+            self._omega_first = float(omega[0])
+        self._omega_max = max(self._omega_max, float(omega.max()))
+        if self._start_n < self.start_samples:
+            m = min(n, self.start_samples - self._start_n)
+            pick = [j for j, nm in enumerate(rig.pressure_names) if nm in START_PRESSURES] if rig is not None else []
+            self._start.append({
+                "t": t[:m].copy(), "omega": omega[:m].copy(), "q": q[:m].copy(), "tilt": tilt[:m].copy(),
+                "mq": None if mq is None else mq[:m].copy(), "force": force[:m].copy(),
+                "fz": None if loads is None else np.asarray(loads.values, dtype=np.float64)[:m,
+                                                                                            LOAD_COLUMNS.index("Fz_N")],
+                "p": np.asarray(rig.pressures_pa, dtype=np.float64)[:m, pick] if rig is not None else None,
+                "p_names": tuple(rig.pressure_names[j] for j in pick) if rig is not None else ()})
+            self._start_n += m
 
         # per-revolution statistics
         rev = np.floor(cum / TWO_PI).astype(np.int64)
@@ -630,6 +653,37 @@ class ReportAccumulator:
             measured_q=cat("mq", 3), loads=cat("loads", 3), pressure_names=self._pressure_names,
             pressures_pa=cat("p", len(self._pressure_names)), design_name=self.design.name)
 
+    def is_startup(self) -> bool:
+        """A start-up: the shaft's first speed is below half of the largest speed of the run."""
+        return self._omega_first is not None and self._omega_first < 0.5 * self._omega_max
+
+    def startup_window(self) -> dict[str, Any] | None:
+        """The run's start at full resolution (what ``startup.png`` draws; SI units), or None if the run is not a
+        start-up (:meth:`is_startup`): from the first sample until the shaft first reaches 95 % of its largest
+        speed or the lift-off (:meth:`lift_off`), whichever is later, plus a quarter of that, within the first
+        ``start_samples`` samples. Keys ``t_s``, ``omega_rad_s``, ``q`` ``(N, 3)``, ``tilt_rad``, ``measured_q``
+        (or None), ``contact_force_N`` ``(N, 8)``, ``F_z_N`` (or None), ``pressures_pa`` ``(N, k)`` with
+        ``pressure_names`` (those of :data:`START_PRESSURES` the rig has)."""
+        if not self.is_startup() or not self._start:
+            return None
+        segs, names = self._start, self._start[0]["p_names"]
+
+        def cat(key: str) -> Any:
+            return None if any(sg[key] is None for sg in segs) else np.concatenate([sg[key] for sg in segs])
+
+        t, omega = cat("t"), cat("omega")
+        fast = np.flatnonzero(omega >= 0.95 * self._omega_max)
+        t_ramp = float(t[fast[0]]) if fast.size else float(t[-1])
+        lo = self.lift_off()
+        t_key = max(t_ramp, lo["t_s"] if lo is not None and lo["t_s"] is not None else t_ramp)
+        keep = t <= t_key + 0.25 * (t_key - t[0])
+        p = cat("p") if all(sg["p_names"] == names for sg in segs) else None
+        return {"t_s": t[keep], "omega_rad_s": omega[keep], "q": cat("q")[keep], "tilt_rad": cat("tilt")[keep],
+                "measured_q": None if (mq := cat("mq")) is None else mq[keep],
+                "contact_force_N": cat("force")[keep], "F_z_N": None if (fz := cat("fz")) is None else fz[keep],
+                "pressures_pa": None if p is None else p[keep], "pressure_names": names if p is not None else (),
+                "design_name": self.design.name}
+
     def partial_revolutions(self) -> list[RevolutionStats]:
         """The run's partial revolutions: its first (from the first sample to the first crank wrap, e.g. a
         start-up from rest) once finished, and the current one."""
@@ -726,6 +780,10 @@ class ReportAccumulator:
             jobs.append(("revolutions", plot_revolutions, (tr, w.design_name, out / PLOT_FILES["revolutions"],
                                                            revolution_trends(self.partial_revolutions(),
                                                                              partial=True))))
+        sw = self.startup_window()
+        if sw is not None and len(sw["t_s"]) >= 2:
+            jobs.append(("startup", plot_startup, (sw, self.lift_off(), self.contact_changes(),
+                                                   out / PLOT_FILES["startup"])))
         paths.update(draw_plots(jobs, plotter))
         return paths
 
@@ -811,13 +869,13 @@ class PlotWorker:
 
 def draw_plots(jobs: Sequence[tuple[str, Callable[..., Path], tuple[Any, ...]]],
                plotter: PlotWorker | None = None) -> dict[str, Path]:
-    """Run the plot ``jobs`` (name, plot function, its arguments): every other one in ``plotter`` if given, the
-    rest here meanwhile. A plot's own error is raised as if it were drawn here; a worker that died only moves
-    its plots back here."""
+    """Run the plot ``jobs`` (name, plot function, its arguments): every other one, the first included, in
+    ``plotter`` if given, the rest here meanwhile (this process may still have to import matplotlib). A plot's own
+    error is raised as if it were drawn here; a worker that died only moves its plots back here."""
     from concurrent.futures.process import BrokenProcessPool
 
     away: dict[str, Future[Path]] = {}
-    for name, fn, args in jobs[1::2]:
+    for name, fn, args in jobs[0::2]:
         if plotter is not None and (f := plotter.submit(fn, *args)) is not None:
             away[name] = f
     paths = {name: fn(*args) for name, fn, args in jobs if name not in away}
@@ -1008,6 +1066,68 @@ def plot_revolutions(tr: dict[str, F64], design_name: str, path: str | Path,
     n, r0, r1 = int(np.nansum(tr["revolutions"])), int(tr["revolution"][0]), int(tr["revolution_last"][-1])
     per = f"; up to {int(np.nanmax(tr['revolutions']))} per point" if folded else ""
     axes[0].set_title(f"Per-revolution trends — {design_name} ({n} complete revolutions, {r0}–{r1}{per})")
+    _layout(fig)
+    _save(plt, fig, path)
+    return Path(path)
+
+
+def plot_startup(sw: dict[str, Any], lift_off: dict[str, Any] | None, changes: dict[str, dict[str, Any]],
+                 path: str | Path) -> Path:
+    """The start of a start-up at full resolution vs time (:meth:`ReportAccumulator.startup_window`): shaft speed
+    and the backchamber, suction and discharge pressures, the axial load ``F_z``, ``z_o`` and the tilt (model and
+    measured), the contact force per family; the lift-off from the crank case and each family's first closing
+    marked."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(5, 1, figsize=(10, 11), dpi=110, sharex=True)
+    t = sw["t_s"]
+    axes[0].plot(t, sw["omega_rad_s"] / TWO_PI, color="k", lw=1.3, label="shaft speed")
+    axes[0].set_ylabel("shaft speed (Hz)")
+    if sw["pressures_pa"] is not None and len(sw["pressure_names"]):
+        ax_p = axes[0].twinx()
+        for j, name in enumerate(sw["pressure_names"]):
+            ax_p.plot(t, sw["pressures_pa"][:, j] / 1e5, lw=1.0, ls="--", label=name,
+                      color=("tab:purple", "tab:green", "tab:red")[j % 3])
+        ax_p.set_ylabel("pressure (bar abs)")
+        lines = axes[0].get_legend_handles_labels()[0] + ax_p.get_legend_handles_labels()[0]
+        axes[0].legend(lines, [ln.get_label() for ln in lines], loc="upper left", fontsize="small", ncol=2)
+    if sw["F_z_N"] is not None:
+        axes[1].plot(t, sw["F_z_N"] / 1e3, color="tab:blue", lw=1.2)
+    axes[1].set_ylabel("axial load $F_z$ (kN)")
+    mq = sw["measured_q"]
+    axes[2].plot(t, sw["q"][:, 0] * 1e6, color="tab:blue", lw=1.2, label="model")
+    axes[3].plot(t, sw["tilt_rad"] * 1e3, color="tab:blue", lw=1.2, label="model")
+    if mq is not None:
+        axes[2].plot(t, mq[:, 0] * 1e6, color="tab:red", ls="--", lw=1.0, label="measured (probes)")
+        axes[3].plot(t, np.hypot(mq[:, 1], mq[:, 2]) * 1e3, color="tab:red", ls="--", lw=1.0,
+                     label="measured (probes)")
+    axes[2].set_ylabel("$z_o$ (µm)")
+    axes[3].set_ylabel("tilt |θ| (mrad)")
+    colors = plt.get_cmap("tab10")
+    for k, f in enumerate(FAMILIES):
+        force = sw["contact_force_N"][:, k]
+        if force.max(initial=0.0) > 0:
+            axes[4].plot(t, force / 1e3, color=colors(k % 10), lw=1.0, label=f)
+        first = (changes.get(f) or {}).get("first_onset")
+        if first is not None and first["t_s"] <= t[-1]:
+            for ax in axes[2:]:
+                ax.axvline(first["t_s"], color=colors(k % 10), ls=":", lw=1.0)
+    axes[4].set_ylabel("contact force (kN)")
+    axes[4].set_xlabel("time (s)")
+    title = f"Start-up — {sw['design_name']}"
+    if lift_off is not None and lift_off["t_s"] <= t[-1]:
+        for ax in axes:
+            ax.axvline(lift_off["t_s"], color="k", ls="--", lw=1.0)
+        axes[2].annotate(f"lift-off {lift_off['t_s']:.3f} s, {lift_off['shaft_speed_hz']:.1f} Hz",
+                         (lift_off["t_s"], 0.05), xycoords=("data", "axes fraction"), xytext=(4, 0),
+                         textcoords="offset points", fontsize="small")
+        title += f": off the crank case at {lift_off['t_s']:.3f} s ({lift_off['shaft_speed_hz']:.1f} Hz)"
+    axes[0].set_title(title + "; dotted: each family's first contact")
+    for ax in axes[2:]:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize="small", ncol=4 if ax is axes[4] else 2)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].set_xlim(float(t[0]), float(t[-1]))
     _layout(fig)
     _save(plt, fig, path)
     return Path(path)

@@ -562,4 +562,8 @@ def test_startup_lift_off_and_first_contacts_from_the_results_bag(tmp_path: Path
     assert float(rows["startup"]["lift_off_t_s"]) == lo["t_s"]
     assert float(rows["startup"]["lift_off_shaft_speed_hz"]) == lo["shaft_speed_hz"]
     assert rows[BAG.name]["lift_off_t_s"] == ""  # steady: never on the crank case
+    # startup.png for the start-up only, and listed with the outputs
+    assert (out / "startup" / "startup.png").stat().st_size > 50_000 and not (out / BAG.name / "startup.png").exists()
+    listed = [ln for ln in r.stdout.splitlines() if ln.startswith("  outputs in ")]
+    assert listed[0].endswith("revolutions.png startup.png") and not listed[1].endswith("startup.png"), listed
     assert json.loads((out / BAG.name / "summary.json").read_text())["lift_off"] is None

@@ -271,7 +271,7 @@ def test_plot_worker_draws_the_same_files(run: tuple[ReportAccumulator, dict[str
     with PlotWorker() as w:
         # every other job goes to the worker, a process of its own
         pids = draw_plots([(str(k), os.getpid, ()) for k in range(4)], w)
-        assert [pids[k] == os.getpid() for k in "0123"] == [True, False, True, False], pids
+        assert [pids[k] == os.getpid() for k in "0123"] == [False, True, False, True], pids
         both = acc.write(tmp_path / "both", run_time_s=1.0, plotter=w)
     assert set(both) == set(here)
     for name in ("pressures", "loads", "wobble", "revolutions"):
@@ -342,3 +342,67 @@ def test_contact_changes_whatever_the_chunking(reference_design: Design) -> None
                     assert got[fam][key] == {c: pytest.approx(v, rel=1e-12, abs=1e-15) for c, v in w.items()}, \
                         (chunk, fam, key)
         assert acc.lift_off() == got["crank_case"]["last_release"] and acc.lift_off()["t_s"] == ref["t"][1200]
+
+
+def test_startup_window(reference_design: Design) -> None:
+    """startup.png's data: none at a steady speed; for a ramp from rest, the first samples unchanged, until the
+    shaft first reaches 95 % of its top speed or the lift-off, whichever is later, plus a quarter of that, and
+    never more than ``start_samples``."""
+    n, chunk = 2000, 200
+    ramp = np.minimum(np.arange(n) / 800.0, 1.0) * OMEGA  # rest -> OMEGA at sample 800; 95 % at sample 760
+    cc = FAMILIES.index("crank_case")
+
+    def feed(acc: ReportAccumulator, speed: np.ndarray, lift_at: int | None) -> None:
+        for rig, loads, state, mon in synthetic_run(n // chunk, chunk):
+            k0 = round(float(state.t_s[0]) * FS_HZ)
+            force = np.asarray(state.contact_force_N).copy()
+            if lift_at is not None:
+                force[:, cc] = np.where(np.arange(k0, k0 + len(state)) < lift_at, 80.0, 0.0)
+            om = speed[k0:k0 + len(state)]
+            acc.add(dataclasses.replace(rig, omega_rad_s=om), loads,
+                    dataclasses.replace(state, omega_rad_s=om, contact_force_N=force), mon)
+
+    steady = ReportAccumulator(reference_design, keep_revolutions=1)
+    feed(steady, np.full(n, OMEGA), None)
+    assert not steady.is_startup() and steady.startup_window() is None
+    ref = closed_form(np.arange(n, dtype=float))
+    t = ref["t"]
+    for lift_at, end in ((300, 760), (1200, 1200)):  # lift-off before / after the ramp's end
+        acc = ReportAccumulator(reference_design, keep_revolutions=1)
+        feed(acc, ramp, lift_at)
+        w = acc.startup_window()
+        assert acc.is_startup() and w is not None
+        assert acc.lift_off() is not None and acc.lift_off()["t_s"] == t[lift_at]
+        m = int(np.sum(t <= t[end] + 0.25 * (t[end] - t[0])))
+        assert len(w["t_s"]) == m, (lift_at, len(w["t_s"]), m)
+        np.testing.assert_array_equal(w["t_s"], t[:m])
+        np.testing.assert_array_equal(w["omega_rad_s"], ramp[:m])
+        np.testing.assert_array_equal(w["q"], ref["q"][:m])
+        np.testing.assert_array_equal(w["F_z_N"], ref["loads"][:m, 0])
+        assert w["measured_q"] is not None and w["contact_force_N"].shape == (m, len(FAMILIES))
+    small = ReportAccumulator(reference_design, keep_revolutions=1, start_samples=500)
+    feed(small, ramp, 1200)
+    w = small.startup_window()
+    assert w is not None and len(w["t_s"]) == 500  # bounded: the first 500 samples only
+
+
+def test_startup_png_drawn_for_a_start_up_only(reference_design: Design, tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    n, chunk = 2000, 400
+    ramp = np.minimum(np.arange(n) / 800.0, 1.0) * OMEGA
+    acc = ReportAccumulator(reference_design, keep_revolutions=2)
+    for rig, loads, state, mon in synthetic_run(n // chunk, chunk):
+        k0 = round(float(state.t_s[0]) * FS_HZ)
+        om = ramp[k0:k0 + len(state)]
+        acc.add(dataclasses.replace(rig, omega_rad_s=om), loads, dataclasses.replace(state, omega_rad_s=om), mon)
+    paths = acc.write(tmp_path, run_time_s=1.0)
+    img = np.asarray(mpimg.imread(str(paths["startup"])))[..., :3]
+    assert img.shape[0] > 800 and img.shape[1] > 600
+    dark = float((img.mean(axis=-1) < 0.6).mean())
+    assert np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0).shape[0] > 100 and 0.01 < dark < 0.5
+    steady = ReportAccumulator(reference_design, keep_revolutions=2)
+    for ch in synthetic_run(n // chunk, chunk):
+        steady.add(*ch)
+    assert "startup" not in steady.write(tmp_path / "steady", run_time_s=1.0)
+    assert not (tmp_path / "steady" / "startup.png").exists()
