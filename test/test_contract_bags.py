@@ -222,3 +222,41 @@ def test_bag_info_corrupt_and_truncated(tmp_path, reference_design, capsys):
     (tmp_path / "t" / "metadata.yaml").write_text("rosbag2_bagfile_information: [not, a, mapping\n")
     assert main(["bag-info", str(tmp_path / "t")]) == 2
     assert "cannot read bag" in capsys.readouterr().err
+
+
+def test_bag_info_ranges_and_shaft_speed(capsys):
+    """bag-info's channel ranges and shaft speed (first, last, largest, when 95 % of it is first reached) are those
+    of the bag's messages read back with rosbags; the start-up bag is said to be one, a steady one not."""
+    import json
+    import math
+
+    from rosbags.typesys import Stores, get_typestore
+
+    from orbiter_ros.cli._common import bundled_bags_dir
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    for name, startup in (("startup", True), ("steady-high-load-a", False)):
+        bag = bundled_bags_dir() / name
+        assert main(["bag-info", str(bag), "--json"]) == 0
+        rep = json.loads(capsys.readouterr().out)
+        vals: dict[str, list] = {}
+        with AnyReader([bag]) as r:
+            for c, _t, raw in r.messages():
+                m = ts.deserialize_cdr(raw, c.msgtype)
+                vals.setdefault(c.topic, []).append(
+                    (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, list(m.name), np.asarray(m.position),
+                     np.asarray(m.velocity)))
+        for topic in (contract.PRESSURES_TOPIC, contract.PROBES_TOPIC):
+            pos = np.array([v[2] for v in vals[topic]])
+            for j, ch in enumerate(vals[topic][0][1]):
+                assert rep["ranges"][topic][ch] == [pos[:, j].min(), pos[:, j].max()], (name, topic, ch)
+        st = np.array([v[0] for v in vals[contract.CRANK_TOPIC]])
+        om = np.array([v[3][0] for v in vals[contract.CRANK_TOPIC]]) / (2 * math.pi)
+        sp = rep["shaft_speed"]
+        assert (sp["first_hz"], sp["last_hz"], sp["max_hz"]) == pytest.approx((om[0], om[-1], om.max()), rel=1e-12)
+        i = int(np.flatnonzero(om >= 0.95 * om.max())[0])
+        assert sp["t_95_s"] == pytest.approx((st[i] - rep["start_ns"]) * 1e-9, abs=1e-9)
+        assert sp["startup"] is startup
+        assert main(["bag-info", str(bag)]) == 0
+        out = capsys.readouterr().out
+        assert ("(a start-up)" in out) is startup and f"{contract.PRESSURES_TOPIC} range [bar abs]: " in out

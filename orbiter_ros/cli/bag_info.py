@@ -67,6 +67,12 @@ class TopicStats:
     notes: list[str] = field(default_factory=list)
     last_crank: tuple[float, float] | None = None
     stamps: list[np.ndarray] = field(default_factory=list)
+    lo: np.ndarray | None = None  # per channel, the smallest and largest finite position value
+    hi: np.ndarray | None = None
+    speed_first: float | None = None  # /rig/crank: shaft speed (rad/s), first, largest, last
+    speed_max: float = -math.inf
+    speed_last: float | None = None
+    speeds: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (stamps, speeds) of /rig/crank
 
 
 def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
@@ -134,6 +140,22 @@ def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
                 if not s.first_crank_range:
                     i = int(np.flatnonzero(out)[0])
                     s.first_crank_range = f"sample {b.index0 + i} ({th[i]:g} rad)"
+        if b.position.size:
+            fin = np.isfinite(b.position)
+            lo = np.where(fin, b.position, np.inf).min(axis=0)
+            hi = np.where(fin, b.position, -np.inf).max(axis=0)
+            if s.lo is None or s.hi is None or s.lo.shape != lo.shape:
+                s.lo, s.hi = lo, hi
+            else:
+                s.lo, s.hi = np.minimum(s.lo, lo), np.maximum(s.hi, hi)
+        if b.topic == contract.CRANK_TOPIC and b.velocity.size:
+            om = b.velocity[:, 0]
+            if s.speed_first is None:
+                s.speed_first = float(om[0])
+            fin = om[np.isfinite(om)]
+            s.speed_max = max(s.speed_max, float(fin.max()) if fin.size else -math.inf)
+            s.speed_last = float(om[-1])
+            s.speeds.append((st.copy(), om.copy()))
         s.count += n
         s.first_ns = int(st[0]) if s.first_ns is None else s.first_ns
         s.last_ns = int(st[-1])
@@ -225,6 +247,12 @@ def check_bag(bag: str | Path, design: Any) -> dict[str, Any]:
             if missing.size and t != contract.CHAMBER_PRESSURES_TOPIC:
                 viol.append(f"{t}: no message for {missing.size} {contract.CRANK_TOPIC} sample(s); first at "
                             f"{int(missing[0])} ns")
+    ranges: dict[str, dict[str, list[float]]] = {}  # per topic and channel: [min, max] of the finite values (SI)
+    for t in js:
+        lo, hi = stats[t].lo, stats[t].hi
+        if lo is not None and hi is not None:
+            ranges[t] = {c: [float(lo[j]), float(hi[j])] for j, c in enumerate(stats[t].names)
+                         if j < len(lo) and np.isfinite(lo[j])}
     topics_out = {}
     for t, ts in summ.topics.items():
         st_ = stats.get(t)
@@ -235,7 +263,26 @@ def check_bag(bag: str | Path, design: Any) -> dict[str, Any]:
     return {"bag": str(p), "storage": summ.storage, "messages": summ.message_count,
             "start_ns": summ.start_ns, "duration_s": summ.duration_s, "custom_data": summ.custom_data,
             "synthetic": summ.custom_data.get("synthetic") == "true", "topics": topics_out, "violations": viol,
-            "notes": [f"{t}: {n}" for t in js for n in stats[t].notes]}
+            "notes": [f"{t}: {n}" for t in js for n in stats[t].notes], "ranges": ranges,
+            "shaft_speed": _shaft_speed(stats.get(contract.CRANK_TOPIC), summ.start_ns)}
+
+
+def _shaft_speed(s: TopicStats | None, start_ns: int) -> dict[str, Any] | None:
+    """The shaft speed (Hz) at the first and last crank sample, its largest value, and when it first reaches 95 %
+    of that (s from the bag's start); ``startup``: the first speed is below half of the largest."""
+    if s is None or s.speed_first is None or not math.isfinite(s.speed_max) or s.speed_max <= 0:
+        return None
+    st = np.concatenate([a for a, _ in s.speeds])
+    om = np.concatenate([b for _, b in s.speeds])
+    i = int(np.argmax(om >= 0.95 * s.speed_max))
+    return {"first_hz": s.speed_first / (2 * math.pi), "max_hz": s.speed_max / (2 * math.pi),
+            "last_hz": (s.speed_last or 0.0) / (2 * math.pi), "t_95_s": (int(st[i]) - start_ns) / 1e9,
+            "startup": s.speed_first < 0.5 * s.speed_max}
+
+
+RANGE_UNITS = {contract.PRESSURES_TOPIC: ("bar abs", 1e-5), contract.CHAMBER_PRESSURES_TOPIC: ("bar abs", 1e-5),
+               contract.PROBES_TOPIC: ("um", 1e6)}
+"""How ``bag-info`` prints the channels' ranges: unit and scale from SI, per topic (others: SI)."""
 
 
 def run(args: argparse.Namespace) -> int:
@@ -254,6 +301,17 @@ def run(args: argparse.Namespace) -> int:
         for t, d in sorted(rep["topics"].items()):
             rate = f"{d['rate_hz']:.2f}" if d["rate_hz"] else "-"
             print(f"{t:<26} {d['type']:<30} {d['count']:>8} {rate:>10}  {', '.join(d['channels'])}")
+        sp = rep["shaft_speed"]
+        if sp is not None:
+            what = " (a start-up)" if sp["startup"] else ""
+            print(f"shaft speed: {sp['first_hz']:.2f} Hz at the start, {sp['last_hz']:.2f} at the end, "
+                  f"{sp['max_hz']:.2f} at most; 95 % of that from t = {sp['t_95_s']:.3f} s{what}")
+        for t, ch in sorted(rep["ranges"].items()):
+            if t == contract.CRANK_TOPIC or not ch:
+                continue
+            unit, k = RANGE_UNITS.get(t, ("SI", 1.0))
+            print(f"{t} range [{unit}]: " + ", ".join(f"{c} {lo * k:.3g} to {hi * k:.3g}"
+                                                       for c, (lo, hi) in ch.items()))
         for n in rep["notes"]:
             print(f"note: {n}")
         if not rep["violations"]:
