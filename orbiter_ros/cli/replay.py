@@ -125,8 +125,8 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
     rows: list[dict[str, object]] = []
     rc = 0
     for i, bag in enumerate(bags):
-        print(f"[{i + 1}/{len(bags)}] {bag}", flush=True)
-        try:
+        try:  # the line too: a Ctrl-C as it is written is this bag's
+            print(f"[{i + 1}/{len(bags)}] {bag}", flush=True)
             code, s = _replay_one(args, design, bag, parent / names[i], connect, plotter)
         except OrbiterError as e:
             print(f"orbiter replay: error: {e}", file=sys.stderr, flush=True)
