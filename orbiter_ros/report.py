@@ -33,6 +33,7 @@ import math
 import os
 import signal
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, Future
@@ -809,6 +810,11 @@ def _ready() -> bool:
     return True
 
 
+PLOT_TIMEOUT_S = 120.0
+"""How long :func:`draw_plots` waits for the worker's plots (each takes ~0.5-2 s) before it kills the worker and
+draws them here: a stuck worker must not hang the replay."""
+
+
 class PlotWorker:
     """A second process (``spawn``) that draws some of a report's plots while this one draws the others: matplotlib
     is pure Python, one core per figure, and the plots are most of a short bag's replay (~2.5 s of ~3 s here).
@@ -854,6 +860,15 @@ class PlotWorker:
             self._ex = None
             return None
 
+    def abandon(self) -> None:
+        """Kill the worker now (it did not answer within :data:`PLOT_TIMEOUT_S`); later plots are drawn here."""
+        ex, self._ex = self._ex, None
+        if ex is not None:
+            procs = getattr(ex, "_processes", None) or {}  # ProcessPoolExecutor's own: pid -> Process
+            for proc in list(procs.values()):
+                proc.kill()
+            ex.shutdown(wait=False, cancel_futures=True)
+
     def close(self) -> None:
         """End the worker (waits for a plot it is drawing; the plots not started are dropped)."""
         if self._ex is not None:
@@ -872,6 +887,7 @@ def draw_plots(jobs: Sequence[tuple[str, Callable[..., Path], tuple[Any, ...]]],
     """Run the plot ``jobs`` (name, plot function, its arguments): every other one, the first included, in
     ``plotter`` if given, the rest here meanwhile (this process may still have to import matplotlib). A plot's own
     error is raised as if it were drawn here; a worker that died only moves its plots back here."""
+    from concurrent.futures import CancelledError
     from concurrent.futures.process import BrokenProcessPool
 
     away: dict[str, Future[Path]] = {}
@@ -879,11 +895,17 @@ def draw_plots(jobs: Sequence[tuple[str, Callable[..., Path], tuple[Any, ...]]],
         if plotter is not None and (f := plotter.submit(fn, *args)) is not None:
             away[name] = f
     paths = {name: fn(*args) for name, fn, args in jobs if name not in away}
+    deadline = time.monotonic() + PLOT_TIMEOUT_S
     for name, fn, args in jobs:
         if name in away:
             try:
-                paths[name] = away[name].result()
-            except BrokenProcessPool:
+                paths[name] = away[name].result(timeout=max(0.0, deadline - time.monotonic()))
+            except TimeoutError:  # stuck: it goes, and its plots are drawn here
+                if plotter is not None:
+                    plotter.abandon()
+                deadline = -math.inf
+                paths[name] = fn(*args)
+            except (BrokenProcessPool, CancelledError):  # died, or dropped when a stuck worker was killed
                 paths[name] = fn(*args)
     return {name: paths[name] for name, _, _ in jobs}
 

@@ -7,6 +7,7 @@ import dataclasses
 import json
 import math
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -406,3 +407,30 @@ def test_startup_png_drawn_for_a_start_up_only(reference_design: Design, tmp_pat
         steady.add(*ch)
     assert "startup" not in steady.write(tmp_path / "steady", run_time_s=1.0)
     assert not (tmp_path / "steady" / "startup.png").exists()
+
+
+def _hang_in_worker(parent_pid: int, path: Path) -> Path:
+    if os.getpid() != parent_pid:
+        time.sleep(600)  # the worker is stuck
+    path.write_text("drawn here")
+    return path
+
+
+@pytest.mark.timeout(180)
+def test_plot_worker_that_hangs_is_killed_and_its_plots_drawn_here(tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """A worker that does not answer within PLOT_TIMEOUT_S: killed, its plots (the one it had and the ones queued
+    behind it) drawn here; no hang, no error."""
+    import orbiter_ros.report as report
+
+    monkeypatch.setattr(report, "PLOT_TIMEOUT_S", 3.0)
+    with PlotWorker() as w:
+        f = w.submit(os.getpid)
+        assert f is not None
+        pid = f.result(timeout=60)
+        jobs = [(n, _hang_in_worker, (os.getpid(), tmp_path / n)) for n in ("a", "b", "c", "d", "e")]
+        got = draw_plots(jobs, w)
+        assert list(got) == ["a", "b", "c", "d", "e"] and all(p.read_text() == "drawn here" for p in got.values())
+        assert w.submit(os.getpid) is None
+    stat = Path(f"/proc/{pid}/stat")
+    assert not stat.exists() or stat.read_text().split(") ")[1][0] in "ZX", "the stuck worker is still alive"
