@@ -372,6 +372,46 @@ class ReportWindow:
 _WINDOW_FIELDS = ("t", "cum", "q", "tilt", "mq", "loads", "p")
 
 
+class ContactChanges:
+    """The first closing and the last opening of each column of a boolean contact stream (samples × columns), fed
+    chunk by chunk: a change across two chunks counts at the later chunk's first sample. Each is recorded as the
+    dict ``at(i)`` gives for that sample of its chunk."""
+
+    def __init__(self, columns: int) -> None:
+        self.first: NDArray[np.bool_] | None = None  # in contact at the first sample / the latest one
+        self.last: NDArray[np.bool_] | None = None
+        self.first_onset: list[dict[str, Any] | None] = [None] * columns
+        self.last_release: list[dict[str, Any] | None] = [None] * columns
+
+    def add(self, active: NDArray[np.bool_], at: Callable[[int], dict[str, Any]]) -> None:
+        if self.first is None or self.last is None:
+            self.first, self.last = active[0].copy(), active[0].copy()
+        a = np.vstack([self.last[None, :], active])
+        on, off = ~a[:-1] & a[1:], a[:-1] & ~a[1:]
+        for k in np.flatnonzero(on.any(axis=0)):
+            if self.first_onset[k] is None:
+                self.first_onset[k] = at(int(np.argmax(on[:, k])))
+        for k in np.flatnonzero(off.any(axis=0)):
+            self.last_release[k] = at(len(active) - 1 - int(np.argmax(off[::-1, k])))
+        self.last = active[-1].copy()
+
+    def column(self, k: int) -> dict[str, Any]:
+        """Column ``k``: ``in_contact_at_start``, ``in_contact_at_end`` (None before a sample), ``first_onset``,
+        ``last_release``."""
+        return {"in_contact_at_start": None if self.first is None else bool(self.first[k]),
+                "in_contact_at_end": None if self.last is None else bool(self.last[k]),
+                "first_onset": self.first_onset[k], "last_release": self.last_release[k]}
+
+    def left_for_good(self, k: int) -> dict[str, Any] | None:
+        """Column ``k``'s last opening if it is out of contact at the end, else None."""
+        return None if self.last is None or self.last[k] else self.last_release[k]
+
+
+MEASURED_CONTACT_TOL_M = 1e-6
+"""The probes put the orbiter on the crank case when their motion leaves one of its points within this gap (m):
+above the probes' noise (the bundled bags': 0.03 µm at rest), below the seat's travel (tens of µm)."""
+
+
 class ReportAccumulator:
     """Takes a run's chunks, keeps bounded state, and produces the summary and the plots.
 
@@ -426,11 +466,14 @@ class ReportAccumulator:
         self._event_count = np.zeros(len(FAMILIES), dtype=np.int64)
         self._event_peak = np.zeros(len(FAMILIES))
         self._event_time = np.zeros(len(FAMILIES))
-        # per family: in contact at the first / the latest sample, the first closing and the last opening
-        self._active_first: NDArray[np.bool_] | None = None
-        self._active_last: NDArray[np.bool_] | None = None
-        self._first_onset: list[dict[str, float | None] | None] = [None] * len(FAMILIES)
-        self._last_release: list[dict[str, float | None] | None] = [None] * len(FAMILIES)
+        # per family: in contact at the first / the latest sample, the first closing and the last opening; and
+        # the crank case by the probes (the measured motion's gaps to its points)
+        self._changes = ContactChanges(len(FAMILIES))
+        self._measured_changes = ContactChanges(1)
+        from orbiter_ros.model.constraints import build_constraints
+
+        cs = build_constraints(design)
+        self._crank_case = cs.subset(cs.family == FAMILIES.index("crank_case"))
         # the run's first samples at full resolution (startup.png), and the shaft speed's first and largest value
         self.start_samples = start_samples
         self._start: list[dict[str, Any]] = []
@@ -497,7 +540,7 @@ class ReportAccumulator:
             self._err_max = np.maximum(self._err_max, np.abs(err).max(axis=0))
 
         omega = np.asarray(state.omega_rad_s, dtype=np.float64)
-        self._contact_changes(active, t, cum, omega, z, loads)
+        self._contact_changes(active, t, cum, omega, z, loads, np.asarray(state.crank_rad, dtype=np.float64), mq)
         if self._omega_first is None:
             self._omega_first = float(omega[0])
         self._omega_max = max(self._omega_max, float(omega.max()))
@@ -542,15 +585,9 @@ class ReportAccumulator:
         self.add_events(monitor.events)
 
     def _contact_changes(self, active: NDArray[np.bool_], t: F64, cum: F64, omega: F64, z: F64,
-                         loads: LoadChunk | None) -> None:
-        """Each family's first closing and last opening, with the state at that sample (see ``contact_changes``
-        in :meth:`summary`); a change across two chunks counts at the later chunk's first sample."""
-        if self._active_first is None:
-            self._active_first = active[0].copy()
-            self._active_last = active[0].copy()
-        assert self._active_last is not None
-        a = np.vstack([self._active_last[None, :], active])
-        on, off = ~a[:-1] & a[1:], a[:-1] & ~a[1:]
+                         loads: LoadChunk | None, crank: F64, mq: F64 | None) -> None:
+        """Each family's first closing and last opening, with the state at that sample (``contact_changes`` in
+        :meth:`summary`); the same for the crank case by the probes, when recorded."""
         fz = None if loads is None else np.asarray(loads.values, dtype=np.float64)[:, LOAD_COLUMNS.index("Fz_N")]
 
         def at(i: int) -> dict[str, float | None]:
@@ -558,12 +595,20 @@ class ReportAccumulator:
                     "shaft_speed_hz": float(omega[i] / TWO_PI), "z_o_m": float(z[i]),
                     "F_z_N": None if fz is None else float(fz[i])}
 
-        for k in np.flatnonzero(on.any(axis=0)):
-            if self._first_onset[k] is None:
-                self._first_onset[k] = at(int(np.argmax(on[:, k])))
-        for k in np.flatnonzero(off.any(axis=0)):
-            self._last_release[k] = at(len(t) - 1 - int(np.argmax(off[::-1, k])))
-        self._active_last = active[-1].copy()
+        self._changes.add(active, at)
+        if mq is not None and len(self._crank_case):
+            gap = self.crank_case_gap_m(mq, crank)
+            self._measured_changes.add((gap <= MEASURED_CONTACT_TOL_M)[:, None], at)
+
+    def crank_case_gap_m(self, q: F64, crank_rad: F64) -> F64:
+        """The smallest gap (m) of the crank case's points for motions ``q`` ``(N, 3)`` at crank angles ``crank_rad``:
+        ``b − A(ψ) q`` with ``ψ = φ_ie − π/2 − θ``, as the solver's rows (:meth:`ConstraintSet.gaps_m`)."""
+        cc = self._crank_case
+        psi = self.design.wrap.phi_ie_rad - 0.5 * math.pi - np.asarray(crank_rad, dtype=np.float64)
+        cx, cy = cc.r_o_m * np.cos(psi), cc.r_o_m * np.sin(psi)
+        q = np.asarray(q, dtype=np.float64)
+        aq = cc.a0 @ q.T + cc.kappa[:, None] * (-cy[None, :] * q[:, 1] + cx[None, :] * q[:, 2])
+        return np.asarray((cc.b_m[:, None] - aq).min(axis=0))
 
     def contact_changes(self) -> dict[str, dict[str, Any]]:
         """Per family: in contact at the first and at the last sample, the first closing (``first_onset``: the
@@ -571,19 +616,21 @@ class ReportAccumulator:
         of contact after the last one in it), each with ``t_s``, ``revolution`` (unwrapped crank angle / 2π),
         ``shaft_speed_hz``, ``z_o_m`` and the axial load ``F_z_N`` at that sample, or None. A start from rest on
         the crank case lifts off at the crank case's ``last_release`` (:meth:`lift_off`)."""
-        first, last = self._active_first, self._active_last
-        return {f: {"in_contact_at_start": None if first is None else bool(first[k]),
-                    "in_contact_at_end": None if last is None else bool(last[k]),
-                    "first_onset": self._first_onset[k], "last_release": self._last_release[k]}
-                for k, f in enumerate(FAMILIES)}
+        return {f: self._changes.column(k) for k, f in enumerate(FAMILIES)}
 
     def lift_off(self) -> dict[str, float | None] | None:
         """Where the orbiter left the crank case for good (its seat at rest), if it did: the crank case's last
         opening, when it is out of contact at the end; None if it never touched it or ends on it."""
-        k = FAMILIES.index("crank_case")
-        if self._active_last is None or self._active_last[k]:
+        return self._changes.left_for_good(FAMILIES.index("crank_case"))
+
+    def measured_crank_case(self) -> dict[str, Any] | None:
+        """The crank case by the probes (a point of it within :data:`MEASURED_CONTACT_TOL_M` of the measured
+        motion), as a column of :meth:`contact_changes` plus ``lift_off`` (its last opening if it is off at the
+        end); the state in each record is the model's at that sample. None without probes."""
+        if self._measured_changes.first is None:
             return None
-        return self._last_release[k]
+        return {**self._measured_changes.column(0), "lift_off": self._measured_changes.left_for_good(0),
+                "tolerance_m": MEASURED_CONTACT_TOL_M}
 
     @staticmethod
     def _load_cols(loads: LoadChunk | None) -> F64 | None:
@@ -749,6 +796,7 @@ class ReportAccumulator:
                 for k, f in enumerate(FAMILIES)},
             "contact_changes": self.contact_changes(),
             "lift_off": self.lift_off(),
+            "measured_crank_case": self.measured_crank_case(),
             "model_vs_measured": mvm,
             "revolutions": [r.as_dict() for r in revs],
             "first_revolution": None if self._first_partial is None else self._first_partial.as_dict(),

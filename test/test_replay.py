@@ -550,6 +550,7 @@ def test_startup_lift_off_and_first_contacts_from_the_results_bag(tmp_path: Path
                 continue
             want = at(int(idx[0]))
             assert got[key] == {k: pytest.approx(v, rel=1e-9, abs=1e-12) for k, v in want.items()}, (fam, key)
+    cc_k = FAMILIES.index("crank_case")
     # a start-up: it lands on the crank case and leaves it for good at its last opening, at ~14 Hz
     lo = s["lift_off"]
     assert lo == s["contact_changes"]["crank_case"]["last_release"] and 1.0 < lo["shaft_speed_hz"] < 50.0
@@ -562,6 +563,35 @@ def test_startup_lift_off_and_first_contacts_from_the_results_bag(tmp_path: Path
     assert float(rows["startup"]["lift_off_t_s"]) == lo["t_s"]
     assert float(rows["startup"]["lift_off_shaft_speed_hz"]) == lo["shaft_speed_hz"]
     assert rows[BAG.name]["lift_off_t_s"] == ""  # steady: never on the crank case
+    # the crank case by the probes: the raw probe readings solved for (z_o, θx, θy), each sample's gaps to the crank
+    # case's points from the solver's own rows (ConstraintSet.gaps_m, one sample at a time)
+    from orbiter_ros.model.constraints import build_constraints
+    from orbiter_ros.model.design import load_design
+    from orbiter_ros.report import MEASURED_CONTACT_TOL_M
+
+    d = load_design()
+    cs = build_constraints(d)
+    cc = cs.subset(cs.family == FAMILIES.index("crank_case"))
+    th = np.array([m.position[0] for _, m in run.rig["/rig/crank"]])
+    psi = d.wrap.phi_ie_rad - math.pi / 2 - th
+    pos = run.values(outputs.STATE_TOPIC, "position")
+    # the rows reproduce the solver's smallest crank-case gap of the model's motion
+    model_gap = np.array([cc.gaps_m(pos[k, :3], psi[k]).min() for k in range(len(th))])
+    np.testing.assert_allclose(model_gap, run.channel(outputs.CONTACT_TOPIC, "position", "crank_case"),
+                               rtol=0, atol=1e-12)
+    mq = independent_measured_q(run)
+    on = np.array([cc.gaps_m(mq[k], psi[k]).min() for k in range(len(th))]) <= MEASURED_CONTACT_TOL_M
+    mcc = s["measured_crank_case"]
+    assert mcc["in_contact_at_start"] == bool(on[0]) and mcc["in_contact_at_end"] == bool(on[-1]) is False
+    i_on = int(np.flatnonzero(~on[:-1] & on[1:])[0]) + 1
+    i_off = int(np.flatnonzero(on[:-1] & ~on[1:])[-1]) + 1
+    assert mcc["first_onset"]["t_s"] == pytest.approx(t_s[i_on], abs=1e-9)
+    assert mcc["lift_off"] == mcc["last_release"] and mcc["lift_off"]["t_s"] == pytest.approx(t_s[i_off], abs=1e-9)
+    # the rig's motion is the model's with the true pressures: the probes see the same lift-off, within 2 samples
+    off_model = np.flatnonzero(active[:-1, cc_k] & ~active[1:, cc_k]) + 1
+    assert off_model.size and abs(i_off - int(off_model[-1])) <= 2, (i_off, off_model)
+    assert f"by the probes at t = {mcc['lift_off']['t_s']:.4f} s" in line
+    assert float(rows["startup"]["lift_off_measured_t_s"]) == mcc["lift_off"]["t_s"]
     # startup.png for the start-up only, and listed with the outputs
     assert (out / "startup" / "startup.png").stat().st_size > 50_000 and not (out / BAG.name / "startup.png").exists()
     listed = [ln for ln in r.stdout.splitlines() if ln.startswith("  outputs in ")]

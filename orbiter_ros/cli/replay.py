@@ -206,10 +206,15 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
             print(f"  contact {fam:10s} duty {c['duty'] * 100:5.1f} %  events {c['events']:5d}  "
                   f"peak {c['peak_force_N']:9.1f} N{first}")
     lo = s.get("lift_off")
+    mlo = (s.get("measured_crank_case") or {}).get("lift_off")
     if lo:
         fz = f", F_z {lo['F_z_N'] / 1e3:.2f} kN" if lo.get("F_z_N") is not None else ""
+        by = f"; by the probes at t = {mlo['t_s']:.4f} s ({mlo['shaft_speed_hz']:.2f} Hz)" if mlo else ""
         print(f"  lift-off: off the crank case for good at t = {lo['t_s']:.4f} s (revolution {lo['revolution']:.2f}, "
-              f"shaft {lo['shaft_speed_hz']:.2f} Hz{fz})")
+              f"shaft {lo['shaft_speed_hz']:.2f} Hz{fz}){by}")
+    elif mlo:
+        print(f"  lift-off by the probes at t = {mlo['t_s']:.4f} s ({mlo['shaft_speed_hz']:.2f} Hz); the model "
+              "does not lift off the crank case")
     mvm = s.get("model_vs_measured")
     if mvm:
         print("  model - measured RMS: " + ", ".join(
@@ -226,7 +231,7 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
 
 RUNS_COLUMNS_FIXED = ("bag", "samples", "duration_s", "max_tilt_rad", "z_o_min_m", "z_o_max_m",
                       "rms_z_o_m", "rms_theta_x_rad", "rms_theta_y_rad", "lift_off_t_s", "lift_off_shaft_speed_hz",
-                      "lift_off_F_z_N")
+                      "lift_off_F_z_N", "lift_off_measured_t_s")
 """runs.csv's first columns; then duty (0-1), events and peak_force_N of each contact family, then error."""
 
 
@@ -242,6 +247,7 @@ def runs_row(bag: Path, s: dict[str, Any]) -> dict[str, object]:
     lo = s.get("lift_off") or {}
     row["lift_off_t_s"], row["lift_off_shaft_speed_hz"], row["lift_off_F_z_N"] = (
         lo.get("t_s"), lo.get("shaft_speed_hz"), lo.get("F_z_N"))
+    row["lift_off_measured_t_s"] = ((s.get("measured_crank_case") or {}).get("lift_off") or {}).get("t_s")
     for fam, c in (s.get("contacts") or {}).items():
         row[f"duty_{fam}"], row[f"events_{fam}"], row[f"peak_force_N_{fam}"] = (c["duty"], c["events"],
                                                                                 c["peak_force_N"])
