@@ -832,7 +832,8 @@ class ReportAccumulator:
         sw = self.startup_window()
         if sw is not None and len(sw["t_s"]) >= 2:
             jobs.append(("startup", plot_startup, (sw, self.lift_off(), self.contact_changes(),
-                                                   out / PLOT_FILES["startup"])))
+                                                   out / PLOT_FILES["startup"],
+                                                   (self.measured_crank_case() or {}).get("lift_off"))))
         paths.update(draw_plots(jobs, plotter))
         return paths
 
@@ -1142,11 +1143,11 @@ def plot_revolutions(tr: dict[str, F64], design_name: str, path: str | Path,
 
 
 def plot_startup(sw: dict[str, Any], lift_off: dict[str, Any] | None, changes: dict[str, dict[str, Any]],
-                 path: str | Path) -> Path:
+                 path: str | Path, measured_lift_off: dict[str, Any] | None = None) -> Path:
     """The start of a start-up at full resolution vs time (:meth:`ReportAccumulator.startup_window`): shaft speed
     and the backchamber, suction and discharge pressures, the axial load ``F_z``, ``z_o`` and the tilt (model and
-    measured), the contact force per family; the lift-off from the crank case and each family's first closing
-    marked."""
+    measured), the contact force per family; the lift-off from the crank case (the model's; the probes' in red)
+    and each family's first closing marked."""
     plt = _pyplot()
     fig, axes = plt.subplots(5, 1, figsize=(10, 11), dpi=110, sharex=True)
     t = sw["t_s"]
@@ -1191,6 +1192,9 @@ def plot_startup(sw: dict[str, Any], lift_off: dict[str, Any] | None, changes: d
                          (lift_off["t_s"], 0.05), xycoords=("data", "axes fraction"), xytext=(4, 0),
                          textcoords="offset points", fontsize="small")
         title += f": off the crank case at {lift_off['t_s']:.3f} s ({lift_off['shaft_speed_hz']:.1f} Hz)"
+    if measured_lift_off is not None and measured_lift_off["t_s"] <= t[-1]:
+        for ax in axes[2:4]:
+            ax.axvline(measured_lift_off["t_s"], color="tab:red", ls="--", lw=0.8)
     axes[0].set_title(title + "; dotted: each family's first contact")
     for ax in axes[2:]:
         if ax.get_legend_handles_labels()[0]:
