@@ -34,14 +34,19 @@ examples:
 writes into --out:
   results/          rosbag2 (MCAP) with the node suite's output topics (/orbiter/state, ...)
   recording.rrd     Rerun recording (open with: rerun recording.rrd)
-  summary.json      frequencies, per-revolution wobble, contact duty/events/peaks, model vs measured
+  summary.json      frequencies, per-revolution wobble, contact duty/events/peaks, each family's first
+                    contact and last release, the lift-off from the crank case (model and probes),
+                    model vs measured
   pressures.png, loads.png, wobble.png   the analogues of the paper's Fig. 5, 6 and 7
   revolutions.png   per-revolution trends over the whole run: shaft speed, max tilt, z_o range,
                     contact duty (the partial first revolution, e.g. a start from rest, marked)
+  startup.png       a start-up only: its start at full resolution vs time (speed, pressures, F_z,
+                    z_o, tilt, contact forces), the lift-off and first contacts marked
 
 With several bags, each gets its own folder under --out, a bag that fails is reported and the others
 still run (exit 2 if any failed), and runs.csv compares them: one row per bag (max tilt, z_o range,
-contact duty / events / peak force per family, model-vs-measured RMS; SI units, named in the header).
+model-vs-measured RMS, lift-off, contact duty / events / peak force per family; SI units, named in the
+header).
 
 Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
