@@ -239,8 +239,8 @@ def test_two_suites_on_one_domain_never_mix(tmp_path: Path) -> None:
 
     env = {**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(10))}
     runs = [subprocess.Popen([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / bag), "--out",
-                              str(tmp_path / bag), "--no-record"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, env=env) for bag in (BAG, "startup")]
+                              str(tmp_path / bag), "--no-record", "--json"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, env=env) for bag in (BAG, "startup")]
     done = [p.communicate(timeout=300) for p in runs]
     for p, (out, err) in zip(runs, done, strict=True):
         if p.returncode == 0:
