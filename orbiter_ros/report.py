@@ -1207,6 +1207,50 @@ def plot_startup(sw: dict[str, Any], lift_off: dict[str, Any] | None, changes: d
     return Path(path)
 
 
+def plot_runs(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
+    """Several replays side by side (``runs.csv``'s rows, SI units): per bag, max tilt (mrad), the ``z_o`` range
+    (µm), the tip and thrust contact duty (%), the model-vs-measured tilt RMS (mrad, the larger of ``θx`` and
+    ``θy``) and, when a bag has one, the lift-off time (s; the probes' as a hollow marker). A bag that failed is
+    named with "(error)" and has no bars."""
+    def val(r: dict[str, Any], k: str) -> float:
+        v = r.get(k)
+        return float(v) if isinstance(v, (int, float)) else math.nan
+
+    names = [Path(str(r["bag"])).name + (" (error)" if "samples" not in r else "") for r in rows]
+    y = np.arange(len(rows))[::-1]
+    z_range = [val(r, "z_o_max_m") - val(r, "z_o_min_m") for r in rows]
+    tilt_err = [max(val(r, "rms_theta_x_rad"), val(r, "rms_theta_y_rad")) for r in rows]
+    panels: list[tuple[str, list[tuple[str, list[float], str]]]] = [
+        ("max tilt |θ| (mrad)", [("", [val(r, "max_tilt_rad") * 1e3 for r in rows], "tab:blue")]),
+        ("$z_o$ range (µm)", [("", [v * 1e6 for v in z_range], "tab:blue")]),
+        ("contact duty (%)", [("tip", [val(r, "duty_tip") * 100 for r in rows], "tab:blue"),
+                              ("thrust", [val(r, "duty_thrust") * 100 for r in rows], "tab:brown")]),
+        ("tilt error, model − measured, RMS (mrad)", [("", [v * 1e3 for v in tilt_err], "tab:red")]),
+    ]
+    lift = [val(r, "lift_off_t_s") for r in rows]
+    if np.isfinite(lift).any():
+        panels.append(("lift-off from the crank case (s)", [("model", lift, "k")]))
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels) + 2.0, 0.45 * len(rows) + 1.8), dpi=110,
+                             sharey=True)
+    for ax, (title, series) in zip(axes, panels, strict=True):
+        h = 0.8 / len(series)
+        for j, (label, v, colour) in enumerate(series):
+            ax.barh(y + 0.4 - h * (j + 0.5), v, height=h, color=colour, label=label or None)
+        if title.startswith("lift-off"):
+            ax.plot([val(r, "lift_off_measured_t_s") for r in rows], y, ls="none", marker="o", mfc="white",
+                    color="tab:red", label="probes")
+        if len(series) > 1 or title.startswith("lift-off"):  # below the axes: the bars fill them
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize="small", frameon=False)
+        ax.set_title(title, fontsize="medium")
+        ax.grid(True, axis="x", alpha=0.3)
+    axes[0].set_yticks(y, names)
+    fig.suptitle(f"{len(rows)} replays compared (runs.csv)")
+    _layout(fig)
+    _save(plt, fig, path)
+    return Path(path)
+
+
 def plot_wobble(w: ReportWindow, path: str | Path) -> Path:
     """Wobble, model and measured (paper Fig. 7): ``θx``–``θy`` trajectory (mrad), tilt (mrad), ``z_o`` (µm)."""
     plt = _pyplot()

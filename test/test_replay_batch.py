@@ -57,6 +57,15 @@ def test_several_bags_each_in_its_folder_and_compared(tmp_path: Path) -> None:
             assert float(r[f"peak_force_N_{fam}"]) == c["peak_force_N"]
     # the two bags differ (not one summary written twice): the start from rest has the larger axial range
     assert float(table[2]["z_o_min_m"]) < float(table[0]["z_o_min_m"])
+    # runs.png: the same bags side by side, a plot (not a blank page), named in the last line
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    img = np.asarray(mpimg.imread(str(out / "runs.png")))[..., :3]
+    assert img.shape[0] > 200 and img.shape[1] > 1000
+    assert np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0).shape[0] > 50
+    assert 0.01 < float((img.mean(axis=-1) < 0.6).mean()) < 0.6
+    assert f"comparison in {out / 'runs.csv'} and {out / 'runs.png'}" in p.stdout
     # the terminal table has the same max tilt, in mrad
     line = next(ln for ln in p.stdout.splitlines() if ln.startswith("steady-high-load-a "))
     assert f"{float(table[0]['max_tilt_rad']) * 1e3:.4f}" in line

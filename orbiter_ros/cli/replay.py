@@ -29,7 +29,7 @@ examples:
   orbiter replay bags/startup --out out/startup
   orbiter replay BAG --spawn              # ... and watch it in a live Rerun viewer
   orbiter replay BAG --connect rerun+http://127.0.0.1:9876/proxy
-  orbiter replay bags/*/ --out out/sweep   # several bags: out/sweep/<bag name>/ each, and out/sweep/runs.csv
+  orbiter replay bags/*/ --out out/sweep   # several bags: out/sweep/<bag name>/ each, out/sweep/runs.csv, runs.png
 
 writes into --out:
   results/          rosbag2 (MCAP) with the node suite's output topics (/orbiter/state, ...)
@@ -46,7 +46,7 @@ writes into --out:
 With several bags, each gets its own folder under --out, a bag that fails is reported and the others
 still run (exit 2 if any failed), and runs.csv compares them: one row per bag (max tilt, z_o range,
 model-vs-measured RMS, lift-off, contact duty / events / peak force per family; SI units, named in the
-header).
+header), and runs.png draws them side by side.
 
 Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
@@ -149,7 +149,12 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
     csv_path = parent / "runs.csv"
     write_runs_csv(csv_path, rows)
     print(runs_table(rows))
-    print(f"{sum('error' not in r for r in rows)} of {len(bags)} bags replayed; comparison in {csv_path}")
+    where = str(csv_path)
+    if any("samples" in r for r in rows):
+        from orbiter_ros.report import plot_runs
+
+        where += f" and {plot_runs(rows, parent / 'runs.png')}"
+    print(f"{sum('error' not in r for r in rows)} of {len(bags)} bags replayed; comparison in {where}")
     return rc
 
 
