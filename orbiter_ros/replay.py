@@ -116,7 +116,15 @@ class _Stop:
 
 
 def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
-    """Replay ``bag`` through the pipeline; returns the summary (also written to summary.json)."""
+    """Replay ``bag`` through the pipeline; returns the summary (also written to summary.json).
+
+    SIGINT/SIGTERM stop the reading at the next chunk; one that comes later (the last chunks, the closing of the
+    outputs, the plots) does not break them off either: the replay finishes writing and is marked interrupted."""
+    with _Stop() as stop:
+        return _replay(bag, design, opts, stop)
+
+
+def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict[str, Any]:
     from orbiter_ros.adapters.bag import RigBagStream
     from orbiter_ros.adapters.results import ResultsBag
     from orbiter_ros.contract import CRANK_TOPIC, probe_channels
@@ -173,133 +181,132 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
         if opts.threaded:
             work = ThreadPoolExecutor(max_workers=1, thread_name_prefix="orbiter-dynamics")
             sys.setswitchinterval(_SWITCH_INTERVAL_S)
-        with _Stop() as stop:
-            chunks = iter(_paced(stream, n_total))
-            n_read = 0
-            while True:
-                # 1. read the next chunk and hand it to the pipeline (the worker thread runs it while this
-                #    thread writes the outputs of the previous one)
-                rig = None
-                if reading:
-                    t0 = clock()
-                    try:
-                        rig = next(chunks, None)
-                    except OrbiterError as e:  # raised once the chunks read before it are written
-                        if pipe is None:
-                            raise
-                        read_error, rig = e, None
-                    tm["read_s"] += clock() - t0
-                    if rig is not None and pipe is None:
-                        t0 = clock()
-                        c_setup = time.thread_time()
-                        probes = rig.probe_names if rig.probes_m is not None else ()
-                        if probes and tuple(probes) != probe_channels(design):
-                            raise OrbiterError(f"{bag}: /rig/probes channels {', '.join(probes)} do not match the "
-                                               f"design's probes {', '.join(probe_channels(design))}")
-                        pipe = Pipeline(design, rig.pressure_names, probes, source, opts.scheme)
-                        pipe.warm_up()  # the compiled kernels load in the set-up, not in the first chunk's time
-                        if opts.results_bag:
-                            results = ResultsBag(out / "results", pipe.monitor.has_probes,
-                                                 {"producer": "orbiter replay", "source_bag": str(bag)})
-                        rr = _start_rerun(design, opts, rig.pressure_names, probes)
-                        acc = _start_report(design, opts, pipe.monitor.events.threshold_N)
-                        if bar is not None:  # its rate and time left count from here, not from the set-up (the
-                            bar.reset(total=n_total)  # sinks' start: ~1 s here, which read as "53 s left" at 3 %)
-                        tm["setup_s"] += clock() - t0
-                        cpu0 += time.thread_time() - c_setup  # the loop's CPU time without this set-up
-                    if rig is not None and opts.max_samples and n_read + len(rig) >= opts.max_samples:
-                        rig = rig.slice(0, opts.max_samples - n_read)
-                        reading = False
-                    if rig is None:
-                        reading = False
-                    else:
-                        assert pipe is not None
-                        n_read += len(rig)
-                        # checks, ingest and the solver's input here; the solver call (GIL released) on the worker
-                        t0 = clock()
-                        cut, loads, cut_error, job = _front(pipe, rig, n_read - len(rig))
-                        fut = None
-                        if job is not None:
-                            fut = (work.submit(_solve, pipe, job) if work is not None
-                                   else _run_now(_solve, pipe, job))
-                        outstanding.append((cut, loads, cut_error, job, fut))
-                        if cut_error is not None:  # nothing after the first bad sample is read
-                            reading = False
-                        tm["pipeline_main_s"] += clock() - t0
-                # 2. the oldest chunk in flight: wait for it (while reading, once IN_FLIGHT are in flight), write it
-                if not outstanding or (reading and len(outstanding) < (IN_FLIGHT if work is not None else 1)):
-                    if not outstanding:
-                        break
-                    continue
-                rig, loads, stop_error, job, fut = outstanding.popleft()
-                if fut is None:  # a chunk bad from its first sample: the chunks before it are written
-                    assert stop_error is not None
-                    raise stop_error
-                if not fut.done():
-                    # the dynamics are still busy: log part of what the Rerun and report batches gather now (work
-                    # done while waiting; at the end of the bag all of it, which would otherwise come after the
-                    # dynamics). Not logged merely because the last chunk is read: a bag shorter than
-                    # RERUN_BATCH_SAMPLES then goes out as one batch at the close, not two (Rerun's cost is per
-                    # entity and logged batch, ~28 entities at ~0.45 ms of CPU each; interleaved A/B, fastest of
-                    # 12 replays: 65.3 -> 59.6 ms on steady-high-load-b, 62.1 -> 58.0 on a, 76.9 -> 76.0 on startup).
-                    t0 = clock()
-                    if rr is not None and rr.gathered_samples >= (RERUN_IDLE_SAMPLES if reading else 1):
-                        rr.log_gathered()
-                    t1 = clock()
-                    tm["rerun_s"] += t1 - t0
-                    if acc is not None and _samples(acc_batch) >= (REPORT_IDLE_SAMPLES if reading else 1):
-                        _report_add(acc, acc_batch)
-                    tm["report_s"] += clock() - t1
+        chunks = iter(_paced(stream, n_total))
+        n_read = 0
+        while True:
+            # 1. read the next chunk and hand it to the pipeline (the worker thread runs it while this
+            #    thread writes the outputs of the previous one)
+            rig = None
+            if reading:
                 t0 = clock()
-                packed, t_pipe, c_pipe = fut.result()
-                t1 = clock()
-                tm["wait_s"] += t1 - t0
-                tm["pipeline_s"] += t_pipe
-                tm["pipeline_cpu_s"] += c_pipe
-                assert pipe is not None
-                res = pipe.back(rig, loads, pipe.dynamics.finish(job, packed), job.notes)
-                tm["pipeline_main_s"] += clock() - t1
-                notes += res.notes
-                t1 = clock()
-                if results is not None:
-                    results.write(res.loads, res.state, res.monitor)
+                try:
+                    rig = next(chunks, None)
+                except OrbiterError as e:  # raised once the chunks read before it are written
+                    if pipe is None:
+                        raise
+                    read_error, rig = e, None
+                tm["read_s"] += clock() - t0
+                if rig is not None and pipe is None:
+                    t0 = clock()
+                    c_setup = time.thread_time()
+                    probes = rig.probe_names if rig.probes_m is not None else ()
+                    if probes and tuple(probes) != probe_channels(design):
+                        raise OrbiterError(f"{bag}: /rig/probes channels {', '.join(probes)} do not match the "
+                                           f"design's probes {', '.join(probe_channels(design))}")
+                    pipe = Pipeline(design, rig.pressure_names, probes, source, opts.scheme)
+                    pipe.warm_up()  # the compiled kernels load in the set-up, not in the first chunk's time
+                    if opts.results_bag:
+                        results = ResultsBag(out / "results", pipe.monitor.has_probes,
+                                             {"producer": "orbiter replay", "source_bag": str(bag)})
+                    rr = _start_rerun(design, opts, rig.pressure_names, probes)
+                    acc = _start_report(design, opts, pipe.monitor.events.threshold_N)
+                    if bar is not None:  # its rate and time left count from here, not from the set-up (the
+                        bar.reset(total=n_total)  # sinks' start: ~1 s here, which read as "53 s left" at 3 %)
+                    tm["setup_s"] += clock() - t0
+                    cpu0 += time.thread_time() - c_setup  # the loop's CPU time without this set-up
+                if rig is not None and opts.max_samples and n_read + len(rig) >= opts.max_samples:
+                    rig = rig.slice(0, opts.max_samples - n_read)
+                    reading = False
+                if rig is None:
+                    reading = False
+                else:
+                    assert pipe is not None
+                    n_read += len(rig)
+                    # checks, ingest and the solver's input here; the solver call (GIL released) on the worker
+                    t0 = clock()
+                    cut, loads, cut_error, job = _front(pipe, rig, n_read - len(rig))
+                    fut = None
+                    if job is not None:
+                        fut = (work.submit(_solve, pipe, job) if work is not None
+                               else _run_now(_solve, pipe, job))
+                    outstanding.append((cut, loads, cut_error, job, fut))
+                    if cut_error is not None:  # nothing after the first bad sample is read
+                        reading = False
+                    tm["pipeline_main_s"] += clock() - t0
+            # 2. the oldest chunk in flight: wait for it (while reading, once IN_FLIGHT are in flight), write it
+            if not outstanding or (reading and len(outstanding) < (IN_FLIGHT if work is not None else 1)):
+                if not outstanding:
+                    break
+                continue
+            rig, loads, stop_error, job, fut = outstanding.popleft()
+            if fut is None:  # a chunk bad from its first sample: the chunks before it are written
+                assert stop_error is not None
+                raise stop_error
+            if not fut.done():
+                # the dynamics are still busy: log part of what the Rerun and report batches gather now (work
+                # done while waiting; at the end of the bag all of it, which would otherwise come after the
+                # dynamics). Not logged merely because the last chunk is read: a bag shorter than
+                # RERUN_BATCH_SAMPLES then goes out as one batch at the close, not two (Rerun's cost is per
+                # entity and logged batch, ~28 entities at ~0.45 ms of CPU each; interleaved A/B, fastest of
+                # 12 replays: 65.3 -> 59.6 ms on steady-high-load-b, 62.1 -> 58.0 on a, 76.9 -> 76.0 on startup).
                 t0 = clock()
-                tm["results_bag_s"] += t0 - t1
-                if rr is not None:
-                    rr.log_chunk(res.rig, res.loads, res.state, res.monitor)
+                if rr is not None and rr.gathered_samples >= (RERUN_IDLE_SAMPLES if reading else 1):
+                    rr.log_gathered()
                 t1 = clock()
                 tm["rerun_s"] += t1 - t0
-                if acc is not None:
-                    acc_batch.append(res)
-                    if _samples(acc_batch) >= REPORT_BATCH_SAMPLES:
-                        _report_add(acc, acc_batch)
-                tm["report_s"] += clock() - t1
-                if opts.on_chunk is not None:
-                    opts.on_chunk(res)
-                n_done += len(res.rig)
-                last_stamp, last_t = int(res.rig.stamp_ns[-1]), float(res.rig.t_s[-1])
-                if bar is not None:
-                    bar.update(len(res.rig))
-                if stop_error is not None:  # the chunks after it (in flight) are dropped
-                    raise stop_error
-                if stop.signal and reading:  # stop reading; the chunks in flight are written
-                    stopped = stop.signal
-                    reading = False
-            if read_error is not None:
-                raise read_error
-            if pipe is not None:
-                if acc is not None:
-                    t0 = clock()
+                if acc is not None and _samples(acc_batch) >= (REPORT_IDLE_SAMPLES if reading else 1):
                     _report_add(acc, acc_batch)
-                    tm["report_s"] += clock() - t0
-                tail = pipe.finish()
-                if tail:
-                    if results is not None and last_stamp is not None:
-                        results.write_events(last_stamp, tail)
-                    if rr is not None:
-                        rr.log_events(tail)
-                    if acc is not None:
-                        acc.add_events(tail)
+                tm["report_s"] += clock() - t1
+            t0 = clock()
+            packed, t_pipe, c_pipe = fut.result()
+            t1 = clock()
+            tm["wait_s"] += t1 - t0
+            tm["pipeline_s"] += t_pipe
+            tm["pipeline_cpu_s"] += c_pipe
+            assert pipe is not None
+            res = pipe.back(rig, loads, pipe.dynamics.finish(job, packed), job.notes)
+            tm["pipeline_main_s"] += clock() - t1
+            notes += res.notes
+            t1 = clock()
+            if results is not None:
+                results.write(res.loads, res.state, res.monitor)
+            t0 = clock()
+            tm["results_bag_s"] += t0 - t1
+            if rr is not None:
+                rr.log_chunk(res.rig, res.loads, res.state, res.monitor)
+            t1 = clock()
+            tm["rerun_s"] += t1 - t0
+            if acc is not None:
+                acc_batch.append(res)
+                if _samples(acc_batch) >= REPORT_BATCH_SAMPLES:
+                    _report_add(acc, acc_batch)
+            tm["report_s"] += clock() - t1
+            if opts.on_chunk is not None:
+                opts.on_chunk(res)
+            n_done += len(res.rig)
+            last_stamp, last_t = int(res.rig.stamp_ns[-1]), float(res.rig.t_s[-1])
+            if bar is not None:
+                bar.update(len(res.rig))
+            if stop_error is not None:  # the chunks after it (in flight) are dropped
+                raise stop_error
+            if stop.signal and reading:  # stop reading; the chunks in flight are written
+                stopped = stop.signal
+                reading = False
+        if read_error is not None:
+            raise read_error
+        if pipe is not None:
+            if acc is not None:
+                t0 = clock()
+                _report_add(acc, acc_batch)
+                tm["report_s"] += clock() - t0
+            tail = pipe.finish()
+            if tail:
+                if results is not None and last_stamp is not None:
+                    results.write_events(last_stamp, tail)
+                if rr is not None:
+                    rr.log_events(tail)
+                if acc is not None:
+                    acc.add_events(tail)
     except OrbiterError as e:  # bad input mid-bag: say where it stopped; the outputs so far are closed below
         e.args = (f"{e}; stopped after {n_done}" + (f" of {n_total}" if n_total else "") + " samples" + (
             f" (last processed: stamp {last_stamp} ns, t = {last_t:.6f} s); the results bag and recording in "
@@ -361,6 +368,8 @@ def replay(bag: Path, design: Design, opts: ReplayOptions) -> dict[str, Any]:
     stream_s = t_loop - (tm["setup_s"] - setup0)  # the loop's wall-clock time, less the set-up at its first chunk
     summary["timings"] = {"stream_s": stream_s, **tm, "total_s": wall}
     summary["stream_realtime_factor"] = duration / stream_s if stream_s > 0 else None
+    if stop.signal and not summary["interrupted"]:  # after the last chunk was read: every sample is in
+        summary["interrupted"], summary["stopped_by"] = True, stop.signal
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return summary
 

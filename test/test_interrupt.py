@@ -195,3 +195,39 @@ def test_ctrl_c_while_the_command_imports_is_held(monkeypatch: pytest.MonkeyPatc
     assert done == [True]
     assert capsys.readouterr().err == "orbiter: interrupted\n"
     assert signal.getsignal(signal.SIGINT) is before
+
+
+@pytest.mark.parametrize("where", ["closing", "plots"])
+def test_signal_after_the_last_chunk_finishes_the_outputs(where: str, tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """SIGINT while the outputs close, or while the plots are drawn (after the last chunk was read): no
+    KeyboardInterrupt through the closing (the results bag would lose its summary), every output complete and
+    readable, the run marked interrupted by SIGINT with all its samples (a batch then stops after this bag).
+    Before: the closing and the plots ran with Python's own handler (a KeyboardInterrupt), and a signal during
+    the last chunks was swallowed (exit 0)."""
+    import os
+
+    import orbiter_ros.replay as rp
+    import orbiter_ros.report as report
+    from orbiter_ros.cli._common import bundled_bags_dir
+    from orbiter_ros.model.design import load_design
+
+    target, name = (rp, "_close_sinks") if where == "closing" else (report, "draw_plots")
+    real = getattr(target, name)
+
+    def interrupted(*a: Any, **k: Any) -> Any:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.1)  # the handler runs: a KeyboardInterrupt here without the replay's
+        return real(*a, **k)
+
+    monkeypatch.setattr(target, name, interrupted)
+    out = tmp_path / "out"
+    before = signal.getsignal(signal.SIGINT)
+    s = rp.replay(bundled_bags_dir() / "steady-high-load-a", load_design(), ReplayOptions(
+        out_dir=out, progress=False, max_samples=600))
+    assert s["interrupted"] and s["stopped_by"] == "SIGINT" and s["samples"] == 600
+    assert json.loads((out / "summary.json").read_text())["interrupted"] is True
+    msgs = read_results(out / "results")
+    assert len(msgs[outputs.STATE_TOPIC]) == 600  # the bag closed: its summary and index are there
+    assert rrd_times(out / "recording.rrd").size and (out / "wobble.png").stat().st_size > 10_000
+    assert signal.getsignal(signal.SIGINT) is before  # the replay's handler is gone again

@@ -433,4 +433,14 @@ def test_plot_worker_that_hangs_is_killed_and_its_plots_drawn_here(tmp_path: Pat
         assert list(got) == ["a", "b", "c", "d", "e"] and all(p.read_text() == "drawn here" for p in got.values())
         assert w.submit(os.getpid) is None
     stat = Path(f"/proc/{pid}/stat")
-    assert not stat.exists() or stat.read_text().split(") ")[1][0] in "ZX", "the stuck worker is still alive"
+
+    def gone() -> bool:  # exited, or a zombie (SIGKILL takes effect when the process next runs)
+        try:
+            return stat.read_text().split(") ")[1][0] in "ZX"
+        except (FileNotFoundError, ProcessLookupError):
+            return True
+
+    t_end = time.monotonic() + 30
+    while not gone() and time.monotonic() < t_end:
+        time.sleep(0.05)
+    assert gone(), "the stuck worker is still alive"
