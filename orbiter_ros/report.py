@@ -17,7 +17,13 @@ Outputs (paper §4, Fig. 5–7 analogues), written by :meth:`ReportAccumulator.w
   model and measured, contact duty per family; the partial first and last revolutions marked): a start-up
   transient at a glance (:class:`RevolutionTrend`, bounded: consecutive revolutions fold into one point once a
   run outgrows it);
-- ``summary.json``: :meth:`ReportAccumulator.summary`.
+- ``startup.png``: a start-up only, its start at full resolution vs time, the lift-off from the crank case and each
+  family's first contact marked (:meth:`ReportAccumulator.startup_window`, bounded to its first samples);
+- ``summary.json``: :meth:`ReportAccumulator.summary`, with each family's first closing and last opening and the
+  lift-off, the model's and the probes' (:meth:`ReportAccumulator.contact_changes`).
+
+Several replays side by side: :func:`plot_runs` (``runs.png`` of ``orbiter replay BAG BAG ...``). The plots can be
+drawn half in a second process (:class:`PlotWorker`), to the same bytes.
 
 Revolutions are counted on the *unwrapped* crank angle (:class:`CrankCounter`): revolution ``n``
 holds the samples with ``2πn <= θ_cum < 2π(n+1)``, so revolutions start at crank angle 0. The first
