@@ -182,10 +182,10 @@ def test_ctrl_c_while_the_command_imports_is_held(monkeypatch: pytest.MonkeyPatc
 
     real, done = cli.build_parser, []
 
-    def interrupted_mid_import() -> Any:
+    def interrupted_mid_import(argv: Any = None) -> Any:
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(0.2)  # the handler runs meanwhile: a KeyboardInterrupt here if it were not held
-        parser = real()
+        parser = real(argv)
         done.append(True)
         return parser
 

@@ -19,19 +19,26 @@ from collections.abc import Sequence
 from orbiter_ros import __version__
 from orbiter_ros.errors import OrbiterError
 
-# Order here is the order in `orbiter --help`.
-SUBCOMMANDS = (
-    "modes",
-    "geometry",
-    "loads",
-    "simulate",
-    "rig_sim",
-    "bag_info",
-    "recover",
-    "replay",
-    "suite",
-    "compile",
+# (module, one-line help), in the order of `orbiter --help`. The command is the module's name with '-' for '_'
+# (the '_' spelling is an alias). The help lines live here so that `orbiter --help` imports no subcommand.
+SUBCOMMANDS: tuple[tuple[str, str], ...] = (
+    ("modes", "natural frequencies (Hz) and mass-normalised mode shapes of a design"),
+    ("geometry", "scroll chambers (area, centroid, volume) over a revolution; wrap plot"),
+    ("loads", "forcing functions Fz, Mx, My about O_o (and Fr, Ft, Mz) from chamber or transducer pressures"),
+    ("simulate", "orbiter forced response with contacts from one revolution of loads"),
+    ("rig_sim", "simulate the test rig and write a synthetic rig bag"),
+    ("bag_info", "summarise a rig bag and check it against the topic contract"),
+    ("recover", "copy the complete part of an MCAP recording cut short into a new bag"),
+    ("replay", "replay a rig bag through the model offline (results bag, Rerun recording, report)"),
+    ("suite", "run the ROS 2 node suite (ingest, dynamics, monitor, bag replay) on a bag"),
+    ("compile", "compile the model's numba kernels now (first run after an install: ~1.5 min)"),
 )
+
+
+def command_help(module: str) -> str:
+    """The one-line help of subcommand ``module`` (``orbiter --help``'s list), for its ``add_parser(help=...)``."""
+    return dict(SUBCOMMANDS)[module]
+
 
 EPILOG = """\
 typical session:
@@ -46,8 +53,21 @@ and bar (named in its entity paths, e.g. model/wobble/z_o_um). Frames and sign c
 """
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every available subcommand registered."""
+def command_module(argv: Sequence[str]) -> str:
+    """The subcommand module that ``argv`` (without the program name) runs: ``""`` for none (``--help``, ``--version``).
+
+    The top-level options take no value, so the first argument that is not an option names the command.
+    """
+    word = next((a for a in argv if not a.startswith("-")), "")
+    return word.replace("-", "_")
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The top-level parser; with ``argv``, only the subcommand it runs is imported and registered in full.
+
+    The other subcommands are listed by name and one-line help (``orbiter --help`` imports none of them: ~0.1 s
+    instead of ~1 s of numpy and numba). With no ``argv`` every subcommand is registered.
+    """
     parser = argparse.ArgumentParser(
         prog="orbiter",
         description="Scroll-compressor orbiter axial dynamics: replay rig data through the model "
@@ -57,26 +77,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"orbiter_ros {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
-        try:
-            mod = importlib.import_module(f"orbiter_ros.cli.{name}")
-        except ModuleNotFoundError as e:
-            if e.name == f"orbiter_ros.cli.{name}":
-                continue  # not built yet
-            raise
-        mod.register(sub)
+    want = None if argv is None else command_module(argv)
+    for name, summary in SUBCOMMANDS:
+        if want is None or want == name:
+            importlib.import_module(f"orbiter_ros.cli.{name}").register(sub)
+        else:
+            dashed = name.replace("_", "-")
+            sub.add_parser(dashed, aliases=[name] if dashed != name else [], help=summary, add_help=False)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``orbiter`` command; returns the process exit code."""
-    # build_parser imports numpy and numba (~1 s). A Ctrl-C inside a C extension's import can come out as an
-    # ImportError or kill the process, so it is held until the imports are done: then "interrupted", exit 130
+    # build_parser imports the subcommand's module, and with it numpy and numba (~1 s). A Ctrl-C inside a C
+    # extension's import can come out as an ImportError or kill the process, so it is held until the imports are
+    # done: then "interrupted", exit 130
+    argv = sys.argv[1:] if argv is None else list(argv)
     held: list[int] = []
     main_thread = threading.current_thread() is threading.main_thread()
     prev = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum)) if main_thread else None
     try:
-        parser = build_parser()
+        parser = build_parser(argv)
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, prev)

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from orbiter_ros import contract
+from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import add_config_arg
 from orbiter_ros.errors import InputDataError
 
@@ -33,7 +34,7 @@ reported as one line, never a traceback.
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "bag-info", aliases=["bag_info"], help="summarise a rig bag and check it against the topic contract",
+        "bag-info", aliases=["bag_info"], help=command_help("bag_info"),
         description="Print a rosbag2 bag's topics, types, message counts, rates and duration, and check it "
         "against the rig topic contract (README 'Rig topic contract').",
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import add_config_arg
 
 EPILOG = """\
@@ -24,7 +25,7 @@ examples:
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "compile", help="compile the model's numba kernels now (first run after an install: ~1.5 min)",
+        "compile", help=command_help("compile"),
         description="Load every compiled kernel the replay and the node suite use, compiling any that numba's "
         "cache does not hold (or holds for older code), and list them with where they came from.",
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import add_config_arg, output_file
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design, load_design
@@ -18,7 +19,7 @@ CSV_HEADER = ("crank_rad,chamber,area_m2,centroid_x_m,centroid_y_m,volume_m3,dvo
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "geometry", help="scroll chambers (area, centroid, volume) over a revolution; wrap plot",
+        "geometry", help=command_help("geometry"),
         description="Involute scroll geometry (Bell et al. 2014 convention): prints the design summary "
         "(thickness, orbiting radius, compression pairs, discharge angle, displacement, built-in volume "
         "ratio) and writes one CSV row per (crank angle, chamber present) in the fixed-scroll frame "

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import add_config_arg, compiles, output_file
 from orbiter_ros.errors import InputDataError, not_text
 from orbiter_ros.model.design import Design, load_design
@@ -20,7 +21,7 @@ MAIN_COLUMNS = ("Fz_N", "Mx_Nm", "My_Nm", "Fr_N", "Ft_N", "Mz_Nm")
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "loads", help="forcing functions Fz, Mx, My about O_o (and Fr, Ft, Mz) from chamber or transducer pressures",
+        "loads", help=command_help("loads"),
         description="Gas loads on the orbiting scroll (docs/model.md). Input CSV columns: crank_rad, "
         "p_backchamber_pa and either p_<chamber>_pa (chambers: s1, s2, c1.k, c2.k, dd, ddd, d1, d2, sa; "
         "missing side-2 columns are taken from side 1) or p_<transducer>_pa (transducer names and positions "

@@ -6,6 +6,7 @@ import argparse
 import json
 from typing import Any
 
+from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import add_config_arg
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.model.eom import COORDINATES, Modes, modes
@@ -13,7 +14,7 @@ from orbiter_ros.model.eom import COORDINATES, Modes, modes
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "modes", help="natural frequencies (Hz) and mass-normalised mode shapes of a design",
+        "modes", help=command_help("modes"),
         description="Undamped natural frequencies of the orbiter on its backchamber seals, from "
         "K phi = omega^2 M phi (paper eq. 7, corrected), with mass-normalised mode shapes in the "
         "coordinates (z_o [m], theta_x [rad], theta_y [rad]) and modal damping ratios.",

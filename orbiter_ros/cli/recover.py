@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from orbiter_ros.cli import command_help
+
 EPILOG = """\
 examples:
   orbiter recover rig_run_0412/ rig_run_0412_recovered     # a bag folder whose recording was cut short
@@ -25,7 +27,7 @@ the readable part ends; exit 2 when not one message is whole. The last sample ma
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "recover", help="copy the complete part of an MCAP recording cut short into a new bag",
+        "recover", help=command_help("recover"),
         description="Read an MCAP recording that was cut short (no summary or footer: the recorder was killed) "
         "record by record, and write every complete message to a new rosbag2 bag that replay and bag-info read.",
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)

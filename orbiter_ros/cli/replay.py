@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import (
     DEFAULT_BAG,
     add_config_arg,
@@ -54,7 +55,7 @@ Ctrl-C stops at the next chunk; everything written so far stays readable.
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "replay", help="replay a rig bag through the model offline (results bag, Rerun recording, report)",
+        "replay", help=command_help("replay"),
         description="Run the pipeline (pressure ingest -> constrained Newmark dynamics -> monitor) over a rig "
         "bag in one process, without DDS; the same numbers as the ROS node suite.",
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)

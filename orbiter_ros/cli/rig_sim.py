@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from orbiter_ros import __version__, contract
+from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import add_config_arg, compiles, output_dir
 from orbiter_ros.errors import InputDataError
 
@@ -38,7 +39,7 @@ Scenarios and every rig effect: config/scenarios.yaml, docs/rig.md.
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "rig-sim", aliases=["rig_sim"], help="simulate the test rig and write a synthetic rig bag",
+        "rig-sim", aliases=["rig_sim"], help=command_help("rig_sim"),
         description="Simulate the instrumented test rig (quasi-static compression over the scroll geometry, "
         "CoolProp saturation states, backchamber feed, the orbiter model integrated with a fine step, "
         "transducer and probe effects) and write a rosbag2 bag following the rig topic contract.",

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import add_config_arg, compiles, output_file
 from orbiter_ros.errors import InputDataError, not_text
 from orbiter_ros.model.constraints import FAMILIES
@@ -22,7 +23,7 @@ OUT_COLUMNS = ("t_s", "crank_rad", "z_m", "theta_x_rad", "theta_y_rad", "z_dot_m
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "simulate", help="orbiter forced response with contacts from one revolution of loads",
+        "simulate", help=command_help("simulate"),
         description="Integrate the orbiter's axial motion (z_o [m], theta_x, theta_y [rad]) with the eight "
         "contact families (constrained Newmark, paper eq. 17) under a one-revolution load table repeated "
         "periodically at the design shaft speed. Loads CSV columns: crank_rad, Fz_N, Mx_Nm, My_Nm (about "

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import (
     add_config_arg,
     compiles,
@@ -50,7 +51,7 @@ def summary_lines(s: dict[str, Any], out: Path, args: argparse.Namespace) -> str
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "suite", help="run the ROS 2 node suite (ingest, dynamics, monitor, bag replay) on a bag",
+        "suite", help=command_help("suite"),
         description="Start pressure_ingest, dynamics and monitor as separate ROS 2 processes, play BAG into "
         "them with bag_replay (lossless flow control), record the outputs to OUT/results (MCAP) and print the "
         "replay summary (real-time factor, messages lost, latency crank sample -> state). Node logs: OUT/logs.",
