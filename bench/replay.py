@@ -25,6 +25,10 @@ What is timed (wall clock, ``time.perf_counter``; ``summary["timings"]`` of orbi
   bag cannot spread: the pipeline's start and drain, closing the results bag and the ``.rrd``, Rerun's
   per-entity cost of a logged batch).
 
+``replay_dynamics_bound_realtime_factor``: the slowest bag's data duration over its dynamics thread's CPU time,
+the ceiling of the loop on this machine if everything else were free and perfectly overlapped (the solver's
+calls are serial in time).
+
 The results-bag write path is measured on its own (the pipeline outputs of the first bag written
 with rosbags' per-message ``Writer.write`` and with the block writer), before/after.
 
@@ -227,6 +231,9 @@ def main() -> int:
               "unaffected by waiting or by other work on the machine):")
         print(f"replay_thread_cpu_us_per_sample: {stm['stream_cpu_s'] / sn * 1e6:.1f}")
         print(f"dynamics_thread_cpu_us_per_sample: {stm['pipeline_cpu_s'] / sn * 1e6:.1f}")
+        print("the most the loop could reach on this machine with everything else free and overlapped: the slowest "
+              "bag's data duration / its dynamics thread's CPU time (the solver calls are serial in time):")
+        print(f"replay_dynamics_bound_realtime_factor: {slow[1]['duration_s'] / stm['pipeline_cpu_s']:.2f}")
         print(f"replay_peak_rss_mb: {rss_mb():.0f}")
         print("target: replay_realtime_factor >= 50 (SPEC §6)")
     finally:
