@@ -341,7 +341,8 @@ def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict
         raise OrbiterError(f"{bag}: no samples to replay")
     duration = last_t + 1.0 / _rate(n_done, last_t)
     summary: dict[str, Any] = {
-        "bag": str(bag), "design": design.name, "samples": n_done, "samples_in_bag": n_total,
+        "bag": str(bag), "design": design.name, "design_file": design.source,
+        "design_overrides": list(design.overrides), "samples": n_done, "samples_in_bag": n_total,
         "duration_s": duration, "run_time_s": wall, "realtime_factor": duration / wall if wall > 0 else None,
         "interrupted": stopped is not None, "stopped_by": stopped,
         "last_sample_stamp_ns": last_stamp, "last_sample_t_s": last_t,

@@ -254,6 +254,7 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
         tail = (out_dir / "logs" / "bag_replay.log").read_text(errors="replace")[-2000:]
         raise OrbiterError(f"bag_replay failed (exit {rp.returncode}); log tail:\n{tail}")
     summary: dict[str, Any] = json.loads(summary_file.read_text())
+    summary["design_file"] = design_file or "(the bundled reference design)"
     summary["node_cpu"] = node_stats(suite)
     summary["nodes_alive_at_end"] = alive_before_stop
     summary["node_exit_codes"] = codes

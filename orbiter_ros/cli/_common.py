@@ -7,19 +7,34 @@ import functools
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.paths import check_folder, check_output_file
+
+if TYPE_CHECKING:
+    from orbiter_ros.model.design import Design
 
 DEFAULT_BAG = "steady-high-load-a"
 """The bundled bag replayed when none is given."""
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
-    """``--config FILE``: a design YAML; default the bundled reference design."""
+    """``--config FILE``: a design YAML, default the bundled reference design; ``--set FIELD=VALUE`` overrides."""
     p.add_argument("--config", metavar="FILE", default=None,
                    help="design file (YAML, SI units); default: the bundled reference design "
                    "config/reference_compressor.yaml")
+    p.add_argument("--set", metavar="FIELD=VALUE", action="append", default=[], dest="overrides",
+                   help="override one field of the design, SI units, checked as in the file (repeatable): "
+                   "e.g. --set contacts.crank_case.clearance_m=40e-6 --set seals[0].stiffness_N_per_m2=8e6 "
+                   "(FIELD: the dotted path the design's error messages name)")
+
+
+def design_of(args: argparse.Namespace) -> Design:
+    """The design of ``--config`` with the ``--set`` overrides applied (raises DesignError naming the field)."""
+    from orbiter_ros.model.design import load_design
+
+    return load_design(args.config, args.overrides)
 
 
 def bundled_bags_dir() -> Path:

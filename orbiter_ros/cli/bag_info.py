@@ -14,7 +14,7 @@ import numpy as np
 
 from orbiter_ros import contract
 from orbiter_ros.cli import command_help
-from orbiter_ros.cli._common import add_config_arg
+from orbiter_ros.cli._common import add_config_arg, design_of
 from orbiter_ros.errors import InputDataError
 
 EPILOG = """\
@@ -287,9 +287,8 @@ RANGE_UNITS = {contract.PRESSURES_TOPIC: ("bar abs", 1e-5), contract.CHAMBER_PRE
 
 
 def run(args: argparse.Namespace) -> int:
-    from orbiter_ros.model.design import load_design
 
-    design = load_design(args.config)
+    design = design_of(args)
     rep = check_bag(args.bag, design)
     if args.json:
         print(json.dumps(rep, indent=2))

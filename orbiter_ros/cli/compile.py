@@ -6,7 +6,7 @@ import argparse
 import time
 
 from orbiter_ros.cli import command_help
-from orbiter_ros.cli._common import add_config_arg
+from orbiter_ros.cli._common import add_config_arg, design_of
 
 EPILOG = """\
 The first run after an install or a code change compiles the model's numba kernels: about 1.5 min on
@@ -35,9 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 def run(args: argparse.Namespace) -> int:
     from orbiter_ros.kernels import compile_notice, kernel_stats, load_all, say_on_stderr
-    from orbiter_ros.model.design import load_design
 
-    design = load_design(args.config)
+    design = design_of(args)
     t0 = time.perf_counter()
     with compile_notice(say_on_stderr) as notice:
         load_all(design)

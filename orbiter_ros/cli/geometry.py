@@ -8,9 +8,9 @@ import math
 import numpy as np
 
 from orbiter_ros.cli import command_help
-from orbiter_ros.cli._common import add_config_arg, output_file
+from orbiter_ros.cli._common import add_config_arg, design_of, output_file
 from orbiter_ros.errors import InputDataError
-from orbiter_ros.model.design import Design, load_design
+from orbiter_ros.model.design import Design
 from orbiter_ros.model.geometry import ScrollGeometry, geometry_of
 
 CSV_HEADER = ("crank_rad,chamber,area_m2,centroid_x_m,centroid_y_m,volume_m3,dvolume_dcrank_m3_per_rad,"
@@ -39,7 +39,7 @@ def summary(d: Design, g: ScrollGeometry) -> list[str]:
     """Design summary lines (SI units, with cm^3 and degrees for reading)."""
     w = d.wrap
     return [
-        f"design: {d.name}  ({d.source})",
+        f"design: {d.name}  ({d.source}){d.with_overrides}",
         f"wrap: r_b = {w.r_b_m * 1e3:.4g} mm, t = {w.thickness_m * 1e3:.4g} mm, r_o = {w.r_o_m * 1e3:.4g} mm, "
         f"h = {w.height_m * 1e3:.4g} mm; phi_i0 = {w.phi_i0_rad:g}, phi_is = {w.phi_is_rad:g}, "
         f"phi_ie = {w.phi_ie_rad:g}, phi_o0 = {w.phi_o0_rad:g}, phi_os = {w.phi_os_rad:g} rad",
@@ -87,7 +87,7 @@ def plot_wraps(d: Design, g: ScrollGeometry, path: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    d = load_design(args.config)
+    d = design_of(args)
     g = geometry_of(d)
     if not (math.isfinite(args.step_deg) and 0 < args.step_deg <= 90):
         raise InputDataError(f"--step-deg must be in (0, 90] deg, got {args.step_deg}")

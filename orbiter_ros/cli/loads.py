@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 
 from orbiter_ros.cli import command_help
-from orbiter_ros.cli._common import add_config_arg, compiles, output_file
+from orbiter_ros.cli._common import add_config_arg, compiles, design_of, output_file
 from orbiter_ros.errors import InputDataError, not_text
-from orbiter_ros.model.design import Design, load_design
+from orbiter_ros.model.design import Design
 from orbiter_ros.model.loads import COLUMNS, CONTRIBUTIONS, LoadModel, LoadSet, synthetic_chamber_pressures
 
 MAIN_COLUMNS = ("Fz_N", "Mx_Nm", "My_Nm", "Fr_N", "Ft_N", "Mz_Nm")
@@ -194,7 +194,7 @@ def plot_loads(ls: LoadSet, title: str, path: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    d = load_design(args.config)
+    d = design_of(args)
     if bool(args.pressures) == bool(args.synthetic):
         raise InputDataError("give exactly one of --pressures FILE or --synthetic")
     out_csv, plot = output_file(args.out, "--out"), output_file(args.plot, "--plot", ".png")
@@ -211,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
     lm = LoadModel(d)
     ls = loads_from_columns(lm, cols, src)
     t = ls.total
-    print(f"design: {d.name}; {ls.crank_rad.size} samples from {src}")
+    print(f"design: {d.name}{d.with_overrides}; {ls.crank_rad.size} samples from {src}")
     for c in MAIN_COLUMNS:
         v = getattr(t, c)
         print(f"  {c:6s} mean {np.mean(v):12.5g}  min {np.min(v):12.5g}  max {np.max(v):12.5g}")

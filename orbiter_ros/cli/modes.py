@@ -7,8 +7,8 @@ import json
 from typing import Any
 
 from orbiter_ros.cli import command_help
-from orbiter_ros.cli._common import add_config_arg
-from orbiter_ros.model.design import Design, load_design
+from orbiter_ros.cli._common import add_config_arg, design_of
+from orbiter_ros.model.design import Design
 from orbiter_ros.model.eom import COORDINATES, Modes, modes
 
 
@@ -31,6 +31,7 @@ def modes_report(d: Design, md: Modes) -> dict[str, Any]:
     mp = d.mass
     return {
         "design": d.name,
+        "design_overrides": list(d.overrides),
         "coordinates": list(COORDINATES),
         "frequencies_hz": md.frequencies_hz.tolist(),
         "mode_shapes": md.mode_shapes.tolist(),
@@ -48,13 +49,13 @@ def modes_report(d: Design, md: Modes) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    d = load_design(args.config)
+    d = design_of(args)
     md = modes(d)
     if args.json:
         print(json.dumps(modes_report(d, md), indent=2))
         return 0
     mp = d.mass
-    print(f"design: {d.name}  ({d.source})")
+    print(f"design: {d.name}  ({d.source}){d.with_overrides}")
     print(f"orbiter: m = {mp.m_kg:.4f} kg, CG = ({mp.e_cx_m * 1e3:.3f}, {mp.e_cy_m * 1e3:.3f}, "
           f"{mp.e_cz_m * 1e3:.3f}) mm, I_xx = {mp.I_xx_kgm2:.4e}, I_yy = {mp.I_yy_kgm2:.4e}, "
           f"I_xy = {mp.I_xy_kgm2:.4e} kg m^2 (about O_o; {mp.source})")

@@ -15,6 +15,7 @@ from orbiter_ros.cli._common import (
     add_config_arg,
     compiles,
     default_bag,
+    design_of,
     live_viewer_url,
     output_dir,
 )
@@ -31,6 +32,7 @@ examples:
   orbiter replay BAG --spawn              # ... and watch it in a live Rerun viewer
   orbiter replay BAG --connect rerun+http://127.0.0.1:9876/proxy
   orbiter replay bags/*/ --out out/sweep   # several bags: out/sweep/<bag name>/ each, out/sweep/runs.csv, runs.png
+  orbiter replay bags/startup --set contacts.crank_case.clearance_m=40e-6 --out out/cc40   # another design
 
 writes into --out:
   results/          rosbag2 (MCAP) with the node suite's output topics (/orbiter/state, ...)
@@ -97,7 +99,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
     from orbiter_ros.adapters.bag import not_a_bag
-    from orbiter_ros.model.design import load_design
 
     if args.max_samples < 0:
         raise OrbiterError(f"--max-samples must be >= 0 (0 = the whole bag), got {args.max_samples}")
@@ -107,7 +108,7 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
         from orbiter_ros.adapters.rerun_log import check_viewer_url
 
         check_viewer_url(args.connect)  # before any work
-    design = load_design(args.config)
+    design = design_of(args)
     bags = [Path(b) for b in args.bag] if args.bag else [default_bag()]
     if len(bags) == 1:
         out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bags[0].name, "--out")
@@ -199,6 +200,8 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
     status = f"INTERRUPTED by {s['stopped_by']} after" if s["interrupted"] else "replayed"
     print(f"{status} {s['samples']} samples ({s['duration_s']:.3f} s of rig data) of {bag} in "
           f"{s['run_time_s']:.2f} s: {s['realtime_factor']:.1f}x real time end to end")
+    if design.overrides:
+        print(f"  design {design.name}{design.with_overrides}")
     tm = s["timings"]
     print(f"  streaming loop {tm['stream_s']:.2f} s ({s['stream_realtime_factor']:.1f}x real time: read "
           f"{tm['read_s']:.2f}, waiting for the pipeline {tm['wait_s']:.2f}, results bag {tm['results_bag_s']:.2f}, "

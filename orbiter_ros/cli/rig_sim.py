@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import shutil
 import time
 from pathlib import Path
@@ -77,6 +78,7 @@ def sidecar(run: RigRun, storage: str, chamber_pressures: bool) -> dict[str, Any
         "generator_version": __version__,
         "rosbags_version": version("rosbags"),
         "design": run.design.name,
+        **({"design_overrides": list(run.design.overrides)} if run.design.overrides else {}),
         "fluid": s.fluid,
         "duration_s": float(run.t_s[-1]),
         "sample_rate_hz": contract.SAMPLE_RATE_HZ,
@@ -89,7 +91,7 @@ def sidecar(run: RigRun, storage: str, chamber_pressures: bool) -> dict[str, Any
                             "p_suc_pa": run.extra["p_suc_steady_pa"], "p_dis_pa": run.extra["p_dis_steady_pa"]},
         "regenerate": f"orbiter rig-sim --scenario {s.name} --seed {int(run.extra['seed'])} "
         f"--duration {s.duration_s:g} --format {storage}" + (" --chamber-pressures" if chamber_pressures else "")
-        + " --out BAG",
+        + "".join(f" --set {shlex.quote(o)}" for o in run.design.overrides) + " --out BAG",
     }
 
 
@@ -128,11 +130,13 @@ def _prepare(out: Path, force: bool) -> None:
 
 
 def generate(s: Scenario, out: Path, *, duration: float | None, seed: int | None, storage: str,
-             chamber_pressures: bool, config: str | None, force: bool, write_sidecar: bool) -> RigRun:
+             chamber_pressures: bool, config: str | None, force: bool, write_sidecar: bool,
+             overrides: tuple[str, ...] = ()) -> RigRun:
     """Simulate one scenario and write its bag (and sidecar ``<out>.json`` if asked)."""
     from orbiter_ros.model.design import load_design
 
-    design = load_design(config) if config else None
+    # --set overrides the design of --config (default: the bundled reference design, as the scenarios' own)
+    design = load_design(config, overrides) if config or overrides else None
     _prepare(out, force)
     t0 = time.perf_counter()
     from tqdm import tqdm
@@ -176,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
         for name, s in sc.items():
             generate(s, outdir / name, duration=args.duration, seed=args.seed, storage=args.format,
                      chamber_pressures=args.chamber_pressures, config=args.config, force=args.force,
-                     write_sidecar=True)
+                     write_sidecar=True, overrides=tuple(args.overrides))
         return 0
     if not args.scenario:
         raise InputDataError(f"give --scenario NAME (one of {', '.join(sc)}) or --all")
@@ -186,5 +190,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputDataError("give --out BAG (the bag directory to write)")
     out = output_dir(Path(args.out), "--out")
     generate(sc[args.scenario], out, duration=args.duration, seed=args.seed, storage=args.format,
-             chamber_pressures=args.chamber_pressures, config=args.config, force=args.force, write_sidecar=True)
+             chamber_pressures=args.chamber_pressures, config=args.config, force=args.force, write_sidecar=True,
+             overrides=tuple(args.overrides))
     return 0

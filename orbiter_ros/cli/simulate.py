@@ -10,10 +10,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orbiter_ros.cli import command_help
-from orbiter_ros.cli._common import add_config_arg, compiles, output_file
+from orbiter_ros.cli._common import add_config_arg, compiles, design_of, output_file
 from orbiter_ros.errors import InputDataError, not_text
 from orbiter_ros.model.constraints import FAMILIES
-from orbiter_ros.model.design import Design, load_design
+from orbiter_ros.model.design import Design
 from orbiter_ros.model.solver import SCHEMES, BatchResult, OrbiterSolver
 
 LOAD_COLUMNS = ("crank_rad", "Fz_N", "Mx_Nm", "My_Nm")
@@ -147,7 +147,7 @@ def plot_wobble(path: str, r: BatchResult, per_rev: int, title: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    d = load_design(args.config)
+    d = design_of(args)
     if args.revs < 1 or args.revs > 10000:
         raise InputDataError(f"--revs must be in [1, 10000], got {args.revs}")
     speed = args.speed_hz if args.speed_hz is not None else d.shaft_speed_hz
@@ -158,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     r = run_periodic(d, loads, args.revs, speed, args.scheme)
     n = loads["crank_rad"].size
     last = slice(max(0, len(r) - n), len(r))
-    print(f"design: {d.name}; {args.revs} rev at {speed:g} Hz, {len(r)} samples, "
+    print(f"design: {d.name}{d.with_overrides}; {args.revs} rev at {speed:g} Hz, {len(r)} samples, "
           f"{int(r.n_substeps.sum())} steps ({args.scheme or d.solver.scheme})")
     print(f"last revolution: z_o {r.q[last, 0].min() * 1e6:.2f} .. {r.q[last, 0].max() * 1e6:.2f} µm, "
           f"max tilt {np.hypot(r.q[last, 1], r.q[last, 2]).max() * 1e3:.4f} mrad")

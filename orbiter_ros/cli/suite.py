@@ -15,13 +15,16 @@ from orbiter_ros.cli._common import (
     add_config_arg,
     compiles,
     default_bag,
+    design_of,
     live_viewer_url,
     output_dir,
     output_file,
 )
 
-EARLIER = ("results", "logs", "suite_summary.json")
-"""What a run writes into OUT (the results bag, the node logs, the summary)."""
+DESIGN_FILE = "design.yaml"
+"""The design with the ``--set`` overrides applied, which the nodes load (written only with ``--set``)."""
+EARLIER = ("results", "logs", "suite_summary.json", DESIGN_FILE)
+"""What a run writes into OUT (the results bag, the node logs, the summary, the overridden design)."""
 
 
 def summary_lines(s: dict[str, Any], out: Path, args: argparse.Namespace) -> str:
@@ -45,7 +48,8 @@ def summary_lines(s: dict[str, Any], out: Path, args: argparse.Namespace) -> str
     if bad:
         lines.append(f"  node exit codes: {', '.join(f'{n} {c}' for n, c in bad.items())} (logs in {out / 'logs'})")
     rec = f"results/ ({s['recorded_messages']} messages) " if s.get("record") else ""
-    lines.append(f"  outputs in {out}/: {rec}suite_summary.json logs/")
+    design = f" {DESIGN_FILE}" if (out / DESIGN_FILE).is_file() else ""
+    lines.append(f"  outputs in {out}/: {rec}suite_summary.json logs/{design}")
     return "\n".join(lines)
 
 
@@ -72,7 +76,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--window", type=int, default=200, help="samples in flight for flow control (default 200)")
     p.add_argument("--no-record", action="store_true", help="do not write the results bag")
     p.add_argument("--force", action="store_true",
-                   help="replace the outputs of an earlier run in OUT (results/, logs/, suite_summary.json)")
+                   help="replace the outputs of an earlier run in OUT (results/, logs/, suite_summary.json, "
+                   "design.yaml)")
     p.add_argument("--json", action="store_true",
                    help="print the whole summary as JSON (as in OUT/suite_summary.json) instead of the lines")
     g = p.add_mutually_exclusive_group()
@@ -125,10 +130,17 @@ def run(args: argparse.Namespace) -> int:
         else:
             (out / n).unlink()
     from orbiter_ros.kernels import load_all
-    from orbiter_ros.model.design import load_design
 
-    load_all(load_design(args.config))  # compiled here if stale (said on stderr), so the nodes load them from the cache
-    summary = run_replay(bag, out, rate=args.rate, design_file=args.config or "", window=args.window,
+    design = design_of(args)
+    design_file = args.config or ""
+    if args.overrides:  # the nodes take a design file: the one with the --set overrides applied, kept with the results
+        from orbiter_ros.model.design import design_yaml
+
+        out.mkdir(parents=True, exist_ok=True)
+        (out / DESIGN_FILE).write_text(design_yaml(args.config, args.overrides), encoding="utf-8")
+        design_file = str((out / DESIGN_FILE).resolve())
+    load_all(design)  # compiled here if stale (said on stderr), so the nodes load them from the cache
+    summary = run_replay(bag, out, rate=args.rate, design_file=design_file, window=args.window,
                          record=not args.no_record, composed=args.composed,
                          monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None)
     print(json.dumps(summary, indent=2) if args.json else summary_lines(summary, out, args))

@@ -75,8 +75,8 @@ def code_key() -> str:
 
 
 def design_key(design: Design) -> Design:
-    """The design without its file name (equal designs from different files share their tables)."""
-    return dataclasses.replace(design, source=None)
+    """The design without its file name and overrides (equal designs from different files share their tables)."""
+    return dataclasses.replace(design, source=None, overrides=())
 
 
 def entry_path(name: str, *key: Any) -> Path | None:

@@ -15,9 +15,10 @@ bottom surface and axes parallel to the fixed frame (paper §2.1).
 
 from __future__ import annotations
 
+import copy
 import math
 import re
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -472,6 +473,13 @@ class Design:
     solver: SolverSettings = field(default_factory=SolverSettings)
     source: str | None = None
     gas_loads: GasLoadDesign = field(default_factory=GasLoadDesign)
+    overrides: tuple[str, ...] = ()
+    """The ``FIELD=VALUE`` overrides (``--set``) applied to the file ``source`` names, in order."""
+
+    @property
+    def with_overrides(self) -> str:
+        """``""`` or `` with --set FIELD=VALUE ...``: for the messages that name the design."""
+        return " with " + " ".join(f"--set {o}" for o in self.overrides) if self.overrides else ""
 
     def with_mass(self, mass: MassProperties) -> Design:
         """A copy with other mass properties (validated again)."""
@@ -606,8 +614,77 @@ def design_from_mapping(data: Any, source: str | None = None) -> Design:
     return d
 
 
-def load_design(path: str | Path | None = None) -> Design:
-    """Load and validate a design YAML file; ``None`` loads the bundled reference design."""
+_FIELD_PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``FIELD=VALUE`` (``--set``) into the field's dotted path and the value, read as YAML (a number, a list, ...).
+
+    FIELD is the path the design's error messages give: ``contacts.flank.clearance_m``,
+    ``seals[0].stiffness_N_per_m2``, ``instrumentation.probes[2].x_m``.
+    """
+    field_, eq, value = text.partition("=")
+    field_ = field_.strip()
+    if not eq or not field_:
+        raise DesignError(field_ or "<--set>", f"--set {text!r}: expected FIELD=VALUE, e.g. "
+                          "contacts.crank_case.clearance_m=40e-6 or seals[0].stiffness_N_per_m2=8e6")
+    if not all(_FIELD_PART.match(part) for part in field_.split(".")):
+        raise DesignError(field_, f"--set {text!r}: not a field path (names joined by '.', list items as [i], "
+                          "e.g. seals[0].radius_m)")
+    try:
+        v = yaml.safe_load(value)
+    except yaml.YAMLError as e:
+        raise DesignError(field_, f"--set {text!r}: the value is not valid YAML: {yaml_error_text(e)}") from None
+    return field_, _yaml_number(v)
+
+
+def apply_overrides(data: Any, overrides: Sequence[str], source: str | None = None) -> Any:
+    """A copy of the parsed design mapping ``data`` with the ``FIELD=VALUE`` overrides (``--set``) applied in order.
+
+    A missing section on the way is created (the design's strict reader then rejects a name it does not know, so
+    a misspelt field is an error naming it, as in a file); a list item must exist. Raises DesignError.
+    """
+    out = copy.deepcopy(data)
+    if not isinstance(out, Mapping):
+        raise DesignError("<root>", f"must be a mapping, got {type(out).__name__}", source)
+    for text in overrides:
+        field_, value = parse_override(text)
+        steps: list[str | int] = []
+        for part in field_.split("."):
+            m = _FIELD_PART.match(part)
+            assert m is not None  # parse_override checked it
+            steps.append(m.group(1))
+            steps.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
+        cur: Any = out
+        path = ""
+        for k, step in enumerate(steps):
+            last = k == len(steps) - 1
+            if isinstance(step, int):
+                if not isinstance(cur, list):
+                    raise DesignError(path, f"--set {text!r}: '{path}' is not a list", source)
+                if step >= len(cur):
+                    raise DesignError(f"{path}[{step}]", f"--set {text!r}: '{path}' has {len(cur)} item(s) "
+                                      f"(index from 0)", source)
+                nxt_path = f"{path}[{step}]"
+            else:
+                if isinstance(cur, list):
+                    raise DesignError(path, f"--set {text!r}: '{path}' is a list: name an item, e.g. {path}[0]."
+                                      f"{'.'.join(str(x) for x in steps[k:])}", source)
+                if not isinstance(cur, dict):
+                    raise DesignError(path, f"--set {text!r}: '{path}' is a value, not a section", source)
+                nxt_path = f"{path}.{step}" if path else step
+                if not last and step not in cur:
+                    cur[step] = {}
+            if last:
+                cur[step] = value
+            else:
+                cur = cur[step]
+                path = nxt_path
+    return out
+
+
+def read_design_mapping(path: str | Path | None = None) -> tuple[Any, str]:
+    """The parsed YAML of a design file and its path (``None``: the bundled reference design); raises DesignError."""
     p = Path(path) if path is not None else config_path("reference_compressor.yaml")
     src = str(p)
     try:
@@ -617,10 +694,38 @@ def load_design(path: str | Path | None = None) -> Design:
     except UnicodeDecodeError as e:
         raise DesignError("<file>", f"cannot read design file: {not_text(e)}", src) from None
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text), src
     except yaml.YAMLError as e:
         raise DesignError("<file>", f"not valid YAML: {yaml_error_text(e)}", src) from None
-    return design_from_mapping(data, src)
+
+
+def design_source(path: str | Path | None, overrides: Sequence[str] = ()) -> str:
+    """How a design is named in messages: its file, and the ``--set`` overrides applied to it."""
+    src = str(Path(path) if path is not None else config_path("reference_compressor.yaml"))
+    return src + "".join(f" --set {o}" for o in overrides)
+
+
+def design_yaml(path: str | Path | None, overrides: Sequence[str]) -> str:
+    """The design file ``path`` with the ``overrides`` applied, as YAML text that :func:`load_design` reads back as
+    the same design (for processes that take a design file, e.g. the ROS nodes' ``design_file``)."""
+    data, src = read_design_mapping(path)
+    data = apply_overrides(data, overrides, src)
+    design_from_mapping(data, design_source(path, overrides))  # the same checks as load_design, before writing
+    head = f"# written by orbiter: {design_source(path, overrides)}\n"
+    return head + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
+
+
+def load_design(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Design:
+    """Load and validate a design YAML file; ``None`` loads the bundled reference design.
+
+    ``overrides``: ``FIELD=VALUE`` strings (the CLI's ``--set``, :func:`apply_overrides`) applied before the
+    validation, so an overridden value is checked as one in the file would be.
+    """
+    data, src = read_design_mapping(path)
+    if not overrides:
+        return design_from_mapping(data, src)
+    d = design_from_mapping(apply_overrides(data, overrides, src), design_source(path, overrides))
+    return replace(d, source=src, overrides=tuple(overrides))
 
 
 def config_path(name: str) -> Path:
