@@ -1222,7 +1222,8 @@ def plot_runs(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
         v = r.get(k)
         return float(v) if isinstance(v, (int, float)) else math.nan
 
-    names = [Path(str(r["bag"])).name + (" (error)" if "samples" not in r else "") for r in rows]
+    names = [str(r.get("run") or Path(str(r["bag"])).name) + (" (error)" if "samples" not in r else "")
+             for r in rows]
     y = np.arange(len(rows))[::-1]
     z_range = [val(r, "z_o_max_m") - val(r, "z_o_min_m") for r in rows]
     tilt_err = [max(val(r, "rms_theta_x_rad"), val(r, "rms_theta_y_rad")) for r in rows]

@@ -120,3 +120,47 @@ def test_ctrl_c_stops_the_batch_and_keeps_the_comparison(tmp_path: Path) -> None
     assert [Path(r["bag"]).name for r in table] == ["startup", "steady-high-load-a"], seen + rest
     assert table[0]["error"] == "" and int(table[0]["samples"]) == 3241
     assert table[1]["error"].startswith("interrupted")
+
+
+def test_sweep_of_a_design_field(tmp_path: Path) -> None:
+    """``--sweep contacts.crank_case.clearance_m=40e-6,60e-6`` on the start-up bag: one folder per value, runs.csv
+    with the field's column; seated flat on the crank case the orbiter sits exactly 20 µm higher with 20 µm less
+    clearance (the constraint's geometry), and the run at the file's own value (60e-6) is the plain replay's."""
+    out = tmp_path / "sw"
+    n = "300"  # 0.28 s: the orbiter is flat on the crank case over 0.15-0.195 s
+    p = orbiter("replay", str(BAGS / "startup"), "--sweep", "contacts.crank_case.clearance_m=40e-6,60e-6",
+                "--out", str(out), "--max-samples", n, "--quiet", "--no-rrd")
+    assert p.returncode == 0, p.stderr
+    assert "[2/2]" in p.stdout and "2 of 2 runs replayed" in p.stdout
+    table = rows(out / "runs.csv")
+    assert list(table[0])[:3] == ["bag", "run", "contacts.crank_case.clearance_m"]
+    assert [(r["run"], r["contacts.crank_case.clearance_m"]) for r in table] == [
+        ("clearance_m=40e-6", "40e-6"), ("clearance_m=60e-6", "60e-6")]
+    s40, s60 = (json.loads((out / "startup" / f"clearance_m={v}" / "summary.json").read_text())
+                for v in ("40e-6", "60e-6"))
+    assert s40["design_overrides"] == ["contacts.crank_case.clearance_m=40e-6"]
+    for r, s in zip(table, (s40, s60), strict=True):
+        assert float(r["z_o_min_m"]) == s["wobble"]["z_o_min_m"] and float(r["max_tilt_rad"]) == s["wobble"][
+            "max_tilt_rad"]
+    assert abs((s40["wobble"]["z_o_min_m"] - s60["wobble"]["z_o_min_m"]) - 20e-6) < 1e-9
+    plain = orbiter("replay", str(BAGS / "startup"), "--out", str(tmp_path / "plain"), "--max-samples", n, "--quiet",
+                    "--no-rrd")
+    assert plain.returncode == 0, plain.stderr
+    sp = json.loads((tmp_path / "plain" / "summary.json").read_text())
+    for key in ("wobble", "contacts", "model_vs_measured", "lift_off"):
+        assert sp[key] == s60[key], key
+    assert next(ln for ln in p.stdout.splitlines() if ln.startswith("clearance_m=40e-6 "))
+
+
+def test_bad_sweeps_refused_before_any_work(tmp_path: Path) -> None:
+    for sweep, says in [("contacts.crank_case.clearance_m=40e-6,wide", "'contacts.crank_case.clearance_m': must be a "
+                         "number"),
+                        ("contacts.crank_case.clearance_m=40e-6,40e-6", "a value is given twice"),
+                        ("contacts.crank_case.clearance_m", "expected FIELD=V1,V2,..."),
+                        ("contacts.crank_case.clearance_m=40e-6,", "expected FIELD=V1,V2,..."),
+                        ("gravity.acceleration_m_s2=[0,0,-9.8]", "each value names a folder"),
+                        ("contacts.crank_case.clerance_m=1e-6,2e-6", "unknown key")]:
+        out = tmp_path / "never"
+        p = orbiter("replay", str(BAGS / "startup"), "--sweep", sweep, "--out", str(out), "--quiet")
+        assert p.returncode == 2 and says in p.stderr and "Traceback" not in p.stderr, (sweep, p.stderr)
+        assert p.stderr.count("\n") == 1 and "[1/" not in p.stdout and not (out / "startup").exists(), sweep

@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import re
 import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -33,6 +36,7 @@ examples:
   orbiter replay BAG --connect rerun+http://127.0.0.1:9876/proxy
   orbiter replay bags/*/ --out out/sweep   # several bags: out/sweep/<bag name>/ each, out/sweep/runs.csv, runs.png
   orbiter replay bags/startup --set contacts.crank_case.clearance_m=40e-6 --out out/cc40   # another design
+  orbiter replay bags/startup --sweep contacts.crank_case.clearance_m=40e-6,60e-6,80e-6 --out out/cc
 
 writes into --out:
   results/          rosbag2 (MCAP) with the node suite's output topics (/orbiter/state, ...)
@@ -49,7 +53,8 @@ writes into --out:
 With several bags, each gets its own folder under --out, a bag that fails is reported and the others
 still run (exit 2 if any failed), and runs.csv compares them: one row per bag (max tilt, z_o range,
 model-vs-measured RMS, lift-off, contact duty / events / peak force per family; SI units, named in the
-header), and runs.png draws them side by side.
+header), and runs.png draws them side by side. --sweep FIELD=V1,V2,... does the same for each value of one
+design field: <out>/<bag name>/<field>=<V>/ each, the field a column of runs.csv.
 
 Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
@@ -66,6 +71,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_config_arg(p)
     p.add_argument("--out", default=None, help="output directory (default out/replay/<bag name>); with several bags "
                    "their parent (default out/replay): <out>/<bag name>/ each, and <out>/runs.csv")
+    p.add_argument("--sweep", metavar="FIELD=V1,V2,...", default=None,
+                   help="replay each bag once per value of one design field (as --set FIELD=V, after the --set "
+                   "overrides): <out>/<bag name>/<field>=<V>/ each, compared in <out>/runs.csv and runs.png "
+                   "(default out out/replay); e.g. --sweep contacts.crank_case.clearance_m=40e-6,60e-6,80e-6")
     p.add_argument("--force", action="store_true", help="replace the outputs of an earlier run in --out")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true",
@@ -110,7 +119,8 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
         check_viewer_url(args.connect)  # before any work
     design = design_of(args)
     bags = [Path(b) for b in args.bag] if args.bag else [default_bag()]
-    if len(bags) == 1:
+    sweep = parse_sweep(args.sweep) if args.sweep else None
+    if len(bags) == 1 and sweep is None:
         out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bags[0].name, "--out")
         connect = _connect(args, out)
         return _replay_one(args, design, bags[0], out, connect, plotter)[0]
@@ -124,40 +134,90 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
         raise OrbiterError(f"several bags named {', '.join(twice)}: each bag's outputs go to <out>/<bag name>/; "
                            "replay them in separate runs with their own --out")
     parent = output_dir(Path(args.out) if args.out else Path("out") / "replay", "--out")
-    taken = [n for n in names if _earlier_outputs(parent / n)]
+    runs = batch_runs(args, design, bags, names, parent, sweep)  # each design checked before any work
+    taken = [r.label for r in runs if _earlier_outputs(r.out)]
     if taken and not args.force:  # before any work, not one error per bag
         raise OrbiterError(f"{parent}: outputs of an earlier run exist for {', '.join(taken)}; add --force to replace "
                            "them or choose another --out")
-    connect = _connect(args, parent / "<bag name>")
+    connect = _connect(args, parent / ("<bag name>/<field>=<value>" if sweep else "<bag name>"))
     rows: list[dict[str, object]] = []
     rc = 0
-    for i, bag in enumerate(bags):
+    for i, r in enumerate(runs):
+        head = {"bag": str(r.bag), "run": r.label, **r.columns}
         try:  # the line too: a Ctrl-C as it is written is this bag's
-            print(f"[{i + 1}/{len(bags)}] {bag}", flush=True)
-            code, s = _replay_one(args, design, bag, parent / names[i], connect, plotter)
+            print(f"[{i + 1}/{len(runs)}] {r.bag}" + (f"  {r.label}" if sweep else ""), flush=True)
+            code, s = _replay_one(args, r.design, r.bag, r.out, connect, plotter)
         except OrbiterError as e:
             print(f"orbiter replay: error: {e}", file=sys.stderr, flush=True)
-            rows.append({"bag": str(bag), "error": str(e)})
+            rows.append({**head, "error": str(e)})
             rc = 2
             continue
         except KeyboardInterrupt:  # Ctrl-C outside a replay's loop (its set-up): the bags done are compared
-            rows.append({"bag": str(bag), "error": "interrupted"})
+            rows.append({**head, "error": "interrupted"})
             rc = 130
             break
-        rows.append(runs_row(bag, s))
+        rows.append({**head, **runs_row(r.bag, s)})
         if code == 130:  # Ctrl-C: the bags after this one are not started
             rc = 130
             break
     csv_path = parent / "runs.csv"
-    write_runs_csv(csv_path, rows)
+    write_runs_csv(csv_path, rows, [sweep[0]] if sweep else [])
     print(runs_table(rows))
     where = str(csv_path)
     if any("samples" in r for r in rows):
         from orbiter_ros.report import plot_runs
 
         where += f" and {plot_runs(rows, parent / 'runs.png')}"
-    print(f"{sum('error' not in r for r in rows)} of {len(bags)} bags replayed; comparison in {where}")
+    what = "runs" if sweep else "bags"
+    print(f"{sum('error' not in r for r in rows)} of {len(runs)} {what} replayed; comparison in {where}")
     return rc
+
+
+@dataclass(frozen=True)
+class BatchRun:
+    """One replay of a batch: a bag with a design, into its own folder; ``label`` names it in runs.csv, the table
+    and runs.png; ``columns``: runs.csv's extra columns (the swept field and its value)."""
+
+    bag: Path
+    design: Design
+    out: Path
+    label: str
+    columns: dict[str, object]
+
+
+SWEEP_VALUE = re.compile(r"^[A-Za-z0-9.+_-]+$")
+"""A swept value names a folder: a number or a word."""
+
+
+def parse_sweep(text: str) -> tuple[str, list[str]]:
+    """``--sweep FIELD=V1,V2,...`` into the field and its values (each a number or a word)."""
+    field_, eq, rest = text.partition("=")
+    values = [v.strip() for v in rest.split(",")]
+    if not eq or not field_.strip() or not all(values):
+        raise OrbiterError(f"--sweep {text!r}: expected FIELD=V1,V2,..., e.g. "
+                           "contacts.crank_case.clearance_m=40e-6,60e-6,80e-6")
+    if bad := [v for v in values if not SWEEP_VALUE.match(v)]:
+        raise OrbiterError(f"--sweep {text!r}: value {bad[0]!r}: each value names a folder, so a number or a word "
+                           "(letters, digits, . + - _); a list field is overridden with --set")
+    if len(set(values)) < len(values):
+        raise OrbiterError(f"--sweep {text!r}: a value is given twice")
+    return field_.strip(), values
+
+
+def batch_runs(args: argparse.Namespace, design: Design, bags: list[Path], names: list[str], parent: Path,
+               sweep: tuple[str, list[str]] | None) -> list[BatchRun]:
+    """The replays of a batch: each bag with the design, or with each value of the swept field (every design
+    loaded and checked now, so that a bad value is an error before any replay)."""
+    if sweep is None:
+        return [BatchRun(b, design, parent / n, n, {}) for b, n in zip(bags, names, strict=True)]
+    from orbiter_ros.model.design import load_design
+
+    field_, values = sweep
+    leaf = re.sub(r"\[\d+\]", "", field_.split(".")[-1])
+    designs = [load_design(args.config, [*args.overrides, f"{field_}={v}"]) for v in values]
+    return [BatchRun(b, d, parent / n / f"{leaf}={v}", f"{n} {leaf}={v}" if len(bags) > 1 else f"{leaf}={v}",
+                     {field_: v})
+            for b, n in zip(bags, names, strict=True) for d, v in zip(designs, values, strict=True)]
 
 
 def _connect(args: argparse.Namespace, out: Path) -> str | None:
@@ -243,10 +303,11 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
     return (130 if s["interrupted"] else 0), s
 
 
-RUNS_COLUMNS_FIXED = ("bag", "samples", "duration_s", "max_tilt_rad", "z_o_min_m", "z_o_max_m",
+RUNS_COLUMNS_FIXED = ("bag", "run", "samples", "duration_s", "max_tilt_rad", "z_o_min_m", "z_o_max_m",
                       "rms_z_o_m", "rms_theta_x_rad", "rms_theta_y_rad", "lift_off_t_s", "lift_off_shaft_speed_hz",
                       "lift_off_F_z_N", "lift_off_measured_t_s")
-"""runs.csv's first columns; then duty (0-1), events and peak_force_N of each contact family, then error."""
+"""runs.csv's first columns (``run``: the bag's name, with the swept value; with --sweep the swept field's column
+follows it); then duty (0-1), events and peak_force_N of each contact family, then error."""
 
 
 def runs_row(bag: Path, s: dict[str, Any]) -> dict[str, object]:
@@ -281,11 +342,12 @@ def runs_table(rows: list[dict[str, object]]) -> str:
     def cell(v: float | None, scale: float, width: int, prec: int) -> str:
         return f"{v * scale:{width}.{prec}f}" if v is not None else f"{'-':>{width}s}"
 
-    width = max(len(Path(str(r["bag"])).name) for r in rows)
-    lines = [f"{'bag':{width}s}  max tilt [mrad]  z_o range [um]  tip duty [%]  thrust duty [%]  tilt RMS err [mrad]"
+    width = max(len(run_label(r)) for r in rows)
+    head = "run" if any(run_label(r) != Path(str(r["bag"])).name for r in rows) else "bag"
+    lines = [f"{head:{width}s}  max tilt [mrad]  z_o range [um]  tip duty [%]  thrust duty [%]  tilt RMS err [mrad]"
              "  lift-off [s]"]
     for r in rows:
-        name = Path(str(r["bag"])).name
+        name = run_label(r)
         if "samples" not in r:
             lines.append(f"{name:{width}s}  error: {r.get('error')}")
             continue
@@ -300,11 +362,18 @@ def runs_table(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
-def write_runs_csv(path: Path, rows: list[dict[str, object]]) -> None:
-    """``runs.csv``: one row per bag, the columns of every row (:data:`RUNS_COLUMNS_FIXED` first)."""
+def run_label(row: dict[str, object]) -> str:
+    """How a row of runs.csv is named in the table and runs.png: its ``run`` (the bag's name by default)."""
+    return str(row.get("run") or Path(str(row["bag"])).name)
+
+
+def write_runs_csv(path: Path, rows: list[dict[str, object]], lead: Sequence[str] = ()) -> None:
+    """``runs.csv``: one row per run, the columns of every row (:data:`RUNS_COLUMNS_FIXED` first, ``lead``, e.g.
+    the swept field, after ``bag`` and ``run``)."""
     import csv
 
     cols = list(RUNS_COLUMNS_FIXED)
+    cols[2:2] = lead
     for r in rows:
         cols += [k for k in r if k not in cols and k != "error"]
     cols.append("error")
