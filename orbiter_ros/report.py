@@ -1213,18 +1213,15 @@ def plot_startup(sw: dict[str, Any], lift_off: dict[str, Any] | None, changes: d
     return Path(path)
 
 
-def plot_runs(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
-    """Several replays side by side (``runs.csv``'s rows, SI units): per bag, max tilt (mrad), the ``z_o`` range
-    (µm), the tip and thrust contact duty (%), the model-vs-measured tilt RMS (mrad, the larger of ``θx`` and
-    ``θy``) and, when a bag has one, the lift-off time (s; the probes' as a hollow marker). A bag that failed is
-    named with "(error)" and has no bars."""
-    def val(r: dict[str, Any], k: str) -> float:
-        v = r.get(k)
-        return float(v) if isinstance(v, (int, float)) else math.nan
+def _run_value(r: dict[str, Any], k: str) -> float:
+    """A number of a runs.csv row (NaN where missing: a failed bag, no probes, no lift-off)."""
+    v = r.get(k)
+    return float(v) if isinstance(v, (int, float)) else math.nan
 
-    names = [str(r.get("run") or Path(str(r["bag"])).name) + (" (error)" if "samples" not in r else "")
-             for r in rows]
-    y = np.arange(len(rows))[::-1]
+
+def _run_panels(rows: Sequence[dict[str, Any]]) -> list[tuple[str, list[tuple[str, list[float], str]]]]:
+    """What runs.png shows of each run, panel by panel: (title, [(series label, values, colour)]), display units."""
+    val = _run_value
     z_range = [val(r, "z_o_max_m") - val(r, "z_o_min_m") for r in rows]
     tilt_err = [max(val(r, "rms_theta_x_rad"), val(r, "rms_theta_y_rad")) for r in rows]
     panels: list[tuple[str, list[tuple[str, list[float], str]]]] = [
@@ -1233,26 +1230,89 @@ def plot_runs(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
         ("contact duty (%)", [("tip", [val(r, "duty_tip") * 100 for r in rows], "tab:blue"),
                               ("thrust", [val(r, "duty_thrust") * 100 for r in rows], "tab:brown")]),
         ("tilt error, model − measured, RMS (mrad)", [("", [v * 1e3 for v in tilt_err], "tab:red")]),
+        ("$z_o$ error, model − measured, RMS (µm)", [("", [val(r, "rms_z_o_m") * 1e6 for r in rows], "tab:red")]),
     ]
     lift = [val(r, "lift_off_t_s") for r in rows]
     if np.isfinite(lift).any():
-        panels.append(("lift-off from the crank case (s)", [("model", lift, "k")]))
+        panels.append(("lift-off from the crank case (s)",
+                       [("model", lift, "k"), ("probes", [val(r, "lift_off_measured_t_s") for r in rows], "tab:red")]))
+    return panels
+
+
+def plot_runs(rows: Sequence[dict[str, Any]], path: str | Path, sweep_field: str | None = None) -> Path:
+    """Several replays side by side (``runs.csv``'s rows, SI units): per run, max tilt (mrad), the ``z_o`` range
+    (µm), the tip and thrust contact duty (%), the model-vs-measured RMS of the tilt (mrad, the larger of ``θx`` and
+    ``θy``) and of ``z_o`` (µm) and, when a run has one, the lift-off time (s; the probes' as a hollow marker). A
+    run that failed is named with "(error)" and has no bars. With ``sweep_field`` (``--sweep``) and numeric values,
+    the same against the swept value instead (:func:`plot_sweep`)."""
+    if sweep_field is not None and all(_is_number(r.get(sweep_field)) for r in rows):
+        return plot_sweep(rows, sweep_field, path)
+    names = [str(r.get("run") or Path(str(r["bag"])).name) + (" (error)" if "samples" not in r else "")
+             for r in rows]
+    y = np.arange(len(rows))[::-1]
+    panels = _run_panels(rows)
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels) + 2.0, 0.45 * len(rows) + 1.8), dpi=110,
                              sharey=True)
     for ax, (title, series) in zip(axes, panels, strict=True):
-        h = 0.8 / len(series)
-        for j, (label, v, colour) in enumerate(series):
+        bars = [sr for sr in series if sr[0] != "probes"]
+        h = 0.8 / len(bars)
+        for j, (label, v, colour) in enumerate(bars):
             ax.barh(y + 0.4 - h * (j + 0.5), v, height=h, color=colour, label=label or None)
-        if title.startswith("lift-off"):
-            ax.plot([val(r, "lift_off_measured_t_s") for r in rows], y, ls="none", marker="o", mfc="white",
-                    color="tab:red", label="probes")
-        if len(series) > 1 or title.startswith("lift-off"):  # below the axes: the bars fill them
+        for label, v, colour in series:
+            if label == "probes":
+                ax.plot(v, y, ls="none", marker="o", mfc="white", color=colour, label=label)
+        if len(series) > 1:  # below the axes: the bars fill them
             ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize="small", frameon=False)
         ax.set_title(title, fontsize="medium")
         ax.grid(True, axis="x", alpha=0.3)
     axes[0].set_yticks(y, names)
     fig.suptitle(f"{len(rows)} replays compared (runs.csv)")
+    _layout(fig)
+    _save(plt, fig, path)
+    return Path(path)
+
+
+def _is_number(v: Any) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False
+
+
+def plot_sweep(rows: Sequence[dict[str, Any]], field: str, path: str | Path) -> Path:
+    """A sweep (``orbiter replay --sweep FIELD=V1,V2,...``): runs.png's quantities against the swept value (SI, the
+    field's unit suffix), one line per bag; the lift-off by the probes as hollow markers. A failed run is a gap."""
+    bags = list(dict.fromkeys(str(r["bag"]) for r in rows))
+    panels = _run_panels(rows)
+    x = np.array([float(r[field]) for r in rows])
+    top = float(np.abs(x).max())
+    exp = 3 * math.floor(math.log10(top) / 3) if top > 0 and not 1e-3 <= top < 1e3 else 0  # 40 (×1e-6), not 0.00004
+    x = x / 10.0**exp
+    colours = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:olive", "tab:cyan", "tab:pink", "tab:grey"]
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels) + 1.0, 3.6), dpi=110, sharex=True)
+    for ax, (title, series) in zip(axes, panels, strict=True):
+        for b_i, bag in enumerate(bags):
+            sel = np.array([str(r["bag"]) == bag for r in rows])
+            order = np.argsort(x[sel])
+            xs = x[sel][order]
+            name = Path(bag).name if len(bags) > 1 else ""
+            for label, v, colour in series:
+                vs = np.asarray(v, float)[sel][order]
+                c = colours[b_i % len(colours)] if len(bags) > 1 else colour
+                if label == "probes":
+                    ax.plot(xs, vs, ls="none", marker="o", mfc="white", color="tab:red" if len(bags) == 1 else c,
+                            label=" ".join(t for t in (name, label) if t) or None)
+                else:
+                    ls = "--" if label == "thrust" else "-"
+                    ax.plot(xs, vs, ls=ls, marker="o", color=c, label=" ".join(t for t in (name, label) if t) or None)
+        if len(series) > 1 or len(bags) > 1:
+            ax.legend(loc="best", fontsize="x-small")
+        ax.set_title(title, fontsize="medium")
+        ax.set_xlabel(field + (f" (×1e{exp})" if exp else ""), fontsize="small")
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"sweep of {field}: {len(rows)} replays (runs.csv)")
     _layout(fig)
     _save(plt, fig, path)
     return Path(path)

@@ -13,6 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 BAGS = ROOT / "bags"
 N = 150
@@ -59,7 +61,6 @@ def test_several_bags_each_in_its_folder_and_compared(tmp_path: Path) -> None:
     assert float(table[2]["z_o_min_m"]) < float(table[0]["z_o_min_m"])
     # runs.png: the same bags side by side, a plot (not a blank page), named in the last line
     import matplotlib.image as mpimg
-    import numpy as np
 
     img = np.asarray(mpimg.imread(str(out / "runs.png")))[..., :3]
     assert img.shape[0] > 200 and img.shape[1] > 1000
@@ -150,6 +151,13 @@ def test_sweep_of_a_design_field(tmp_path: Path) -> None:
     for key in ("wobble", "contacts", "model_vs_measured", "lift_off"):
         assert sp[key] == s60[key], key
     assert next(ln for ln in p.stdout.splitlines() if ln.startswith("clearance_m=40e-6 "))
+    # runs.png: the sweep against the swept value, a plot (not a blank page)
+    import matplotlib.image as mpimg
+
+    img = np.asarray(mpimg.imread(str(out / "runs.png")))[..., :3]
+    assert img.shape[0] > 300 and img.shape[1] > 1500
+    assert 0.005 < float((img.mean(axis=-1) < 0.6).mean()) < 0.6
+    assert f"comparison in {out / 'runs.csv'} and {out / 'runs.png'}" in p.stdout
 
 
 def test_bad_sweeps_refused_before_any_work(tmp_path: Path) -> None:

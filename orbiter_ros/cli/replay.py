@@ -167,7 +167,7 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
     if any("samples" in r for r in rows):
         from orbiter_ros.report import plot_runs
 
-        where += f" and {plot_runs(rows, parent / 'runs.png')}"
+        where += f" and {plot_runs(rows, parent / 'runs.png', sweep[0] if sweep else None)}"
     what = "runs" if sweep else "bags"
     print(f"{sum('error' not in r for r in rows)} of {len(runs)} {what} replayed; comparison in {where}")
     return rc
