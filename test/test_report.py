@@ -444,3 +444,33 @@ def test_plot_worker_that_hangs_is_killed_and_its_plots_drawn_here(tmp_path: Pat
     while not gone() and time.monotonic() < t_end:
         time.sleep(0.05)
     assert gone(), "the stuck worker is still alive"
+
+
+def test_runs_png_of_a_sweep_and_of_words() -> None:
+    """runs.png: numeric swept values plot against the value (figure 3.6 in high whatever the runs), a failed run a
+    gap, two bags two lines; words (a scheme) fall back to the bars (0.45 in per run + 1.8)."""
+    import tempfile
+
+    import matplotlib.image as mpimg
+
+    from orbiter_ros.report import plot_runs
+
+    def row(bag: str, v: str, tilt: float | None) -> dict[str, object]:
+        r: dict[str, object] = {"bag": bag, "run": f"x={v}", "f.x_m": v}
+        if tilt is None:
+            return {**r, "error": "failed"}
+        return {**r, "samples": 10, "max_tilt_rad": tilt, "z_o_min_m": -tilt * 0.01, "z_o_max_m": 0.0,
+                "rms_z_o_m": 1e-6, "rms_theta_x_rad": 1e-5, "rms_theta_y_rad": 2e-5, "duty_tip": 0.8,
+                "duty_thrust": 0.2, "lift_off_t_s": 0.2, "lift_off_measured_t_s": 0.21}
+
+    rows = [row("a", "40e-6", 3e-4), row("a", "60e-6", None), row("a", "80e-6", 5e-4), row("b", "40e-6", 4e-4),
+            row("b", "80e-6", 6e-4)]
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep = mpimg.imread(str(plot_runs(rows, Path(tmp) / "s.png", "f.x_m")))
+        words = [{**r, "f.x_m": w} for r, w in zip(rows, ("stabilised", "paper", "a", "b", "c"), strict=True)]
+        bars = mpimg.imread(str(plot_runs(words, Path(tmp) / "w.png", "f.x_m")))
+    assert abs(sweep.shape[0] - 3.6 * 110) <= 1  # pixels: the figure's inches at 110 dpi, rounded down
+    assert abs(bars.shape[0] - (0.45 * 5 + 1.8) * 110) <= 1
+    for img in (sweep, bars):
+        dark = float((np.asarray(img)[..., :3].mean(axis=-1) < 0.6).mean())
+        assert 0.005 < dark < 0.6
