@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import re
 import signal
 import subprocess
@@ -194,6 +195,43 @@ def test_ctrl_c_while_the_command_imports_is_held(monkeypatch: pytest.MonkeyPatc
     assert cli.main(["modes"]) == 130
     assert done == [True]
     assert capsys.readouterr().err == "orbiter: interrupted\n"
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def _interrupting_module(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, tag: str) -> str:
+    """A module whose import sends this process SIGINT and goes on for 0.2 s (as a Ctrl-C inside numba's import)."""
+    name = f"orbiter_test_sigint_{tag}_{os.getpid()}"  # a new name each time: an imported module is not run again
+    (tmp_path / f"{name}.py").write_text("import os, signal, time\nos.kill(os.getpid(), signal.SIGINT)\n"
+                                         "time.sleep(0.2)\nDONE = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return name
+
+
+@pytest.mark.parametrize("command", ["modes", "replay"])
+def test_ctrl_c_while_the_command_imports_its_libraries(command: str, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """Ctrl-C while a command imports what it runs on (its module's PRELOAD; replay's REPLAY_IMPORTS, after its plot
+    worker has started): held until the import is done, then one line, exit 130, nothing written."""
+    import importlib
+    import sys
+
+    import orbiter_ros.cli as cli
+
+    name = _interrupting_module(tmp_path, monkeypatch, command)
+    mod = importlib.import_module(f"orbiter_ros.cli.{command}")
+    if command == "replay":
+        monkeypatch.setattr(mod, "REPLAY_IMPORTS", (name,))
+        argv = ["replay", "--out", str(tmp_path / "out"), "--quiet"]
+    else:
+        monkeypatch.setattr(mod, "PRELOAD", (name,), raising=False)
+        argv = ["modes"]
+    before = signal.getsignal(signal.SIGINT)
+    assert cli.main(argv) == 130
+    assert sys.modules[name].DONE
+    out = capsys.readouterr()
+    assert out.err == f"orbiter {command}: interrupted\n" and out.out == "", out
+    assert not (tmp_path / "out").exists()
     assert signal.getsignal(signal.SIGINT) is before
 
 

@@ -9,12 +9,13 @@ printed as one line on stderr with exit code 2, never as a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from orbiter_ros import __version__
 from orbiter_ros.errors import OrbiterError
@@ -87,20 +88,28 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``orbiter`` command; returns the process exit code."""
-    # build_parser imports the subcommand's module, and with it numpy and numba (~1 s). A Ctrl-C inside a C
-    # extension's import can come out as an ImportError or kill the process, so it is held until the imports are
-    # done: then "interrupted", exit 130
-    argv = sys.argv[1:] if argv is None else list(argv)
+@contextlib.contextmanager
+def sigint_held() -> Iterator[list[int]]:
+    """SIGINT held while the block runs (in the main thread): the signals that came are in the list yielded.
+
+    A Ctrl-C inside a C extension's import (numpy, numba, llvmlite) can come out as an ImportError, a message from
+    a half-built object's ``__del__``, or kill the process; held, it becomes one line and exit 130 afterwards.
+    """
     held: list[int] = []
     main_thread = threading.current_thread() is threading.main_thread()
     prev = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum)) if main_thread else None
     try:
-        parser = build_parser(argv)
+        yield held
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, prev)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``orbiter`` command; returns the process exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    with sigint_held() as held:  # the subcommand's module (numpy, numba for some: ~1 s)
+        parser = build_parser(argv)
     if held:
         print("orbiter: interrupted", file=sys.stderr)
         return 130
@@ -108,6 +117,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
+    # what the command imports first (its module's PRELOAD: numba, rerun, matplotlib; ~1 s), held the same way
+    # (after parse_args: `orbiter CMD --help` imports none of it)
+    with sigint_held() as held:
+        for name in getattr(sys.modules.get(args.func.__module__), "PRELOAD", ()):
+            importlib.import_module(name)
+    if held:
+        print(f"orbiter {args.command}: interrupted", file=sys.stderr)
+        return 130
     try:
         return int(args.func(args) or 0)
     except OrbiterError as e:

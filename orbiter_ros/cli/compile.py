@@ -23,6 +23,10 @@ examples:
 """
 
 
+PRELOAD = ("orbiter_ros.kernels",)
+"""Imported by ``orbiter`` with SIGINT held, before the command runs (numba: a Ctrl-C inside it is one line)."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "compile", help=command_help("compile"),

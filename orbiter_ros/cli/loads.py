@@ -19,6 +19,10 @@ from orbiter_ros.model.loads import COLUMNS, CONTRIBUTIONS, LoadModel, LoadSet, 
 MAIN_COLUMNS = ("Fz_N", "Mx_Nm", "My_Nm", "Fr_N", "Ft_N", "Mz_Nm")
 
 
+PRELOAD = ("orbiter_ros.kernels",)
+"""Imported by ``orbiter`` with SIGINT held, before the command runs (numba: a Ctrl-C inside it is one line)."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "loads", help=command_help("loads"),

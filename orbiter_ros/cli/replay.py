@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import json
 import re
 import sys
@@ -12,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from orbiter_ros.cli import command_help
+from orbiter_ros.cli import command_help, sigint_held
 from orbiter_ros.cli._common import (
     DEFAULT_BAG,
     add_config_arg,
@@ -60,6 +61,14 @@ Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
 
 
+PRELOAD = ("orbiter_ros.kernels", "orbiter_ros.report")
+"""Imported by ``orbiter`` with SIGINT held, before the command runs; the rest of the replay's imports are held in
+:func:`run`, once the plot worker has started (its own imports overlap them)."""
+REPLAY_IMPORTS = ("orbiter_ros.replay", "orbiter_ros.pipeline", "orbiter_ros.adapters.bag",
+                  "orbiter_ros.adapters.results", "orbiter_ros.adapters.rerun_log")
+"""numba, rerun and rosbags: ~0.5 s of imports, SIGINT held (a Ctrl-C in them is one line, exit 130)."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "replay", help=command_help("replay"),
@@ -103,6 +112,11 @@ def run(args: argparse.Namespace) -> int:
     # overlap ours and the set-up (one core: all drawn here)
     plotter = PlotWorker.start()
     with plotter if plotter is not None else contextlib.nullcontext():
+        with sigint_held() as held:
+            for name in REPLAY_IMPORTS:
+                importlib.import_module(name)
+        if held:
+            raise KeyboardInterrupt  # `orbiter replay: interrupted`, exit 130; the worker is shut down
         return _run(args, plotter)
 
 

@@ -38,6 +38,10 @@ Scenarios and every rig effect: config/scenarios.yaml, docs/rig.md.
 """
 
 
+PRELOAD = ("orbiter_ros.kernels",)
+"""Imported by ``orbiter`` with SIGINT held, before the command runs (numba: a Ctrl-C inside it is one line)."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "rig-sim", aliases=["rig_sim"], help=command_help("rig_sim"),

@@ -21,6 +21,10 @@ OUT_COLUMNS = ("t_s", "crank_rad", "z_m", "theta_x_rad", "theta_y_rad", "z_dot_m
                "theta_y_dot_rad_s", *(f"lambda_{f}_N" for f in FAMILIES))
 
 
+PRELOAD = ("orbiter_ros.kernels",)
+"""Imported by ``orbiter`` with SIGINT held, before the command runs (numba: a Ctrl-C inside it is one line)."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "simulate", help=command_help("simulate"),

@@ -53,6 +53,10 @@ def summary_lines(s: dict[str, Any], out: Path, args: argparse.Namespace) -> str
     return "\n".join(lines)
 
 
+PRELOAD = ("orbiter_ros.kernels", "orbiter_ros.suite")
+"""Imported by ``orbiter`` with SIGINT held, before the command runs (numba: a Ctrl-C inside it is one line)."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "suite", help=command_help("suite"),
