@@ -38,7 +38,6 @@ import json
 import math
 import os
 import signal
-import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -880,19 +879,35 @@ class PlotWorker:
 
     def __init__(self) -> None:
         import multiprocessing
+        import shlex
+        import shutil
+        import sys
+        import tempfile
+        import weakref
         from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import spawn
 
-        self._ex: Executor | None = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                                        initializer=_plot_worker_init)
-        # the first submit starts the process: born with Ctrl-C ignored (inherited through exec), so that a
-        # Ctrl-C during its imports is not its KeyboardInterrupt traceback
-        main = threading.current_thread() is threading.main_thread()
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        self._ex: Executor | None = None
+        # the worker is born with Ctrl-C ignored, so that a Ctrl-C during its start and imports is not its
+        # KeyboardInterrupt traceback (Ctrl-C is this process's): its interpreter is started by a shell that ignores
+        # SIGINT first (an ignored signal stays ignored through exec). Not by ignoring SIGINT here while it is
+        # spawned: a Ctrl-C in those 1-5 ms was lost (measured: 1 of 30 scripted ones)
+        tmp = tempfile.mkdtemp(prefix="orbiter-plot-worker-")
+        weakref.finalize(self, shutil.rmtree, tmp, True)
+        exe = Path(tmp) / "python"
+        exe.write_text(f"#!/bin/sh\ntrap '' INT\nexec {shlex.quote(sys.executable)} \"$@\"\n", encoding="utf-8")
+        exe.chmod(0o755)
+        prev = spawn.get_executable()
+        spawn.set_executable(str(exe))
         try:
-            self._ex.submit(_ready)
+            self._ex = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                           initializer=_plot_worker_init)
+            self._ex.submit(_ready)  # the first submit starts the process
+        except BaseException:  # a Ctrl-C meanwhile: no worker left behind
+            self.abandon()
+            raise
         finally:
-            if main:
-                signal.signal(signal.SIGINT, old)
+            spawn.set_executable(prev)
 
     @classmethod
     def start(cls) -> PlotWorker | None:

@@ -297,6 +297,54 @@ def test_plot_worker_that_dies_leaves_its_plots_to_this_process(tmp_path: Path) 
         assert draw_plots([("e", os.getpid, ()), ("f", os.getpid, ())], w) == {"e": os.getpid(), "f": os.getpid()}
 
 
+def test_ctrl_c_while_the_plot_worker_starts_is_not_lost(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ctrl-C in the moment the worker is being started is this process's KeyboardInterrupt, not lost (SIGINT is
+    never ignored here: before, it was for the 1-5 ms of the spawn), and no worker is left behind; the worker itself
+    ignores SIGINT from birth: one sent to it as soon as it exists does not stop it."""
+    import signal
+    from concurrent.futures import ProcessPoolExecutor
+
+    real = ProcessPoolExecutor.submit
+    started: list[Any] = []
+    dispositions: list[Any] = []
+
+    def submit_with_ctrl_c(self: Any, *a: Any, **k: Any) -> Any:
+        f = real(self, *a, **k)  # the worker process is spawned here
+        started.extend(getattr(self, "_processes", {}).values())
+        dispositions.append(signal.getsignal(signal.SIGINT))
+        os.kill(os.getpid(), signal.SIGINT)  # as a Ctrl-C from the terminal, to this process
+        time.sleep(0.5)
+        return f
+
+    before = signal.getsignal(signal.SIGINT)
+    monkeypatch.setattr(ProcessPoolExecutor, "submit", submit_with_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        PlotWorker()
+    assert dispositions == [before] and signal.getsignal(signal.SIGINT) is before
+    for p in started:
+        p.join(10)
+    assert started and all(p.exitcode is not None for p in started), [(p, p.exitcode) for p in started]  # killed
+    monkeypatch.setattr(ProcessPoolExecutor, "submit", real)
+    import sys
+
+    python = os.path.realpath(sys.executable)
+    with PlotWorker() as w:
+        pid = next(iter(getattr(w._ex, "_processes", {})))
+        t_end = time.monotonic() + 30
+        while time.monotonic() < t_end:  # the shell that starts it, until it is the interpreter
+            try:
+                if os.path.realpath(f"/proc/{pid}/exe") == python:
+                    break
+            except OSError:
+                pass
+            time.sleep(0.001)
+        status = Path(f"/proc/{pid}/status").read_text()
+        ignored = int(next(ln for ln in status.splitlines() if ln.startswith("SigIgn:")).split()[1], 16)
+        assert ignored & (1 << (signal.SIGINT - 1)), status  # from the interpreter's first instruction
+        os.kill(pid, signal.SIGINT)  # still in its imports: no KeyboardInterrupt there
+        assert w.submit(os.getpid).result(timeout=60) == pid
+
+
 def test_contact_changes_whatever_the_chunking(reference_design: Design) -> None:
     """First closing and last opening per family, and the lift-off, streamed in chunks of 2000, 400, 80 and 1
     samples: those of the whole run's contact pattern, found on it at once with numpy (a change across two chunks
