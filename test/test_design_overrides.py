@@ -164,6 +164,12 @@ def test_suite_with_set_runs_the_nodes_on_the_overridden_design(tmp_path: Path) 
     s = json.loads(r.stdout)
     assert s["messages_lost"] == 0 and s["design_file"] == str((out / "design.yaml").resolve())
     assert values(load_design(out / "design.yaml")) == values(load_design(None, [OVERRIDE]))
+    import argparse
+
+    from orbiter_ros.cli.suite import summary_lines
+
+    lines = summary_lines(s, out, argparse.Namespace(composed=True, overrides=[OVERRIDE])).splitlines()
+    assert lines[1] == f"  design with --set {OVERRIDE} (design.yaml)" and lines[-1].endswith(" design.yaml")
     off = replay(bag, load_design(None, [OVERRIDE]), ReplayOptions(out_dir=tmp_path / "off", rrd=False,
                                                                      report=False, progress=False))
     va = np.array([numeric(m) for _, m in read_topics(tmp_path / "off" / "results")[outputs.STATE_TOPIC]])
