@@ -55,7 +55,7 @@ With several bags, each gets its own folder under --out, a bag that fails is rep
 still run (exit 2 if any failed), and runs.csv compares them: one row per bag (max tilt, z_o range,
 model-vs-measured RMS, lift-off, contact duty / events / peak force per family; SI units, named in the
 header), and runs.png draws them side by side. --sweep FIELD=V1,V2,... does the same for each value of one
-design field: <out>/<bag name>/<field>=<V>/ each, the field a column of runs.csv.
+design field: <out>/<bag name>/<name>=<V>/ each (name: the field's last part), the field a column of runs.csv.
 
 Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
@@ -82,8 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    "their parent (default out/replay): <out>/<bag name>/ each, and <out>/runs.csv")
     p.add_argument("--sweep", metavar="FIELD=V1,V2,...", default=None,
                    help="replay each bag once per value of one design field (as --set FIELD=V, after the --set "
-                   "overrides): <out>/<bag name>/<field>=<V>/ each, compared in <out>/runs.csv and runs.png "
-                   "(default out out/replay); e.g. --sweep contacts.crank_case.clearance_m=40e-6,60e-6,80e-6")
+                   "overrides): <out>/<bag name>/<name>=<V>/ each (name: FIELD's last part, e.g. clearance_m=40e-6), "
+                   "compared in <out>/runs.csv and runs.png (default out out/replay); e.g. --sweep "
+                   "contacts.crank_case.clearance_m=40e-6,60e-6,80e-6")
     p.add_argument("--force", action="store_true", help="replace the outputs of an earlier run in --out")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true",
