@@ -412,6 +412,16 @@ class ContactChanges:
         return None if self.last is None or self.last[k] else self.last_release[k]
 
 
+def is_startup_speed(first: float, top: float) -> bool:
+    """A start-up: the shaft's first speed is below half of the run's largest (any unit, the same for both)."""
+    return first < 0.5 * top
+
+
+def run_label(row: dict[str, Any]) -> str:
+    """How a row of runs.csv is named in its table and runs.png: its ``run`` (the bag's name by default)."""
+    return str(row.get("run") or Path(str(row["bag"])).name)
+
+
 MEASURED_CONTACT_TOL_M = 1e-6
 """The probes put the orbiter on the crank case when their motion leaves one of its points within this gap (m):
 above the probes' noise (the bundled bags': 0.03 µm at rest), below the seat's travel (tens of µm)."""
@@ -607,13 +617,11 @@ class ReportAccumulator:
 
     def crank_case_gap_m(self, q: F64, crank_rad: F64) -> F64:
         """The smallest gap (m) of the crank case's points for motions ``q`` ``(N, 3)`` at crank angles ``crank_rad``:
-        ``b − A(ψ) q`` with ``ψ = φ_ie − π/2 − θ``, as the solver's rows (:meth:`ConstraintSet.gaps_m`)."""
-        cc = self._crank_case
-        psi = self.design.wrap.phi_ie_rad - 0.5 * math.pi - np.asarray(crank_rad, dtype=np.float64)
-        cx, cy = cc.r_o_m * np.cos(psi), cc.r_o_m * np.sin(psi)
-        q = np.asarray(q, dtype=np.float64)
-        aq = cc.a0 @ q.T + cc.kappa[:, None] * (-cy[None, :] * q[:, 1] + cx[None, :] * q[:, 2])
-        return np.asarray((cc.b_m[:, None] - aq).min(axis=0))
+        the solver's rows ``b − A(ψ) q`` (:meth:`ConstraintSet.gaps_series_m`)."""
+        from orbiter_ros.model.geometry import orbit_angle_rad
+
+        gaps = self._crank_case.gaps_series_m(q, orbit_angle_rad(self.design, crank_rad))
+        return np.asarray(gaps.min(axis=0))
 
     def contact_changes(self) -> dict[str, dict[str, Any]]:
         """Per family: in contact at the first and at the last sample, the first closing (``first_onset``: the
@@ -707,8 +715,8 @@ class ReportAccumulator:
             pressures_pa=cat("p", len(self._pressure_names)), design_name=self.design.name)
 
     def is_startup(self) -> bool:
-        """A start-up: the shaft's first speed is below half of the largest speed of the run."""
-        return self._omega_first is not None and self._omega_first < 0.5 * self._omega_max
+        """A start-up (:func:`is_startup_speed`)."""
+        return self._omega_first is not None and is_startup_speed(self._omega_first, self._omega_max)
 
     def startup_window(self) -> dict[str, Any] | None:
         """The run's start at full resolution (what ``startup.png`` draws; SI units), or None if the run is not a
@@ -1262,8 +1270,7 @@ def plot_runs(rows: Sequence[dict[str, Any]], path: str | Path, sweep_field: str
     the same against the swept value instead (:func:`plot_sweep`)."""
     if sweep_field is not None and all(_is_number(r.get(sweep_field)) for r in rows):
         return plot_sweep(rows, sweep_field, path)
-    names = [str(r.get("run") or Path(str(r["bag"])).name) + (" (error)" if "samples" not in r else "")
-             for r in rows]
+    names = [run_label(r) + (" (error)" if "samples" not in r else "") for r in rows]
     y = np.arange(len(rows))[::-1]
     panels = _run_panels(rows)
     plt = _pyplot()
@@ -1304,8 +1311,8 @@ def plot_sweep(rows: Sequence[dict[str, Any]], field: str, path: str | Path) -> 
     top = float(np.abs(x).max())
     exp = 3 * math.floor(math.log10(top) / 3) if top > 0 and not 1e-3 <= top < 1e3 else 0  # 40 (×1e-6), not 0.00004
     x = x / 10.0**exp
-    colours = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:olive", "tab:cyan", "tab:pink", "tab:grey"]
     plt = _pyplot()
+    colours = plt.get_cmap("tab10")
     fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels) + 1.0, 3.6), dpi=110, sharex=True)
     for ax, (title, series) in zip(axes, panels, strict=True):
         for b_i, bag in enumerate(bags):
@@ -1315,7 +1322,7 @@ def plot_sweep(rows: Sequence[dict[str, Any]], field: str, path: str | Path) -> 
             name = Path(bag).name if len(bags) > 1 else ""
             for label, v, colour in series:
                 vs = np.asarray(v, float)[sel][order]
-                c = colours[b_i % len(colours)] if len(bags) > 1 else colour
+                c = colours(b_i % 10) if len(bags) > 1 else colour
                 if label == "probes":
                     ax.plot(xs, vs, ls="none", marker="o", mfc="white", color="tab:red" if len(bags) == 1 else c,
                             label=" ".join(t for t in (name, label) if t) or None)

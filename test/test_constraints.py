@@ -151,3 +151,15 @@ def test_flank_normal_closes_the_conjugate_contacts(reference_design):
         j = np.argmin(np.hypot(xf - pt[0], yf - pt[1]))
         n = np.array([math.sin(ph[j]), -math.cos(ph[j])])
         np.testing.assert_allclose(n, chat, atol=1e-4)
+
+
+def test_gaps_of_many_states_are_each_states_gaps(reference_design):
+    """``gaps_series_m`` (N states at once, the report's crank case by the probes) is ``gaps_m`` state by state."""
+    cs = build_constraints(reference_design)
+    rng = np.random.default_rng(3)
+    q = rng.normal(0.0, 1.0, (50, 3)) * np.array([2e-5, 2e-4, 2e-4])
+    psi = rng.uniform(-math.pi, 3 * math.pi, 50)
+    got = cs.gaps_series_m(q, psi)
+    want = np.column_stack([cs.gaps_m(q[i], float(psi[i])) for i in range(50)])
+    assert got.shape == (len(cs), 50)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)

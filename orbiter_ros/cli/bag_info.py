@@ -271,6 +271,8 @@ def check_bag(bag: str | Path, design: Any) -> dict[str, Any]:
 def _shaft_speed(s: TopicStats | None, start_ns: int) -> dict[str, Any] | None:
     """The shaft speed (Hz) at the first and last crank sample, its largest value, and when it first reaches 95 %
     of that (s from the bag's start); ``startup``: the first speed is below half of the largest."""
+    from orbiter_ros.report import is_startup_speed
+
     if s is None or s.speed_first is None or not math.isfinite(s.speed_max) or s.speed_max <= 0:
         return None
     st = np.concatenate([a for a, _ in s.speeds])
@@ -278,7 +280,7 @@ def _shaft_speed(s: TopicStats | None, start_ns: int) -> dict[str, Any] | None:
     i = int(np.argmax(om >= 0.95 * s.speed_max))
     return {"first_hz": s.speed_first / (2 * math.pi), "max_hz": s.speed_max / (2 * math.pi),
             "last_hz": (s.speed_last or 0.0) / (2 * math.pi), "t_95_s": (int(st[i]) - start_ns) / 1e9,
-            "startup": s.speed_first < 0.5 * s.speed_max}
+            "startup": is_startup_speed(s.speed_first, s.speed_max)}
 
 
 RANGE_UNITS = {contract.PRESSURES_TOPIC: ("bar abs", 1e-5), contract.CHAMBER_PRESSURES_TOPIC: ("bar abs", 1e-5),

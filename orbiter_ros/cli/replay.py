@@ -357,6 +357,8 @@ def runs_table(rows: list[dict[str, object]]) -> str:
     def cell(v: float | None, scale: float, width: int, prec: int) -> str:
         return f"{v * scale:{width}.{prec}f}" if v is not None else f"{'-':>{width}s}"
 
+    from orbiter_ros.report import run_label
+
     width = max(len(run_label(r)) for r in rows)
     head = "run" if any(run_label(r) != Path(str(r["bag"])).name for r in rows) else "bag"
     lines = [f"{head:{width}s}  max tilt [mrad]  z_o range [um]  tip duty [%]  thrust duty [%]  tilt RMS err [mrad]"
@@ -375,11 +377,6 @@ def runs_table(rows: list[dict[str, object]]) -> str:
                      f"{cell(tilt_err, 1e3, 19, 4)}  {cell(val(r, 'lift_off_t_s'), 1, 12, 4)}"
                      + (f"  ({r['error']})" if r.get("error") else ""))
     return "\n".join(lines)
-
-
-def run_label(row: dict[str, object]) -> str:
-    """How a row of runs.csv is named in the table and runs.png: its ``run`` (the bag's name by default)."""
-    return str(row.get("run") or Path(str(row["bag"])).name)
 
 
 def write_runs_csv(path: Path, rows: list[dict[str, object]], lead: Sequence[str] = ()) -> None:

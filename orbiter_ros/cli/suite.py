@@ -37,7 +37,9 @@ def summary_lines(s: dict[str, Any], out: Path, args: argparse.Namespace) -> str
              f"  latency crank sample -> state: median {s['latency_median_ms']:.1f} ms, p99 "
              f"{s['latency_p99_ms']:.1f} ms; late samples {s['late_samples']}"]
     if getattr(args, "overrides", None):
-        lines.insert(1, "  design with " + " ".join(f"--set {o}" for o in args.overrides) + f" ({DESIGN_FILE})")
+        from orbiter_ros.model.design import set_flags
+
+        lines.insert(1, f"  design with{set_flags(args.overrides)} ({DESIGN_FILE})")
     cpu = {n: c["cpu_us_per_sample"] for n, c in {"bag_replay": s.get("cpu", {}), **s.get("node_cpu", {})}.items()
            if c.get("cpu_us_per_sample") is not None}
     if args.composed and len(cpu) > 1:  # each node's report is of the process they share: one figure

@@ -78,6 +78,14 @@ class ConstraintSet:
         """Gaps ``b − A(ψ) q`` (m) of every point for coordinates ``q = (z_o, θx, θy)``."""
         return self.b_m - self.rows(psi_rad) @ np.asarray(q, dtype=float)
 
+    def gaps_series_m(self, q: NDArray[np.float64], psi_rad: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`gaps_m` of many states: ``q`` ``(N, 3)`` at orbit angles ``psi_rad`` ``(N,)`` -> ``(m, N)``."""
+        psi = np.asarray(psi_rad, dtype=np.float64)
+        q = np.asarray(q, dtype=np.float64)
+        cx, cy = self.r_o_m * np.cos(psi), self.r_o_m * np.sin(psi)
+        aq = self.a0 @ q.T + self.kappa[:, None] * (-cy[None, :] * q[:, 1] + cx[None, :] * q[:, 2])
+        return np.asarray(self.b_m[:, None] - aq)
+
     def count(self, fam: str) -> int:
         """Number of points of family ``fam``."""
         return int(np.count_nonzero(self.family == FAMILY_INDEX[fam]))

@@ -479,7 +479,7 @@ class Design:
     @property
     def with_overrides(self) -> str:
         """``""`` or `` with --set FIELD=VALUE ...``: for the messages that name the design."""
-        return " with " + " ".join(f"--set {o}" for o in self.overrides) if self.overrides else ""
+        return f" with{set_flags(self.overrides)}" if self.overrides else ""
 
     def with_mass(self, mass: MassProperties) -> Design:
         """A copy with other mass properties (validated again)."""
@@ -617,25 +617,36 @@ def design_from_mapping(data: Any, source: str | None = None) -> Design:
 _FIELD_PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
 
 
-def parse_override(text: str) -> tuple[str, Any]:
-    """``FIELD=VALUE`` (``--set``) into the field's dotted path and the value, read as YAML (a number, a list, ...).
+def set_flags(overrides: Sequence[str]) -> str:
+    """`` --set FIELD=VALUE`` for each override, as the messages that name a design repeat them."""
+    return "".join(f" --set {o}" for o in overrides)
+
+
+def parse_override(text: str) -> tuple[str, list[str | int], Any]:
+    """``FIELD=VALUE`` (``--set``) into the field's dotted path, its steps (names and list indices) and the value,
+    read as YAML (a number, a list, ...).
 
     FIELD is the path the design's error messages give: ``contacts.flank.clearance_m``,
-    ``seals[0].stiffness_N_per_m2``, ``instrumentation.probes[2].x_m``.
+    ``seals[0].stiffness_N_per_m2`` (steps ``seals, 0, stiffness_N_per_m2``), ``instrumentation.probes[2].x_m``.
     """
     field_, eq, value = text.partition("=")
     field_ = field_.strip()
     if not eq or not field_:
         raise DesignError(field_ or "<--set>", f"--set {text!r}: expected FIELD=VALUE, e.g. "
                           "contacts.crank_case.clearance_m=40e-6 or seals[0].stiffness_N_per_m2=8e6")
-    if not all(_FIELD_PART.match(part) for part in field_.split(".")):
-        raise DesignError(field_, f"--set {text!r}: not a field path (names joined by '.', list items as [i], "
-                          "e.g. seals[0].radius_m)")
+    steps: list[str | int] = []
+    for part in field_.split("."):
+        m = _FIELD_PART.match(part)
+        if m is None:
+            raise DesignError(field_, f"--set {text!r}: not a field path (names joined by '.', list items as [i], "
+                              "e.g. seals[0].radius_m)")
+        steps.append(m.group(1))
+        steps.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
     try:
         v = yaml.safe_load(value)
     except yaml.YAMLError as e:
         raise DesignError(field_, f"--set {text!r}: the value is not valid YAML: {yaml_error_text(e)}") from None
-    return field_, _yaml_number(v)
+    return field_, steps, _yaml_number(v)
 
 
 def apply_overrides(data: Any, overrides: Sequence[str], source: str | None = None) -> Any:
@@ -648,13 +659,7 @@ def apply_overrides(data: Any, overrides: Sequence[str], source: str | None = No
     if not isinstance(out, Mapping):
         raise DesignError("<root>", f"must be a mapping, got {type(out).__name__}", source)
     for text in overrides:
-        field_, value = parse_override(text)
-        steps: list[str | int] = []
-        for part in field_.split("."):
-            m = _FIELD_PART.match(part)
-            assert m is not None  # parse_override checked it
-            steps.append(m.group(1))
-            steps.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
+        _, steps, value = parse_override(text)
         cur: Any = out
         path = ""
         for k, step in enumerate(steps):
@@ -702,7 +707,7 @@ def read_design_mapping(path: str | Path | None = None) -> tuple[Any, str]:
 def design_source(path: str | Path | None, overrides: Sequence[str] = ()) -> str:
     """How a design is named in messages: its file, and the ``--set`` overrides applied to it."""
     src = str(Path(path) if path is not None else config_path("reference_compressor.yaml"))
-    return src + "".join(f" --set {o}" for o in overrides)
+    return src + set_flags(overrides)
 
 
 def design_yaml(path: str | Path | None, overrides: Sequence[str]) -> str:
