@@ -72,6 +72,7 @@ from numpy.typing import NDArray
 
 from orbiter_ros.errors import InputDataError, OrbiterError
 from orbiter_ros.model.design import Design
+from orbiter_ros.model.geometry import orbit_centre_m
 from orbiter_ros.paths import check_output_file
 from orbiter_ros.records import (
     FAMILIES,
@@ -116,13 +117,6 @@ FAMILY_COLORS: dict[str, tuple[int, int, int]] = {
 MODEL_COLOR = (31, 119, 180)
 MEASURED_COLOR = (214, 39, 40)
 INACTIVE_COLOR = (110, 110, 110)
-
-
-def orbit_centre_m(design: Design, crank_rad: F64) -> tuple[F64, F64]:
-    """Orbit-centre position ``c = r_o (cos ψ, sin ψ)``, ``ψ = φ_ie − π/2 − θ`` (m)."""
-    psi = design.wrap.phi_ie_rad - math.pi / 2 - np.asarray(crank_rad, dtype=np.float64)
-    r_o = design.wrap.r_o_m
-    return r_o * np.cos(psi), r_o * np.sin(psi)
 
 
 def tilt_quaternions(theta_x_rad: F64, theta_y_rad: F64, factor: float = 1.0) -> F64:

@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from orbiter_ros.errors import DesignError, InputDataError
 from orbiter_ros.model.cache import cached_arrays, design_key
 from orbiter_ros.model.design import Design
-from orbiter_ros.model.geometry import _GW, _GX, TWO_PI, ScrollGeometry, geometry_of
+from orbiter_ros.model.geometry import _GW, _GX, TWO_PI, ScrollGeometry, geometry_of, orbit_centre_m
 from orbiter_ros.model.involute import involute_xy
 
 CONTRIBUTIONS = ("gas_axial", "wrap_tips", "backchamber", "gas_inplane", "hub")
@@ -147,7 +147,7 @@ def _build_tables(d: Design, g: ScrollGeometry, th: NDArray[np.float64], regime:
     col = {n: i for i, n in enumerate(channels)}
     n = th.size
     T = np.zeros((n, _TAB, len(channels), 6))
-    cx, cy = (np.asarray(v) for v in _centre(g, th))
+    cx, cy = (np.asarray(v) for v in orbit_centre_m(g, th))
     R = d.body.baseplate_radius_m
     z_f = d.body.baseplate_thickness_m + 0.5 * g.h
 
@@ -232,11 +232,6 @@ def _build_tables(d: Design, g: ScrollGeometry, th: NDArray[np.float64], regime:
 def _shoelace(xy: NDArray[np.float64]) -> float:
     x, y = xy[:, 0], xy[:, 1]
     return float(0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-
-
-def _centre(g: ScrollGeometry, th: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    psi = g.phi_ie - 0.5 * math.pi - th
-    return g.ro * np.cos(psi), g.ro * np.sin(psi)
 
 
 # ------------------------------------------------------------------------------------------

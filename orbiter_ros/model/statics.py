@@ -9,8 +9,6 @@ this state instead of ``q = 0`` at rest does not begin with an artificial impact
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -18,6 +16,7 @@ from orbiter_ros.errors import SolverError
 from orbiter_ros.model.constraints import ConstraintSet
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.eom import generalized_force, stiffness_matrix
+from orbiter_ros.model.geometry import orbit_angle_rad
 from orbiter_ros.model.qp import solve_qp
 
 F64 = NDArray[np.float64]
@@ -31,7 +30,7 @@ def static_equilibrium(design: Design, constraints: ConstraintSet, crank_rad: fl
     ``q = (z_o [m], θx [rad], θy [rad])``; ``λ`` (N) per constraint row. Gravity and the centrifugal
     force of the orbit at speed ``omega_rad_s`` are included (``eom.generalized_force`` with ψ'' = 0).
     """
-    psi = design.wrap.phi_ie_rad - math.pi / 2 - crank_rad
+    psi = float(orbit_angle_rad(design, crank_rad))
     Q = generalized_force(design, Fz_N, Mx_Nm, My_Nm, psi, -omega_rad_s, 0.0)
     K = stiffness_matrix(design)
     ell, R = LENGTH_SCALE_M, design.body.baseplate_radius_m
