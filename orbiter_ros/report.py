@@ -37,6 +37,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import time
 from collections import deque
@@ -420,6 +421,27 @@ def is_startup_speed(first: float, top: float) -> bool:
 def run_label(row: dict[str, Any]) -> str:
     """How a row of runs.csv is named in its table and runs.png: its ``run`` (the bag's name by default)."""
     return str(row.get("run") or Path(str(row["bag"])).name)
+
+
+def sweep_names(fields: Sequence[str]) -> list[str]:
+    """Short names of swept design fields, for folders and labels: each field's last part
+    (``contacts.crank_case.clearance_m`` -> ``clearance_m``), or as many last parts as it takes to tell the fields
+    apart (``seals[0].stiffness_N_per_m2`` and ``seals[1]...`` -> ``seals0.stiffness_N_per_m2``, ``seals1...``);
+    list indices become digits, which a shell does not take for a pattern."""
+    parts = [f.split(".") for f in fields]
+
+    def tail(p: list[str], k: int) -> str:
+        if k == 1:
+            return re.sub(r"\[\d+\]", "", p[-1])
+        return ".".join(p[-k:]).replace("[", "").replace("]", "")
+
+    names = []
+    for p in parts:
+        k = 1
+        while k < len(p) and sum(tail(o, k) == tail(p, k) for o in parts) > 1:
+            k += 1
+        names.append(tail(p, k))
+    return names
 
 
 MEASURED_CONTACT_TOL_M = 1e-6
@@ -1262,14 +1284,15 @@ def _run_panels(rows: Sequence[dict[str, Any]]) -> list[tuple[str, list[tuple[st
     return panels
 
 
-def plot_runs(rows: Sequence[dict[str, Any]], path: str | Path, sweep_field: str | None = None) -> Path:
+def plot_runs(rows: Sequence[dict[str, Any]], path: str | Path, sweep_fields: Sequence[str] | str = ()) -> Path:
     """Several replays side by side (``runs.csv``'s rows, SI units): per run, max tilt (mrad), the ``z_o`` range
     (µm), the tip and thrust contact duty (%), the model-vs-measured RMS of the tilt (mrad, the larger of ``θx`` and
     ``θy``) and of ``z_o`` (µm) and, when a run has one, the lift-off time (s; the probes' as a hollow marker). A
-    run that failed is named with "(error)" and has no bars. With ``sweep_field`` (``--sweep``) and numeric values,
-    the same against the swept value instead (:func:`plot_sweep`)."""
-    if sweep_field is not None and all(_is_number(r.get(sweep_field)) for r in rows):
-        return plot_sweep(rows, sweep_field, path)
+    run that failed is named with "(error)" and has no bars. With ``sweep_fields`` (``--sweep``), one of them with
+    numbers for values, the same against that field's value instead (:func:`plot_sweep`)."""
+    fields = [sweep_fields] if isinstance(sweep_fields, str) else list(sweep_fields)
+    if numeric := [f for f in fields if all(_is_number(r.get(f)) for r in rows)]:
+        return plot_sweep(rows, fields, path, x_field=numeric[0])
     names = [run_label(r) + (" (error)" if "samples" not in r else "") for r in rows]
     y = np.arange(len(rows))[::-1]
     panels = _run_panels(rows)
@@ -1302,39 +1325,60 @@ def _is_number(v: Any) -> bool:
         return False
 
 
-def plot_sweep(rows: Sequence[dict[str, Any]], field: str, path: str | Path) -> Path:
-    """A sweep (``orbiter replay --sweep FIELD=V1,V2,...``): runs.png's quantities against the swept value (SI, the
-    field's unit suffix), one line per bag; the lift-off by the probes as hollow markers. A failed run is a gap."""
+def plot_sweep(rows: Sequence[dict[str, Any]], fields: Sequence[str], path: str | Path,
+               x_field: str | None = None) -> Path:
+    """A sweep (``orbiter replay --sweep FIELD=V1,V2,...``, repeated for a grid): runs.png's quantities against
+    ``x_field``'s value (default the first field; SI, the field's unit suffix), one line per bag and value of the
+    other fields; the lift-off by the probes as hollow markers. A failed run is a gap."""
+    x_field = x_field or fields[0]
+    others = [(f, n) for f, n in zip(fields, sweep_names(fields), strict=True) if f != x_field]
     bags = list(dict.fromkeys(str(r["bag"]) for r in rows))
+
+    def group(r: dict[str, Any]) -> tuple[str, ...]:
+        return (str(r["bag"]), *(str(r.get(f)) for f, _ in others))
+
+    groups = list(dict.fromkeys(group(r) for r in rows))
     panels = _run_panels(rows)
-    x = np.array([float(r[field]) for r in rows])
+    x = np.array([float(r[x_field]) for r in rows])
     top = float(np.abs(x).max())
     exp = 3 * math.floor(math.log10(top) / 3) if top > 0 and not 1e-3 <= top < 1e3 else 0  # 40 (×1e-6), not 0.00004
     x = x / 10.0**exp
     plt = _pyplot()
     colours = plt.get_cmap("tab10")
+    many = len(groups) > 1
     fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels) + 1.0, 3.6), dpi=110, sharex=True)
-    for ax, (title, series) in zip(axes, panels, strict=True):
-        for b_i, bag in enumerate(bags):
-            sel = np.array([str(r["bag"]) == bag for r in rows])
+    for p_i, (ax, (title, series)) in enumerate(zip(axes, panels, strict=True)):
+        for g_i, g in enumerate(groups):
+            sel = np.array([group(r) == g for r in rows])
             order = np.argsort(x[sel])
             xs = x[sel][order]
-            name = Path(bag).name if len(bags) > 1 else ""
+            name = " ".join([Path(g[0]).name] * (len(bags) > 1) + [f"{n}={v}" for (_, n), v in zip(others, g[1:],
+                                                                                                   strict=True)])
             for label, v, colour in series:
                 vs = np.asarray(v, float)[sel][order]
-                c = colours(b_i % 10) if len(bags) > 1 else colour
+                c = colours(g_i % 10) if many else colour
                 if label == "probes":
-                    ax.plot(xs, vs, ls="none", marker="o", mfc="white", color="tab:red" if len(bags) == 1 else c,
+                    ax.plot(xs, vs, ls="none", marker="o", mfc="white", color=c if many else "tab:red",
                             label=" ".join(t for t in (name, label) if t) or None)
                 else:
                     ls = "--" if label == "thrust" else "-"
                     ax.plot(xs, vs, ls=ls, marker="o", color=c, label=" ".join(t for t in (name, label) if t) or None)
-        if len(series) > 1 or len(bags) > 1:
+        if many:  # the groups' colours once, in the first panel; elsewhere the series' styles only
+            if p_i == 0:
+                ax.legend(loc="best", fontsize="x-small")
+            elif len(series) > 1:
+                from matplotlib.lines import Line2D
+
+                ax.legend([Line2D([], [], color="0.3", marker="o", ls="none" if label == "probes" else
+                                  "--" if label == "thrust" else "-", mfc="white" if label == "probes" else "0.3")
+                           for label, _, _ in series], [label for label, _, _ in series], loc="best",
+                          fontsize="x-small")
+        elif len(series) > 1:
             ax.legend(loc="best", fontsize="x-small")
         ax.set_title(title, fontsize="medium")
-        ax.set_xlabel(field + (f" (×1e{exp})" if exp else ""), fontsize="small")
+        ax.set_xlabel(x_field + (f" (×1e{exp})" if exp else ""), fontsize="small")
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"sweep of {field}: {len(rows)} replays (runs.csv)")
+    fig.suptitle(f"sweep of {' × '.join(fields)}: {len(rows)} replays (runs.csv)")
     _layout(fig)
     _save(plt, fig, path)
     return Path(path)

@@ -160,6 +160,74 @@ def test_sweep_of_a_design_field(tmp_path: Path) -> None:
     assert f"comparison in {out / 'runs.csv'} and {out / 'runs.png'}" in p.stdout
 
 
+def test_grid_of_two_swept_fields(tmp_path: Path) -> None:
+    """Two ``--sweep``s make a grid: every pair of values, ``<bag>/<name1>=<V1>/<name2>=<V2>/`` each, both fields
+    columns of runs.csv. Checked against physics, not against the code that applied the values: at each seal
+    stiffness 20 µm less crank-case clearance seats the orbiter exactly 20 µm higher; at each clearance a stiffer
+    first seal raises every natural frequency (eigenvalue monotonicity) and raises sum(omega^2) = tr(M^-1 K) by
+    tr(M^-1 dK), dK from the paper's eq. 4 by hand (axial 2 pi r dk, each tilt pi r^3 dk); the corner at the file's
+    own values is the plain replay."""
+    from orbiter_ros.model.design import load_design
+    from orbiter_ros.model.eom import mass_matrix
+
+    out = tmp_path / "grid"
+    cc, k0 = "contacts.crank_case.clearance_m", "seals[0].stiffness_N_per_m2"
+    n = "300"
+    p = orbiter("replay", str(BAGS / "startup"), "--sweep", f"{cc}=40e-6,60e-6", "--sweep", f"{k0}=6e6,10e6",
+                "--out", str(out), "--max-samples", n, "--quiet", "--no-rrd")
+    assert p.returncode == 0, p.stderr
+    assert "4 of 4 runs replayed" in p.stdout
+    table = rows(out / "runs.csv")
+    assert list(table[0])[:4] == ["bag", "run", cc, k0]
+    assert [(r["run"], r[cc], r[k0]) for r in table] == [
+        (f"clearance_m={c} stiffness_N_per_m2={k}", c, k) for c in ("40e-6", "60e-6") for k in ("6e6", "10e6")]
+    s = {(c, k): json.loads((out / "startup" / f"clearance_m={c}" / f"stiffness_N_per_m2={k}" / "summary.json")
+                            .read_text()) for c in ("40e-6", "60e-6") for k in ("6e6", "10e6")}
+    assert s["40e-6", "10e6"]["design_overrides"] == [f"{cc}=40e-6", f"{k0}=10e6"]
+    for k in ("6e6", "10e6"):
+        assert abs((s["40e-6", k]["wobble"]["z_o_min_m"] - s["60e-6", k]["wobble"]["z_o_min_m"]) - 20e-6) < 1e-9
+    d = load_design(None)
+    r0 = d.seals[0].r_m
+    dk = 10e6 - 6e6
+    minv = np.linalg.inv(mass_matrix(d))
+    expected = float(np.trace(minv @ np.diag([2 * np.pi * r0 * dk, np.pi * r0**3 * dk, np.pi * r0**3 * dk])))
+    for c in ("40e-6", "60e-6"):
+        f6, f10 = (np.sort(np.asarray(s[c, k]["design_frequencies_hz"])) for k in ("6e6", "10e6"))
+        assert (f10 > f6).all(), (f6, f10)
+        got = float(np.sum((2 * np.pi * f10) ** 2) - np.sum((2 * np.pi * f6) ** 2))
+        assert abs(got - expected) < 1e-9 * expected, (got, expected)
+    plain = orbiter("replay", str(BAGS / "startup"), "--out", str(tmp_path / "plain"), "--max-samples", n, "--quiet",
+                    "--no-rrd")
+    assert plain.returncode == 0, plain.stderr
+    sp = json.loads((tmp_path / "plain" / "summary.json").read_text())
+    assert d.seals[0].k_N_per_m2 == 6e6 and d.contacts.crank_case.clearance_m == 60e-6
+    for key in ("wobble", "contacts", "model_vs_measured", "lift_off", "design_frequencies_hz"):
+        assert sp[key] == s["60e-6", "6e6"][key], key
+    # runs.png: against the first field (the sweep's width, 3.3 in per panel + 1, not the bars' 3.0 + 2)
+    import matplotlib.image as mpimg
+
+    img = np.asarray(mpimg.imread(str(out / "runs.png")))[..., :3]
+    assert img.shape[:2] == (round(3.6 * 110), round((3.3 * 6 + 1.0) * 110)), img.shape
+    assert 0.005 < float((img.mean(axis=-1) < 0.6).mean()) < 0.6
+
+
+def test_grid_of_two_seals_names_them_apart(tmp_path: Path) -> None:
+    """Two fields with one last part (both seals' stiffness) get folder names that tell them apart, and a field swept
+    twice is refused before any work."""
+    out = tmp_path / "g"
+    p = orbiter("replay", str(BAGS / "startup"), "--sweep", "seals[0].stiffness_N_per_m2=6e6",
+                "--sweep", "seals[1].stiffness_N_per_m2=5e6,7e6", "--out", str(out), "--max-samples", "40",
+                "--quiet", "--no-rrd")
+    assert p.returncode == 0, p.stderr
+    assert sorted(str(x.relative_to(out)) for x in out.glob("startup/*/*")) == [
+        "startup/seals0.stiffness_N_per_m2=6e6/seals1.stiffness_N_per_m2=5e6",
+        "startup/seals0.stiffness_N_per_m2=6e6/seals1.stiffness_N_per_m2=7e6"]
+    p = orbiter("replay", str(BAGS / "startup"), "--sweep", "seals[0].stiffness_N_per_m2=6e6,7e6",
+                "--sweep", "seals[0].stiffness_N_per_m2=8e6", "--out", str(tmp_path / "never"), "--quiet")
+    assert p.returncode == 2 and "seals[0].stiffness_N_per_m2 is swept twice" in p.stderr, p.stderr
+    assert p.stderr.count("\n") == 1 and not (tmp_path / "never").exists()
+
+
 def test_bad_sweeps_refused_before_any_work(tmp_path: Path) -> None:
     for sweep, says in [("contacts.crank_case.clearance_m=40e-6,wide", "'contacts.crank_case.clearance_m': must be a "
                          "number"),

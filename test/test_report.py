@@ -494,6 +494,20 @@ def test_plot_worker_that_hangs_is_killed_and_its_plots_drawn_here(tmp_path: Pat
     assert gone(), "the stuck worker is still alive"
 
 
+def test_sweep_names() -> None:
+    """Folder names of swept fields: the last part, or as many last parts as tell the fields apart (indices as
+    digits)."""
+    from orbiter_ros.report import sweep_names
+
+    assert sweep_names(["contacts.crank_case.clearance_m"]) == ["clearance_m"]
+    assert sweep_names(["seals[0].stiffness_N_per_m2"]) == ["stiffness_N_per_m2"]
+    assert sweep_names(["contacts.crank_case.clearance_m", "contacts.thrust.clearance_m", "solver.scheme"]) == [
+        "crank_case.clearance_m", "thrust.clearance_m", "scheme"]
+    assert sweep_names(["seals[0].stiffness_N_per_m2", "seals[1].stiffness_N_per_m2"]) == [
+        "seals0.stiffness_N_per_m2", "seals1.stiffness_N_per_m2"]
+    assert sweep_names(["a.x", "b.a.x"]) == ["a.x", "b.a.x"]  # one path the other's tail: the whole paths
+
+
 def test_runs_png_of_a_sweep_and_of_words() -> None:
     """runs.png: numeric swept values plot against the value (figure 3.6 in high whatever the runs), a failed run a
     gap, two bags two lines; words (a scheme) fall back to the bars (0.45 in per run + 1.8)."""
@@ -516,9 +530,14 @@ def test_runs_png_of_a_sweep_and_of_words() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         sweep = mpimg.imread(str(plot_runs(rows, Path(tmp) / "s.png", "f.x_m")))
         words = [{**r, "f.x_m": w} for r, w in zip(rows, ("stabilised", "paper", "a", "b", "c"), strict=True)]
-        bars = mpimg.imread(str(plot_runs(words, Path(tmp) / "w.png", "f.x_m")))
+        bars = mpimg.imread(str(plot_runs(words, Path(tmp) / "w.png", ["f.x_m"])))
+        # a grid whose first field is words: against the numeric one, a line per word
+        grid = [{**r, "s.scheme": w} for r, w in zip(rows, ("paper", "paper", "paper", "stabilised", "stabilised"),
+                                                      strict=True)]
+        by_number = mpimg.imread(str(plot_runs(grid, Path(tmp) / "g.png", ["s.scheme", "f.x_m"])))
+    assert by_number.shape[:2] == sweep.shape[:2] == (round(3.6 * 110), round((3.3 * 6 + 1.0) * 110))
     assert abs(sweep.shape[0] - 3.6 * 110) <= 1  # pixels: the figure's inches at 110 dpi, rounded down
     assert abs(bars.shape[0] - (0.45 * 5 + 1.8) * 110) <= 1
-    for img in (sweep, bars):
+    for img in (sweep, bars, by_number):
         dark = float((np.asarray(img)[..., :3].mean(axis=-1) < 0.6).mean())
         assert 0.005 < dark < 0.6

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import itertools
 import json
 import re
 import sys
@@ -38,6 +39,8 @@ examples:
   orbiter replay bags/*/ --out out/sweep   # several bags: out/sweep/<bag name>/ each, out/sweep/runs.csv, runs.png
   orbiter replay bags/startup --set contacts.crank_case.clearance_m=40e-6 --out out/cc40   # another design
   orbiter replay bags/startup --sweep contacts.crank_case.clearance_m=40e-6,60e-6,80e-6 --out out/cc
+  orbiter replay bags/startup --sweep contacts.crank_case.clearance_m=40e-6,80e-6 \\
+      --sweep 'seals[0].stiffness_N_per_m2=5e6,10e6' --out out/grid    # a grid: every pair of values, 4 runs
 
 writes into --out:
   results/          rosbag2 (MCAP) with the node suite's output topics (/orbiter/state, ...)
@@ -56,6 +59,8 @@ still run (exit 2 if any failed), and runs.csv compares them: one row per bag (m
 model-vs-measured RMS, lift-off, contact duty / events / peak force per family; SI units, named in the
 header), and runs.png draws them side by side. --sweep FIELD=V1,V2,... does the same for each value of one
 design field: <out>/<bag name>/<name>=<V>/ each (name: the field's last part), the field a column of runs.csv.
+Repeated, --sweep makes a grid: every combination of the fields' values, <out>/<bag name>/<name1>=<V1>/<name2>=<V2>/
+each, runs.png against the first numeric field with a line per value of the others.
 
 Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
@@ -80,11 +85,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_config_arg(p)
     p.add_argument("--out", default=None, help="output directory (default out/replay/<bag name>); with several bags "
                    "their parent (default out/replay): <out>/<bag name>/ each, and <out>/runs.csv")
-    p.add_argument("--sweep", metavar="FIELD=V1,V2,...", default=None,
+    p.add_argument("--sweep", metavar="FIELD=V1,V2,...", action="append", default=[],
                    help="replay each bag once per value of one design field (as --set FIELD=V, after the --set "
                    "overrides): <out>/<bag name>/<name>=<V>/ each (name: FIELD's last part, e.g. clearance_m=40e-6), "
                    "compared in <out>/runs.csv and runs.png (default out out/replay); e.g. --sweep "
-                   "contacts.crank_case.clearance_m=40e-6,60e-6,80e-6")
+                   "contacts.crank_case.clearance_m=40e-6,60e-6,80e-6. Repeat it for a grid: every combination, "
+                   "<out>/<bag name>/<name1>=<V1>/<name2>=<V2>/")
     p.add_argument("--force", action="store_true", help="replace the outputs of an earlier run in --out")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true",
@@ -134,8 +140,8 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
         check_viewer_url(args.connect)  # before any work
     design = design_of(args)
     bags = [Path(b) for b in args.bag] if args.bag else [default_bag()]
-    sweep = parse_sweep(args.sweep) if args.sweep else None
-    if len(bags) == 1 and sweep is None:
+    sweep = parse_sweeps(args.sweep)
+    if len(bags) == 1 and not sweep:
         out = output_dir(Path(args.out) if args.out else Path("out") / "replay" / bags[0].name, "--out")
         connect = _connect(args, out)
         return _replay_one(args, design, bags[0], out, connect, plotter)[0]
@@ -154,7 +160,9 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
     if taken and not args.force:  # before any work, not one error per bag
         raise OrbiterError(f"{parent}: outputs of an earlier run exist for {', '.join(taken)}; add --force to replace "
                            "them or choose another --out")
-    connect = _connect(args, parent / ("<bag name>/<field>=<value>" if sweep else "<bag name>"))
+    from orbiter_ros.report import sweep_names
+
+    connect = _connect(args, parent / "/".join(["<bag name>", *(f"{n}=<value>" for n in sweep_names(list(sweep)))]))
     rows: list[dict[str, object]] = []
     rc = 0
     for i, r in enumerate(runs):
@@ -176,13 +184,13 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
             rc = 130
             break
     csv_path = parent / "runs.csv"
-    write_runs_csv(csv_path, rows, [sweep[0]] if sweep else [])
+    write_runs_csv(csv_path, rows, list(sweep))
     print(runs_table(rows))
     where = str(csv_path)
     if any("samples" in r for r in rows):
         from orbiter_ros.report import plot_runs
 
-        where += f" and {plot_runs(rows, parent / 'runs.png', sweep[0] if sweep else None)}"
+        where += f" and {plot_runs(rows, parent / 'runs.png', list(sweep))}"
     what = "runs" if sweep else "bags"
     print(f"{sum('error' not in r for r in rows)} of {len(runs)} {what} replayed; comparison in {where}")
     return rc
@@ -219,20 +227,39 @@ def parse_sweep(text: str) -> tuple[str, list[str]]:
     return field_.strip(), values
 
 
+def parse_sweeps(texts: Sequence[str]) -> dict[str, list[str]]:
+    """Every ``--sweep`` of the command line: field -> values, in the order given (a grid when there are several)."""
+    sweep: dict[str, list[str]] = {}
+    for text in texts:
+        field_, values = parse_sweep(text)
+        if field_ in sweep:
+            raise OrbiterError(f"--sweep {text!r}: {field_} is swept twice; give all its values in one --sweep")
+        sweep[field_] = values
+    return sweep
+
+
 def batch_runs(args: argparse.Namespace, design: Design, bags: list[Path], names: list[str], parent: Path,
-               sweep: tuple[str, list[str]] | None) -> list[BatchRun]:
-    """The replays of a batch: each bag with the design, or with each value of the swept field (every design
-    loaded and checked now, so that a bad value is an error before any replay)."""
-    if sweep is None:
+               sweep: dict[str, list[str]]) -> list[BatchRun]:
+    """The replays of a batch: each bag with the design, or with each combination of the swept fields' values (the
+    first field's outermost; every design loaded and checked now, so that a bad value is an error before any
+    replay)."""
+    if not sweep:
         return [BatchRun(b, design, parent / n, n, {}) for b, n in zip(bags, names, strict=True)]
     from orbiter_ros.model.design import load_design
+    from orbiter_ros.report import sweep_names
 
-    field_, values = sweep
-    leaf = re.sub(r"\[\d+\]", "", field_.split(".")[-1])
-    designs = [load_design(args.config, [*args.overrides, f"{field_}={v}"]) for v in values]
-    return [BatchRun(b, d, parent / n / f"{leaf}={v}", f"{n} {leaf}={v}" if len(bags) > 1 else f"{leaf}={v}",
-                     {field_: v})
-            for b, n in zip(bags, names, strict=True) for d, v in zip(designs, values, strict=True)]
+    fields = list(sweep)
+    short = sweep_names(fields)
+    combos = list(itertools.product(*sweep.values()))
+    designs = [load_design(args.config, [*args.overrides, *(f"{f}={v}" for f, v in zip(fields, c, strict=True))])
+               for c in combos]
+    runs = []
+    for b, n in zip(bags, names, strict=True):
+        for d, c in zip(designs, combos, strict=True):
+            parts = [f"{s}={v}" for s, v in zip(short, c, strict=True)]
+            runs.append(BatchRun(b, d, parent.joinpath(n, *parts), " ".join([n] * (len(bags) > 1) + parts),
+                                 dict(zip(fields, c, strict=True))))
+    return runs
 
 
 def _connect(args: argparse.Namespace, out: Path) -> str | None:
