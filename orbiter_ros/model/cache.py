@@ -8,9 +8,12 @@ depend only on the design and on this package's code:
   (~0.4 s of point-in-chamber bisection, ~0.6 s in a fresh process with its imports).
 
 They are kept like numba keeps compiled code: built once, then loaded (~1 ms). An entry is keyed by
-the design itself (its parsed values, not its file name), the other arguments, and :func:`code_key`,
-a hash of the modules that compute the tables and of the numpy, shapely and matplotlib versions, so
-a code change never reads a stale table. An unreadable entry is rebuilt and rewritten.
+what its builder is given, which is not the whole design (``loads.TableInputs``: the wrap, the orbiter
+body and the backchamber's pressure regions; ``loads.TransducerInputs``: the wrap and the transducers),
+so designs that differ only elsewhere (a seal's stiffness, a clearance: a ``--sweep``) share their
+tables; by the other arguments; and by :func:`code_key`, a hash of the modules that compute the tables
+and of the numpy, shapely and matplotlib versions, so a code change never reads a stale table. An
+unreadable entry is rebuilt and rewritten.
 
 Location: ``$ORBITER_CACHE_DIR``, else ``$XDG_CACHE_HOME/orbiter_ros``, else ``~/.cache/orbiter_ros``;
 ``ORBITER_CACHE_DIR=off`` (or empty) keeps the tables in memory only. A location that cannot be
@@ -21,7 +24,6 @@ Written by hand: ``joblib.Memory`` does this, but importing it costs ~80 ms of t
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import hashlib
 import os
@@ -30,19 +32,16 @@ import tempfile
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-
-if TYPE_CHECKING:
-    from orbiter_ros.model.design import Design
 
 CACHE_ENV = "ORBITER_CACHE_DIR"
 """Environment variable: the cache directory; ``off`` or empty disables the disk cache."""
 MAX_ENTRIES = 64
 """The oldest entries beyond this many are removed when a new one is written (an entry is ~3 MB at most)."""
-_CODE_MODULES = ("cache", "geometry", "involute", "loads")
+_CODE_MODULES = ("cache", "design", "geometry", "involute", "loads")
 """``orbiter_ros.model`` modules whose code determines the cached tables."""
 
 Arrays = dict[str, NDArray[Any]]
@@ -72,11 +71,6 @@ def code_key() -> str:
         except PackageNotFoundError:
             h.update(f"{lib}=?;".encode())
     return h.hexdigest()[:24]
-
-
-def design_key(design: Design) -> Design:
-    """The design without its file name and overrides (equal designs from different files share their tables)."""
-    return dataclasses.replace(design, source=None, overrides=())
 
 
 def entry_path(name: str, *key: Any) -> Path | None:

@@ -35,8 +35,8 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from orbiter_ros.errors import DesignError, InputDataError
-from orbiter_ros.model.cache import cached_arrays, design_key
-from orbiter_ros.model.design import Design
+from orbiter_ros.model.cache import cached_arrays
+from orbiter_ros.model.design import Design, OrbiterBody, SensorPosition, WrapGeometry
 from orbiter_ros.model.geometry import _GW, _GX, TWO_PI, ScrollGeometry, geometry_of, orbit_centre_m
 from orbiter_ros.model.involute import involute_xy
 
@@ -141,15 +141,15 @@ def _region_areas(d: Design) -> list[tuple[str, float]]:
     return out
 
 
-def _build_tables(d: Design, g: ScrollGeometry, th: NDArray[np.float64], regime: int,
+def _build_tables(inp: TableInputs, g: ScrollGeometry, th: NDArray[np.float64], regime: int,
                   channels: tuple[str, ...]) -> NDArray[np.float64]:
     """Per-unit-pressure loads ``T[node, contribution, channel, (Fz, Mx, My, Fx, Fy, Mz)]`` for one regime."""
     col = {n: i for i, n in enumerate(channels)}
     n = th.size
     T = np.zeros((n, _TAB, len(channels), 6))
     cx, cy = (np.asarray(v) for v in orbit_centre_m(g, th))
-    R = d.body.baseplate_radius_m
-    z_f = d.body.baseplate_thickness_m + 0.5 * g.h
+    R = inp.body.baseplate_radius_m
+    z_f = inp.body.baseplate_thickness_m + 0.5 * g.h
 
     def axial(k: int, ch: str, A: NDArray[np.float64], Sx: NDArray[np.float64], Sy: NDArray[np.float64]) -> None:
         # force -A (per Pa) at the centroid; orbiter-frame first moments S - c A
@@ -193,7 +193,7 @@ def _build_tables(d: Design, g: ScrollGeometry, th: NDArray[np.float64], regime:
                 axial(1, tmpl.format(side), 0.5 * a, 0.5 * sx, 0.5 * sy)
 
     # backchamber: +z on the annuli, centred on O_o
-    for src, area in _region_areas(d):
+    for src, area in inp.regions:
         if src == "suction":
             T[:, 2, col["sa"], 0] += area
         elif src == "discharge":
@@ -361,7 +361,7 @@ class LoadModel:
         self._n0, self._n1 = _node_counts(th_d, step_deg)
         self._h0 = th_d / self._n0 if th_d > 0 else 1.0
         self._h1 = (TWO_PI - th_d) / self._n1
-        self.nodes_rad, self.table = _load_tables(design_key(design), float(step_deg))
+        self.nodes_rad, self.table = _load_tables(TableInputs.of(design), float(step_deg))
         self._psi0 = g.phi_ie - 0.5 * math.pi
         self._zhub = -0.5 * design.body.hub_length_m
         self._omega0 = TWO_PI * design.shaft_speed_hz
@@ -476,13 +476,44 @@ def _transducer_map(design: Design, channels: tuple[str, ...]) -> TransducerMap:
     return TransducerMap(design, channels)
 
 
+@dataclass(frozen=True)
+class TableInputs:
+    """All that a :class:`LoadModel`'s tables are built from, and so their key in the disk cache: the wrap, the
+    orbiter body and the backchamber's pressure regions (source, area m²; from the seals' radii and ``gas_loads``).
+
+    The builder is given this and not the design, so a design field it does not see (a seal's stiffness, a
+    clearance, the solver) cannot leave a stale table, and designs that differ only there share their tables.
+    """
+
+    wrap: WrapGeometry
+    body: OrbiterBody
+    regions: tuple[tuple[str, float], ...]
+
+    @staticmethod
+    def of(design: Design) -> TableInputs:
+        return TableInputs(design.wrap, design.body, tuple(_region_areas(design)))
+
+
+@dataclass(frozen=True)
+class TransducerInputs:
+    """All that the transducers' chamber transitions are built from (their cache key): the wrap and the
+    transducers' positions."""
+
+    wrap: WrapGeometry
+    transducers: tuple[SensorPosition, ...]
+
+    @staticmethod
+    def of(design: Design) -> TransducerInputs:
+        return TransducerInputs(design.wrap, tuple(design.instrumentation.transducers))
+
+
 @functools.lru_cache(maxsize=8)
-def _load_tables(design: Design, step_deg: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``(nodes_rad, table)`` of a :class:`LoadModel`, shared by every LoadModel of an equal design (read only).
+def _load_tables(inp: TableInputs, step_deg: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(nodes_rad, table)`` of a :class:`LoadModel`, shared by every LoadModel of equal inputs (read only).
 
     From the disk cache (:mod:`orbiter_ros.model.cache`) once built.
     """
-    a = cached_arrays("load_tables", (design, step_deg), lambda: _build_load_tables(design, step_deg))
+    a = cached_arrays("load_tables", (inp, step_deg), lambda: _build_load_tables(inp, step_deg))
     return a["nodes_rad"], np.ascontiguousarray(a["table"])
 
 
@@ -497,41 +528,42 @@ def _node_counts(theta_d_rad: float, step_deg: float) -> tuple[int, int]:
     return max(1, math.ceil(theta_d_rad / step)), max(1, math.ceil((TWO_PI - theta_d_rad) / step))
 
 
-def _build_load_tables(design: Design, step_deg: float) -> dict[str, NDArray[np.float64]]:
+def _build_load_tables(inp: TableInputs, step_deg: float) -> dict[str, NDArray[np.float64]]:
     """The crank-angle nodes (rad) of both regimes and the per-unit-pressure tables on them (~0.12 s)."""
-    g = geometry_of(design)
+    g = geometry_of(inp.wrap)
     channels = _load_channels(g)
     th_d = g.theta_d
     n0, n1 = _node_counts(th_d, step_deg)
     t0 = np.linspace(0.0, th_d, n0 + 1)
     t1 = np.linspace(th_d, TWO_PI, n1 + 1)
     table = np.ascontiguousarray(np.concatenate(
-        [_build_tables(design, g, t0, 0, channels), _build_tables(design, g, t1, 1, channels)]))
+        [_build_tables(inp, g, t0, 0, channels), _build_tables(inp, g, t1, 1, channels)]))
     return {"nodes_rad": np.concatenate([t0, t1]), "table": table}
 
 
-def _transitions(design: Design, channels: tuple[str, ...],
+def _transitions(inp: TransducerInputs, channels: tuple[str, ...],
                  source: str | None) -> tuple[list[NDArray[np.float64]], list[NDArray[np.int64]]]:
     """Each transducer's chamber transitions over a revolution (:attr:`TransducerMap.starts`, ``.index``).
 
     From the disk cache (:mod:`orbiter_ros.model.cache`) once built; ``source`` (the design file) only names it
     in a DesignError.
     """
-    a = cached_arrays("transitions", (design, channels), lambda: _build_transitions(design, channels, source))
-    n = len(design.instrumentation.transducers)
+    a = cached_arrays("transitions", (inp, channels), lambda: _build_transitions(inp, channels, source))
+    n = len(inp.transducers)
     return [a[f"starts_{i}"] for i in range(n)], [a[f"index_{i}"] for i in range(n)]
 
 
-def _build_transitions(design: Design, channels: tuple[str, ...], source: str | None) -> dict[str, NDArray[Any]]:
+def _build_transitions(inp: TransducerInputs, channels: tuple[str, ...],
+                       source: str | None) -> dict[str, NDArray[Any]]:
     """The chambers under each transducer on a 1° grid, transitions bisected to 1e-9 rad (~0.4 s).
 
     Raises DesignError (naming ``source``, the design file) for a transducer inside the fixed wrap.
     """
-    g = geometry_of(design)
+    g = geometry_of(inp.wrap)
     col = {n: i for i, n in enumerate(channels)}
     starts: list[NDArray[np.float64]] = []
     index: list[NDArray[np.int64]] = []
-    pos = design.instrumentation.transducers
+    pos = inp.transducers
     if pos:
         inside = g.in_fixed_wrap([p.x_m for p in pos], [p.y_m for p in pos])
         for i, p in enumerate(pos):
@@ -621,7 +653,7 @@ class TransducerMap:
         self._off, self._kind = off, kind
         self.max_age_rad = TWO_PI * (nc + 1) + g.theta_d
         self.n_bins = math.ceil(self.max_age_rad / _AGE_BIN) + 1
-        self.starts, self.index = _transitions(design_key(design), channels, design.source)
+        self.starts, self.index = _transitions(TransducerInputs.of(design), channels, design.source)
 
     def chamber_index(self, transducer: int, crank_rad: NDArray[np.float64]) -> NDArray[np.int64]:
         """Channel index seen by a transducer at the crank angles (-1: covered by a wrap tip)."""
