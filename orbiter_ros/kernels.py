@@ -110,12 +110,14 @@ def load_all(design: Design) -> None:
     from orbiter_ros.adapters import _mcap_scan
     from orbiter_ros.adapters.results import warm_up_cdr
     from orbiter_ros.contract import probe_channels
+    from orbiter_ros.model.wobble import OrderAnalyzer
     from orbiter_ros.pipeline import Pipeline
 
     names = [t.name for t in design.instrumentation.transducers] + ["backchamber"]
     Pipeline(design, names, probe_channels(design)).warm_up()
     _mcap_scan.warm_up()
     warm_up_cdr()
+    OrderAnalyzer.warm_up()
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,9 @@ Outputs (paper §4, Fig. 5–7 analogues), written by :meth:`ReportAccumulator.w
   model and measured, contact duty per family; the partial first and last revolutions marked): a start-up
   transient at a glance (:class:`RevolutionTrend`, bounded: consecutive revolutions fold into one point once a
   run outgrows it);
+- ``orders.png``: the wobble by crank order, model and measured: the amplitude of ``z_o``, ``θx``, ``θy`` at
+  orders 1, 2, ... of the crank angle, the synchronous average of the last whole revolutions
+  (:class:`~orbiter_ros.model.wobble.OrderAnalyzer`);
 - ``startup.png``: a start-up only, its start at full resolution vs time, the lift-off from the crank case and each
   family's first contact marked (:meth:`ReportAccumulator.startup_window`, bounded to its first samples);
 - ``summary.json``: :meth:`ReportAccumulator.summary`, with each family's first closing and last opening and the
@@ -52,17 +55,22 @@ from numpy.typing import NDArray
 
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design
+from orbiter_ros.model.wobble import OrderAnalyzer
 from orbiter_ros.records import FAMILIES, LOAD_COLUMNS, ContactEvent, LoadChunk, MonitorChunk, RigChunk, StateChunk
 
 F64 = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 COORDS = ("z_o_m", "theta_x_rad", "theta_y_rad")
 PLOT_FILES = {"pressures": "pressures.png", "loads": "loads.png", "wobble": "wobble.png",
-              "revolutions": "revolutions.png", "startup": "startup.png"}
+              "revolutions": "revolutions.png", "orders": "orders.png", "startup": "startup.png"}
 """The PNGs :meth:`ReportAccumulator.write` can write, by name (a plot with nothing to draw is not written)."""
 START_PRESSURES = ("backchamber", "suction", "discharge")
 """The rig's pressure channels ``startup.png`` draws (those the rig has)."""
 _ERR_BLOCK = 4096
+ORDER_MAX = 12
+"""Crank orders summed per revolution (``orders.png`` and ``summary.json`` show those below the Nyquist order)."""
+ORDER_REVOLUTIONS = 50
+"""The last whole revolutions whose order coefficients are averaged (synchronously) for the report."""
 """Samples per block of the model-vs-measured squared-error sums (blocks of the run, not of its chunks)."""
 
 
@@ -517,6 +525,10 @@ class ReportAccumulator:
         self._start_n = 0
         self._omega_first: float | None = None
         self._omega_max = 0.0
+        # the wobble by crank order, model and probes
+        self._orders = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
+        self._orders_measured: OrderAnalyzer | None = None
+        OrderAnalyzer.warm_up()
 
     def _add_err_sq(self, sq: F64) -> None:
         """Sum squared errors in blocks of :data:`_ERR_BLOCK` samples of the run: the sums (and the RMS in the
@@ -607,6 +619,14 @@ class ReportAccumulator:
                 if self._pending is not None:
                     self._finish(self._pending, complete=self._pending.revolution != self._first_rev)
                 self._pending = s
+
+        self._orders.update(cum, q)
+        if mq is not None:
+            if self._orders_measured is None:
+                self._orders_measured = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
+            self._orders_measured.update(cum, mq)
+        elif self._orders_measured is not None:
+            self._orders_measured.break_stream()
 
         # full-resolution window
         lo = self._load_cols(loads)
@@ -835,7 +855,41 @@ class ReportAccumulator:
             "model_vs_measured": mvm,
             "revolutions": [r.as_dict() for r in revs],
             "first_revolution": None if self._first_partial is None else self._first_partial.as_dict(),
+            "orders": self.orders(),
         }
+
+    def orders(self) -> dict[str, Any] | None:
+        """The wobble by crank order (``summary.json``'s ``orders``, ``orders.png``): per coordinate (SI) the
+        amplitude and phase (rad) of orders ``1..max_order`` of the crank angle, ``x = A cos(kθ + phase)``, the
+        synchronous average of the last whole revolutions (at most :data:`ORDER_REVOLUTIONS`), model and (with
+        probes) measured over the same revolutions; orders up to the Nyquist order of the sampling (half the
+        samples in a revolution), at most :data:`ORDER_MAX`. None before a whole revolution."""
+        model = self._orders.average()
+        if model is None:
+            return None
+        coef, n, pieces = model
+        revs = [r[0] for r in self._orders.revolutions]
+        meas = None
+        if self._orders_measured is not None:
+            mrevs = {r[0]: r for r in self._orders_measured.revolutions}
+            both = [r for r in revs if r in mrevs]
+            if both:  # the same revolutions for both: the model's average over them too
+                pick = set(both)
+                coef = np.mean(np.stack([r[1] for r in self._orders.revolutions if r[0] in pick]), axis=0)
+                meas = np.mean(np.stack([mrevs[r][1] for r in both]), axis=0)
+                n, revs = len(both), both
+                pieces = min(pieces, min(mrevs[r][2] for r in both))
+        kmax = min(ORDER_MAX, pieces // 2)
+        if kmax < 1:
+            return None
+
+        def coords(c: NDArray[np.complex128]) -> dict[str, Any]:
+            return {name: {"amplitude": [float(v) for v in np.abs(c[:kmax, j])],
+                           "phase_rad": [float(v) for v in np.angle(c[:kmax, j])]} for j, name in enumerate(COORDS)}
+
+        return {"orders": list(range(1, kmax + 1)), "revolutions": n, "first_revolution": revs[0],
+                "last_revolution": revs[-1], "samples_per_revolution": pieces, "model": coords(coef),
+                "measured": None if meas is None else coords(meas)}
 
     def write(self, out_dir: str | Path, *, run_time_s: float | None = None,
               realtime_factor: float | None = None, plotter: PlotWorker | None = None) -> dict[str, Path]:
@@ -864,6 +918,9 @@ class ReportAccumulator:
             jobs.append(("revolutions", plot_revolutions, (tr, w.design_name, out / PLOT_FILES["revolutions"],
                                                            revolution_trends(self.partial_revolutions(),
                                                                              partial=True))))
+        od = summ["orders"]
+        if od is not None:
+            jobs.append(("orders", plot_orders, (od, self.design.name, out / PLOT_FILES["orders"])))
         sw = self.startup_window()
         if sw is not None and len(sw["t_s"]) >= 2:
             jobs.append(("startup", plot_startup, (sw, self.lift_off(), self.contact_changes(),
@@ -1123,6 +1180,35 @@ def _speed_axis(ax: Any, speed_hz: F64) -> None:
     if v.size and float(v.max() - v.min()) < 1.0:
         c = 0.5 * float(v.max() + v.min())
         ax.set_ylim(c - 0.5, c + 0.5)
+
+
+def plot_orders(od: dict[str, Any], design_name: str, path: str | Path) -> Path:
+    """The wobble by crank order (:meth:`ReportAccumulator.orders`): the amplitude of ``z_o`` (µm), ``θx`` and
+    ``θy`` (mrad) at each order, model and measured side by side."""
+    plt = _pyplot()
+    k = np.asarray(od["orders"])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), dpi=110, sharex=True)
+    meas = od["measured"]
+    width = 0.4 if meas is not None else 0.7
+    for ax, (name, label, scale) in zip(axes, (("z_o_m", "$z_o$ amplitude (µm)", 1e6),
+                                               ("theta_x_rad", "θx amplitude (mrad)", 1e3),
+                                               ("theta_y_rad", "θy amplitude (mrad)", 1e3)), strict=True):
+        ax.bar(k - (width / 2 if meas is not None else 0.0), np.asarray(od["model"][name]["amplitude"]) * scale,
+               width=width, color="tab:blue", label="model")
+        if meas is not None:
+            ax.bar(k + width / 2, np.asarray(meas[name]["amplitude"]) * scale, width=width, color="tab:red",
+                   alpha=0.8, label="measured (probes)")
+        ax.set_title(label, fontsize="medium")
+        ax.set_xlabel("order of the crank angle (× shaft speed)")
+        ax.set_xticks(k)
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0].legend(loc="best", fontsize="small")
+    span = f"revolutions {od['first_revolution']}–{od['last_revolution']}"
+    fig.suptitle(f"Wobble by crank order — {design_name} (synchronous average of {od['revolutions']} revolutions, "
+                 f"{span}; {od['samples_per_revolution']} samples per revolution)")
+    _layout(fig)
+    _save(plt, fig, path)
+    return Path(path)
 
 
 def plot_revolutions(tr: dict[str, F64], design_name: str, path: str | Path,

@@ -61,6 +61,7 @@ def test_orbiter_compile_lists_the_kernels() -> None:
         if len(parts) == 3 and parts[1].isdigit():
             rows[parts[0]] = parts[2]
     for k in ("model.solver.advance_kernel", "model.qp.gi_solve", "model.loads._kernel", "model.reconstruct._kernel",
+              "model.wobble._orders_kernel",
               "adapters._mcap_scan.mcap_message_records", "adapters._cdr.status_bytes"):
         assert rows.get(k) == "cache", (k, runs[1].stdout)  # the second run: everything from the cache
     assert f"{len(rows)} kernels ready" in runs[1].stdout

@@ -304,10 +304,54 @@ def test_summary_recomputed_from_results_bag(run: Run) -> None:
     assert s["wobble"]["revolution_axial_range_m"]["max"] == pytest.approx(np.max(ranges), rel=1e-12)
 
 
+def _orders_by_trapezoid(cum: np.ndarray, x: np.ndarray, revs: range, max_order: int) -> np.ndarray:
+    """The mean over ``revs`` of ``(1/pi) int x e^{-ik theta} d theta``, k = 1..max_order, over one revolution from
+    revolution n's first sample: numpy's trapezoid over the samples and the window's end, interpolated (np.interp)."""
+    out = []
+    for n in revs:
+        i0 = int(np.searchsorted(cum, 2 * math.pi * n))  # the first sample at or past 2 pi n
+        lo = cum[i0]
+        hi = lo + 2 * math.pi
+        m = (cum >= lo) & (cum < hi)
+        th = np.concatenate([cum[m], [hi]])
+        xv = np.concatenate([x[m], [np.interp(hi, cum, x)]])
+        out.append([np.trapezoid(xv * np.exp(-1j * k * th), th) / math.pi for k in range(1, max_order + 1)])
+    return np.mean(np.array(out), axis=0)
+
+
+def test_summary_orders_recomputed_from_results_bag(run: Run) -> None:
+    """summary.json's wobble by crank order: model (the results bag's states) and measured (the probes, solved
+    independently) over the same revolutions, against numpy's trapezoid; the bag's 18 samples per revolution, one
+    on each revolution's start, make it the DFT too (numpy's FFT of each revolution's samples)."""
+    od = run.summary["orders"]
+    assert od["orders"] == list(range(1, 10)) and od["samples_per_revolution"] == 18  # Nyquist: 18 / 2
+    revs = range(od["first_revolution"], od["last_revolution"] + 1)
+    assert od["revolutions"] == len(revs) == 50
+    pos = run.values(outputs.STATE_TOPIC, "position")
+    cum = np.unwrap(pos[:, 3])
+    for src, q in (("model", pos[:, :3]), ("measured", independent_measured_q(run))):
+        for j, name in enumerate(("z_o_m", "theta_x_rad", "theta_y_rad")):
+            want = _orders_by_trapezoid(cum, q[:, j], revs, 9)
+            got = np.asarray(od[src][name]["amplitude"]) * np.exp(1j * np.asarray(od[src][name]["phase_rad"]))
+            scale = float(np.abs(want).max())
+            tol = 1e-9 if src == "model" else 1e-6  # the probes' solve here and in the replay differ at ~1e-12 m
+            np.testing.assert_allclose(got, want, rtol=0, atol=tol * scale, err_msg=f"{src} {name}")
+            # the DFT of the revolution's 18 samples plus the trapezoid's end term (x(2 pi) - x(0)) / 18 (the motion
+            # is not exactly periodic), phase from its first sample's angle
+            dft = []
+            for n in revs:
+                i0 = int(np.searchsorted(cum, 2 * math.pi * n))
+                k = np.arange(1, 10)
+                dft.append((np.fft.rfft(q[i0:i0 + 18, j])[1:10] * 2 / 18 + (q[i0 + 18, j] - q[i0, j]) / 18)
+                           * np.exp(-1j * k * cum[i0]))
+            np.testing.assert_allclose(got, np.mean(dft, axis=0), rtol=0, atol=1e-6 * scale,
+                                       err_msg=f"{src} {name} (DFT)")
+
+
 def test_pngs_are_plots(run: Run) -> None:
     import matplotlib.image as mpimg
 
-    for name in ("pressures.png", "loads.png", "wobble.png", "revolutions.png"):
+    for name in ("pressures.png", "loads.png", "wobble.png", "revolutions.png", "orders.png"):
         img = np.asarray(mpimg.imread(str(run.out / name)))[..., :3]
         assert img.shape[0] >= 400 and img.shape[1] >= 600, name
         px = (img.reshape(-1, 3) * 255).astype(np.uint8)
@@ -341,7 +385,7 @@ def test_force_replaces_every_earlier_output(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr[-3000:]
     assert not (out / "revolutions.png").exists() and not (out / "recording.rrd").exists()
     listed = next(ln for ln in r.stdout.splitlines() if "outputs in" in ln).split(":", 1)[1].split()
-    assert listed == ["results/", "summary.json", "pressures.png", "loads.png", "wobble.png"]
+    assert listed == ["results/", "summary.json", "pressures.png", "loads.png", "wobble.png", "orders.png"]
     assert all((out / n.rstrip("/")).exists() for n in listed)
 
 
@@ -595,5 +639,6 @@ def test_startup_lift_off_and_first_contacts_from_the_results_bag(tmp_path: Path
     # startup.png for the start-up only, and listed with the outputs
     assert (out / "startup" / "startup.png").stat().st_size > 50_000 and not (out / BAG.name / "startup.png").exists()
     listed = [ln for ln in r.stdout.splitlines() if ln.startswith("  outputs in ")]
-    assert listed[0].endswith("revolutions.png startup.png") and not listed[1].endswith("startup.png"), listed
+    assert listed[0].endswith("revolutions.png orders.png startup.png"), listed
+    assert not listed[1].endswith("startup.png"), listed
     assert json.loads((out / BAG.name / "summary.json").read_text())["lift_off"] is None

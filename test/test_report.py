@@ -253,9 +253,9 @@ def test_pngs(run: tuple[ReportAccumulator, dict[str, np.ndarray]], tmp_path: Pa
 
     acc, _ = run
     paths = acc.write(tmp_path, run_time_s=1.0)
-    assert set(paths) == {"summary", "pressures", "loads", "wobble", "revolutions"}
+    assert set(paths) == {"summary", "pressures", "loads", "wobble", "revolutions", "orders"}
     assert json.loads(paths["summary"].read_text())["samples"] == N_CHUNKS * CHUNK
-    for name in ("pressures", "loads", "wobble", "revolutions"):
+    for name in ("pressures", "loads", "wobble", "revolutions", "orders"):
         img = np.asarray(mpimg.imread(str(paths[name])))[..., :3]
         assert img.shape[0] > 400 and img.shape[1] > 600
         colours = np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0).shape[0]
@@ -541,3 +541,28 @@ def test_runs_png_of_a_sweep_and_of_words() -> None:
     for img in (sweep, bars, by_number):
         dark = float((np.asarray(img)[..., :3].mean(axis=-1) < 0.6).mean())
         assert 0.005 < dark < 0.6
+
+
+def test_summary_orders_against_the_closed_form(run: tuple[ReportAccumulator, dict[str, np.ndarray]]) -> None:
+    """The wobble by crank order of the synthetic run, whose signals are trigonometric in the crank angle: z_o
+    3 µm sin θ, the tilt TILT_A (1 + 0.3 cos 2θ) at θ + 0.5 (orders 1 and 3), the probes that plus 0.1 µm sin 5θ,
+    2 mrad... (see closed_form): every order's amplitude and phase, model and measured."""
+    from test_rerun import TILT_A
+
+    acc, _ = run
+    od = acc.summary()["orders"]
+    e = np.exp
+    hp = math.pi / 2
+    model = {"z_o_m": {1: 3e-6 * e(-1j * hp)},
+             "theta_x_rad": {1: TILT_A * (e(0.5j) + 0.15 * e(-0.5j)), 3: 0.15 * TILT_A * e(0.5j)},
+             "theta_y_rad": {1: TILT_A * (e(1j * (0.5 - hp)) - 0.15 * e(1j * (-0.5 - hp))),
+                             3: 0.15 * TILT_A * e(1j * (0.5 - hp))}}
+    extra = {"z_o_m": {5: 1e-7 * e(-1j * hp)}, "theta_x_rad": {3: 2e-6}, "theta_y_rad": {2: 2e-6 * e(1j * hp)}}
+    assert od["orders"] == list(range(1, min(12, od["samples_per_revolution"] // 2) + 1))
+    for src, want in (("model", model), ("measured", {c: {k: model[c].get(k, 0) + extra[c].get(k, 0)
+                                                          for k in {*model[c], *extra[c]}} for c in model})):
+        for c, by_order in want.items():
+            got = np.asarray(od[src][c]["amplitude"]) * np.exp(1j * np.asarray(od[src][c]["phase_rad"]))
+            ref = np.array([by_order.get(k, 0) for k in od["orders"]], dtype=complex)
+            scale = float(np.abs(ref).max())
+            np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9 * scale, err_msg=f"{src} {c}")

@@ -44,3 +44,96 @@ def test_events_independent_of_chunking(chunk: int) -> None:
     assert ev[0].onset_crank_rad == pytest.approx(crank[10])
     assert ev[0].duration_s == pytest.approx(0.01)
     assert list(det.counts) == [2, 1]
+
+
+# ------------------------------------------------------------------------------------------------
+# crank orders (OrderAnalyzer) against closed forms
+# ------------------------------------------------------------------------------------------------
+HARMONICS = ((1, 0.5, -1.0), (3, 2.0, 0.4), (8, 0.25, 2.5))  # (order, amplitude, phase): A cos(k θ + φ)
+
+
+def _harmonic(theta: np.ndarray, offset: float = 0.3) -> np.ndarray:
+    return offset + sum(a * np.cos(k * theta + p) for k, a, p in HARMONICS)
+
+
+def _coefficients(max_order: int = 12) -> np.ndarray:
+    c = np.zeros(max_order, dtype=complex)
+    for k, a, p in HARMONICS:
+        c[k - 1] = a * np.exp(1j * p)
+    return c
+
+
+@pytest.mark.parametrize(("chunk", "offset"), [(1, 0.0), (7, 0.0), (64, 0.1234), (10_000, 0.1234), (5, 0.3)])
+def test_orders_of_evenly_sampled_harmonics_are_exact(chunk: int, offset: float) -> None:
+    """18 evenly spaced samples per revolution, on the revolutions' starts or off them: every revolution's
+    coefficients are the closed form's (A e^{iφ}) below the Nyquist order 9 (the window from a revolution's first
+    sample spans whole sample intervals: the DFT), whatever the chunks; a second channel (x 2) too."""
+    from orbiter_ros.model.wobble import OrderAnalyzer
+
+    n = 18
+    th = np.arange(12 * n + 1) * 2 * np.pi / n + 2 * np.pi * 3 + offset  # from revolution 3
+    x = np.column_stack([_harmonic(th), 2 * _harmonic(th)])
+    oa = OrderAnalyzer(2, 12)
+    for i in range(0, len(th), chunk):
+        oa.update(th[i:i + chunk], x[i:i + chunk])
+    # on the starts, the first sample opens revolution 3; off them that one is partial
+    first, last = (3, 15) if offset == 0 else (4, 15)
+    assert [r[0] for r in oa.revolutions] == list(range(first, last)) and {r[2] for r in oa.revolutions} == {n}
+    want = _coefficients()
+    for _, c, _ in oa.revolutions:
+        np.testing.assert_allclose(c[:8, 0], want[:8], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(c[:8, 1], 2 * want[:8], rtol=0, atol=1e-12)
+    avg = oa.average()
+    assert avg is not None and avg[1] == last - first and avg[2] == n
+
+
+def test_orders_converge_at_second_order_on_uneven_samples() -> None:
+    """A shaft speeding up (samples even in time, not in angle, off the revolutions' starts): the error against
+    the closed form falls at least 4x per halving of the spacing (the trapezoidal rule's second order, at the
+    revolutions' ends; within them the even samples of a smooth periodic signal do better)."""
+    from orbiter_ros.model.wobble import OrderAnalyzer
+
+    errs = []
+    for per_rev in (90, 180, 360):
+        t = np.arange(0.0, 0.2, 1 / (60 * per_rev))
+        th = 0.1 + 2 * np.pi * (50 * t + 0.5 * 100 * t**2)  # 50 -> 70 Hz
+        oa = OrderAnalyzer(1, 12)
+        oa.update(th, _harmonic(th)[:, None])
+        assert len(oa.revolutions) >= 10
+        errs.append(max(float(np.abs(c[:8, 0] - _coefficients()[:8]).max()) for _, c, _ in oa.revolutions))
+    ratios = [errs[0] / errs[1], errs[1] / errs[2]]
+    assert all(r > 3.5 for r in ratios), (errs, ratios)
+    assert errs[-1] < 1e-3
+
+
+def test_broken_revolutions_are_dropped() -> None:
+    """Kept: only the one-revolution windows covered whole, forwards, with finite values. Dropped: the partial
+    first one, one with a NaN, the one a gap over a whole revolution cuts (the next begins at the first sample after
+    the gap: its revolution's first), one the crank goes back in, one with a break in the stream; a stopped shaft
+    (repeated angles) inside a revolution changes nothing."""
+    from orbiter_ros.model.wobble import OrderAnalyzer
+
+    n = 18
+
+    def at(rev: int, k: int) -> int:  # the index of revolution rev's k-th sample
+        return rev * n + k + 5
+
+    th = np.arange(-5, 20 * n + 1) * 2 * np.pi / n + 1e-3  # revolution -1 partial; then samples off the starts
+    x = _harmonic(th)[:, None].copy()
+    x[at(4, 9)] = np.nan
+    keep = np.ones(len(th), dtype=bool)
+    keep[at(6, 12):at(8, 3)] = False  # a gap from revolution 6 into 8, over the whole of 7
+    th[at(10, 9)] -= 1.5 * (2 * np.pi / n)  # revolution 10: back by half a step
+    stop = at(13, 5)  # revolution 13: the shaft stands for three samples
+    th = np.insert(th, stop, [th[stop]] * 3)
+    x = np.insert(x, stop, [x[stop]] * 3, axis=0)
+    keep = np.insert(keep, stop, [True] * 3)
+    oa = OrderAnalyzer(1, 12)
+    brk = at(16, 7) + 3  # revolution 16: a break in the stream (after the three inserted)
+    oa.update(th[:brk][keep[:brk]], x[:brk][keep[:brk]])
+    oa.break_stream()
+    oa.update(th[brk:][keep[brk:]], x[brk:][keep[brk:]])
+    got = [r[0] for r in oa.revolutions]
+    assert got == [0, 1, 2, 3, 5, 8, 9, 11, 12, 13, 14, 15, 17, 18, 19], got
+    for r, c, _ in oa.revolutions:  # 18 even samples in each window: exact
+        np.testing.assert_allclose(c[:8, 0], _coefficients()[:8], rtol=0, atol=1e-12, err_msg=str(r))

@@ -1,19 +1,23 @@
 """Wobble and contact-event analysis of the orbiter's motion (paper §4.2, Fig. 7).
 
-Pure numpy; streaming (constant memory): the detectors take chunks and keep only what an open
-episode needs.
+numpy, and one numba kernel (the crank orders' sums); streaming (constant memory): the detectors take chunks and
+keep only what an open episode needs.
 """
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from orbiter_ros.records import ContactEvent
 
 F64 = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
 
 
 def tilt(q: F64) -> tuple[F64, F64]:
@@ -97,3 +101,169 @@ class ContactEventDetector:
             self.counts[f] += 1
         self._open[:] = False
         return events
+
+
+
+
+@njit(cache=True, nogil=True)
+def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: F64, last_e: F64, w_e: F64,
+                   acc: F64, out_c: F64, out_r: NDArray[np.int64], out_n: NDArray[np.int64]) -> int:
+    """:meth:`OrderAnalyzer.update`'s loop: the trapezoidal sums of ``x e^{-ikθ}`` over one-revolution windows.
+
+    A window opens at the first sample of each revolution (the first sample past a revolution boundary) and spans
+    exactly ``2π`` from it, its end interpolated; two can be open at once (one ending while the next has begun).
+    State, carried over calls: ``st_f = (last θ, start θ of window 0, 1, radians covered by 0, 1)``,
+    ``st_i = (have a last sample, open 0, 1, revolution 0, 1, pieces 0, 1, broken 0, 1)``, ``last_x`` ``(C,)``,
+    ``last_e`` ``(2, K)`` (its ``e^{-ikθ}``, real and imaginary parts), ``w_e`` ``(2, 2, K)`` (the windows' start
+    ``e^{-ikθ}``, also their end's), ``acc`` ``(2, 2, C, K)``. Writes each whole window's ``acc / π`` into
+    ``out_c`` ``(R, 2, C, K)`` (its revolution and pieces into ``out_r``, ``out_n``) and returns how many.
+    """
+    two_pi = 2.0 * np.pi
+    tol = 1e-9 * two_pi
+    nc, nk = acc.shape[2], acc.shape[3]
+    e = np.empty((2, nk))
+    cnt = 0
+    for i in range(th.shape[0]):
+        b = th[i]
+        phi = b - two_pi * np.floor(b / two_pi)
+        c1, s1 = np.cos(phi), -np.sin(phi)
+        er, ei = c1, s1
+        for k in range(nk):  # e^{-ikφ} = (e^{-iφ})^k
+            e[0, k], e[1, k] = er, ei
+            er, ei = er * c1 - ei * s1, er * s1 + ei * c1
+        fin_b = True
+        for c in range(nc):
+            if not np.isfinite(x[i, c]):
+                fin_b = False
+        # a window opens at a revolution's first sample; the stream's first, only on the boundary itself
+        opens = st_i[0] == 0 and abs(b - two_pi * np.floor(b / two_pi + 0.5)) <= 1e-12 * max(1.0, abs(b))
+        if st_i[0] == 1:
+            a = st_f[0]
+            fin_a = True
+            for c in range(nc):
+                if not np.isfinite(last_x[c]):
+                    fin_a = False
+            if b < a or not (fin_a and fin_b):
+                st_i[7] = 1  # the open windows are dropped
+                st_i[8] = 1
+            elif b > a:
+                crossed = np.floor(b / two_pi) - np.floor(a / two_pi)
+                if crossed > 1:  # a gap over a whole revolution: the open windows are dropped
+                    st_i[7] = 1
+                    st_i[8] = 1
+                for w in range(2):
+                    if st_i[1 + w] == 0:
+                        continue
+                    end = st_f[1 + w] + two_pi
+                    v = b if b <= end else end
+                    h = v - a
+                    f = (v - a) / (b - a)
+                    for c in range(nc):
+                        wa = 0.5 * h * last_x[c]
+                        wb = 0.5 * h * (last_x[c] + f * (x[i, c] - last_x[c]))
+                        if b <= end:
+                            for k in range(nk):
+                                acc[w, 0, c, k] += wa * last_e[0, k] + wb * e[0, k]
+                                acc[w, 1, c, k] += wa * last_e[1, k] + wb * e[1, k]
+                        else:  # the window ends inside this interval: e^{-ik(start + 2π)} is the start's
+                            for k in range(nk):
+                                acc[w, 0, c, k] += wa * last_e[0, k] + wb * w_e[w, 0, k]
+                                acc[w, 1, c, k] += wa * last_e[1, k] + wb * w_e[w, 1, k]
+                    st_f[3 + w] += h
+                    st_i[5 + w] += 1
+                    if b >= end or abs(st_f[3 + w] - two_pi) <= tol:  # the window is done
+                        if st_i[7 + w] == 0 and abs(st_f[3 + w] - two_pi) <= tol:
+                            out_c[cnt] = acc[w] / np.pi
+                            out_r[cnt], out_n[cnt] = st_i[3 + w], st_i[5 + w]
+                            cnt += 1
+                        st_i[1 + w] = 0
+                opens = crossed > 0  # b is the first sample of a revolution
+        if opens and fin_b:
+            w = 0 if st_i[1] == 0 else 1
+            if st_i[1 + w] == 0:  # (two open already cannot be: a window ends within a revolution of the next)
+                st_i[1 + w], st_i[3 + w], st_i[5 + w], st_i[7 + w] = 1, int(np.floor(b / two_pi + 1e-12)), 0, 0
+                st_f[1 + w], st_f[3 + w] = b, 0.0
+                acc[w] = 0.0
+                for k in range(nk):
+                    w_e[w, 0, k], w_e[w, 1, k] = e[0, k], e[1, k]
+        st_i[0] = 1
+        st_f[0] = b
+        for c in range(nc):
+            last_x[c] = x[i, c]
+        for k in range(nk):
+            last_e[0, k], last_e[1, k] = e[0, k], e[1, k]
+    return cnt
+
+
+class OrderAnalyzer:
+    """Crank-angle orders of signals, revolution by revolution: streaming, constant memory.
+
+    For each revolution ``n`` of the unwrapped crank angle ``θ``, a window from its first sample ``θ_n`` (the
+    first at or past ``2πn``) over exactly one revolution, ``[θ_n, θ_n + 2π]``: the complex coefficients
+    ``c_k = (1/π) ∫ x(θ) e^{-ikθ} dθ``, ``k = 1..max_order``, so that the signal over it is
+    ``x ≈ mean + Σ_k |c_k| cos(kθ + arg c_k)`` (amplitude in the signal's unit, phase in rad of crank angle).
+    The integral is the trapezoidal rule over the samples, the window's end interpolated linearly. With an integer
+    number of evenly spaced samples per revolution the window spans whole sample intervals and this is the DFT,
+    exact below the Nyquist order (half the samples per revolution) wherever the samples fall; with uneven
+    sampling (a speed change), second order in the sample spacing.
+
+    A window is kept when the samples cover it whole, forwards, with finite values; one cut by a gap (a step over
+    a whole revolution), a backwards crank, a non-finite value or :meth:`break_stream` is dropped, and so is the
+    stream's partial first revolution (a first sample on a boundary opens its window). The last ``keep`` windows'
+    coefficients are kept; :meth:`average` is their synchronous (coherent) average: the part of the motion that
+    repeats with the crank, without what does not. The loop is compiled (``_orders_kernel``).
+    """
+
+    def __init__(self, channels: int, max_order: int = 12, keep: int = 200) -> None:
+        if channels < 1 or max_order < 1 or keep < 1:
+            raise ValueError("channels, max_order and keep must be >= 1")
+        self.channels = channels
+        self.max_order = max_order
+        self.revolutions: deque[tuple[int, NDArray[np.complex128], int]] = deque(maxlen=keep)
+        """``(revolution, coefficients (max_order, channels), pieces summed)`` of the last whole revolutions; the
+        pieces are the sample intervals in it (its samples, give or take one)."""
+        self._f = np.zeros(5)  # the kernel's state (see _orders_kernel)
+        self._i = np.zeros(9, dtype=np.int64)
+        self._x = np.zeros(channels)
+        self._e = np.zeros((2, max_order))
+        self._we = np.zeros((2, 2, max_order))
+        self._acc = np.zeros((2, 2, channels, max_order))
+        self._out_c = np.empty((0, 2, channels, max_order))  # the kernel's output, reused
+        self._out_r = np.empty(0, dtype=np.int64)
+        self._out_n = np.empty(0, dtype=np.int64)
+
+    def update(self, theta_cum_rad: F64, x: F64) -> None:
+        """Feed ``N`` samples: unwrapped crank angle (rad) and values ``(N, channels)``, in stream order."""
+        th = np.ascontiguousarray(theta_cum_rad, dtype=np.float64).reshape(-1)
+        xv = np.ascontiguousarray(x, dtype=np.float64).reshape(len(th), self.channels)
+        if len(th) == 0:
+            return
+        cap = len(th) + 1  # a sample ends at most one revolution
+        if len(self._out_r) < cap:
+            self._out_c = np.empty((cap, 2, self.channels, self.max_order))
+            self._out_r = np.empty(cap, dtype=np.int64)
+            self._out_n = np.empty(cap, dtype=np.int64)
+        n = _orders_kernel(th, xv, self._f, self._i, self._x, self._e, self._we, self._acc, self._out_c,
+                           self._out_r, self._out_n)
+        if n:
+            coef = (self._out_c[:n, 0] + 1j * self._out_c[:n, 1]).transpose(0, 2, 1)  # (n, K, C)
+            self.revolutions.extend(zip(self._out_r[:n].tolist(), coef, self._out_n[:n].tolist(), strict=True))
+
+    @staticmethod
+    def warm_up() -> None:
+        """Load (or compile) the kernel now, not at the first chunk of a replay (numba loads it at its first call)."""
+        OrderAnalyzer(1, 1, 1).update(np.array([0.0, 3.0, 6.3]), np.zeros((3, 1)))
+
+    def break_stream(self) -> None:
+        """The stream had a gap (no values for some samples): the revolutions being summed are dropped, and the
+        next sample starts anew."""
+        self._i[:3] = 0
+
+    def average(self, last: int | None = None) -> tuple[NDArray[np.complex128], int, int] | None:
+        """``(coefficients (max_order, channels), revolutions, fewest pieces in one)``: the coherent average of the
+        last ``last`` (default all kept) whole revolutions; None before the first one."""
+        revs = list(self.revolutions)[-last:] if last else list(self.revolutions)
+        if not revs:
+            return None
+        c = np.mean(np.stack([r[1] for r in revs]), axis=0)
+        return c, len(revs), min(r[2] for r in revs)
