@@ -5,7 +5,8 @@ Streams the bag in chunks (memory bounded by the chunk size, not the bag length)
 
 - ``results/``: the results bag (MCAP) with the node suite's output topics;
 - ``recording.rrd``: the Rerun recording (and/or a live viewer);
-- ``summary.json``, ``pressures.png``, ``loads.png``, ``wobble.png``, ``revolutions.png``: the report.
+- ``summary.json``, ``pressures.png``, ``loads.png``, ``wobble.png``, ``revolutions.png``, ``orders.png``
+  (``startup.png`` for a start-up): the report.
 
 Threaded (the default): only the solver call of the dynamics stage — compiled, it releases the GIL —
 runs on a worker thread (:meth:`~orbiter_ros.pipeline.DynamicsStage.run`), so the worker never waits for

@@ -51,6 +51,8 @@ writes into --out:
   pressures.png, loads.png, wobble.png   the analogues of the paper's Fig. 5, 6 and 7
   revolutions.png   per-revolution trends over the whole run: shaft speed, max tilt, z_o range,
                     contact duty (the partial first revolution, e.g. a start from rest, marked)
+  orders.png        the wobble by crank order: z_o, theta_x, theta_y amplitude at orders 1, 2, ... of the
+                    crank angle, model and measured (synchronous average of the last 50 revolutions)
   startup.png       a start-up only: its start at full resolution vs time (speed, pressures, F_z,
                     z_o, tilt, contact forces), the lift-off and first contacts marked
 
