@@ -600,6 +600,11 @@ def test_startup_lift_off_and_first_contacts_from_the_results_bag(tmp_path: Path
     assert lo == s["contact_changes"]["crank_case"]["last_release"] and 1.0 < lo["shaft_speed_hz"] < 50.0
     line = next(ln for ln in r.stdout.splitlines() if "lift-off" in ln)
     assert f"t = {lo['t_s']:.4f} s" in line and f"shaft {lo['shaft_speed_hz']:.2f} Hz" in line, line
+    od = s["orders"]
+    by_order = next(ln for ln in r.stdout.splitlines() if "z_o by crank order" in ln)
+    for i in range(4):  # the terminal's first four orders of z_o, model/measured, as in summary.json
+        m, p = (od[k]["z_o_m"]["amplitude"][i] * 1e6 for k in ("model", "measured"))
+        assert f"{i + 1} {m:.2f}/{p:.2f}" in by_order, by_order
     first = next(ln for ln in r.stdout.splitlines() if ln.strip().startswith("contact tip"))
     assert first.endswith(f"first at {s['contact_changes']['tip']['first_onset']['t_s']:.4f} s"), first
     with (out / "runs.csv").open(newline="") as fh:

@@ -338,6 +338,14 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
         print("  model - measured RMS: " + ", ".join(
             f"{k} {mvm[k]['rms'] * (1e6 if k == 'z_o_m' else 1e3):.3f} {'um' if k == 'z_o_m' else 'mrad'}"
             for k in ("z_o_m", "theta_x_rad", "theta_y_rad") if k in mvm))
+    od = s.get("orders")
+    if od:
+        meas = od["measured"]
+        amp = od["model"]["z_o_m"]["amplitude"]
+        cells = [f"{k} {amp[i] * 1e6:.2f}" + (f"/{meas['z_o_m']['amplitude'][i] * 1e6:.2f}" if meas else "")
+                 for i, k in enumerate(od["orders"][:4])]
+        print(f"  z_o by crank order ({'model/measured, ' if meas else ''}um, {od['revolutions']} revolutions): "
+              + ", ".join(cells) + (", ..." if len(od["orders"]) > 4 else ""))
     outputs = ("results/", "recording.rrd", "summary.json", *PLOT_FILES.values())
     written = [n for n in outputs if (out / n.rstrip("/")).exists()]
     print(f"  outputs in {out}/: {' '.join(written)}")
