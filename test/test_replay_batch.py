@@ -54,6 +54,12 @@ def test_several_bags_each_in_its_folder_and_compared(tmp_path: Path) -> None:
         assert float(r["max_tilt_rad"]) == s["wobble"]["max_tilt_rad"]
         assert float(r["z_o_min_m"]) == s["wobble"]["z_o_min_m"] and float(r["z_o_max_m"]) == s["wobble"]["z_o_max_m"]
         assert float(r["rms_theta_x_rad"]) == s["model_vs_measured"]["theta_x_rad"]["rms"]
+        for k in ("z_o_m", "theta_x_rad", "theta_y_rad"):  # the first crank order; none in the start from rest's
+            if s["orders"] is None:  # first 150 samples (no whole revolution yet): empty cells
+                assert r[f"order1_{k}"] == r[f"order1_measured_{k}"] == "" and Path(r["bag"]).name == "startup"
+                continue
+            assert float(r[f"order1_{k}"]) == s["orders"]["model"][k]["amplitude"][0] > 0
+            assert float(r[f"order1_measured_{k}"]) == s["orders"]["measured"][k]["amplitude"][0] > 0
         for fam, c in s["contacts"].items():
             assert float(r[f"duty_{fam}"]) == c["duty"] and int(r[f"events_{fam}"]) == c["events"]
             assert float(r[f"peak_force_N_{fam}"]) == c["peak_force_N"]

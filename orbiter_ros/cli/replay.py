@@ -358,8 +358,9 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
 RUNS_COLUMNS_FIXED = ("bag", "run", "samples", "duration_s", "max_tilt_rad", "z_o_min_m", "z_o_max_m",
                       "rms_z_o_m", "rms_theta_x_rad", "rms_theta_y_rad", "lift_off_t_s", "lift_off_shaft_speed_hz",
                       "lift_off_F_z_N", "lift_off_measured_t_s")
-"""runs.csv's first columns (``run``: the bag's name, with the swept value; with --sweep the swept field's column
-follows it); then duty (0-1), events and peak_force_N of each contact family, then error."""
+"""runs.csv's first columns (``run``: the bag's name, with the swept value; with --sweep the swept fields' columns
+follow it); then the first crank order's amplitude of z_o, theta_x, theta_y (model, then measured: ``order1_...``,
+``order1_measured_...``), duty (0-1), events and peak_force_N of each contact family, then error."""
 
 
 def runs_row(bag: Path, s: dict[str, Any]) -> dict[str, object]:
@@ -375,6 +376,10 @@ def runs_row(bag: Path, s: dict[str, Any]) -> dict[str, object]:
     row["lift_off_t_s"], row["lift_off_shaft_speed_hz"], row["lift_off_F_z_N"] = (
         lo.get("t_s"), lo.get("shaft_speed_hz"), lo.get("F_z_N"))
     row["lift_off_measured_t_s"] = ((s.get("measured_crank_case") or {}).get("lift_off") or {}).get("t_s")
+    od = s.get("orders") or {}
+    for src, pre in (("model", "order1_"), ("measured", "order1_measured_")):  # the first crank order's amplitude
+        for k in ("z_o_m", "theta_x_rad", "theta_y_rad"):
+            row[pre + k] = ((od.get(src) or {}).get(k) or {"amplitude": [None]})["amplitude"][0]
     for fam, c in (s.get("contacts") or {}).items():
         row[f"duty_{fam}"], row[f"events_{fam}"], row[f"peak_force_N_{fam}"] = (c["duty"], c["events"],
                                                                                 c["peak_force_N"])
