@@ -528,6 +528,7 @@ class ReportAccumulator:
         # the wobble by crank order, model and probes
         self._orders = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
         self._orders_measured: OrderAnalyzer | None = None
+        self._orders_loads: OrderAnalyzer | None = None
         OrderAnalyzer.warm_up()
 
     def _add_err_sq(self, sq: F64) -> None:
@@ -627,9 +628,15 @@ class ReportAccumulator:
             self._orders_measured.update(cum, mq)
         elif self._orders_measured is not None:
             self._orders_measured.break_stream()
+        lo = self._load_cols(loads)
+        if lo is not None:
+            if self._orders_loads is None:
+                self._orders_loads = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
+            self._orders_loads.update(cum, lo)
+        elif self._orders_loads is not None:
+            self._orders_loads.break_stream()
 
         # full-resolution window
-        lo = self._load_cols(loads)
         if rig is not None:
             if self._pressure_names and rig.pressure_names != self._pressure_names:
                 self._segs.clear()
@@ -861,35 +868,31 @@ class ReportAccumulator:
     def orders(self) -> dict[str, Any] | None:
         """The wobble by crank order (``summary.json``'s ``orders``, ``orders.png``): per coordinate (SI) the
         amplitude and phase (rad) of orders ``1..max_order`` of the crank angle, ``x = A cos(kθ + phase)``, the
-        synchronous average of the last whole revolutions (at most :data:`ORDER_REVOLUTIONS`), model and (with
-        probes) measured over the same revolutions; orders up to the Nyquist order of the sampling (half the
-        samples in a revolution), at most :data:`ORDER_MAX`. None before a whole revolution."""
-        model = self._orders.average()
-        if model is None:
+        synchronous average of the last whole revolutions (at most :data:`ORDER_REVOLUTIONS`): the model's, the
+        probes' (``measured``) and the forcing functions' ``F_z``, ``M_x``, ``M_y`` (``loads``), each over the
+        revolutions all of them have; orders up to the Nyquist order of the sampling (half the samples in a
+        revolution), at most :data:`ORDER_MAX`. None before a whole revolution."""
+        sources = {"model": self._orders, "measured": self._orders_measured, "loads": self._orders_loads}
+        kept = {k: {r[0]: r for r in a.revolutions} for k, a in sources.items() if a is not None and a.revolutions}
+        if "model" not in kept:
             return None
-        coef, n, pieces = model
-        revs = [r[0] for r in self._orders.revolutions]
-        meas = None
-        if self._orders_measured is not None:
-            mrevs = {r[0]: r for r in self._orders_measured.revolutions}
-            both = [r for r in revs if r in mrevs]
-            if both:  # the same revolutions for both: the model's average over them too
-                pick = set(both)
-                coef = np.mean(np.stack([r[1] for r in self._orders.revolutions if r[0] in pick]), axis=0)
-                meas = np.mean(np.stack([mrevs[r][1] for r in both]), axis=0)
-                n, revs = len(both), both
-                pieces = min(pieces, min(mrevs[r][2] for r in both))
+        revs = [r for r in kept["model"] if all(r in v for v in kept.values())]
+        if not revs:
+            return None
+        pieces = min(v[r][2] for v in kept.values() for r in revs)
         kmax = min(ORDER_MAX, pieces // 2)
         if kmax < 1:
             return None
-
-        def coords(c: NDArray[np.complex128]) -> dict[str, Any]:
-            return {name: {"amplitude": [float(v) for v in np.abs(c[:kmax, j])],
-                           "phase_rad": [float(v) for v in np.angle(c[:kmax, j])]} for j, name in enumerate(COORDS)}
-
-        return {"orders": list(range(1, kmax + 1)), "revolutions": n, "first_revolution": revs[0],
-                "last_revolution": revs[-1], "samples_per_revolution": pieces, "model": coords(coef),
-                "measured": None if meas is None else coords(meas)}
+        names = {"model": COORDS, "measured": COORDS, "loads": ("F_z_N", "M_x_Nm", "M_y_Nm")}
+        out: dict[str, Any] = {"orders": list(range(1, kmax + 1)), "revolutions": len(revs),
+                               "first_revolution": revs[0], "last_revolution": revs[-1],
+                               "samples_per_revolution": pieces, "measured": None, "loads": None}
+        for src, by_rev in kept.items():
+            c = np.mean(np.stack([by_rev[r][1] for r in revs]), axis=0)
+            out[src] = {name: {"amplitude": [float(v) for v in np.abs(c[:kmax, j])],
+                               "phase_rad": [float(v) for v in np.angle(c[:kmax, j])]}
+                        for j, name in enumerate(names[src])}
+        return out
 
     def write(self, out_dir: str | Path, *, run_time_s: float | None = None,
               realtime_factor: float | None = None, plotter: PlotWorker | None = None) -> dict[str, Path]:
@@ -1184,25 +1187,36 @@ def _speed_axis(ax: Any, speed_hz: F64) -> None:
 
 def plot_orders(od: dict[str, Any], design_name: str, path: str | Path) -> Path:
     """The wobble by crank order (:meth:`ReportAccumulator.orders`): the amplitude of ``z_o`` (µm), ``θx`` and
-    ``θy`` (mrad) at each order, model and measured side by side."""
+    ``θy`` (mrad) at each order, model and measured side by side; below, when the run has them, the forcing
+    functions' ``F_z`` (kN), ``M_x``, ``M_y`` (N m) at the same orders."""
     plt = _pyplot()
     k = np.asarray(od["orders"])
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), dpi=110, sharex=True)
+    loads = od.get("loads")
+    rows = 2 if loads is not None else 1
+    fig, axes = plt.subplots(rows, 3, figsize=(13, 4.2 * rows), dpi=110, sharex=True, squeeze=False)
     meas = od["measured"]
     width = 0.4 if meas is not None else 0.7
-    for ax, (name, label, scale) in zip(axes, (("z_o_m", "$z_o$ amplitude (µm)", 1e6),
-                                               ("theta_x_rad", "θx amplitude (mrad)", 1e3),
-                                               ("theta_y_rad", "θy amplitude (mrad)", 1e3)), strict=True):
+    for ax, (name, label, scale) in zip(axes[0], (("z_o_m", "$z_o$ amplitude (µm)", 1e6),
+                                                  ("theta_x_rad", "θx amplitude (mrad)", 1e3),
+                                                  ("theta_y_rad", "θy amplitude (mrad)", 1e3)), strict=True):
         ax.bar(k - (width / 2 if meas is not None else 0.0), np.asarray(od["model"][name]["amplitude"]) * scale,
                width=width, color="tab:blue", label="model")
         if meas is not None:
             ax.bar(k + width / 2, np.asarray(meas[name]["amplitude"]) * scale, width=width, color="tab:red",
                    alpha=0.8, label="measured (probes)")
         ax.set_title(label, fontsize="medium")
-        ax.set_xlabel("order of the crank angle (× shaft speed)")
+    axes[0, 0].legend(loc="best", fontsize="small")
+    if loads is not None:
+        for ax, (name, label, scale) in zip(axes[1], (("F_z_N", "forcing $F_z$ amplitude (kN)", 1e-3),
+                                                      ("M_x_Nm", "forcing $M_x$ amplitude (N m)", 1.0),
+                                                      ("M_y_Nm", "forcing $M_y$ amplitude (N m)", 1.0)), strict=True):
+            ax.bar(k, np.asarray(loads[name]["amplitude"]) * scale, width=0.7, color="0.35")
+            ax.set_title(label, fontsize="medium")
+    for ax in axes.ravel():
         ax.set_xticks(k)
         ax.grid(True, axis="y", alpha=0.3)
-    axes[0].legend(loc="best", fontsize="small")
+    for ax in axes[-1]:
+        ax.set_xlabel("order of the crank angle (× shaft speed)")
     span = f"revolutions {od['first_revolution']}–{od['last_revolution']}"
     fig.suptitle(f"Wobble by crank order — {design_name} (synchronous average of {od['revolutions']} revolutions, "
                  f"{span}; {od['samples_per_revolution']} samples per revolution)")

@@ -546,7 +546,8 @@ def test_runs_png_of_a_sweep_and_of_words() -> None:
 def test_summary_orders_against_the_closed_form(run: tuple[ReportAccumulator, dict[str, np.ndarray]]) -> None:
     """The wobble by crank order of the synthetic run, whose signals are trigonometric in the crank angle: z_o
     3 µm sin θ, the tilt TILT_A (1 + 0.3 cos 2θ) at θ + 0.5 (orders 1 and 3), the probes that plus 0.1 µm sin 5θ,
-    2 mrad... (see closed_form): every order's amplitude and phase, model and measured."""
+    2 mrad... (see closed_form), the forcing F_z 2 kN + 0.5 kN cos θ, M_x 10 N m sin θ, M_y 10 N m cos 2θ: every
+    order's amplitude and phase, model, measured and forcing."""
     from test_rerun import TILT_A
 
     acc, _ = run
@@ -558,9 +559,11 @@ def test_summary_orders_against_the_closed_form(run: tuple[ReportAccumulator, di
              "theta_y_rad": {1: TILT_A * (e(1j * (0.5 - hp)) - 0.15 * e(1j * (-0.5 - hp))),
                              3: 0.15 * TILT_A * e(1j * (0.5 - hp))}}
     extra = {"z_o_m": {5: 1e-7 * e(-1j * hp)}, "theta_x_rad": {3: 2e-6}, "theta_y_rad": {2: 2e-6 * e(1j * hp)}}
+    forcing = {"F_z_N": {1: 500.0}, "M_x_Nm": {1: 10 * e(-1j * hp)}, "M_y_Nm": {2: 10.0}}
     assert od["orders"] == list(range(1, min(12, od["samples_per_revolution"] // 2) + 1))
     for src, want in (("model", model), ("measured", {c: {k: model[c].get(k, 0) + extra[c].get(k, 0)
-                                                          for k in {*model[c], *extra[c]}} for c in model})):
+                                                          for k in {*model[c], *extra[c]}} for c in model}),
+                      ("loads", forcing)):
         for c, by_order in want.items():
             got = np.asarray(od[src][c]["amplitude"]) * np.exp(1j * np.asarray(od[src][c]["phase_rad"]))
             ref = np.array([by_order.get(k, 0) for k in od["orders"]], dtype=complex)
