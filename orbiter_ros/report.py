@@ -525,10 +525,8 @@ class ReportAccumulator:
         self._start_n = 0
         self._omega_first: float | None = None
         self._omega_max = 0.0
-        # the wobble by crank order, model and probes
-        self._orders = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
-        self._orders_measured: OrderAnalyzer | None = None
-        self._orders_loads: OrderAnalyzer | None = None
+        # the wobble by crank order: model, probes, forcing functions (each from its first values)
+        self._order_groups: dict[str, OrderAnalyzer] = {}
         OrderAnalyzer.warm_up()
 
     def _add_err_sq(self, sq: F64) -> None:
@@ -621,20 +619,9 @@ class ReportAccumulator:
                     self._finish(self._pending, complete=self._pending.revolution != self._first_rev)
                 self._pending = s
 
-        self._orders.update(cum, q)
-        if mq is not None:
-            if self._orders_measured is None:
-                self._orders_measured = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
-            self._orders_measured.update(cum, mq)
-        elif self._orders_measured is not None:
-            self._orders_measured.break_stream()
         lo = self._load_cols(loads)
-        if lo is not None:
-            if self._orders_loads is None:
-                self._orders_loads = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
-            self._orders_loads.update(cum, lo)
-        elif self._orders_loads is not None:
-            self._orders_loads.break_stream()
+        for name, x in (("model", q), ("measured", mq), ("loads", lo)):
+            self._add_orders(name, cum, x)
 
         # full-resolution window
         if rig is not None:
@@ -647,6 +634,17 @@ class ReportAccumulator:
         self._nwin += n
         self._trim()
         self.add_events(monitor.events)
+
+    def _add_orders(self, name: str, cum: F64, x: F64 | None) -> None:
+        """Feed one signal group's crank orders; a chunk without its values is a gap in its stream."""
+        a = self._order_groups.get(name)
+        if x is None:
+            if a is not None:
+                a.break_stream()
+            return
+        if a is None:
+            a = self._order_groups[name] = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
+        a.update(cum, x)
 
     def _contact_changes(self, active: NDArray[np.bool_], t: F64, cum: F64, omega: F64, z: F64,
                          loads: LoadChunk | None, crank: F64, mq: F64 | None) -> None:
@@ -872,8 +870,7 @@ class ReportAccumulator:
         probes' (``measured``) and the forcing functions' ``F_z``, ``M_x``, ``M_y`` (``loads``), each over the
         revolutions all of them have; orders up to the Nyquist order of the sampling (half the samples in a
         revolution), at most :data:`ORDER_MAX`. None before a whole revolution."""
-        sources = {"model": self._orders, "measured": self._orders_measured, "loads": self._orders_loads}
-        kept = {k: {r[0]: r for r in a.revolutions} for k, a in sources.items() if a is not None and a.revolutions}
+        kept = {k: {r[0]: r for r in a.revolutions} for k, a in self._order_groups.items() if a.revolutions}
         if "model" not in kept:
             return None
         revs = [r for r in kept["model"] if all(r in v for v in kept.values())]
