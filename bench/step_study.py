@@ -15,12 +15,17 @@ whole offline pipeline (``orbiter_ros.replay.replay``, no ``.rrd`` or results ba
   divergence of the contact sequence (SPEC §2);
 - per-revolution statistics (SPEC §2: compare those, not pointwise histories, over long windows): mean of the
   revolutions' max tilt (µrad) and axial range (nm), contact duty and episode count per family in contact;
+- ``orders error``: the wobble by crank order (``summary.json``'s ``orders``, the synchronous average of the last
+  50 revolutions): ``|c_model − c_measured| / |c_measured|`` over orders 1 to Nyquist (complex coefficients,
+  amplitude and phase, root of the sums of squares), % , mean of ``z_o``, ``θx``, ``θy``; and the same for
+  orders 3 and up, where the step's error shows (README, "Wobble by crank order");
 - ``solver x``: the dynamics stage alone over the bag's loads (``bench/solver.py``'s ``bag_replay``, best of 3),
   real-time factor.
 
 Headline figures (``figure_name: value``; the mean over the bags): ``tilt_error_rms_urad_<variant>``,
-``events_error_pct_<variant>`` (contact episodes, all families, against the 0.25° run: mean absolute relative
-difference) and ``solver_realtime_factor_<variant>``.
+``orders_error_pct_<variant>``, ``orders_3up_error_pct_<variant>``, ``events_error_pct_<variant>`` (contact
+episodes, all families, against the 0.25° run: mean absolute relative difference) and
+``solver_realtime_factor_<variant>``.
 
 Machine: the 2-core VM this runs on (shared; the load average is printed). Run: ``python bench/step_study.py``.
 """
@@ -52,6 +57,17 @@ def variant(d: Design, step_deg: float, locate: bool) -> Design:
     return dataclasses.replace(d, solver=dataclasses.replace(d.solver, step_deg=step_deg, locate_impacts=locate))
 
 
+def orders_error_pct(od: dict[str, Any], first: int) -> float:
+    """Model against measured by crank order, from order ``first + 1`` up: ``|c_model - c_measured| / |c_measured|``
+    over those orders (root of the sums of squares), %, the mean of z_o, θx, θy."""
+    def coef(src: str, name: str) -> Any:
+        x = od[src][name]
+        return (np.asarray(x["amplitude"]) * np.exp(1j * np.asarray(x["phase_rad"])))[first:]
+
+    return 100.0 * float(np.mean([np.linalg.norm(coef("model", n) - coef("measured", n)) / np.linalg.norm(
+        coef("measured", n)) for n in ("z_o_m", "theta_x_rad", "theta_y_rad")]))
+
+
 def figures(s: dict[str, Any]) -> dict[str, Any]:
     """The accuracy figures of one replay's summary."""
     mv = s["model_vs_measured"]
@@ -61,6 +77,8 @@ def figures(s: dict[str, Any]) -> dict[str, Any]:
         "z_err_nm": mv["z_o_m"]["rms"] * 1e9,
         "rev_max_tilt_urad": float(np.mean([r["max_tilt_rad"] for r in revs])) * 1e6,
         "rev_axial_range_nm": float(np.mean([r["axial_range_m"] for r in revs])) * 1e9,
+        "orders_err_pct": orders_error_pct(s["orders"], 0),
+        "orders_3up_err_pct": orders_error_pct(s["orders"], 2),
         "duty": {f: c["duty"] for f, c in s["contacts"].items()},
         "events": {f: c["events"] for f, c in s["contacts"].items()},
     }
@@ -87,6 +105,7 @@ def main() -> None:
             rows[name].append(f)
             act = [k for k, v in ref["duty"].items() if v > 0]
             print(f"{bag} {name}: tilt error {f['tilt_err_urad']:.1f} urad, z_o error {f['z_err_nm']:.0f} nm (rms); "
+                  f"by crank order {f['orders_err_pct']:.1f} % (orders 3 and up {f['orders_3up_err_pct']:.1f} %); "
                   f"per revolution: max tilt {f['rev_max_tilt_urad']:.1f} urad, axial range "
                   f"{f['rev_axial_range_nm']:.0f} nm; duty " + ", ".join(f"{k} {f['duty'][k]:.3f}" for k in act)
                   + "; episodes " + ", ".join(f"{k} {f['events'][k]}" for k in act)
@@ -96,6 +115,8 @@ def main() -> None:
     for name, _, _ in VARIANTS:
         r = rows[name]
         print(f"tilt_error_rms_urad_{name}: {np.mean([x['tilt_err_urad'] for x in r]):.1f}")
+        print(f"orders_error_pct_{name}: {np.mean([x['orders_err_pct'] for x in r]):.1f}")
+        print(f"orders_3up_error_pct_{name}: {np.mean([x['orders_3up_err_pct'] for x in r]):.1f}")
         print(f"events_error_pct_{name}: {np.mean([x['events_err_pct'] for x in r]):.1f}")
         print(f"solver_realtime_factor_{name}: {np.mean([x['solver_x'] for x in r]):.1f}")
 
