@@ -137,3 +137,31 @@ def test_broken_revolutions_are_dropped() -> None:
     assert got == [0, 1, 2, 3, 5, 8, 9, 11, 12, 13, 14, 15, 17, 18, 19], got
     for r, c, _ in oa.revolutions:  # 18 even samples in each window: exact
         np.testing.assert_allclose(c[:8, 0], _coefficients()[:8], rtol=0, atol=1e-12, err_msg=str(r))
+
+
+def test_orders_do_not_depend_on_the_chunks_of_a_rough_stream() -> None:
+    """Random streams with speed changes, stops, steps back, NaNs and gaps: whatever the chunks, the same
+    revolutions with the same coefficients (bit for bit), every one finite."""
+    from orbiter_ros.model.wobble import OrderAnalyzer
+
+    rng = np.random.default_rng(7)
+    kept = 0
+    for _ in range(20):
+        n = int(rng.integers(50, 3000))
+        step = rng.uniform(0.0, 0.6, n) * (rng.random(n) > 0.05)  # stops
+        step[rng.random(n) < 0.01] *= -1  # steps back
+        step[rng.random(n) < 0.003] += 2 * np.pi * rng.integers(1, 3)  # gaps
+        th = np.cumsum(step) + rng.uniform(-10, 10)
+        x = np.column_stack([np.cos(th), rng.normal(size=n)])
+        x[rng.random(n) < 0.005, int(rng.integers(0, 2))] = np.nan
+        whole = OrderAnalyzer(2, 6, keep=10_000)
+        whole.update(th, x)
+        cuts = np.sort(rng.choice(np.arange(1, n), size=int(rng.integers(1, 30)), replace=False))
+        parts = OrderAnalyzer(2, 6, keep=10_000)
+        for a, b in zip([0, *cuts], [*cuts, n], strict=True):
+            parts.update(th[a:b], x[a:b])
+        assert [r[0] for r in parts.revolutions] == [r[0] for r in whole.revolutions]
+        for (_, c1, n1), (_, c2, n2) in zip(parts.revolutions, whole.revolutions, strict=True):
+            assert n1 == n2 and np.array_equal(c1, c2) and np.isfinite(c1).all()
+        kept += len(whole.revolutions)
+    assert kept > 100  # not a test of empty lists
