@@ -103,8 +103,6 @@ class ContactEventDetector:
         return events
 
 
-
-
 @njit(cache=True, nogil=True)
 def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: F64, last_e: F64, w_e: F64,
                    acc: F64, out_c: F64, out_r: NDArray[np.int64], out_n: NDArray[np.int64]) -> int:
@@ -180,7 +178,7 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
                 opens = crossed > 0  # b is the first sample of a revolution
         if opens and fin_b:
             w = 0 if st_i[1] == 0 else 1
-            if st_i[1 + w] == 0:  # (two open already cannot be: a window ends within a revolution of the next)
+            if st_i[1 + w] == 0:  # both open: only after the crank went back; this revolution is not summed
                 st_i[1 + w], st_i[3 + w], st_i[5 + w], st_i[7 + w] = 1, int(np.floor(b / two_pi + 1e-12)), 0, 0
                 st_f[1 + w], st_f[3 + w] = b, 0.0
                 acc[w] = 0.0
