@@ -76,3 +76,6 @@ def test_bag_example_gives_the_replay_numbers(tmp_path: Path) -> None:
     assert ns["rms_um"] * 1e-6 == pytest.approx(s["model_vs_measured"]["z_o_m"]["rms"], rel=1e-12)
     n_events = sum(len(o.monitor.events) for o in ns["out"]) + len(ns["events"])
     assert n_events == sum(c["events"] for c in s["contacts"].values()) > 0
+    # the crank orders: the model's in the summary are these (over the revolutions the probes have too: all)
+    np.testing.assert_allclose(np.abs(ns["coef"][:9, 0]), s["orders"]["model"]["z_o_m"]["amplitude"], rtol=1e-12)
+    assert ns["n_revs"] == s["orders"]["revolutions"] == 50
