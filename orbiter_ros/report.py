@@ -1481,6 +1481,72 @@ def plot_sweep(rows: Sequence[dict[str, Any]], fields: Sequence[str], path: str 
     return Path(path)
 
 
+GRID_PANELS = (("rms_z_o_m", "$z_o$ error, model − measured, RMS (µm)", 1e6),
+               ("rms_tilt_rad", "tilt error, model − measured, RMS (mrad)", 1e3),
+               ("max_tilt_rad", "max tilt |θ| (mrad)", 1e3),
+               ("z_o_range_m", "$z_o$ range (µm)", 1e6))
+"""grid.png's panels: (quantity of a runs.csv row, title, display scale); ``rms_tilt_rad`` is the larger of the
+θx and θy RMS errors, ``z_o_range_m`` max − min."""
+
+
+def is_grid(rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> bool:
+    """A sweep of exactly two fields with numbers for values (``grid.png``)."""
+    return len(fields) == 2 and all(_is_number(r.get(f)) for r in rows for f in fields)
+
+
+def plot_grid(rows: Sequence[dict[str, Any]], fields: Sequence[str], path: str | Path) -> Path:
+    """A sweep of two numeric fields (``--sweep A=... --sweep B=...``) as maps: per bag a row of panels of
+    :data:`GRID_PANELS` over the grid (columns: the first field's values, rows: the second's), each cell coloured
+    and labelled with its value, the smallest model-vs-measured error outlined; a failed run is an empty cell."""
+    fa, fb = fields
+    names = sweep_names(fields)
+    bags = list(dict.fromkeys(str(r["bag"]) for r in rows))
+    va = sorted({float(r[fa]) for r in rows})
+    vb = sorted({float(r[fb]) for r in rows})
+    la = {float(r[fa]): str(r[fa]) for r in rows}
+    lb = {float(r[fb]): str(r[fb]) for r in rows}
+
+    def value(r: dict[str, Any], key: str) -> float:
+        if key == "rms_tilt_rad":
+            return max(_run_value(r, "rms_theta_x_rad"), _run_value(r, "rms_theta_y_rad"))
+        if key == "z_o_range_m":
+            return _run_value(r, "z_o_max_m") - _run_value(r, "z_o_min_m")
+        return _run_value(r, key)
+
+    plt = _pyplot()
+    npan = len(GRID_PANELS)
+    fig, axes = plt.subplots(len(bags), npan, figsize=(3.6 * npan + 0.6, 0.45 * len(vb) + 2.4 * len(bags) + 0.6),
+                             dpi=110, squeeze=False)
+    for b_i, bag in enumerate(bags):
+        for p_i, (key, title, scale) in enumerate(GRID_PANELS):
+            ax = axes[b_i, p_i]
+            m = np.full((len(vb), len(va)), np.nan)
+            for r in rows:
+                if str(r["bag"]) == bag:
+                    m[vb.index(float(r[fb])), va.index(float(r[fa]))] = value(r, key) * scale
+            ax.imshow(m, cmap="viridis_r" if key.startswith("rms") else "viridis", aspect="auto", origin="lower")
+            finite = np.isfinite(m)
+            mid = 0.5 * (np.nanmin(m) + np.nanmax(m)) if finite.any() else 0.0
+            for (i, j), v in np.ndenumerate(m):
+                if np.isfinite(v):
+                    dark = (v > mid) == key.startswith("rms")  # the cell's colour is dark: white text
+                    ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize="small",
+                            color="white" if dark else "black")
+            if key.startswith("rms") and finite.any():
+                i, j = np.unravel_index(np.nanargmin(m), m.shape)
+                ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="tab:red", lw=2.5))
+            ax.set_xticks(range(len(va)), [la[v] for v in va], fontsize="small")
+            ax.set_yticks(range(len(vb)), [lb[v] for v in vb], fontsize="small")
+            ax.set_xlabel(names[0], fontsize="small")
+            if p_i == 0:
+                ax.set_ylabel((f"{Path(bag).name}\n" if len(bags) > 1 else "") + names[1], fontsize="small")
+            ax.set_title(title, fontsize="medium")
+    fig.suptitle(f"sweep of {fa} × {fb}: {len(rows)} replays (runs.csv); the smallest error outlined")
+    _layout(fig)
+    _save(plt, fig, path)
+    return Path(path)
+
+
 def plot_wobble(w: ReportWindow, path: str | Path) -> Path:
     """Wobble, model and measured (paper Fig. 7): ``θx``–``θy`` trajectory (mrad), tilt (mrad), ``z_o`` (µm)."""
     plt = _pyplot()

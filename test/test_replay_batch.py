@@ -164,6 +164,7 @@ def test_sweep_of_a_design_field(tmp_path: Path) -> None:
     assert img.shape[0] > 300 and img.shape[1] > 1500
     assert 0.005 < float((img.mean(axis=-1) < 0.6).mean()) < 0.6
     assert f"comparison in {out / 'runs.csv'} and {out / 'runs.png'}" in p.stdout
+    assert not (out / "grid.png").exists()  # one field: no maps
 
 
 def test_grid_of_two_swept_fields(tmp_path: Path) -> None:
@@ -215,6 +216,13 @@ def test_grid_of_two_swept_fields(tmp_path: Path) -> None:
     img = np.asarray(mpimg.imread(str(out / "runs.png")))[..., :3]
     assert img.shape[:2] == (round(3.6 * 110), round((3.3 * 6 + 1.0) * 110)), img.shape
     assert 0.005 < float((img.mean(axis=-1) < 0.6).mean()) < 0.6
+    # grid.png: the two fields' maps (4 panels, one bag, 2 rows of cells), the smallest errors outlined in red
+    assert f"the grid's maps in {out / 'grid.png'}" in p.stdout
+    g = np.asarray(mpimg.imread(str(out / "grid.png")))[..., :3]
+    assert g.shape[:2] == (round((0.45 * 2 + 2.4 + 0.6) * 110), round((3.6 * 4 + 0.6) * 110)), g.shape
+    px = (g * 255).astype(int)
+    red = (np.abs(px - [214, 39, 40]).sum(axis=-1) < 30).sum()
+    assert red > 200, red  # two outlines (z_o and tilt errors)
 
 
 def test_grid_of_two_seals_names_them_apart(tmp_path: Path) -> None:

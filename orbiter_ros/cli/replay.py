@@ -62,7 +62,8 @@ model-vs-measured RMS, lift-off, contact duty / events / peak force per family; 
 header), and runs.png draws them side by side. --sweep FIELD=V1,V2,... does the same for each value of one
 design field: <out>/<bag name>/<name>=<V>/ each (name: the field's last part), the field a column of runs.csv.
 Repeated, --sweep makes a grid: every combination of the fields' values, <out>/<bag name>/<name1>=<V1>/<name2>=<V2>/
-each, runs.png against the first numeric field with a line per value of the others.
+each, runs.png against the first numeric field with a line per value of the others; two numeric fields also
+make grid.png, maps of the errors, the max tilt and the z_o range over the grid.
 
 Ctrl-C stops at the next chunk; everything written so far stays readable.
 """
@@ -190,9 +191,12 @@ def _run(args: argparse.Namespace, plotter: PlotWorker | None) -> int:
     print(runs_table(rows))
     where = str(csv_path)
     if any("samples" in r for r in rows):
-        from orbiter_ros.report import plot_runs
+        from orbiter_ros.report import is_grid, plot_grid, plot_runs
 
         where += f" and {plot_runs(rows, parent / 'runs.png', list(sweep))}"
+        done = [r for r in rows if "samples" in r]
+        if is_grid(done, list(sweep)):
+            where += f", the grid's maps in {plot_grid(done, list(sweep), parent / 'grid.png')}"
     what = "runs" if sweep else "bags"
     print(f"{sum('error' not in r for r in rows)} of {len(runs)} {what} replayed; comparison in {where}")
     return rc
