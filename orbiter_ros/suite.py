@@ -228,6 +228,7 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     params.update(extra_replay_params or {})
     log = (out_dir / "logs" / "bag_replay.log").open("wb")
     died: list[SuiteProcess] = []
+    rp: subprocess.Popen[bytes] | None = None
     try:
         rp = subprocess.Popen(node_cmd("bag_replay", params), stdout=log, stderr=subprocess.STDOUT, env=suite.env)
         t_end = time.monotonic() + timeout_s
@@ -243,6 +244,13 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
                 break
             time.sleep(0.05)
     finally:
+        if rp is not None and rp.poll() is None:  # interrupted here (a Ctrl-C reaches bag_replay too, a kill does
+            rp.send_signal(signal.SIGINT)          # not): it stops as on a Ctrl-C, its results bag closed
+            try:
+                rp.wait(10)
+            except subprocess.TimeoutExpired:
+                rp.kill()
+                rp.wait()
         alive_before_stop = suite.alive()
         codes = suite.stop()
         log.close()

@@ -269,3 +269,38 @@ def test_signal_after_the_last_chunk_finishes_the_outputs(where: str, tmp_path: 
     assert len(msgs[outputs.STATE_TOPIC]) == 600  # the bag closed: its summary and index are there
     assert rrd_times(out / "recording.rrd").size and (out / "wobble.png").stat().st_size > 10_000
     assert signal.getsignal(signal.SIGINT) is before  # the replay's handler is gone again
+
+
+def test_orbiter_suite_interrupted_stops_its_bag_replay(tmp_path: Path) -> None:
+    """SIGINT to the ``orbiter suite`` process alone (a kill, a supervisor: not a terminal's Ctrl-C, which reaches
+    the whole process group) while it replays: one line, exit 130, and its bag_replay node stopped too, its results
+    bag closed and readable (before: bag_replay was left running, holding the ROS domain for the next run)."""
+    d = tiled_rig(N_SUITE)
+    bag = write_rig_bag(tmp_path / "bag", d)
+    out = tmp_path / "s"
+    env = {**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(58))}
+    p = subprocess.Popen([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--out", str(out), "--no-report"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, start_new_session=True)
+
+    def size() -> int:
+        return sum(x.stat().st_size for x in (out / "results").glob("*.mcap")) if (out / "results").exists() else 0
+
+    t_end = time.monotonic() + 300
+    while size() < 300_000 and p.poll() is None and time.monotonic() < t_end:
+        time.sleep(0.1)
+    assert p.poll() is None, p.stderr.read().decode()[-3000:] if p.stderr else ""
+    p.send_signal(signal.SIGINT)
+    try:
+        _, err = p.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        pytest.fail("hang: orbiter suite did not stop after SIGINT")
+    text = err.decode(errors="replace")
+    assert p.returncode == 130 and "Traceback" not in text, text[-3000:]
+    assert text.strip().splitlines()[-1] == "orbiter suite: interrupted", text[-3000:]
+    left = subprocess.run(["pgrep", "-f", f"record:={out / 'results'}"], capture_output=True, text=True)
+    assert left.stdout.strip() == "", f"bag_replay still running: {left.stdout}"
+    msgs = read_results(out / "results")  # closed: readable, finite
+    n = len(msgs[outputs.WOBBLE_TOPIC])
+    assert 0 < n < N_SUITE
+    np.testing.assert_array_equal([stamp(x) for _t, x in msgs[outputs.WOBBLE_TOPIC]], d.stamp_ns[:n])
