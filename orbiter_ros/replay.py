@@ -543,3 +543,71 @@ def _start_report(design: Design, opts: ReplayOptions, contact_threshold_N: floa
     from orbiter_ros.report import ReportAccumulator
 
     return ReportAccumulator(design, contact_threshold_N=contact_threshold_N)
+
+
+def report_from_results(results: Path, bag: Path, design: Design, out_dir: Path, *,
+                        contact_threshold_N: float = 1e-3, run_time_s: float | None = None,
+                        plotter: PlotWorker | None = None, chunk_samples: int = 4096) -> dict[str, Any]:
+    """The replay's report from a results bag and the rig bag it came from: ``summary.json`` and the plots in
+    ``out_dir``, by the same :class:`~orbiter_ros.report.ReportAccumulator` as :func:`replay` (so the node suite's
+    outputs give the numbers the offline replay gives). Streaming: ``chunk_samples`` samples at a time.
+
+    The results must hold the rig bag's samples from its first, in order (the node suite's lossless replay, or
+    ``orbiter replay``'s results); the first sample whose stamps differ is an InputDataError naming both. A run
+    cut short (the results end before the bag) is reported over the samples it has. Returns the summary.
+    """
+    import numpy as np
+
+    from orbiter_ros.adapters.bag import RigBagStream
+    from orbiter_ros.adapters.results import iter_results
+    from orbiter_ros.records import concat_chunks
+    from orbiter_ros.report import ReportAccumulator
+
+    rig_stream = RigBagStream(bag, source="auto", chunk_samples=chunk_samples)
+    rigs = iter(rig_stream)
+    try:
+        first = next(rigs)
+    except StopIteration:
+        raise InputDataError(f"{bag}: no samples") from None
+    acc = ReportAccumulator(design, contact_threshold_N=contact_threshold_N)
+    assert rig_stream.t0_ns is not None
+    pending = [first]
+    have = len(first)
+    n = 0
+    t_last = 0.0
+    for loads, state, mon in iter_results(results, rig_stream.t0_ns, design.wrap.phi_ie_rad, chunk_samples):
+        while have < len(state):
+            nxt = next(rigs, None)
+            if nxt is None:
+                raise InputDataError(f"{results}: more samples than the rig bag {bag} has ({n + have})")
+            pending.append(nxt)
+            have += len(nxt)
+        rig = concat_chunks(pending) if len(pending) > 1 else pending[0]
+        here, rest = rig.slice(0, len(state)), rig.slice(len(state), len(rig))
+        if not np.array_equal(here.stamp_ns, state.stamp_ns):
+            i = int(np.flatnonzero(here.stamp_ns != state.stamp_ns)[0])
+            raise InputDataError(f"{results}: sample {n + i} has stamp {int(state.stamp_ns[i])} ns where the rig bag "
+                                 f"{bag} has {int(here.stamp_ns[i])} ns: not the results of this bag, or samples "
+                                 "were lost")
+        if not np.array_equal(here.crank_rad, state.crank_rad):  # the state carries its sample's crank angle
+            i = int(np.flatnonzero(here.crank_rad != state.crank_rad)[0])
+            raise InputDataError(f"{results}: sample {n + i} has crank angle {float(state.crank_rad[i])!r} rad where "
+                                 f"the rig bag {bag} has {float(here.crank_rad[i])!r} rad: not the results of this "
+                                 "bag")
+        acc.add(here, loads, state, mon)
+        pending, have = ([rest], len(rest)) if len(rest) else ([], 0)
+        n += len(state)
+        t_last = float(state.t_s[-1])
+    if n == 0:
+        raise InputDataError(f"{results}: no samples")
+    rest_in_bag = have + sum(len(c) for c in rigs)
+    duration = t_last + 1.0 / _rate(n, t_last)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rtf = duration / run_time_s if run_time_s else None
+    acc.write(out_dir, run_time_s=run_time_s, realtime_factor=rtf, plotter=plotter)
+    summary = {"bag": str(bag), "results_bag": str(results), "design": design.name, "design_file": design.source,
+               "design_overrides": list(design.overrides), "samples": n, "samples_in_bag": n + rest_in_bag,
+               "duration_s": duration, **acc.summary(run_time_s=run_time_s, realtime_factor=rtf)}
+    summary["samples"] = n
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    return summary

@@ -48,3 +48,20 @@ def numeric(msg: Any) -> np.ndarray:
         return np.concatenate([np.asarray(msg.position, float), np.asarray(msg.velocity, float),
                                np.asarray(msg.effort, float)])
     raise TypeError(type(msg))
+
+
+def assert_close(a: object, b: object, where: str, rtol: float = 1e-12) -> None:
+    """Two JSON trees equal: the same keys, lengths, strings and ints; floats to ``rtol`` (the node suite's numbers
+    are the offline replay's to 1e-12)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            assert_close(a[k], b[k], f"{where}/{k}", rtol)
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_close(x, y, f"{where}[{i}]", rtol)
+    elif isinstance(a, float) and isinstance(b, float):
+        assert abs(a - b) <= rtol * max(abs(a), abs(b)), (where, a, b)
+    else:
+        assert a == b, (where, a, b)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosutil import isolated_domain, numeric, read_topics
+from rosutil import assert_close, isolated_domain, numeric, read_topics
 
 from orbiter_ros import outputs
 from orbiter_ros.cli._common import bundled_bags_dir
@@ -154,7 +154,8 @@ def test_replay_with_set_equals_the_edited_file(tmp_path: Path) -> None:
 
 def test_suite_with_set_runs_the_nodes_on_the_overridden_design(tmp_path: Path) -> None:
     """``orbiter suite --set``: OUT/design.yaml is the overridden design, the nodes load it, and their results are
-    the offline replay's of the same design (to 1e-12, as the suite's own test)."""
+    the offline replay's of the same design (to 1e-12, as the suite's own test); so is OUT/report/, the report made
+    from the suite's results (the overridden design's frequencies, wobble, contacts, errors and crank orders)."""
     bag = bundled_bags_dir() / "steady-high-load-a"
     env = {**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(40))}
     out = tmp_path / "s"
@@ -169,14 +170,20 @@ def test_suite_with_set_runs_the_nodes_on_the_overridden_design(tmp_path: Path) 
     from orbiter_ros.cli.suite import summary_lines
 
     lines = summary_lines(s, out, argparse.Namespace(composed=True, overrides=[OVERRIDE])).splitlines()
-    assert lines[1] == f"  design with --set {OVERRIDE} (design.yaml)" and lines[-1].endswith(" design.yaml")
+    assert lines[1] == f"  design with --set {OVERRIDE} (design.yaml)" and lines[-1].endswith(" design.yaml report/")
     off = replay(bag, load_design(None, [OVERRIDE]), ReplayOptions(out_dir=tmp_path / "off", rrd=False,
-                                                                     report=False, progress=False))
+                                                                     progress=False))
     va = np.array([numeric(m) for _, m in read_topics(tmp_path / "off" / "results")[outputs.STATE_TOPIC]])
     vb = np.array([numeric(m) for _, m in read_topics(out / "results")[outputs.STATE_TOPIC]])
     assert va.shape == vb.shape == (off["samples"], va.shape[1])
     scale = np.maximum(np.abs(va).max(axis=0), 1e-300)
     assert (np.abs(va - vb) / scale).max() <= 1e-12
+    # OUT/report/: the offline replay's report of the suite's results, on the overridden design: its numbers
+    rep = json.loads((out / "report" / "summary.json").read_text())
+    assert s["report"] == str(out / "report") and rep["design_overrides"] == [OVERRIDE]
+    assert rep["design_frequencies_hz"] == off["design_frequencies_hz"]
+    for key in ("wobble", "contacts", "model_vs_measured", "orders"):
+        assert_close(rep[key], off[key], key)
     # a second run without --force is refused, design.yaml included in what --force replaces
     again = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--out", str(out), "--set",
                             OVERRIDE], capture_output=True, text=True, timeout=120, env=env)

@@ -355,6 +355,42 @@ def test_summary_orders_recomputed_from_results_bag(run: Run) -> None:
                                        err_msg=f"{src} {name} (DFT)")
 
 
+def test_report_from_the_results_bag_is_the_replays(run: Run, tmp_path: Path) -> None:
+    """report_from_results (what ``orbiter suite`` writes into report/) on the replay's own results bag: the
+    replay's summary, bit for bit (the same accumulator over the same numbers, the bag's chunks or not)."""
+    from orbiter_ros.model.design import load_design
+    from orbiter_ros.replay import report_from_results
+
+    rep = report_from_results(run.out / "results", BAG, load_design(), tmp_path / "rep", chunk_samples=700)
+    for key in ("samples", "data_duration_s", "design_frequencies_hz", "wobble", "contacts", "contact_changes",
+                "lift_off", "measured_crank_case", "model_vs_measured", "revolutions", "first_revolution", "orders"):
+        assert rep[key] == run.summary[key], key
+    assert rep["samples_in_bag"] == run.summary["samples_in_bag"]
+    assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == sorted(
+        ["summary.json", "pressures.png", "loads.png", "wobble.png", "revolutions.png", "orders.png"])
+
+
+def test_report_from_results_refuses_the_results_of_another_bag(run: Run, tmp_path: Path) -> None:
+    """Another bag's results are refused, naming the first sample that differs: the start-up bag has the same
+    stamps (both synthetic bags start at one epoch, 1080 Hz) but its crank angles differ from the second sample on;
+    results cut short (a replay of the first 300 samples) give the report of those samples."""
+    from orbiter_ros.errors import InputDataError
+    from orbiter_ros.model.design import load_design
+    from orbiter_ros.replay import report_from_results
+
+    other = ROOT / "bags" / "startup"
+    with pytest.raises(InputDataError, match=r"sample 1 has crank angle .* rad where the rig bag .*startup has .* rad"):
+        report_from_results(run.out / "results", other, load_design(), tmp_path / "x")
+    short = orbiter("replay", str(BAG), "--out", str(tmp_path / "short"), "--max-samples", "300", "--quiet",
+                    "--no-rrd")
+    assert short.returncode == 0, short.stderr
+    rep = report_from_results(tmp_path / "short" / "results", BAG, load_design(), tmp_path / "r300")
+    want = json.loads((tmp_path / "short" / "summary.json").read_text())
+    assert rep["samples"] == 300 and rep["samples_in_bag"] == 2161
+    for key in ("wobble", "contacts", "model_vs_measured", "orders"):
+        assert rep[key] == want[key], key
+
+
 def test_pngs_are_plots(run: Run) -> None:
     import matplotlib.image as mpimg
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosutil import isolated_domain, numeric, read_topics, stamp
+from rosutil import assert_close, isolated_domain, numeric, read_topics, stamp
 
 from orbiter_ros import outputs
 from orbiter_ros.cli._common import bundled_bags_dir
@@ -30,8 +30,7 @@ COMPARED = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, out
 @pytest.fixture(scope="module")
 def offline(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, object]]:
     base = tmp_path_factory.mktemp("offline")
-    off = replay(bundled_bags_dir() / BAG, load_design(), ReplayOptions(out_dir=base, rrd=True, report=False,
-                                                                         progress=False))
+    off = replay(bundled_bags_dir() / BAG, load_design(), ReplayOptions(out_dir=base, rrd=True, progress=False))
     return base, off
 
 
@@ -123,6 +122,21 @@ def test_events_match(runs: dict) -> None:
     assert eb, "the reference bag has contact episodes"
     assert eb == ea
     assert runs["ros"]["episodes_closed_at_end"] >= 1  # on this bag a contact is open at the end
+
+
+def test_report_of_the_suite_results_is_the_offline_report(runs: dict, tmp_path: Path) -> None:
+    """``orbiter suite``'s report/ (report_from_results on its results bag): the offline replay's summary, every
+    number of it to 1e-12 (the suite's outputs are the offline ones to 1e-12), and the same plots written."""
+    from orbiter_ros.replay import report_from_results
+
+    rep = report_from_results(runs["ros_bag"], runs["bag"], load_design(), tmp_path / "report")
+    off = runs["offline"]
+    for key in ("samples", "data_duration_s", "design_frequencies_hz", "wobble", "contacts", "contact_changes",
+                "lift_off", "measured_crank_case", "model_vs_measured", "revolutions", "first_revolution", "orders"):
+        assert_close(rep[key], off[key], key)
+    assert json.loads((tmp_path / "report" / "summary.json").read_text())["samples"] == off["samples"]
+    for png in ("pressures.png", "loads.png", "wobble.png", "revolutions.png", "orders.png"):
+        assert (tmp_path / "report" / png).stat().st_size > 20_000, png
 
 
 def test_summary_is_json(runs: dict) -> None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import functools
 import struct
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from io import BytesIO
 from pathlib import Path
 from typing import Any
@@ -351,3 +351,174 @@ class ResultsBag:
 
     def close(self) -> None:
         self.w.__exit__(None, None, None)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading a results bag back (``orbiter suite``'s report; any results bag of this contract)
+# --------------------------------------------------------------------------------------------
+RESULTS_TOPICS = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC)
+"""The per-sample topics of a results bag, one message per rig sample each."""
+
+
+def _decode_joint_states(raws: Sequence[bytes], where: str) -> tuple[NDArray[np.int64], tuple[str, ...],
+                                                                    NDArray[np.float64], NDArray[np.float64],
+                                                                    NDArray[np.float64]]:
+    """Stamps (ns), names, positions, velocities and efforts of serialised JointStates of one topic (one layout:
+    numpy views; otherwise ``rosbags``' deserialiser, message by message)."""
+    from orbiter_ros.adapters.bag import _js_parse_layout, typestore
+
+    n = len(raws)
+    lay = _js_parse_layout(raws[0]) if n else None
+    if lay is not None and all(len(r) == lay.size and r[12:lay.prefix_end] == raws[0][12:lay.prefix_end]
+                               for r in raws):
+        a = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, lay.size)
+
+        def f8(off: int, k: int) -> NDArray[np.float64]:
+            return np.ascontiguousarray(a[:, off:off + 8 * k]).view("<f8").reshape(n, k).astype(np.float64)
+
+        sec = np.ascontiguousarray(a[:, 4:8]).view("<i4").reshape(n).astype(np.int64)
+        nsec = np.ascontiguousarray(a[:, 8:12]).view("<u4").reshape(n).astype(np.int64)
+        return (sec * 1_000_000_000 + nsec, lay.names, f8(lay.pos_off, lay.n_pos), f8(lay.vel_off, lay.n_vel),
+                f8(lay.eff_off, lay.n_eff))
+    ts = typestore()
+    msgs = []
+    for i, raw in enumerate(raws):
+        try:
+            msgs.append(ts.deserialize_cdr(raw, outputs.JOINT_STATE))
+        except Exception as e:
+            raise InputDataError(f"{where}: message {i}: cannot decode JointState ({type(e).__name__})") from None
+    names = tuple(msgs[0].name) if msgs else ()
+    if any(tuple(m.name) != names for m in msgs):
+        raise InputDataError(f"{where}: the channel names change between messages")
+
+    def col(field_: str) -> NDArray[np.float64]:
+        rows = [np.asarray(getattr(m, field_), dtype=np.float64) for m in msgs]
+        k = {len(r) for r in rows}
+        if len(k) > 1:
+            raise InputDataError(f"{where}: {field_} has {sorted(k)} entries in different messages")
+        return np.array(rows).reshape(n, k.pop() if k else 0)
+
+    st = np.array([int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec) for m in msgs],
+                  dtype=np.int64)
+    return st, names, col("position"), col("velocity"), col("effort")
+
+
+def _decode_wrenches(raws: Sequence[bytes], where: str) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Stamps (ns) and ``(force x, y, z, torque x, y, z)`` of serialised WrenchStamped messages."""
+    from orbiter_ros.adapters.bag import _align, typestore
+
+    n = len(raws)
+    if n and len(raws[0]) >= 16:
+        (flen,) = struct.unpack_from("<I", raws[0], 12)
+        off = _align(16 + flen, 8)
+        if all(len(r) == off + 48 and r[12:16 + flen] == raws[0][12:16 + flen] for r in raws):
+            a = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, off + 48)
+            sec = np.ascontiguousarray(a[:, 4:8]).view("<i4").reshape(n).astype(np.int64)
+            nsec = np.ascontiguousarray(a[:, 8:12]).view("<u4").reshape(n).astype(np.int64)
+            return sec * 1_000_000_000 + nsec, np.ascontiguousarray(a[:, off:]).view("<f8").reshape(n, 6).copy()
+    ts = typestore()
+    st = np.empty(n, dtype=np.int64)
+    f6 = np.empty((n, 6))
+    for i, raw in enumerate(raws):
+        try:
+            m = ts.deserialize_cdr(raw, outputs.WRENCH)
+        except Exception as e:
+            raise InputDataError(f"{where}: message {i}: cannot decode WrenchStamped ({type(e).__name__})") from None
+        st[i] = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+        w = m.wrench
+        f6[i] = (w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z)
+    return st, f6
+
+
+def events_of(raw: bytes, where: str) -> list[ContactEvent]:
+    """The contact episodes of one ``/orbiter/events`` DiagnosticArray (its statuses' key-values, SI units)."""
+    from orbiter_ros.adapters.bag import typestore
+
+    try:
+        m = typestore().deserialize_cdr(raw, outputs.DIAGNOSTIC_ARRAY)
+        out = []
+        for st in m.status:
+            kv = {v.key: v.value for v in st.values}
+            out.append(ContactEvent(kv["family"], float(kv["onset_t_s"]), float(kv["onset_crank_rad"]),
+                                    float(kv["release_t_s"]), float(kv["release_crank_rad"]),
+                                    float(kv["peak_force_N"])))
+    except (KeyError, ValueError) as e:
+        raise InputDataError(f"{where}: a contact episode without its {e} value") from None
+    except Exception as e:
+        raise InputDataError(f"{where}: cannot decode DiagnosticArray ({type(e).__name__})") from None
+    return out
+
+
+def iter_results(path: str | Path, t0_ns: int, phi_ie_rad: float, chunk_samples: int = 4096) -> Iterator[
+        tuple[LoadChunk, StateChunk, MonitorChunk]]:
+    """A results bag read back as the pipeline's chunks, ``chunk_samples`` samples at a time (memory bounded by
+    that): loads, state and monitor, each contact episode in a monitor chunk at or after its message's stamp.
+    ``t0_ns``: the stamp of the run's first sample (``t_s`` counts from it, as in the replay); ``phi_ie_rad``: the
+    design's wrap end angle (the loads' radial and tangential parts, :func:`outputs.loads_from_wrench`).
+
+    The four per-sample topics must hold the same stamps in the same order (InputDataError naming the topic and
+    sample otherwise: e.g. a recording that lost samples).
+    """
+    from orbiter_ros.adapters.bag import iter_raw
+
+    p = Path(path)
+    pend: dict[str, list[bytes]] = {t: [] for t in RESULTS_TOPICS}
+    events: list[tuple[int, list[ContactEvent]]] = []
+    done = 0
+
+    def chunk(n: int) -> tuple[LoadChunk, StateChunk, MonitorChunk]:
+        nonlocal done
+        raws = {t: pend[t][:n] for t in RESULTS_TOPICS}
+        for t in RESULTS_TOPICS:
+            del pend[t][:n]
+        st, s_names, pos, vel, eff = _decode_joint_states(raws[outputs.STATE_TOPIC], f"{p}: {outputs.STATE_TOPIC}")
+        if s_names != outputs.STATE_CHANNELS:
+            raise InputDataError(f"{p}: {outputs.STATE_TOPIC}: channels {list(s_names)}, expected "
+                                 f"{list(outputs.STATE_CHANNELS)}")
+        cst, c_names, gap, npts, force = _decode_joint_states(raws[outputs.CONTACT_TOPIC],
+                                                               f"{p}: {outputs.CONTACT_TOPIC}")
+        wst, w_names, wob, _, _ = _decode_joint_states(raws[outputs.WOBBLE_TOPIC], f"{p}: {outputs.WOBBLE_TOPIC}")
+        lst, f6 = _decode_wrenches(raws[outputs.LOADS_TOPIC], f"{p}: {outputs.LOADS_TOPIC}")
+        for topic, other in ((outputs.CONTACT_TOPIC, cst), (outputs.WOBBLE_TOPIC, wst), (outputs.LOADS_TOPIC, lst)):
+            if not np.array_equal(other, st):
+                i = int(np.flatnonzero(other != st)[0])
+                raise InputDataError(f"{p}: {topic}: sample {done + i} has stamp {int(other[i])} ns where "
+                                     f"{outputs.STATE_TOPIC} has {int(st[i])} ns (a recording that lost samples?)")
+        if c_names != tuple(FAMILIES):
+            raise InputDataError(f"{p}: {outputs.CONTACT_TOPIC}: families {list(c_names)}, expected {list(FAMILIES)}")
+        t_s = (st - t0_ns).astype(np.float64) * 1e-9
+        crank, omega = pos[:, 3], vel[:, 3]
+        loads = outputs.loads_from_wrench(st, t_s, crank, omega, f6, phi_ie_rad)
+        state = StateChunk(st, t_s, crank, omega, pos[:, :3], vel[:, :3], eff[:, :3], force, gap,
+                           np.rint(npts).astype(np.int64))
+        col = {nm: wob[:, j] for j, nm in enumerate(w_names)}
+        missing = [c for c in outputs.WOBBLE_CHANNELS if c not in col]
+        if missing:
+            raise InputDataError(f"{p}: {outputs.WOBBLE_TOPIC}: no channel(s) {', '.join(missing)}")
+        has_m = all(c in col for c in outputs.MEASURED_CHANNELS)
+        mq = np.column_stack([col[c] for c in outputs.MEASURED_CHANNELS[:3]]) if has_m else None
+        eq = np.column_stack([col[c] for c in outputs.MEASURED_CHANNELS[3:]]) if has_m else None
+        last = int(st[-1])
+        evs = [e for s_ns, es in events if s_ns <= last for e in es]
+        events[:] = [(s_ns, es) for s_ns, es in events if s_ns > last]
+        mon = MonitorChunk(st, t_s, crank, col["tilt_rad"], col["tilt_direction_rad"], col["z_o_m"], mq, eq, evs)
+        done += n
+        return loads, state, mon
+
+    for topic, _log, raw in iter_raw(p, (*RESULTS_TOPICS, outputs.EVENTS_TOPIC)):
+        if topic == outputs.EVENTS_TOPIC:
+            from orbiter_ros.adapters.bag import header_stamp_ns
+
+            events.append((header_stamp_ns(raw), events_of(raw, f"{p}: {outputs.EVENTS_TOPIC}")))
+            continue
+        pend[topic].append(raw)
+        if min(len(v) for v in pend.values()) >= chunk_samples:
+            yield chunk(chunk_samples)
+    left = {t: len(v) for t, v in pend.items()}
+    if len(set(left.values())) > 1:
+        raise InputDataError(f"{p}: the per-sample topics have different message counts at the end: "
+                             + ", ".join(f"{t} {done + k}" for t, k in left.items()))
+    if left[outputs.STATE_TOPIC]:
+        yield chunk(left[outputs.STATE_TOPIC])
+    if events:  # episodes stamped after the last sample (the end of the stream's): with it
+        raise InputDataError(f"{p}: {outputs.EVENTS_TOPIC}: episodes stamped after the last sample")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import shutil
@@ -23,8 +24,10 @@ from orbiter_ros.cli._common import (
 
 DESIGN_FILE = "design.yaml"
 """The design with the ``--set`` overrides applied, which the nodes load (written only with ``--set``)."""
-EARLIER = ("results", "logs", "suite_summary.json", DESIGN_FILE)
-"""What a run writes into OUT (the results bag, the node logs, the summary, the overridden design)."""
+REPORT_DIR = "report"
+"""OUT/report/: the offline replay's report (summary.json, the plots) of the suite's results bag."""
+EARLIER = ("results", "logs", "suite_summary.json", DESIGN_FILE, REPORT_DIR)
+"""What a run writes into OUT (the results bag, the node logs, the summary, the overridden design, the report)."""
 
 
 def summary_lines(s: dict[str, Any], out: Path, args: argparse.Namespace) -> str:
@@ -53,7 +56,8 @@ def summary_lines(s: dict[str, Any], out: Path, args: argparse.Namespace) -> str
         lines.append(f"  node exit codes: {', '.join(f'{n} {c}' for n, c in bad.items())} (logs in {out / 'logs'})")
     rec = f"results/ ({s['recorded_messages']} messages) " if s.get("record") else ""
     design = f" {DESIGN_FILE}" if (out / DESIGN_FILE).is_file() else ""
-    lines.append(f"  outputs in {out}/: {rec}suite_summary.json logs/{design}")
+    report = f" {REPORT_DIR}/" if (out / REPORT_DIR / "summary.json").is_file() else ""
+    lines.append(f"  outputs in {out}/: {rec}suite_summary.json logs/{design}{report}")
     return "\n".join(lines)
 
 
@@ -66,7 +70,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "suite", help=command_help("suite"),
         description="Start pressure_ingest, dynamics and monitor as separate ROS 2 processes, play BAG into "
         "them with bag_replay (lossless flow control), record the outputs to OUT/results (MCAP) and print the "
-        "replay summary (real-time factor, messages lost, latency crank sample -> state). Node logs: OUT/logs.",
+        "replay summary (real-time factor, messages lost, latency crank sample -> state). Node logs: OUT/logs. "
+        "OUT/report: orbiter replay's summary.json and plots, made from the results (the offline numbers).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  orbiter suite                         # bundled bag, as fast as lossless allows\n"
         "  orbiter suite BAG --rate 1.0          # real time\n"
@@ -82,10 +87,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--rate", type=float, default=0.0,
                    help="playback rate factor: 1.0 real time, 0 = as fast as lossless lock-step allows (default)")
     p.add_argument("--window", type=int, default=200, help="samples in flight for flow control (default 200)")
-    p.add_argument("--no-record", action="store_true", help="do not write the results bag")
+    p.add_argument("--no-record", action="store_true", help="do not write the results bag (nor the report)")
+    p.add_argument("--no-report", action="store_true",
+                   help="do not write OUT/report/ (by default: orbiter replay's summary.json and plots, made from "
+                   "the suite's results bag: the same numbers as the offline replay)")
     p.add_argument("--force", action="store_true",
                    help="replace the outputs of an earlier run in OUT (results/, logs/, suite_summary.json, "
-                   "design.yaml)")
+                   "design.yaml, report/)")
     p.add_argument("--json", action="store_true",
                    help="print the whole summary as JSON (as in OUT/suite_summary.json) instead of the lines")
     g = p.add_mutually_exclusive_group()
@@ -102,6 +110,26 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="run pressure_ingest, dynamics and monitor as three nodes in ONE process (component-"
                    "container style: less CPU on a small machine); default: three processes")
     p.set_defaults(func=compiles(run))
+
+
+def write_report(out: Path, bag: Path, design: Any, summary: dict[str, Any], lost: int,
+                 plotter: Any = None) -> str | None:
+    """OUT/report/ from the suite's results bag (:func:`orbiter_ros.replay.report_from_results`); its path, or None
+    with a warning on stderr when it cannot be made (e.g. samples lost: the results do not match the bag)."""
+    from orbiter_ros.errors import OrbiterError
+    from orbiter_ros.replay import report_from_results
+
+    if lost:
+        print(f"suite: warning: no {REPORT_DIR}/: samples were lost, so the results do not hold the bag's samples",
+              file=sys.stderr)
+        return None
+    try:
+        report_from_results(out / "results", bag, design, out / REPORT_DIR, run_time_s=summary.get("wall_s"),
+                            plotter=plotter)
+    except OrbiterError as e:
+        print(f"suite: warning: no {REPORT_DIR}/: {e}", file=sys.stderr)
+        return None
+    return str(out / REPORT_DIR)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -148,11 +176,20 @@ def run(args: argparse.Namespace) -> int:
         (out / DESIGN_FILE).write_text(design_yaml(args.config, args.overrides), encoding="utf-8")
         design_file = str((out / DESIGN_FILE).resolve())
     load_all(design)  # compiled here if stale (said on stderr), so the nodes load them from the cache
-    summary = run_replay(bag, out, rate=args.rate, design_file=design_file, window=args.window,
-                         record=not args.no_record, composed=args.composed,
-                         monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None)
+    report = not args.no_record and not args.no_report
+    from orbiter_ros.report import PlotWorker
+
+    # the report's plots: half of them in a second process, started now so that its imports are done by then
+    plotter = PlotWorker.start() if report else None
+    with plotter if plotter is not None else contextlib.nullcontext():
+        summary = run_replay(bag, out, rate=args.rate, design_file=design_file, window=args.window,
+                             record=not args.no_record, composed=args.composed,
+                             monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None)
+        lost = int(summary["messages_lost"])
+        if report:
+            summary["report"] = write_report(out, bag, design, summary, lost, plotter)
+            (out / "suite_summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     print(json.dumps(summary, indent=2) if args.json else summary_lines(summary, out, args))
-    lost = int(summary["messages_lost"])
     if lost:
         what = (f"{lost} of {summary['samples_published']} samples got no answer from the suite" if lost > 0 else
                 f"{-lost} more answers than the {summary['samples_published']} samples published")
