@@ -391,6 +391,29 @@ def test_report_from_results_refuses_the_results_of_another_bag(run: Run, tmp_pa
         assert rep[key] == want[key], key
 
 
+def test_orbiter_report_cli(run: Run, tmp_path: Path) -> None:
+    """``orbiter report RESULTS BAG``: the replay's summary and plots, its lines; errors are one line, exit 2: the
+    results of another bag (naming the sample), a RESULTS that is not there, an earlier report without --force."""
+    out = tmp_path / "rep"
+    r = orbiter("report", str(run.out / "results"), str(BAG), "--out", str(out))
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("samples", "wobble", "contacts", "model_vs_measured", "orders", "revolutions"):
+        assert s[key] == run.summary[key], key
+    assert f"report of {s['samples']} samples" in r.stdout and "z_o by crank order" in r.stdout
+    assert r.stdout.rstrip().endswith(f"outputs in {out}/: summary.json pressures.png loads.png wobble.png "
+                                      "revolutions.png orders.png")
+    for args, says in (([str(run.out / "results"), str(ROOT / "bags" / "startup"), "--out", str(tmp_path / "o")],
+                        "sample 1 has crank angle"),
+                       ([str(tmp_path / "none"), str(BAG), "--out", str(tmp_path / "o2")], "RESULTS"),
+                       ([str(run.out / "results"), str(BAG), "--out", str(out)], "add --force")):
+        bad = orbiter("report", *args)
+        assert bad.returncode == 2 and says in bad.stderr, (args, bad.stderr)
+        assert bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr, bad.stderr
+    again = orbiter("report", str(run.out / "results"), str(BAG), "--out", str(out), "--force", "--json")
+    assert again.returncode == 0 and json.loads(again.stdout)["orders"] == run.summary["orders"]
+
+
 def test_pngs_are_plots(run: Run) -> None:
     import matplotlib.image as mpimg
 

@@ -31,6 +31,7 @@ SUBCOMMANDS: tuple[tuple[str, str], ...] = (
     ("bag_info", "summarise a rig bag and check it against the topic contract"),
     ("recover", "copy the complete part of an MCAP recording cut short into a new bag"),
     ("replay", "replay a rig bag through the model offline (results bag, Rerun recording, report)"),
+    ("report", "the replay's report (summary, plots) from a results bag and its rig bag, e.g. of the node suite"),
     ("suite", "run the ROS 2 node suite (ingest, dynamics, monitor, bag replay) on a bag"),
     ("compile", "compile the model's numba kernels now (first run after an install: ~1.5 min)"),
 )

@@ -315,31 +315,46 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
           f"{tm['read_s']:.2f}, waiting for the pipeline {tm['wait_s']:.2f}, results bag {tm['results_bag_s']:.2f}, "
           f"rerun {tm['rerun_s']:.2f}, report {tm['report_s']:.2f} s; the pipeline's thread {tm['pipeline_s']:.2f} s)"
           f"; set-up {tm['setup_s']:.2f} s, plots {tm['plots_s']:.2f} s")
+    for line in result_lines(s):
+        print(line)
+    outputs = ("results/", "recording.rrd", "summary.json", *PLOT_FILES.values())
+    written = [n for n in outputs if (out / n.rstrip("/")).exists()]
+    print(f"  outputs in {out}/: {' '.join(written)}")
+    if s["interrupted"]:
+        print(f"  stopped at sample stamp {s['last_sample_stamp_ns']} (t = {s['last_sample_t_s']:.4f} s)")
+    json.dumps(s)  # summary is JSON-safe
+    return (130 if s["interrupted"] else 0), s
+
+
+def result_lines(s: dict[str, Any]) -> list[str]:
+    """What a replay's summary says for the terminal (``orbiter replay``, ``orbiter report``): wobble, contacts per
+    family, the lift-off, the model-vs-measured RMS and the first crank orders of z_o."""
+    lines: list[str] = []
     w = s.get("wobble") or {}
     if w.get("max_tilt_rad") is not None:
-        print(f"  max tilt {w['max_tilt_rad'] * 1e3:.4f} mrad, z_o in [{w['z_o_min_m'] * 1e6:.2f}, "
-              f"{w['z_o_max_m'] * 1e6:.2f}] um over {w['complete_revolutions']} complete revolutions")
+        lines.append(f"  max tilt {w['max_tilt_rad'] * 1e3:.4f} mrad, z_o in [{w['z_o_min_m'] * 1e6:.2f}, "
+                     f"{w['z_o_max_m'] * 1e6:.2f}] um over {w['complete_revolutions']} complete revolutions")
     changes = s.get("contact_changes") or {}
     for fam, c in (s.get("contacts") or {}).items():
         if c["duty"] > 0:
             ch = changes.get(fam) or {}
             first = ("  in contact from the start" if ch.get("in_contact_at_start") else
                      f"  first at {ch['first_onset']['t_s']:.4f} s" if ch.get("first_onset") else "")
-            print(f"  contact {fam:10s} duty {c['duty'] * 100:5.1f} %  events {c['events']:5d}  "
-                  f"peak {c['peak_force_N']:9.1f} N{first}")
+            lines.append(f"  contact {fam:10s} duty {c['duty'] * 100:5.1f} %  events {c['events']:5d}  "
+                         f"peak {c['peak_force_N']:9.1f} N{first}")
     lo = s.get("lift_off")
     mlo = (s.get("measured_crank_case") or {}).get("lift_off")
     if lo:
         fz = f", F_z {lo['F_z_N'] / 1e3:.2f} kN" if lo.get("F_z_N") is not None else ""
         by = f"; by the probes at t = {mlo['t_s']:.4f} s ({mlo['shaft_speed_hz']:.2f} Hz)" if mlo else ""
-        print(f"  lift-off: off the crank case for good at t = {lo['t_s']:.4f} s (revolution {lo['revolution']:.2f}, "
-              f"shaft {lo['shaft_speed_hz']:.2f} Hz{fz}){by}")
+        lines.append(f"  lift-off: off the crank case for good at t = {lo['t_s']:.4f} s (revolution "
+                     f"{lo['revolution']:.2f}, shaft {lo['shaft_speed_hz']:.2f} Hz{fz}){by}")
     elif mlo:
-        print(f"  lift-off by the probes at t = {mlo['t_s']:.4f} s ({mlo['shaft_speed_hz']:.2f} Hz); the model "
-              "does not lift off the crank case")
+        lines.append(f"  lift-off by the probes at t = {mlo['t_s']:.4f} s ({mlo['shaft_speed_hz']:.2f} Hz); the "
+                     "model does not lift off the crank case")
     mvm = s.get("model_vs_measured")
     if mvm:
-        print("  model - measured RMS: " + ", ".join(
+        lines.append("  model - measured RMS: " + ", ".join(
             f"{k} {mvm[k]['rms'] * (1e6 if k == 'z_o_m' else 1e3):.3f} {'um' if k == 'z_o_m' else 'mrad'}"
             for k in ("z_o_m", "theta_x_rad", "theta_y_rad") if k in mvm))
     od = s.get("orders")
@@ -348,15 +363,9 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
         amp = od["model"]["z_o_m"]["amplitude"]
         cells = [f"{k} {amp[i] * 1e6:.2f}" + (f"/{meas['z_o_m']['amplitude'][i] * 1e6:.2f}" if meas else "")
                  for i, k in enumerate(od["orders"][:4])]
-        print(f"  z_o by crank order ({'model/measured, ' if meas else ''}um, {od['revolutions']} revolutions): "
-              + ", ".join(cells) + (", ..." if len(od["orders"]) > 4 else ""))
-    outputs = ("results/", "recording.rrd", "summary.json", *PLOT_FILES.values())
-    written = [n for n in outputs if (out / n.rstrip("/")).exists()]
-    print(f"  outputs in {out}/: {' '.join(written)}")
-    if s["interrupted"]:
-        print(f"  stopped at sample stamp {s['last_sample_stamp_ns']} (t = {s['last_sample_t_s']:.4f} s)")
-    json.dumps(s)  # summary is JSON-safe
-    return (130 if s["interrupted"] else 0), s
+        lines.append(f"  z_o by crank order ({'model/measured, ' if meas else ''}um, {od['revolutions']} "
+                     "revolutions): " + ", ".join(cells) + (", ..." if len(od["orders"]) > 4 else ""))
+    return lines
 
 
 RUNS_COLUMNS_FIXED = ("bag", "run", "samples", "duration_s", "max_tilt_rad", "z_o_min_m", "z_o_max_m",
