@@ -558,11 +558,15 @@ def report_from_results(results: Path, bag: Path, design: Design, out_dir: Path,
     """
     import numpy as np
 
-    from orbiter_ros.adapters.bag import RigBagStream
-    from orbiter_ros.adapters.results import iter_results
+    from orbiter_ros.adapters.bag import RigBagStream, bag_summary
+    from orbiter_ros.adapters.results import RESULTS_TOPICS, iter_results
     from orbiter_ros.records import concat_chunks
     from orbiter_ros.report import ReportAccumulator
 
+    in_results = bag_summary(results).topics
+    if missing := [t for t in RESULTS_TOPICS if t not in in_results]:
+        raise InputDataError(f"{results}: not a results bag of the node suite's topics: no {', '.join(missing)} (it "
+                             f"has {', '.join(sorted(in_results)) or 'no topics'})")
     rig_stream = RigBagStream(bag, source="auto", chunk_samples=chunk_samples)
     rigs = iter(rig_stream)
     try:

@@ -406,6 +406,8 @@ def test_orbiter_report_cli(run: Run, tmp_path: Path) -> None:
     for args, says in (([str(run.out / "results"), str(ROOT / "bags" / "startup"), "--out", str(tmp_path / "o")],
                         "sample 1 has crank angle"),
                        ([str(tmp_path / "none"), str(BAG), "--out", str(tmp_path / "o2")], "RESULTS"),
+                       ([str(BAG), str(BAG), "--out", str(tmp_path / "o3")], "not a results bag of the node suite's "
+                        "topics: no /orbiter/loads, /orbiter/state"),
                        ([str(run.out / "results"), str(BAG), "--out", str(out)], "add --force")):
         bad = orbiter("report", *args)
         assert bad.returncode == 2 and says in bad.stderr, (args, bad.stderr)
