@@ -553,15 +553,11 @@ def report_from_results(results: Path, bag: Path, design: Design, out_dir: Path,
     outputs give the numbers the offline replay gives). Streaming: ``chunk_samples`` samples at a time.
 
     The results must hold the rig bag's samples from its first, in order (the node suite's lossless replay, or
-    ``orbiter replay``'s results); the first sample whose stamps differ is an InputDataError naming both. A run
-    cut short (the results end before the bag) is reported over the samples it has. Returns the summary.
+    ``orbiter replay``'s results); the first sample whose stamp or crank angle differs is an InputDataError naming
+    both. A run cut short (the results end before the bag) is reported over the samples it has. Returns the summary.
     """
-    import numpy as np
-
     from orbiter_ros.adapters.bag import RigBagStream, bag_summary
-    from orbiter_ros.adapters.results import RESULTS_TOPICS, iter_results
-    from orbiter_ros.records import concat_chunks
-    from orbiter_ros.report import ReportAccumulator
+    from orbiter_ros.adapters.results import RESULTS_TOPICS
 
     in_results = bag_summary(results).topics
     if missing := [t for t in RESULTS_TOPICS if t not in in_results]:
@@ -569,6 +565,23 @@ def report_from_results(results: Path, bag: Path, design: Design, out_dir: Path,
                              f"has {', '.join(sorted(in_results)) or 'no topics'})")
     rig_stream = RigBagStream(bag, source="auto", chunk_samples=chunk_samples)
     rigs = iter(rig_stream)
+    try:
+        return _report_from(results, bag, design, out_dir, rig_stream, rigs, contact_threshold_N, run_time_s,
+                            plotter, chunk_samples)
+    finally:  # the bag closed also when the results are refused (its chunks' generator)
+        getattr(rigs, "close", lambda: None)()
+
+
+def _report_from(results: Path, bag: Path, design: Design, out_dir: Path, rig_stream: Any, rigs: Any,
+                 contact_threshold_N: float, run_time_s: float | None, plotter: PlotWorker | None,
+                 chunk_samples: int) -> dict[str, Any]:
+    """:func:`report_from_results` over the open rig bag ``rigs`` (an iterator of its chunks)."""
+    import numpy as np
+
+    from orbiter_ros.adapters.results import iter_results
+    from orbiter_ros.records import concat_chunks
+    from orbiter_ros.report import ReportAccumulator
+
     try:
         first = next(rigs)
     except StopIteration:
