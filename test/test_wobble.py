@@ -140,8 +140,9 @@ def test_broken_revolutions_are_dropped() -> None:
 
 
 def test_orders_do_not_depend_on_the_chunks_of_a_rough_stream() -> None:
-    """Random streams with speed changes, stops, steps back, NaNs and gaps: whatever the chunks, the same
-    revolutions with the same coefficients (bit for bit), every one finite."""
+    """Random streams with speed changes, stops, steps back, NaNs and gaps: whatever the chunks, and with the
+    kernel's output buffer full after every window, the same revolutions with the same coefficients (bit for bit),
+    every one finite."""
     from orbiter_ros.model.wobble import OrderAnalyzer
 
     rng = np.random.default_rng(7)
@@ -160,8 +161,12 @@ def test_orders_do_not_depend_on_the_chunks_of_a_rough_stream() -> None:
         parts = OrderAnalyzer(2, 6, keep=10_000)
         for a, b in zip([0, *cuts], [*cuts, n], strict=True):
             parts.update(th[a:b], x[a:b])
-        assert [r[0] for r in parts.revolutions] == [r[0] for r in whole.revolutions]
-        for (_, c1, n1), (_, c2, n2) in zip(parts.revolutions, whole.revolutions, strict=True):
-            assert n1 == n2 and np.array_equal(c1, c2) and np.isfinite(c1).all()
+        small = OrderAnalyzer(2, 6, keep=10_000)  # an output buffer of 2: the kernel stops and resumes per window
+        small._out_c, small._out_r, small._out_n = small._out_c[:2], small._out_r[:2], small._out_n[:2]
+        small.update(th, x)
+        for other in (parts, small):
+            assert [r[0] for r in other.revolutions] == [r[0] for r in whole.revolutions]
+            for (_, c1, n1), (_, c2, n2) in zip(other.revolutions, whole.revolutions, strict=True):
+                assert n1 == n2 and np.array_equal(c1, c2) and np.isfinite(c1).all()
         kept += len(whole.revolutions)
     assert kept > 100  # not a test of empty lists

@@ -105,7 +105,7 @@ class ContactEventDetector:
 
 @njit(cache=True, nogil=True)
 def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: F64, last_e: F64, w_e: F64,
-                   acc: F64, out_c: F64, out_r: NDArray[np.int64], out_n: NDArray[np.int64]) -> int:
+                   acc: F64, out_c: F64, out_r: NDArray[np.int64], out_n: NDArray[np.int64]) -> tuple[int, int]:
     """:meth:`OrderAnalyzer.update`'s loop: the trapezoidal sums of ``x e^{-ikθ}`` over one-revolution windows.
 
     A window opens at the first sample of each revolution (the first sample past a revolution boundary) and spans
@@ -114,14 +114,18 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
     ``st_i = (have a last sample, open 0, 1, revolution 0, 1, pieces 0, 1, broken 0, 1)``, ``last_x`` ``(C,)``,
     ``last_e`` ``(2, K)`` (its ``e^{-ikθ}``, real and imaginary parts), ``w_e`` ``(2, 2, K)`` (the windows' start
     ``e^{-ikθ}``, also their end's), ``acc`` ``(2, 2, C, K)``. Writes each whole window's ``acc / π`` into
-    ``out_c`` ``(R, 2, C, K)`` (its revolution and pieces into ``out_r``, ``out_n``) and returns how many.
+    ``out_c`` ``(R, 2, C, K)`` (its revolution and pieces into ``out_r``, ``out_n``); returns how many, and how many
+    samples it took: it stops early, before a sample could end more windows than ``out_c`` has room for (two).
     """
     two_pi = 2.0 * np.pi
     tol = 1e-9 * two_pi
     nc, nk = acc.shape[2], acc.shape[3]
     e = np.empty((2, nk))
     cnt = 0
+    cap = out_c.shape[0]
     for i in range(th.shape[0]):
+        if cnt + 2 > cap:  # a sample ends at most the two open windows
+            return cnt, i
         b = th[i]
         phi = b - two_pi * np.floor(b / two_pi)
         c1, s1 = np.cos(phi), -np.sin(phi)
@@ -190,7 +194,12 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
             last_x[c] = x[i, c]
         for k in range(nk):
             last_e[0, k], last_e[1, k] = e[0, k], e[1, k]
-    return cnt
+    return cnt, th.shape[0]
+
+
+OUT_WINDOWS = 64
+"""Whole windows the orders kernel writes per call at most (it stops and is called again): a fixed buffer, not one
+as large as the chunk."""
 
 
 class OrderAnalyzer:
@@ -226,9 +235,9 @@ class OrderAnalyzer:
         self._e = np.zeros((2, max_order))
         self._we = np.zeros((2, 2, max_order))
         self._acc = np.zeros((2, 2, channels, max_order))
-        self._out_c = np.empty((0, 2, channels, max_order))  # the kernel's output, reused
-        self._out_r = np.empty(0, dtype=np.int64)
-        self._out_n = np.empty(0, dtype=np.int64)
+        self._out_c = np.empty((OUT_WINDOWS, 2, channels, max_order))  # the kernel's output, reused
+        self._out_r = np.empty(OUT_WINDOWS, dtype=np.int64)
+        self._out_n = np.empty(OUT_WINDOWS, dtype=np.int64)
 
     def update(self, theta_cum_rad: F64, x: F64) -> None:
         """Feed ``N`` samples: unwrapped crank angle (rad) and values ``(N, channels)``, in stream order."""
@@ -236,16 +245,14 @@ class OrderAnalyzer:
         xv = np.ascontiguousarray(x, dtype=np.float64).reshape(len(th), self.channels)
         if len(th) == 0:
             return
-        cap = len(th) + 1  # a sample ends at most one revolution
-        if len(self._out_r) < cap:
-            self._out_c = np.empty((cap, 2, self.channels, self.max_order))
-            self._out_r = np.empty(cap, dtype=np.int64)
-            self._out_n = np.empty(cap, dtype=np.int64)
-        n = _orders_kernel(th, xv, self._f, self._i, self._x, self._e, self._we, self._acc, self._out_c,
-                           self._out_r, self._out_n)
-        if n:
-            coef = (self._out_c[:n, 0] + 1j * self._out_c[:n, 1]).transpose(0, 2, 1)  # (n, K, C)
-            self.revolutions.extend(zip(self._out_r[:n].tolist(), coef, self._out_n[:n].tolist(), strict=True))
+        i = 0
+        while i < len(th):  # the kernel stops when its output buffer is full: emptied, it goes on
+            n, took = _orders_kernel(th[i:], xv[i:], self._f, self._i, self._x, self._e, self._we, self._acc,
+                                     self._out_c, self._out_r, self._out_n)
+            i += took
+            if n:
+                coef = (self._out_c[:n, 0] + 1j * self._out_c[:n, 1]).transpose(0, 2, 1)  # (n, K, C)
+                self.revolutions.extend(zip(self._out_r[:n].tolist(), coef, self._out_n[:n].tolist(), strict=True))
 
     @staticmethod
     def warm_up() -> None:
