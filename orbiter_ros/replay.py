@@ -625,6 +625,5 @@ def _report_from(results: Path, bag: Path, design: Design, out_dir: Path, rig_st
     summary = {"bag": str(bag), "results_bag": str(results), "design": design.name, "design_file": design.source,
                "design_overrides": list(design.overrides), "samples": n, "samples_in_bag": n + rest_in_bag,
                "duration_s": duration, **acc.summary(run_time_s=run_time_s, realtime_factor=rtf)}
-    summary["samples"] = n
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return summary

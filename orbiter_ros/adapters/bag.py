@@ -76,6 +76,20 @@ def header_stamp_ns(raw: bytes | memoryview) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
+def block_stamps_ns(arr: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """:func:`header_stamp_ns` of each row of an ``(n, size)`` block of serialised stamped messages."""
+    n = arr.shape[0]
+    sec = np.ascontiguousarray(arr[:, 4:8]).view("<i4").reshape(n).astype(np.int64)
+    nsec = np.ascontiguousarray(arr[:, 8:12]).view("<u4").reshape(n).astype(np.int64)
+    return sec * 1_000_000_000 + nsec
+
+
+def block_f8(arr: NDArray[np.uint8], off: int, k: int) -> NDArray[np.float64]:
+    """The ``k`` little-endian doubles at byte ``off`` of each row of a block of serialised messages, ``(n, k)``."""
+    n = arr.shape[0]
+    return np.ascontiguousarray(arr[:, off:off + 8 * k]).view("<f8").reshape(n, k).astype(np.float64)
+
+
 def _align(off: int, n: int) -> int:
     rel = off - 4
     return 4 + ((rel + n - 1) // n) * n
@@ -474,16 +488,8 @@ class _TopicDecoder:
             pre = arr[:, 12:lay.prefix_end]
             fast = bool((pre == pre[0]).all()) and pre[0].tobytes() == self._prefix(lay)
         if fast and lay is not None and arr is not None:
-            sec = np.ascontiguousarray(arr[:, 4:8]).view("<i4").reshape(n).astype(np.int64)
-            nsec = np.ascontiguousarray(arr[:, 8:12]).view("<u4").reshape(n).astype(np.int64)
-            pos = np.ascontiguousarray(arr[:, lay.pos_off:lay.pos_off + 8 * lay.n_pos]).view("<f8")
-            pos = pos.reshape(n, lay.n_pos).astype(np.float64)
-            if lay.n_vel:
-                vel = np.ascontiguousarray(arr[:, lay.vel_off:lay.vel_off + 8 * lay.n_vel]).view("<f8")
-                vel = vel.reshape(n, lay.n_vel).astype(np.float64)
-            else:
-                vel = np.zeros((n, 0))
-            stamps = sec * 1_000_000_000 + nsec
+            pos, vel = block_f8(arr, lay.pos_off, lay.n_pos), block_f8(arr, lay.vel_off, lay.n_vel)
+            stamps = block_stamps_ns(arr)
         else:
             rows = [r.tobytes() for r in raws] if isinstance(raws, np.ndarray) else raws
             stamps, pos, vel = self._slow(rows, idx0)

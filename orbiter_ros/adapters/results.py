@@ -365,21 +365,15 @@ def _decode_joint_states(raws: Sequence[bytes], where: str) -> tuple[NDArray[np.
                                                                     NDArray[np.float64]]:
     """Stamps (ns), names, positions, velocities and efforts of serialised JointStates of one topic (one layout:
     numpy views; otherwise ``rosbags``' deserialiser, message by message)."""
-    from orbiter_ros.adapters.bag import _js_parse_layout, typestore
+    from orbiter_ros.adapters.bag import _js_parse_layout, block_f8, block_stamps_ns, typestore
 
     n = len(raws)
     lay = _js_parse_layout(raws[0]) if n else None
     if lay is not None and all(len(r) == lay.size and r[12:lay.prefix_end] == raws[0][12:lay.prefix_end]
                                for r in raws):
         a = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, lay.size)
-
-        def f8(off: int, k: int) -> NDArray[np.float64]:
-            return np.ascontiguousarray(a[:, off:off + 8 * k]).view("<f8").reshape(n, k).astype(np.float64)
-
-        sec = np.ascontiguousarray(a[:, 4:8]).view("<i4").reshape(n).astype(np.int64)
-        nsec = np.ascontiguousarray(a[:, 8:12]).view("<u4").reshape(n).astype(np.int64)
-        return (sec * 1_000_000_000 + nsec, lay.names, f8(lay.pos_off, lay.n_pos), f8(lay.vel_off, lay.n_vel),
-                f8(lay.eff_off, lay.n_eff))
+        return (block_stamps_ns(a), lay.names, block_f8(a, lay.pos_off, lay.n_pos), block_f8(a, lay.vel_off, lay.n_vel),
+                block_f8(a, lay.eff_off, lay.n_eff))
     ts = typestore()
     msgs = []
     for i, raw in enumerate(raws):
@@ -405,7 +399,7 @@ def _decode_joint_states(raws: Sequence[bytes], where: str) -> tuple[NDArray[np.
 
 def _decode_wrenches(raws: Sequence[bytes], where: str) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Stamps (ns) and ``(force x, y, z, torque x, y, z)`` of serialised WrenchStamped messages."""
-    from orbiter_ros.adapters.bag import _align, typestore
+    from orbiter_ros.adapters.bag import _align, block_f8, block_stamps_ns, typestore
 
     n = len(raws)
     if n and len(raws[0]) >= 16:
@@ -413,9 +407,7 @@ def _decode_wrenches(raws: Sequence[bytes], where: str) -> tuple[NDArray[np.int6
         off = _align(16 + flen, 8)
         if all(len(r) == off + 48 and r[12:16 + flen] == raws[0][12:16 + flen] for r in raws):
             a = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, off + 48)
-            sec = np.ascontiguousarray(a[:, 4:8]).view("<i4").reshape(n).astype(np.int64)
-            nsec = np.ascontiguousarray(a[:, 8:12]).view("<u4").reshape(n).astype(np.int64)
-            return sec * 1_000_000_000 + nsec, np.ascontiguousarray(a[:, off:]).view("<f8").reshape(n, 6).copy()
+            return block_stamps_ns(a), block_f8(a, off, 6)
     ts = typestore()
     st = np.empty(n, dtype=np.int64)
     f6 = np.empty((n, 6))
@@ -459,7 +451,7 @@ def iter_results(path: str | Path, t0_ns: int, phi_ie_rad: float, chunk_samples:
     The four per-sample topics must hold the same stamps in the same order (InputDataError naming the topic and
     sample otherwise: e.g. a recording that lost samples).
     """
-    from orbiter_ros.adapters.bag import iter_raw
+    from orbiter_ros.adapters.bag import header_stamp_ns, iter_raw
 
     p = Path(path)
     pend: dict[str, list[bytes]] = {t: [] for t in RESULTS_TOPICS}
@@ -507,8 +499,6 @@ def iter_results(path: str | Path, t0_ns: int, phi_ie_rad: float, chunk_samples:
 
     for topic, _log, raw in iter_raw(p, (*RESULTS_TOPICS, outputs.EVENTS_TOPIC)):
         if topic == outputs.EVENTS_TOPIC:
-            from orbiter_ros.adapters.bag import header_stamp_ns
-
             events.append((header_stamp_ns(raw), events_of(raw, f"{p}: {outputs.EVENTS_TOPIC}")))
             continue
         pend[topic].append(raw)

@@ -9,7 +9,7 @@ import math
 import shutil
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from orbiter_ros.cli import command_help
 from orbiter_ros.cli._common import (
@@ -21,6 +21,10 @@ from orbiter_ros.cli._common import (
     output_dir,
     output_file,
 )
+
+if TYPE_CHECKING:
+    from orbiter_ros.model.design import Design
+    from orbiter_ros.report import PlotWorker
 
 DESIGN_FILE = "design.yaml"
 """The design with the ``--set`` overrides applied, which the nodes load (written only with ``--set``)."""
@@ -112,8 +116,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.set_defaults(func=compiles(run))
 
 
-def write_report(out: Path, bag: Path, design: Any, summary: dict[str, Any], lost: int,
-                 plotter: Any = None) -> str | None:
+def write_report(out: Path, bag: Path, design: Design, summary: dict[str, Any], lost: int,
+                 plotter: PlotWorker | None = None) -> str | None:
     """OUT/report/ from the suite's results bag (:func:`orbiter_ros.replay.report_from_results`); its path, or None
     with a warning on stderr when it cannot be made (e.g. samples lost: the results do not match the bag)."""
     from orbiter_ros.errors import OrbiterError
