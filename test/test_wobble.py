@@ -162,7 +162,8 @@ def test_orders_do_not_depend_on_the_chunks_of_a_rough_stream() -> None:
         for a, b in zip([0, *cuts], [*cuts, n], strict=True):
             parts.update(th[a:b], x[a:b])
         small = OrderAnalyzer(2, 6, keep=10_000)  # an output buffer of 2: the kernel stops and resumes per window
-        small._out_c, small._out_r, small._out_n = small._out_c[:2], small._out_r[:2], small._out_n[:2]
+        small._out_c, small._out_r, small._out_n, small._out_s = (small._out_c[:2], small._out_r[:2],
+                                                                   small._out_n[:2], small._out_s[:2])
         small.update(th, x)
         for other in (parts, small):
             assert [r[0] for r in other.revolutions] == [r[0] for r in whole.revolutions]
@@ -170,3 +171,69 @@ def test_orders_do_not_depend_on_the_chunks_of_a_rough_stream() -> None:
                 assert n1 == n2 and np.array_equal(c1, c2) and np.isfinite(c1).all()
         kept += len(whole.revolutions)
     assert kept > 100  # not a test of empty lists
+
+
+def test_update_returns_its_windows_with_running_averages() -> None:
+    """What ``update`` returns, over random chunks of rough streams: the windows it completed (those of a whole-stream
+    run, in order), the sample that completed each, and with ``running`` the average of the last ``keep`` windows up
+    to each, recomputed here with ``np.mean`` over the whole list (the live orders view of the Rerun recording)."""
+    from orbiter_ros.model.wobble import OrderAnalyzer
+
+    rng = np.random.default_rng(11)
+    checked = smooth = 0
+    for trial in range(12):
+        n = int(rng.integers(200, 3000))
+        step = rng.uniform(0.05, 0.6, n)
+        if trial % 2:  # rough: stops, steps back, gaps, NaNs
+            step *= rng.random(n) > 0.05
+            step[rng.random(n) < 0.01] *= -1
+            step[rng.random(n) < 0.003] += 2 * np.pi
+        th = np.cumsum(step) + rng.uniform(-10, 10)
+        x = np.column_stack([np.cos(2 * th), rng.normal(size=n)])
+        if trial % 2:
+            x[rng.random(n) < 0.003, 1] = np.nan
+        whole = OrderAnalyzer(2, 5, keep=10_000)
+        whole.update(th, x)
+        ref = list(whole.revolutions)
+        keep = int(rng.integers(1, 9))
+        oa = OrderAnalyzer(2, 5, keep=keep)
+        cuts = np.sort(rng.choice(np.arange(1, n), size=int(rng.integers(1, 40)), replace=False))
+        got = []
+        for a, b in zip([0, *cuts], [*cuts, n], strict=True):
+            w = oa.update(th[a:b], x[a:b], running=True)
+            assert w.average is not None and w.fewest is not None
+            for j in range(len(w)):
+                got.append((int(w.revolution[j]), w.coefficients[j], int(w.pieces[j]), a + int(w.sample[j]),
+                            w.average[j], int(w.fewest[j])))
+        assert [g[0] for g in got] == [r[0] for r in ref]
+        for i, (rev, c, pieces, at, avg, fewest) in enumerate(got):
+            assert np.array_equal(c, ref[i][1]) and pieces == ref[i][2]
+            last = ref[max(0, i + 1 - keep):i + 1]
+            np.testing.assert_allclose(avg, np.mean([r[1] for r in last], axis=0), rtol=1e-12, atol=1e-14)
+            assert fewest == min(r[2] for r in last)
+            checked += 1
+            if trial % 2:
+                continue  # (with stops, the pieces are not the samples)
+            # the completing sample: the window began at its revolution's first sample (the first past 2π rev), and
+            # th[at] is the first to reach one revolution further
+            start = th[at - pieces]
+            assert np.floor(start / (2 * np.pi)) == rev
+            assert th[at - pieces - 1] < 2 * np.pi * rev
+            assert th[at] >= start + 2 * np.pi * (1 - 1e-9) and th[at - 1] < start + 2 * np.pi * (1 - 1e-9)
+            smooth += 1
+    assert checked > 200 and smooth > 100
+
+
+def test_tilt_ellipse_semi_major_is_the_largest_tilt() -> None:
+    """The formula against the largest ``|Re(c e^{iφ})|`` over a fine grid of phases (random coefficients), and the
+    two limits: a circular wobble (its amplitude) and a rocking about one axis."""
+    from orbiter_ros.model.wobble import tilt_ellipse_semi_major
+
+    rng = np.random.default_rng(3)
+    c = rng.normal(size=(50, 2)) + 1j * rng.normal(size=(50, 2))
+    phi = np.linspace(0.0, 2 * np.pi, 200_001)
+    e = np.exp(1j * phi)
+    brute = [np.sqrt((np.real(cx * e) ** 2 + np.real(cy * e) ** 2).max()) for cx, cy in c]
+    np.testing.assert_allclose(tilt_ellipse_semi_major(c[:, 0], c[:, 1]), brute, rtol=1e-9)
+    assert tilt_ellipse_semi_major(np.array([2.0 + 0j]), np.array([-2.0j]))[0] == 2.0  # θx = 2cos, θy = 2sin
+    np.testing.assert_allclose(tilt_ellipse_semi_major(np.array([3 * np.exp(0.4j)]), np.array([0j])), [3.0])

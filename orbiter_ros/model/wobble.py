@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -105,7 +106,8 @@ class ContactEventDetector:
 
 @njit(cache=True, nogil=True)
 def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: F64, last_e: F64, w_e: F64,
-                   acc: F64, out_c: F64, out_r: NDArray[np.int64], out_n: NDArray[np.int64]) -> tuple[int, int]:
+                   acc: F64, out_c: F64, out_r: NDArray[np.int64], out_n: NDArray[np.int64],
+                   out_s: NDArray[np.int64]) -> tuple[int, int]:
     """:meth:`OrderAnalyzer.update`'s loop: the trapezoidal sums of ``x e^{-ikθ}`` over one-revolution windows.
 
     A window opens at the first sample of each revolution (the first sample past a revolution boundary) and spans
@@ -114,7 +116,8 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
     ``st_i = (have a last sample, open 0, 1, revolution 0, 1, pieces 0, 1, broken 0, 1)``, ``last_x`` ``(C,)``,
     ``last_e`` ``(2, K)`` (its ``e^{-ikθ}``, real and imaginary parts), ``w_e`` ``(2, 2, K)`` (the windows' start
     ``e^{-ikθ}``, also their end's), ``acc`` ``(2, 2, C, K)``. Writes each whole window's ``acc / π`` into
-    ``out_c`` ``(R, 2, C, K)`` (its revolution and pieces into ``out_r``, ``out_n``); returns how many, and how many
+    ``out_c`` ``(R, 2, C, K)`` (its revolution, pieces and the index of the sample that completed it into ``out_r``,
+    ``out_n``, ``out_s``); returns how many, and how many
     samples it took: it stops early, before a sample could end more windows than ``out_c`` has room for (two).
     """
     two_pi = 2.0 * np.pi
@@ -176,7 +179,7 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
                     if b >= end or abs(st_f[3 + w] - two_pi) <= tol:  # the window is done
                         if st_i[7 + w] == 0 and abs(st_f[3 + w] - two_pi) <= tol:
                             out_c[cnt] = acc[w] / np.pi
-                            out_r[cnt], out_n[cnt] = st_i[3 + w], st_i[5 + w]
+                            out_r[cnt], out_n[cnt], out_s[cnt] = st_i[3 + w], st_i[5 + w], i
                             cnt += 1
                         st_i[1 + w] = 0
                 opens = crossed > 0  # b is the first sample of a revolution
@@ -200,6 +203,29 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
 OUT_WINDOWS = 64
 """Whole windows the orders kernel writes per call at most (it stops and is called again): a fixed buffer, not one
 as large as the chunk."""
+
+
+@dataclass(frozen=True)
+class OrderWindows:
+    """The whole-revolution windows that one :meth:`OrderAnalyzer.update` completed, in stream order."""
+
+    revolution: NDArray[np.int64]
+    """``(n,)``: each window's revolution (the unwrapped crank angle's ``floor(θ / 2π)`` at its start)."""
+    coefficients: NDArray[np.complex128]
+    """``(n, max_order, channels)``: each window's ``c_k`` (the signal's unit)."""
+    pieces: NDArray[np.int64]
+    """``(n,)``: the sample intervals summed in each."""
+    sample: NDArray[np.int64]
+    """``(n,)``: the index, in the update's input, of the sample that completed each (the first at or past its
+    end)."""
+    average: NDArray[np.complex128] | None = None
+    """``(n, max_order, channels)`` with ``running=True``: the synchronous average of the last ``keep`` windows up
+    to and including each (what :meth:`OrderAnalyzer.average` gave just after it)."""
+    fewest: NDArray[np.int64] | None = None
+    """``(n,)`` with ``running=True``: the fewest pieces among the windows of each average."""
+
+    def __len__(self) -> int:
+        return int(self.revolution.shape[0])
 
 
 class OrderAnalyzer:
@@ -238,21 +264,45 @@ class OrderAnalyzer:
         self._out_c = np.empty((OUT_WINDOWS, 2, channels, max_order))  # the kernel's output, reused
         self._out_r = np.empty(OUT_WINDOWS, dtype=np.int64)
         self._out_n = np.empty(OUT_WINDOWS, dtype=np.int64)
+        self._out_s = np.empty(OUT_WINDOWS, dtype=np.int64)
 
-    def update(self, theta_cum_rad: F64, x: F64) -> None:
-        """Feed ``N`` samples: unwrapped crank angle (rad) and values ``(N, channels)``, in stream order."""
+    def update(self, theta_cum_rad: F64, x: F64, running: bool = False) -> OrderWindows:
+        """Feed ``N`` samples: unwrapped crank angle (rad) and values ``(N, channels)``, in stream order. Returns
+        the windows these samples completed; ``running``: with each one's running synchronous average (the live
+        view of :mod:`orbiter_ros.adapters.rerun_log`)."""
         th = np.ascontiguousarray(theta_cum_rad, dtype=np.float64).reshape(-1)
         xv = np.ascontiguousarray(x, dtype=np.float64).reshape(len(th), self.channels)
-        if len(th) == 0:
-            return
+        before = [r[1] for r in self.revolutions] if running else []
+        before_pieces = [r[2] for r in self.revolutions] if running else []
+        parts: list[tuple[NDArray[np.int64], NDArray[np.complex128], NDArray[np.int64], NDArray[np.int64]]] = []
         i = 0
         while i < len(th):  # the kernel stops when its output buffer is full: emptied, it goes on
             n, took = _orders_kernel(th[i:], xv[i:], self._f, self._i, self._x, self._e, self._we, self._acc,
-                                     self._out_c, self._out_r, self._out_n)
-            i += took
+                                     self._out_c, self._out_r, self._out_n, self._out_s)
             if n:
                 coef = (self._out_c[:n, 0] + 1j * self._out_c[:n, 1]).transpose(0, 2, 1)  # (n, K, C)
                 self.revolutions.extend(zip(self._out_r[:n].tolist(), coef, self._out_n[:n].tolist(), strict=True))
+                parts.append((self._out_r[:n].copy(), coef, self._out_n[:n].copy(), self._out_s[:n] + i))
+            i += took
+        if not parts:
+            e = np.zeros(0, dtype=np.int64)
+            z = np.zeros((0, self.max_order, self.channels), dtype=np.complex128)
+            return OrderWindows(e, z, e, e, z if running else None, e if running else None)
+        rev, coefs, pieces, sample = (np.concatenate([p[k] for p in parts]) for k in range(4))
+        if not running:
+            return OrderWindows(rev, coefs, pieces, sample)
+        keep = self.revolutions.maxlen or len(self.revolutions)
+        m, n = len(before), len(rev)
+        allc = np.concatenate([np.stack(before), coefs]) if m else coefs
+        cs = np.concatenate([np.zeros((1, *allc.shape[1:]), dtype=np.complex128), np.cumsum(allc, axis=0)])
+        g = np.arange(m, m + n)  # each new window's place in allc
+        lo = np.maximum(0, g + 1 - keep)
+        avg = (cs[g + 1] - cs[lo]) / (g + 1 - lo)[:, None, None]
+        big = np.iinfo(np.int64).max
+        p_all = np.concatenate([np.full(keep - 1, big, dtype=np.int64), np.asarray(before_pieces, dtype=np.int64),
+                                pieces])
+        fewest = np.lib.stride_tricks.sliding_window_view(p_all, keep).min(axis=1)[m:]
+        return OrderWindows(rev, coefs, pieces, sample, avg, fewest)
 
     @staticmethod
     def warm_up() -> None:
@@ -272,3 +322,15 @@ class OrderAnalyzer:
             return None
         c = np.mean(np.stack([r[1] for r in revs]), axis=0)
         return c, len(revs), min(r[2] for r in revs)
+
+
+def tilt_ellipse_semi_major(c_x: NDArray[np.complex128], c_y: NDArray[np.complex128]) -> NDArray[np.float64]:
+    """The largest tilt of one crank order (the unit of ``c_x``, ``c_y``: rad for rad).
+
+    The order-``k`` part of the tilt, ``(θx, θy) = Re(c e^{ikθ})`` with ``c = (c_x, c_y)`` (:class:`OrderAnalyzer`'s
+    coefficients of ``θx`` and ``θy``), traces an ellipse; ``|θ|² = (|c|² + Re(c·c e^{2ikθ})) / 2`` with
+    ``c·c = c_x² + c_y²`` (no conjugate), so its semi-major axis is ``√((|c_x|² + |c_y|² + |c_x² + c_y²|) / 2)``: the
+    amplitude of a circular wobble, ``|c_x|`` of a rocking about one axis.
+    """
+    cx, cy = np.asarray(c_x, dtype=np.complex128), np.asarray(c_y, dtype=np.complex128)
+    return np.sqrt(0.5 * (np.abs(cx) ** 2 + np.abs(cy) ** 2 + np.abs(cx * cx + cy * cy)))
