@@ -288,7 +288,10 @@ class OrderAnalyzer:
             e = np.zeros(0, dtype=np.int64)
             z = np.zeros((0, self.max_order, self.channels), dtype=np.complex128)
             return OrderWindows(e, z, e, e, z if running else None, e if running else None)
-        rev, coefs, pieces, sample = (np.concatenate([p[k] for p in parts]) for k in range(4))
+        rev: NDArray[np.int64] = np.concatenate([p[0] for p in parts])
+        coefs: NDArray[np.complex128] = np.concatenate([p[1] for p in parts])
+        pieces: NDArray[np.int64] = np.concatenate([p[2] for p in parts])
+        sample: NDArray[np.int64] = np.concatenate([p[3] for p in parts])
         if not running:
             return OrderWindows(rev, coefs, pieces, sample)
         keep = self.revolutions.maxlen or len(self.revolutions)
