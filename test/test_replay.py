@@ -319,6 +319,37 @@ def _orders_by_trapezoid(cum: np.ndarray, x: np.ndarray, revs: range, max_order:
     return np.mean(np.array(out), axis=0)
 
 
+def test_rrd_orders_bars_end_at_the_summary(run: Run, rrd: dict[str, list[Any]]) -> None:
+    """The recording's wobble by crank order (``model/orders``, ``measured/orders``): a row per whole revolution of
+    the results bag's crank angles, at the state sample one revolution after the revolution's first; the last row
+    is summary.json's ``orders`` (the same last 50 revolutions): ``z_o``'s amplitudes (µm) and the largest tilt of
+    each order (mrad), here the maximum of ``|θ|`` over 200 000 phases of the summary's ``θx``, ``θy`` orders."""
+    from test_rerun import bars
+
+    od = run.summary["orders"]
+    st = run.stamps(outputs.STATE_TOPIC)
+    cum = np.unwrap(run.values(outputs.STATE_TOPIC, "position")[:, 3])
+    tol = 1e-9 * 2 * math.pi
+    done = []
+    n0 = int(np.floor(cum[0] / (2 * math.pi)))
+    on_boundary = abs(cum[0] - 2 * math.pi * n0) <= 1e-12  # the run's first revolution is whole only from its start
+    for n in range(n0 if on_boundary else n0 + 1, int(cum[-1] / (2 * math.pi)) + 1):
+        i0 = int(np.searchsorted(cum, 2 * math.pi * n))  # the revolution's first sample
+        if i0 < len(cum) and cum[-1] >= cum[i0] + 2 * math.pi - tol:
+            done.append(int(np.flatnonzero(cum >= cum[i0] + 2 * math.pi - tol)[0]))
+    assert len(done) > 100
+    ph = np.exp(1j * np.linspace(0.0, 2 * math.pi, 200_000, endpoint=False))[None, :]
+    for src in ("model", "measured"):
+        c = {name: np.asarray(od[src][name]["amplitude"]) * np.exp(1j * np.asarray(od[src][name]["phase_rad"]))
+             for name in ("z_o_m", "theta_x_rad", "theta_y_rad")}
+        tilt = np.sqrt(np.real(c["theta_x_rad"][:, None] * ph) ** 2 +
+                       np.real(c["theta_y_rad"][:, None] * ph) ** 2).max(axis=1)
+        for entity, want in (("z_o_um", np.abs(c["z_o_m"]) * 1e6), ("tilt_mrad", tilt * 1e3)):
+            rows, stamps, _ = bars(rrd[f"/{src}/orders/{entity}"])
+            assert np.array_equal(stamps, st[done]), f"{src} {entity}: a row per whole revolution, where it ends"
+            np.testing.assert_allclose(rows[-1], want, rtol=1e-8, err_msg=f"{src} {entity}")
+
+
 def test_summary_orders_recomputed_from_results_bag(run: Run) -> None:
     """summary.json's wobble by crank order: model (the results bag's states), measured (the probes, solved
     independently) and the forcing functions (the results bag's loads) over the same revolutions, against numpy's

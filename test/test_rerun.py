@@ -276,6 +276,72 @@ def test_tilt_trajectory_every_revolution(recording: dict[str, list[Any]], refer
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)  # float32 positions
 
 
+def bars(batches: list[Any], component: str = "BarChart:values") -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """A bar chart entity's temporal rows, sorted by ``time``: each row's 1D tensor (or list, for ``widths`` and
+    ``color``), its stamps (ns) and crank degrees."""
+    b = [x for x in batches if "time" in x.schema.names and component in x.schema.names]
+    t = np.concatenate([x.column("time").cast("int64").to_numpy() for x in b])
+    order = np.argsort(t, kind="stable")
+    rows = []
+    for x in b:
+        for v in x.column(component).to_pylist():
+            rows.append(np.asarray(v[0]["buffer"] if isinstance(v[0], dict) else v, dtype=float))
+    return [rows[i] for i in order], t[order], times(b, "crank")
+
+
+def order_reference(x: Any, max_order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Independent of the analyzer: the crank orders ``1..max_order`` of one revolution of the closed-form signals
+    ``x(θ) -> (z, θx, θy)`` by a 7200-point DFT, and the largest tilt of each order by the maximum of ``|θ|`` of
+    that order's motion over 200 000 phases: ``(|c_z|, max tilt)``."""
+    th = np.linspace(0.0, 2 * np.pi, 7200, endpoint=False)
+    q = x(th)
+    k = np.arange(1, max_order + 1)[:, None]
+    c = (2.0 / th.size) * (np.exp(-1j * k * th[None, :]) @ q)  # (K, 3)
+    ph = np.linspace(0.0, 2 * np.pi, 200_000, endpoint=False)
+    e = np.exp(1j * ph)[None, :]
+    tilt = np.sqrt(np.real(c[:, 1:2] * e) ** 2 + np.real(c[:, 2:3] * e) ** 2).max(axis=1)
+    return np.abs(c[:, 0]), tilt
+
+
+def closed_form_q(src: str) -> Any:
+    """The synthetic run's model (``q``) or measured (``mq``) motion as a function of the crank angle."""
+    def x(th: np.ndarray) -> np.ndarray:
+        k = (th - THETA0) / OMEGA * FS_HZ  # the fractional sample index of these angles
+        return closed_form(k)["q" if src == "model" else "mq"]
+    return x
+
+
+@pytest.mark.parametrize("src", ["model", "measured"])
+def test_orders_bar_charts_every_revolution(recording: dict[str, list[Any]], src: str) -> None:
+    """``<src>/orders/{z_o_um,tilt_mrad}``: a bar chart row per whole revolution, at the sample that completed it
+    (one revolution, 36 samples, after the revolution's first), with the orders 1..12 of ``z_o`` (µm) and the
+    largest tilt of each order (mrad) against an independent DFT of the closed form; bars at ``k ∓ 0.2``, 0.4
+    wide, in the source's colour."""
+    from orbiter_ros.adapters.rerun_log import MEASURED_COLOR, MODEL_COLOR, ORDER_BAR_WIDTH
+
+    ref = closed_form(np.arange(N_TOTAL, dtype=float))
+    rev = np.floor(ref["cum"] / (2 * math.pi)).astype(int)
+    starts = np.flatnonzero(np.diff(rev) != 0) + 1  # each revolution's first sample
+    done = starts[starts + 36 < N_TOTAL] + 36  # the window's end, one revolution on: 36 samples later
+    z_ref, tilt_ref = order_reference(closed_form_q(src), 12)
+    assert z_ref[0] > 1e-6 and tilt_ref[0] > 1e-5  # (3 µm; ~0.1 mrad)
+    for entity, want, scale in (("z_o_um", z_ref, 1e6), ("tilt_mrad", tilt_ref, 1e3)):
+        batches = recording[f"/{src}/orders/{entity}"]
+        rows, stamps, cranks = bars(batches)
+        assert np.array_equal(stamps, ref["stamp"][done])
+        assert np.array_equal(cranks, np.floor(np.degrees(ref["cum"][done])).astype(np.int64))
+        for r in rows:
+            np.testing.assert_allclose(r, want * scale, rtol=1e-9, atol=1e-9 * float(want.max()) * scale)
+        shift = -0.2 if src == "model" else 0.2
+        for r in bars(batches, "BarChart:abscissa")[0]:
+            np.testing.assert_allclose(r, np.arange(1, 13) + shift, rtol=0, atol=1e-12)
+        for r in bars(batches, "BarChart:widths")[0]:
+            np.testing.assert_allclose(r, np.full(12, ORDER_BAR_WIDTH), rtol=1e-7)
+        rgb = MODEL_COLOR if src == "model" else MEASURED_COLOR
+        packed = (rgb[0] << 24) | (rgb[1] << 16) | (rgb[2] << 8) | 0xFF
+        assert {int(c[0]) for c in bars(batches, "BarChart:color")[0]} == {packed}
+
+
 def test_contact_highlight_at_changes_only(recording: dict[str, list[Any]]) -> None:
     ref = closed_form(np.arange(N_TOTAL, dtype=float))
     on = ref["active"][:, 0] > 0
@@ -336,6 +402,14 @@ def test_decimate(reference_design: Design, tmp_path: Path) -> None:
     np.testing.assert_array_equal(times(rec["/model/wobble/z_o_um"], "time"), ref["stamp"][keep])
     np.testing.assert_array_equal(column(rec["/model/wobble/z_o_um"], "Scalars:scalars")[:, 0],
                                   ref["q"][keep, 0] * 1e6)
+    # the crank orders are summed over every sample, not the logged ones: the same bars as without decimation
+    write_run(reference_design, tmp_path / "all.rrd", n_chunks=3, chunk_len=100)
+    full = read_rrd(tmp_path / "all.rrd")
+    for p in ("/model/orders/z_o_um", "/measured/orders/tilt_mrad"):
+        got, want = bars(rec[p]), bars(full[p])
+        assert len(got[0]) == len(want[0]) >= 6 and np.array_equal(got[1], want[1])
+        for a, b in zip(got[0], want[0], strict=True):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_bad_chunk_lengths(reference_design: Design, tmp_path: Path) -> None:

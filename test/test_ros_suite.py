@@ -84,7 +84,8 @@ def test_monitor_logs_the_recording_layout_live(runs: dict, offline: tuple[Path,
     layout, every 3rd sample: the same entities (pressures and forcing functions included: from the dynamics
     blocks, or with ``inputs:=topics`` from /orbiter/loads) and, entity by entity,
     every 3rd row of the offline ``recording.rrd`` (its stamps; values to 1e-12 of their scale: ROS and offline give
-    the same numbers), and an events line per episode the monitor published."""
+    the same numbers), the crank-order bars row for row (summed over every sample), and an events line per episode
+    the monitor published."""
     from test_rerun import column, read_rrd, times
 
     from orbiter_ros.adapters.rerun_log import entity_paths
@@ -100,6 +101,14 @@ def test_monitor_logs_the_recording_layout_live(runs: dict, offline: tuple[Path,
         np.testing.assert_array_equal(times(rec[p], "time"), times(off[p], "time")[::3], err_msg=p)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * max(float(np.abs(want).max()), 1e-300),
                                    err_msg=p)
+    # the wobble by crank order is summed over every sample, not every 3rd: the offline bars, row for row
+    from test_rerun import bars
+
+    for p in ("/model/orders/z_o_um", "/model/orders/tilt_mrad", "/measured/orders/z_o_um"):
+        (got, st_got, _), (want, st_want, _) = bars(rec[p]), bars(off[p])
+        assert len(got) > 100 and np.array_equal(st_got, st_want), p
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * float(np.abs(b).max()), err_msg=p)
     # one text line per episode the monitor published (the offline run also closes the episode still open at the
     # end of the bag; a node cannot know the bag ended)
     published = sum(len(m.status) for _, m in read_topics(runs["ros_bag"])[outputs.EVENTS_TOPIC])

@@ -108,12 +108,23 @@ def test_headless_screenshot_shows_layout(tmp_path: Path, monkeypatch: pytest.Mo
         viewer.save_screenshot(str(shot))
         # each data view, shot alone, has content (not one flat colour)
         for n in ("Model tilt trajectory θx–θy (mrad)", "Model z_o (µm)", "Contact force per family (N)",
-                  "Pressures (bar abs)", scene_view_name(500.0)):
+                  "Pressures (bar abs)", "z_o by crank order (µm): model | measured",
+                  "Largest tilt by crank order (mrad)", scene_view_name(500.0)):
             p = tmp_path / f"view_{abs(hash(n))}.png"
             viewer.save_screenshot(str(p), view_id=names[n].view_id)
             v = _image(p).reshape(-1, 3)
             colours = np.unique(v, axis=0).shape[0]
             assert colours > 20, f"view {n!r} looks empty ({colours} colours)"
+        # the crank-order bar charts: bars of both colours, model and measured (an empty chart has axes and text)
+        from orbiter_ros.adapters.rerun_log import MEASURED_COLOR, MODEL_COLOR
+
+        for n in VIEW_NAMES[-2:]:
+            p = tmp_path / f"bars_{abs(hash(n))}.png"
+            viewer.save_screenshot(str(p), view_id=names[n].view_id)
+            v = _image(p).reshape(-1, 3).astype(int)
+            for rgb in (MODEL_COLOR, MEASURED_COLOR):
+                share = float((np.abs(v - np.asarray(rgb)).max(axis=1) <= 40).mean())
+                assert share > 0.01, f"view {n!r}: {share:.2%} of its pixels in the bars' colour {rgb}"
     finally:
         viewer.quit()
     keep = os.environ.get("ORBITER_SCREENSHOT_DIR")

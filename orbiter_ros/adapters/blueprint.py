@@ -5,8 +5,10 @@ Layout (top to bottom):
 1. **Wobble, model | measured** side by side: each column has the tilt trajectory ``θx``–``θy``
    (2D, mrad, last revolution + current point) over the tilt magnitude and ``z_o`` vs crank angle;
    a third column is the **3D view** of both scrolls, axial motion exaggerated (factor in its name).
-2. **Contacts, forcing functions, pressures**: contact force per family with the events text log
-   under it, ``F_z`` and ``M_x``/``M_y``, and the pressure channels.
+2. **Contacts, forcing functions, pressures, orders**: contact force per family with the events text log
+   under it, ``F_z`` and ``M_x``/``M_y``, the pressure channels, and the wobble by crank order (bar charts of
+   ``z_o`` and of the largest tilt per order, model and measured side by side, the average of the last 50
+   revolutions up to the time cursor).
 
 Time-series views plot against the ``crank`` timeline (degrees), the last two revolutions up to
 the time cursor; the time panel opens on ``crank``.
@@ -16,7 +18,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from orbiter_ros.adapters.rerun_log import COORD_ENTITIES, PRESSURE_ENTITY, TILT_ENTITY
+from orbiter_ros.adapters.rerun_log import COORD_ENTITIES, ORDER_ENTITIES, PRESSURE_ENTITY, TILT_ENTITY
 from orbiter_ros.model.design import Design
 
 #: crank degrees shown in the time-series views, up to the cursor (two revolutions)
@@ -27,7 +29,7 @@ VIEW_NAMES = (
     "Model tilt trajectory θx–θy (mrad)", "Model tilt |θ| (mrad)", "Model z_o (µm)",
     "Measured tilt trajectory θx–θy (mrad)", "Measured tilt |θ| (mrad)", "Measured z_o (µm)",
     "Contact force per family (N)", "Contact events", "Axial force F_z (N)", "Tilting moments M_x, M_y (N m)",
-    "Pressures (bar abs)",
+    "Pressures (bar abs)", "z_o by crank order (µm): model | measured", "Largest tilt by crank order (mrad)",
 )
 
 
@@ -70,7 +72,11 @@ def make_blueprint(design: Design, *, exaggeration: float = 500.0) -> Any:
         rrb.Vertical(series("Axial force F_z (N)", "/loads/Fz_N"),
                      series("Tilting moments M_x, M_y (N m)", ["/loads/Mx_Nm", "/loads/My_Nm"])),
         series("Pressures (bar abs)", f"/{PRESSURE_ENTITY}/**"),
-        column_shares=[1.2, 1, 1])
+        rrb.Vertical(*(rrb.BarChartView(name=title, origin="/",
+                                        contents=[f"/model/orders/{e}", f"/measured/orders/{e}"],
+                                        plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop))
+                       for title, e in zip(VIEW_NAMES[-2:], ORDER_ENTITIES, strict=True))),
+        column_shares=[1.2, 1, 1, 1])
     return rrb.Blueprint(
         rrb.Vertical(top, bottom, row_shares=[3, 2]),
         rrb.TimePanel(timeline="crank", state="collapsed"),

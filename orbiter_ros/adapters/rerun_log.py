@@ -48,6 +48,13 @@ and in SI its ticks read ``0.000 001``); the results bag and ``summary.json`` ar
   ``scene/orbiting_scroll/contacts/<family>``: the family's contact points (static positions,
   orbiter frame), recoloured/enlarged while the family is in contact (rows only at changes).
 - ``scene/scale``: TextDocument stating the exaggeration factor.
+- ``model/orders/{z_o_um,tilt_mrad}``, ``measured/orders/...``: BarChart, the wobble by crank order (as
+  ``orders.png`` and ``summary.json``'s ``orders``): the amplitude of ``z_o`` (µm) and the largest tilt of each order
+  (the semi-major axis of its tilt ellipse, mrad; :func:`orbiter_ros.model.wobble.tilt_ellipse_semi_major`) at
+  orders ``1..K``, the synchronous average of the last ``ORDER_REVOLUTIONS`` (50) whole revolutions, one row per
+  revolution at the sample that completed it (scrubbing the time shows how the orders settle); ``K`` is half the
+  samples in a revolution (its Nyquist order), at most ``ORDER_MAX`` (12). The bars' abscissa is the order, the
+  model's drawn just left of it and the probes' just right.
 
 The flank families (λ2–5) have no fixed points on the wraps (the contact lines move with the
 orbit), so they are not drawn in 3D; their forces are under ``contact/force``.
@@ -73,6 +80,7 @@ from numpy.typing import NDArray
 from orbiter_ros.errors import InputDataError, OrbiterError
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.geometry import orbit_centre_m
+from orbiter_ros.model.wobble import OrderAnalyzer, tilt_ellipse_semi_major
 from orbiter_ros.paths import check_output_file
 from orbiter_ros.records import (
     FAMILIES,
@@ -84,7 +92,7 @@ from orbiter_ros.records import (
     StateChunk,
     concat_chunks,
 )
-from orbiter_ros.report import CrankCounter
+from orbiter_ros.report import ORDER_MAX, ORDER_REVOLUTIONS, CrankCounter
 
 F64 = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
@@ -106,6 +114,12 @@ PRESSURE_ENTITY = "pressures_bar"
 """The rig's pressure channels, bar (absolute; 1 bar = 1e5 Pa)."""
 PROBE_ENTITY = "measured/probes_um"
 """The proximity probes' readings, µm."""
+ORDER_ENTITIES = ("z_o_um", "tilt_mrad")
+"""The bar charts under ``model/orders`` and ``measured/orders``: each crank order's ``z_o`` amplitude (µm) and largest
+tilt (mrad)."""
+ORDER_BAR_WIDTH = 0.4
+"""Width of an order's bar (in orders): the model's bar is centred at ``k − 0.2``, the probes' at ``k + 0.2``."""
+_ORDER_SHIFT = {"model": -0.5 * ORDER_BAR_WIDTH, "measured": 0.5 * ORDER_BAR_WIDTH}
 _MAIN_LOADS = [LOAD_COLUMNS.index(c) for c in ("Fz_N", "Mx_Nm", "My_Nm")]
 _IN_PLANE_LOADS = [k for k in range(len(LOAD_COLUMNS)) if k not in _MAIN_LOADS]
 
@@ -245,7 +259,40 @@ def _strips_rows(strips: Sequence[F64]) -> Any:
                                     type=pa.list_(pa.field("item", strip, nullable=True)))
 
 
+def _tensor_rows(flat: F64, lens: NDArray[np.int64]) -> Any:
+    """1D float64 ``TensorData`` (``BarChart:values`` / ``abscissa``) as Arrow, one tensor per row, row ``i`` the next
+    ``lens[i]`` values of ``flat``: Rerun's own type (a struct of shape, names and a dense union of buffers; what
+    ``rr.BarChart`` builds at ~1 ms a call)."""
+    import pyarrow as pa
+
+    _, list_type = _component("BarChart:values")
+    st = list_type.value_type
+    n = len(lens)
+    rows = pa.array(np.arange(n + 1, dtype=np.int32))
+    shape = pa.ListArray.from_arrays(rows, pa.array(np.asarray(lens, dtype=np.uint64)), type=st.field("shape").type)
+    union = st.field("buffer").type
+    off = pa.array(np.concatenate([[0], np.cumsum(lens)]).astype(np.int32))
+    names = [f.name for f in union]
+    children = [pa.ListArray.from_arrays(off, pa.array(np.asarray(flat, dtype=np.float64)), type=f.type)
+                if f.name == "F64" else pa.nulls(0, f.type) for f in union]
+    code = union.type_codes[names.index("F64")]
+    buf = pa.Array.from_buffers(union, n, [None, pa.py_buffer(np.full(n, code, dtype=np.int8)),
+                                           pa.py_buffer(np.arange(n, dtype=np.int32))], children=children)
+    struct = pa.StructArray.from_arrays([shape, pa.nulls(n, st.field("names").type), buf], fields=list(st))
+    return pa.ListArray.from_arrays(rows, struct, type=list_type)
+
+
+def _float_rows(flat: F64, lens: NDArray[np.int64], component: str) -> Any:
+    """A float32 list component (e.g. ``BarChart:widths``) as Arrow, row ``i`` the next ``lens[i]`` values."""
+    import pyarrow as pa
+
+    _, list_type = _component(component)
+    off = pa.array(np.concatenate([[0], np.cumsum(lens)]).astype(np.int32))
+    return pa.ListArray.from_arrays(off, pa.array(np.asarray(flat, dtype=np.float32)), type=list_type)
+
+
 _COMPONENT_SAMPLES: dict[str, dict[str, Any]] = {
+    "BarChart": {"values": np.arange(2.0), "abscissa": np.arange(2.0), "widths": [0.4, 0.4], "color": [(0, 0, 0)]},
     "Scalars": {"scalars": [0.0]},
     "LineStrips2D": {"strips": [[[0.0, 0.0], [1.0, 1.0]]]},
     "Points2D": {"positions": [[0.0, 0.0]]},
@@ -277,6 +324,7 @@ def _rgba_u32(rgb: NDArray[np.integer]) -> NDArray[np.uint32]:
 
 _FAMILY_RGBA = _rgba_u32(np.array([FAMILY_COLORS[f] for f in FAMILIES]))
 _INACTIVE_RGBA = _rgba_u32(np.array([INACTIVE_COLOR]))[0]
+_ORDER_RGBA = {"model": _rgba_u32(np.array([MODEL_COLOR]))[0], "measured": _rgba_u32(np.array([MEASURED_COLOR]))[0]}
 
 
 class RerunLogger:
@@ -321,6 +369,7 @@ class RerunLogger:
         self._crank = CrankCounter()
         self._rev_done: int | None = None
         self._traj: dict[str, tuple[F64, F64]] = {}
+        self._orders: dict[str, OrderAnalyzer] = {}
         self._active: NDArray[np.bool_] = np.zeros(len(FAMILIES), dtype=bool)
         self._active_known = False
         self._last_flush = time.monotonic()
@@ -488,6 +537,9 @@ class RerunLogger:
         crank_deg = np.floor(np.degrees(cum)).astype(np.int64)
         self._contacts(stamp, crank_deg, np.asarray(state.active_points) > 0)
         self._recent = (np.asarray(state.t_s, dtype=np.float64), stamp, cum)
+        self._log_orders("model", stamp, cum, np.asarray(state.q, dtype=np.float64))
+        self._log_orders("measured", stamp, cum, None if monitor.measured_q is None else
+                         np.asarray(monitor.measured_q, dtype=np.float64))
         if self.decimate > 1:
             sel = np.flatnonzero((self.samples + np.arange(n)) % self.decimate == 0)
             self.samples += n
@@ -566,6 +618,41 @@ class RerunLogger:
             sc.send(self.rec)
         keep = rev >= rev[-1] - 1  # the current and the previous revolution (bounded)
         self._traj[src] = (bc[keep][-20000:], bxy[keep][-20000:])
+
+    def _log_orders(self, src: str, stamp: NDArray[np.int64], cum: F64, q: F64 | None) -> None:
+        """The wobble by crank order of ``q`` (every sample, before any decimation): a row of each bar chart of
+        :data:`ORDER_ENTITIES` per whole revolution completed in this chunk, at the sample that completed it."""
+        a = self._orders.get(src)
+        if q is None:
+            if a is not None:
+                a.break_stream()  # samples without probe readings: the open revolutions are not whole
+            return
+        if a is None:
+            a = self._orders[src] = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
+        w = a.update(cum, q, running=True)
+        if not len(w) or w.average is None or w.fewest is None:
+            return
+        kmax = np.minimum(ORDER_MAX, w.fewest // 2)
+        ok = kmax >= 1
+        if not ok.any():
+            return
+        kmax, avg, at = kmax[ok], w.average[ok], w.sample[ok]
+        lens = kmax.astype(np.int64)
+        mask = np.arange(ORDER_MAX)[None, :] < kmax[:, None]  # (rows, ORDER_MAX): the orders each row has
+        z_um = np.abs(avg[:, :, 0])[mask] * UM_PER_M
+        tilt_mrad = tilt_ellipse_semi_major(avg[:, :, 1], avg[:, :, 2])[mask] * MRAD_PER_RAD
+        x = (np.broadcast_to(np.arange(1, ORDER_MAX + 1, dtype=np.float64), mask.shape)[mask] + _ORDER_SHIFT[src])
+        cols = _Columns(stamp[at], np.floor(np.degrees(cum[at])).astype(np.int64))
+        abscissa = _tensor_rows(x, lens)
+        widths = _float_rows(np.full(x.shape, ORDER_BAR_WIDTH), lens, "BarChart:widths")
+        color = np.full(len(lens), _ORDER_RGBA[src], dtype=np.uint32)  # (rr.BarChart's colour alone fails in 0.41)
+        for name, v in zip(ORDER_ENTITIES, (z_um, tilt_mrad), strict=True):
+            path = f"{src}/orders/{name}"
+            cols._field(path, *_component("BarChart:values")[0], _tensor_rows(v, lens))
+            cols._field(path, *_component("BarChart:abscissa")[0], abscissa)
+            cols._field(path, *_component("BarChart:widths")[0], widths)
+            cols.one_per_row(path, "BarChart:color", color)
+        cols.send(self.rec)
 
     def _contacts(self, stamp: NDArray[np.int64], crank_deg: NDArray[np.int64], active: NDArray[np.bool_]) -> None:
         """Recolour the 3D contact points of a family only where its contact state changes."""
