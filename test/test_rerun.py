@@ -342,6 +342,41 @@ def test_orders_bar_charts_every_revolution(recording: dict[str, list[Any]], src
         assert {int(c[0]) for c in bars(batches, "BarChart:color")[0]} == {packed}
 
 
+def test_orders_bars_do_not_depend_on_the_sends(reference_design: Design, tmp_path: Path) -> None:
+    """A motion that does not repeat (its amplitude grows, so each revolution's orders differ): the bars sent every
+    50 samples (a node's live log) and all at the close are the same rows; each is the mean of the last 50
+    revolutions' coefficients up to it, from an OrderAnalyzer fed the whole run."""
+    from orbiter_ros.adapters.rerun_log import RerunLogger
+    from orbiter_ros.model.wobble import OrderAnalyzer
+
+    grow = 1.0 + 2.0 * np.arange(N_TOTAL) / N_TOTAL
+    runs = {}
+    for every in (50, 10**9):
+        path = tmp_path / f"every{every}.rrd"
+        log = RerunLogger(reference_design, recording_id="t", orders_every=every, batch_samples=1)
+        log.start(path)
+        log.log_static(PRESSURES, ("p1", "p2", "p3"))
+        for rig, loads, st, mon in synthetic_run(6, 360):
+            k = np.rint(st.t_s * FS_HZ).astype(int)
+            st.q[:, 0] *= grow[k]
+            log.log_chunk(rig, loads, st, mon)
+        log.close()
+        runs[every] = bars(read_rrd(path)["/model/orders/z_o_um"])
+    (a, ta, _), (b, tb, _) = runs[50], runs[10**9]
+    assert np.array_equal(ta, tb) and len(a) > 50
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-12)
+    ref = closed_form(np.arange(N_TOTAL, dtype=float))
+    oa = OrderAnalyzer(3, 12, keep=10_000)
+    oa.update(ref["cum"], ref["q"] * np.array([1.0, 0.0, 0.0]) * grow[:, None])
+    coefs = [r[1] for r in oa.revolutions]
+    assert len(coefs) == len(a)
+    for i, row in enumerate(a):
+        want = np.abs(np.mean(coefs[max(0, i - 49):i + 1], axis=0)[:, 0]) * 1e6
+        np.testing.assert_allclose(row, want, rtol=1e-9, atol=1e-12)
+    assert not np.allclose(a[10], a[-1], rtol=1e-3)  # the average does move
+
+
 def test_contact_highlight_at_changes_only(recording: dict[str, list[Any]]) -> None:
     ref = closed_form(np.arange(N_TOTAL, dtype=float))
     on = ref["active"][:, 0] > 0

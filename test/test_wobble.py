@@ -173,11 +173,12 @@ def test_orders_do_not_depend_on_the_chunks_of_a_rough_stream() -> None:
     assert kept > 100  # not a test of empty lists
 
 
-def test_update_returns_its_windows_with_running_averages() -> None:
+def test_update_returns_its_windows_and_running_averages() -> None:
     """What ``update`` returns, over random chunks of rough streams: the windows it completed (those of a whole-stream
-    run, in order), the sample that completed each, and with ``running`` the average of the last ``keep`` windows up
-    to each, recomputed here with ``np.mean`` over the whole list (the live orders view of the Rerun recording)."""
-    from orbiter_ros.model.wobble import OrderAnalyzer
+    run, in order) and the sample that completed each; and ``running_average`` of them, chunk by chunk with the
+    windows before as history, is the average of the last ``keep`` windows up to each, recomputed here with
+    ``np.mean`` over the whole list (the live orders view of the Rerun recording)."""
+    from orbiter_ros.model.wobble import OrderAnalyzer, running_average
 
     rng = np.random.default_rng(11)
     checked = smooth = 0
@@ -199,18 +200,21 @@ def test_update_returns_its_windows_with_running_averages() -> None:
         oa = OrderAnalyzer(2, 5, keep=keep)
         cuts = np.sort(rng.choice(np.arange(1, n), size=int(rng.integers(1, 40)), replace=False))
         got = []
+        hist_c, hist_p = np.zeros((0, 5, 2), dtype=complex), np.zeros(0, dtype=np.int64)
         for a, b in zip([0, *cuts], [*cuts, n], strict=True):
-            w = oa.update(th[a:b], x[a:b], running=True)
-            assert w.average is not None and w.fewest is not None
+            w = oa.update(th[a:b], x[a:b])
+            all_c, all_p = np.concatenate([hist_c, w.coefficients]), np.concatenate([hist_p, w.pieces])
+            avg, fewest = running_average(all_c, all_p, keep, len(w))
+            hist_c, hist_p = all_c[max(0, len(all_c) - keep + 1):], all_p[max(0, len(all_c) - keep + 1):]
             for j in range(len(w)):
                 got.append((int(w.revolution[j]), w.coefficients[j], int(w.pieces[j]), a + int(w.sample[j]),
-                            w.average[j], int(w.fewest[j])))
+                            avg[j], int(fewest[j])))
         assert [g[0] for g in got] == [r[0] for r in ref]
-        for i, (rev, c, pieces, at, avg, fewest) in enumerate(got):
+        for i, (rev, c, pieces, at, avg_i, fewest_i) in enumerate(got):
             assert np.array_equal(c, ref[i][1]) and pieces == ref[i][2]
             last = ref[max(0, i + 1 - keep):i + 1]
-            np.testing.assert_allclose(avg, np.mean([r[1] for r in last], axis=0), rtol=1e-12, atol=1e-14)
-            assert fewest == min(r[2] for r in last)
+            np.testing.assert_allclose(avg_i, np.mean([r[1] for r in last], axis=0), rtol=1e-12, atol=1e-14)
+            assert fewest_i == min(r[2] for r in last)
             checked += 1
             if trial % 2:
                 continue  # (with stops, the pieces are not the samples)

@@ -80,7 +80,7 @@ from numpy.typing import NDArray
 from orbiter_ros.errors import InputDataError, OrbiterError
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.geometry import orbit_centre_m
-from orbiter_ros.model.wobble import OrderAnalyzer, tilt_ellipse_semi_major
+from orbiter_ros.model.wobble import OrderAnalyzer, running_average, tilt_ellipse_semi_major
 from orbiter_ros.paths import check_output_file
 from orbiter_ros.records import (
     FAMILIES,
@@ -120,6 +120,9 @@ tilt (mrad)."""
 ORDER_BAR_WIDTH = 0.4
 """Width of an order's bar (in orders): the model's bar is centred at ``k − 0.2``, the probes' at ``k + 0.2``."""
 _ORDER_SHIFT = {"model": -0.5 * ORDER_BAR_WIDTH, "measured": 0.5 * ORDER_BAR_WIDTH}
+ORDERS_EVERY_SAMPLES = 1080
+"""The crank-order bars are sent to Rerun once this many samples have passed (1 s of the rig's 1080 Hz data; a row
+per revolution either way): a send costs ~2 ms whatever its rows."""
 _MAIN_LOADS = [LOAD_COLUMNS.index(c) for c in ("Fz_N", "Mx_Nm", "My_Nm")]
 _IN_PLANE_LOADS = [k for k in range(len(LOAD_COLUMNS)) if k not in _MAIN_LOADS]
 
@@ -259,27 +262,45 @@ def _strips_rows(strips: Sequence[F64]) -> Any:
                                     type=pa.list_(pa.field("item", strip, nullable=True)))
 
 
+@functools.cache
+def _tensor_type() -> tuple[Any, Any, int, int, list[Any]]:
+    """Rerun's ``TensorData`` column: ``(list type, its struct, the buffer union, the union's float64 code and
+    child index, the union's children, empty)``."""
+    import pyarrow as pa
+
+    _, list_type = _component("BarChart:values")
+    union = list_type.value_type.field("buffer").type
+    j = [f.name for f in union].index("F64")
+    return list_type, union, union.type_codes[j], j, [pa.nulls(0, f.type) for f in union]
+
+
 def _tensor_rows(flat: F64, lens: NDArray[np.int64]) -> Any:
     """1D float64 ``TensorData`` (``BarChart:values`` / ``abscissa``) as Arrow, one tensor per row, row ``i`` the next
     ``lens[i]`` values of ``flat``: Rerun's own type (a struct of shape, names and a dense union of buffers; what
     ``rr.BarChart`` builds at ~1 ms a call)."""
     import pyarrow as pa
 
-    _, list_type = _component("BarChart:values")
+    list_type, union, code, j, empty = _tensor_type()
     st = list_type.value_type
     n = len(lens)
     rows = pa.array(np.arange(n + 1, dtype=np.int32))
     shape = pa.ListArray.from_arrays(rows, pa.array(np.asarray(lens, dtype=np.uint64)), type=st.field("shape").type)
-    union = st.field("buffer").type
     off = pa.array(np.concatenate([[0], np.cumsum(lens)]).astype(np.int32))
-    names = [f.name for f in union]
-    children = [pa.ListArray.from_arrays(off, pa.array(np.asarray(flat, dtype=np.float64)), type=f.type)
-                if f.name == "F64" else pa.nulls(0, f.type) for f in union]
-    code = union.type_codes[names.index("F64")]
+    children = list(empty)
+    children[j] = pa.ListArray.from_arrays(off, pa.array(np.asarray(flat, dtype=np.float64)), type=union[j].type)
     buf = pa.Array.from_buffers(union, n, [None, pa.py_buffer(np.full(n, code, dtype=np.int8)),
                                            pa.py_buffer(np.arange(n, dtype=np.int32))], children=children)
     struct = pa.StructArray.from_arrays([shape, pa.nulls(n, st.field("names").type), buf], fields=list(st))
     return pa.ListArray.from_arrays(rows, struct, type=list_type)
+
+
+def _uint32_rows(values: NDArray[np.uint32], component: str) -> Any:
+    """A uint32 component with one instance per row (e.g. ``BarChart:color``) as Arrow."""
+    import pyarrow as pa
+
+    _, list_type = _component(component)
+    return pa.ListArray.from_arrays(pa.array(np.arange(len(values) + 1, dtype=np.int32)), pa.array(values),
+                                    type=list_type)
 
 
 def _float_rows(flat: F64, lens: NDArray[np.int64], component: str) -> Any:
@@ -338,7 +359,9 @@ class RerunLogger:
     index ``% decimate == 0``; contact-state changes and events are always logged exactly);
     ``batch_samples``: gather chunks until they hold this many samples and log them as one (Rerun's cost
     is mostly per call, about 12 per logged chunk: the offline replay's small pipeline chunks are logged
-    in batches; :meth:`flush`, :meth:`close` and :meth:`log_events` log what is gathered).
+    in batches; :meth:`flush`, :meth:`close` and :meth:`log_events` log what is gathered); ``orders_every``: the
+    crank-order bar charts (a row per revolution either way) are sent once this many samples have passed (~2 ms a
+    send, whatever its rows: a node logging every 54 samples would spend ~35 µs per sample on them).
     Usage::
 
         log = RerunLogger(design, recording_id="run-1")
@@ -351,7 +374,7 @@ class RerunLogger:
 
     def __init__(self, design: Design, *, recording_id: str | None = None, application_id: str = "orbiter_ros",
                  exaggeration: float = 500.0, flush_every_s: float = 2.0, write_footer: bool = True,
-                 decimate: int = 1, batch_samples: int = 1) -> None:
+                 decimate: int = 1, batch_samples: int = 1, orders_every: int = ORDERS_EVERY_SAMPLES) -> None:
         import rerun as rr
 
         if not exaggeration > 0:
@@ -379,6 +402,10 @@ class RerunLogger:
         self._closed = False
         self.samples = 0
         self.batch_samples = max(1, int(batch_samples))
+        self.orders_every = max(1, int(orders_every))
+        self._orders_rows: dict[str, list[tuple[NDArray[np.int64], NDArray[np.int64], Any]]] = {}
+        self._orders_hist: dict[str, tuple[NDArray[np.complex128], NDArray[np.int64]]] = {}
+        self._orders_samples = 0
         self._batch: list[tuple[RigChunk | None, LoadChunk | None, StateChunk, MonitorChunk]] = []
         self._batch_n = 0
 
@@ -537,9 +564,9 @@ class RerunLogger:
         crank_deg = np.floor(np.degrees(cum)).astype(np.int64)
         self._contacts(stamp, crank_deg, np.asarray(state.active_points) > 0)
         self._recent = (np.asarray(state.t_s, dtype=np.float64), stamp, cum)
-        self._log_orders("model", stamp, cum, np.asarray(state.q, dtype=np.float64))
-        self._log_orders("measured", stamp, cum, None if monitor.measured_q is None else
-                         np.asarray(monitor.measured_q, dtype=np.float64))
+        self._log_orders(stamp, cum, {"model": np.asarray(state.q, dtype=np.float64),
+                                      "measured": None if monitor.measured_q is None else
+                                      np.asarray(monitor.measured_q, dtype=np.float64)})
         if self.decimate > 1:
             sel = np.flatnonzero((self.samples + np.arange(n)) % self.decimate == 0)
             self.samples += n
@@ -619,40 +646,67 @@ class RerunLogger:
         keep = rev >= rev[-1] - 1  # the current and the previous revolution (bounded)
         self._traj[src] = (bc[keep][-20000:], bxy[keep][-20000:])
 
-    def _log_orders(self, src: str, stamp: NDArray[np.int64], cum: F64, q: F64 | None) -> None:
-        """The wobble by crank order of ``q`` (every sample, before any decimation): a row of each bar chart of
-        :data:`ORDER_ENTITIES` per whole revolution completed in this chunk, at the sample that completed it."""
-        a = self._orders.get(src)
-        if q is None:
-            if a is not None:
-                a.break_stream()  # samples without probe readings: the open revolutions are not whole
-            return
-        if a is None:
-            a = self._orders[src] = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
-        w = a.update(cum, q, running=True)
-        if not len(w) or w.average is None or w.fewest is None:
-            return
-        kmax = np.minimum(ORDER_MAX, w.fewest // 2)
-        ok = kmax >= 1
-        if not ok.any():
-            return
-        kmax, avg, at = kmax[ok], w.average[ok], w.sample[ok]
-        lens = kmax.astype(np.int64)
-        mask = np.arange(ORDER_MAX)[None, :] < kmax[:, None]  # (rows, ORDER_MAX): the orders each row has
-        z_um = np.abs(avg[:, :, 0])[mask] * UM_PER_M
-        tilt_mrad = tilt_ellipse_semi_major(avg[:, :, 1], avg[:, :, 2])[mask] * MRAD_PER_RAD
-        x = (np.broadcast_to(np.arange(1, ORDER_MAX + 1, dtype=np.float64), mask.shape)[mask] + _ORDER_SHIFT[src])
-        cols = _Columns(stamp[at], np.floor(np.degrees(cum[at])).astype(np.int64))
-        abscissa = _tensor_rows(x, lens)
-        widths = _float_rows(np.full(x.shape, ORDER_BAR_WIDTH), lens, "BarChart:widths")
-        color = np.full(len(lens), _ORDER_RGBA[src], dtype=np.uint32)  # (rr.BarChart's colour alone fails in 0.41)
-        for name, v in zip(ORDER_ENTITIES, (z_um, tilt_mrad), strict=True):
-            path = f"{src}/orders/{name}"
-            cols._field(path, *_component("BarChart:values")[0], _tensor_rows(v, lens))
-            cols._field(path, *_component("BarChart:abscissa")[0], abscissa)
-            cols._field(path, *_component("BarChart:widths")[0], widths)
-            cols.one_per_row(path, "BarChart:color", color)
-        cols.send(self.rec)
+    def _log_orders(self, stamp: NDArray[np.int64], cum: F64, q: dict[str, F64 | None]) -> None:
+        """The wobble by crank order of the motions ``q`` (``model``, ``measured``; every sample, before any
+        decimation): the whole revolutions completed in this chunk, gathered and sent every :attr:`orders_every`
+        samples (:meth:`_send_orders`)."""
+        for src, x in q.items():
+            a = self._orders.get(src)
+            if x is None:
+                if a is not None:
+                    a.break_stream()  # samples without probe readings: the open revolutions are not whole
+                continue
+            if a is None:
+                a = self._orders[src] = OrderAnalyzer(3, ORDER_MAX, ORDER_REVOLUTIONS)
+            w = a.update(cum, x)
+            if len(w):
+                self._orders_rows.setdefault(src, []).append(
+                    (stamp[w.sample], np.floor(np.degrees(cum[w.sample])).astype(np.int64), w))
+        self._orders_samples += len(stamp)
+        if self._orders_samples >= self.orders_every:
+            self._send_orders()
+
+    def _send_orders(self) -> None:
+        """Send the gathered revolutions: a row of each bar chart of :data:`ORDER_ENTITIES` per revolution, at the
+        sample that completed it, the average of the last ``ORDER_REVOLUTIONS`` up to it; one record batch (the
+        sources' rows together when they fall on the same samples: Rerun's cost is per entity and batch)."""
+        gathered, self._orders_rows, self._orders_samples = self._orders_rows, {}, 0
+        sends: list[tuple[NDArray[np.int64], NDArray[np.int64], list[tuple[str, NDArray[np.int64], list[F64]]]]] = []
+        for src, rs in gathered.items():
+            st, cr = np.concatenate([r[0] for r in rs]), np.concatenate([r[1] for r in rs])
+            c = np.concatenate([r[2].coefficients for r in rs])
+            pieces = np.concatenate([r[2].pieces for r in rs])
+            h_c, h_p = self._orders_hist.get(src, (c[:0], pieces[:0]))
+            all_c, all_p = np.concatenate([h_c, c]), np.concatenate([h_p, pieces])
+            avg, fewest = running_average(all_c, all_p, ORDER_REVOLUTIONS, len(c))
+            cut = len(all_c) - (ORDER_REVOLUTIONS - 1)  # the history the next averages need
+            self._orders_hist[src] = (all_c[max(cut, 0):], all_p[max(cut, 0):])
+            kmax = np.minimum(ORDER_MAX, fewest // 2)
+            ok = kmax >= 1  # (orders up to the Nyquist order: half the samples in a revolution)
+            if not ok.any():
+                continue
+            lens, avg, st, cr = kmax[ok].astype(np.int64), avg[ok], st[ok], cr[ok]
+            mask = np.arange(ORDER_MAX)[None, :] < lens[:, None]  # (rows, ORDER_MAX): the orders each row has
+            x_bar = np.broadcast_to(np.arange(1, ORDER_MAX + 1, dtype=np.float64), mask.shape)[mask] + _ORDER_SHIFT[src]
+            flats = [np.abs(avg[:, :, 0])[mask] * UM_PER_M,  # z_o (µm), the largest tilt (mrad), the abscissa
+                     tilt_ellipse_semi_major(avg[:, :, 1], avg[:, :, 2])[mask] * MRAD_PER_RAD, x_bar]
+            if sends and np.array_equal(sends[-1][0], st):
+                sends[-1][2].append((src, lens, flats))
+            else:
+                sends.append((st, cr, [(src, lens, flats)]))
+        for st, cr, groups in sends:
+            n = len(st)
+            cols = _Columns(st, cr)
+            for src, lens, (z_um, tilt_mrad, x_bar) in groups:
+                widths = _float_rows(np.full(int(lens.sum()), ORDER_BAR_WIDTH), lens, "BarChart:widths")
+                color = _uint32_rows(np.full(n, _ORDER_RGBA[src], dtype=np.uint32), "BarChart:color")
+                abscissa = _tensor_rows(x_bar, lens)
+                for name, v in zip(ORDER_ENTITIES, (z_um, tilt_mrad), strict=True):
+                    path = f"{src}/orders/{name}"
+                    for component, arr in (("BarChart:values", _tensor_rows(v, lens)), ("BarChart:abscissa", abscissa),
+                                           ("BarChart:widths", widths), ("BarChart:color", color)):
+                        cols._field(path, *_component(component)[0], arr)
+            cols.send(self.rec)
 
     def _contacts(self, stamp: NDArray[np.int64], crank_deg: NDArray[np.int64], active: NDArray[np.bool_]) -> None:
         """Recolour the 3D contact points of a family only where its contact state changes."""
@@ -718,6 +772,8 @@ class RerunLogger:
     def flush(self, timeout_s: float = 10.0) -> None:
         """Push everything logged so far to the sinks (blocking up to ``timeout_s``)."""
         self._log_batch()
+        if self._orders_rows:
+            self._send_orders()
         self.rec.flush(timeout_sec=timeout_s)
 
     def close(self, timeout_s: float = 30.0) -> str | None:
@@ -728,6 +784,8 @@ class RerunLogger:
             return None
         if self._batch:
             self._log_batch()
+        if self._orders_rows:
+            self._send_orders()
         self._closed = True
         warning = None
         if self._started:

@@ -218,12 +218,6 @@ class OrderWindows:
     sample: NDArray[np.int64]
     """``(n,)``: the index, in the update's input, of the sample that completed each (the first at or past its
     end)."""
-    average: NDArray[np.complex128] | None = None
-    """``(n, max_order, channels)`` with ``running=True``: the synchronous average of the last ``keep`` windows up
-    to and including each (what :meth:`OrderAnalyzer.average` gave just after it)."""
-    fewest: NDArray[np.int64] | None = None
-    """``(n,)`` with ``running=True``: the fewest pieces among the windows of each average."""
-
     def __len__(self) -> int:
         return int(self.revolution.shape[0])
 
@@ -266,14 +260,11 @@ class OrderAnalyzer:
         self._out_n = np.empty(OUT_WINDOWS, dtype=np.int64)
         self._out_s = np.empty(OUT_WINDOWS, dtype=np.int64)
 
-    def update(self, theta_cum_rad: F64, x: F64, running: bool = False) -> OrderWindows:
+    def update(self, theta_cum_rad: F64, x: F64) -> OrderWindows:
         """Feed ``N`` samples: unwrapped crank angle (rad) and values ``(N, channels)``, in stream order. Returns
-        the windows these samples completed; ``running``: with each one's running synchronous average (the live
-        view of :mod:`orbiter_ros.adapters.rerun_log`)."""
+        the windows these samples completed (:func:`running_average` gives each one's average)."""
         th = np.ascontiguousarray(theta_cum_rad, dtype=np.float64).reshape(-1)
         xv = np.ascontiguousarray(x, dtype=np.float64).reshape(len(th), self.channels)
-        before = [r[1] for r in self.revolutions] if running else []
-        before_pieces = [r[2] for r in self.revolutions] if running else []
         parts: list[tuple[NDArray[np.int64], NDArray[np.complex128], NDArray[np.int64], NDArray[np.int64]]] = []
         i = 0
         while i < len(th):  # the kernel stops when its output buffer is full: emptied, it goes on
@@ -286,26 +277,12 @@ class OrderAnalyzer:
             i += took
         if not parts:
             e = np.zeros(0, dtype=np.int64)
-            z = np.zeros((0, self.max_order, self.channels), dtype=np.complex128)
-            return OrderWindows(e, z, e, e, z if running else None, e if running else None)
+            return OrderWindows(e, np.zeros((0, self.max_order, self.channels), dtype=np.complex128), e, e)
         rev: NDArray[np.int64] = np.concatenate([p[0] for p in parts])
         coefs: NDArray[np.complex128] = np.concatenate([p[1] for p in parts])
         pieces: NDArray[np.int64] = np.concatenate([p[2] for p in parts])
         sample: NDArray[np.int64] = np.concatenate([p[3] for p in parts])
-        if not running:
-            return OrderWindows(rev, coefs, pieces, sample)
-        keep = self.revolutions.maxlen or len(self.revolutions)
-        m, n = len(before), len(rev)
-        allc = np.concatenate([np.stack(before), coefs]) if m else coefs
-        cs = np.concatenate([np.zeros((1, *allc.shape[1:]), dtype=np.complex128), np.cumsum(allc, axis=0)])
-        g = np.arange(m, m + n)  # each new window's place in allc
-        lo = np.maximum(0, g + 1 - keep)
-        avg = (cs[g + 1] - cs[lo]) / (g + 1 - lo)[:, None, None]
-        big = np.iinfo(np.int64).max
-        p_all = np.concatenate([np.full(keep - 1, big, dtype=np.int64), np.asarray(before_pieces, dtype=np.int64),
-                                pieces])
-        fewest = np.lib.stride_tricks.sliding_window_view(p_all, keep).min(axis=1)[m:]
-        return OrderWindows(rev, coefs, pieces, sample, avg, fewest)
+        return OrderWindows(rev, coefs, pieces, sample)
 
     @staticmethod
     def warm_up() -> None:
@@ -325,6 +302,26 @@ class OrderAnalyzer:
             return None
         c = np.mean(np.stack([r[1] for r in revs]), axis=0)
         return c, len(revs), min(r[2] for r in revs)
+
+
+def running_average(coefficients: NDArray[np.complex128], pieces: NDArray[np.int64], keep: int, new: int
+                    ) -> tuple[NDArray[np.complex128], NDArray[np.int64]]:
+    """The synchronous average of the last ``keep`` windows up to and including each of the last ``new`` of
+    ``coefficients`` ``(m + new, max_order, channels)`` (:attr:`OrderWindows.coefficients` in stream order, the ``m``
+    before them as history: only the last ``keep - 1`` matter), and the fewest ``pieces`` among each one's windows:
+    ``((new, max_order, channels), (new,))``, what :meth:`OrderAnalyzer.average` gave just after each window."""
+    c = np.asarray(coefficients, dtype=np.complex128)
+    p = np.asarray(pieces, dtype=np.int64)
+    m = c.shape[0] - new
+    if new <= 0:
+        return c[:0], p[:0]
+    cs = np.concatenate([np.zeros((1, *c.shape[1:]), dtype=np.complex128), np.cumsum(c, axis=0)])
+    g = np.arange(m, m + new)  # each new window's place
+    lo = np.maximum(0, g + 1 - keep)
+    avg = (cs[g + 1] - cs[lo]) / (g + 1 - lo)[:, None, None]
+    padded = np.concatenate([np.full(keep - 1, np.iinfo(np.int64).max, dtype=np.int64), p])
+    fewest = np.lib.stride_tricks.sliding_window_view(padded, keep).min(axis=1)[m:]
+    return avg, fewest
 
 
 def tilt_ellipse_semi_major(c_x: NDArray[np.complex128], c_y: NDArray[np.complex128]) -> NDArray[np.float64]:
