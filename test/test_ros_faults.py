@@ -357,8 +357,9 @@ def test_malformed_block_is_reported_by_name(tmp_path: Path) -> None:
         time.sleep(0.5)
         # one record that claims 1000 bytes but carries 3
         pub.publish(UInt8MultiArray(data=list(struct.pack("<BI", 2, 1000) + b"abc")))
-        assert drv.spin_until(lambda: bool(drv.messages(DYNAMICS_BLOCK_TOPIC)), 30), drv.diags
-        assert "truncated" in drv.messages(DYNAMICS_BLOCK_TOPIC)[0]
+        # (the monitor may first report the topic's missing publisher: discovery is not instant)
+        assert drv.spin_until(lambda: any("truncated" in m for m in drv.messages(DYNAMICS_BLOCK_TOPIC)), 30), \
+            drv.diags
         assert proc.poll() is None
     finally:
         drv.close()
