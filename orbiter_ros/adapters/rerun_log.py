@@ -264,7 +264,7 @@ def _strips_rows(strips: Sequence[F64]) -> Any:
 
 @functools.cache
 def _tensor_type() -> tuple[Any, Any, int, int, list[Any]]:
-    """Rerun's ``TensorData`` column: ``(list type, its struct, the buffer union, the union's float64 code and
+    """Rerun's ``TensorData`` column: ``(its list type, the buffer's dense union, the union's float64 type code and
     child index, the union's children, empty)``."""
     import pyarrow as pa
 
