@@ -67,11 +67,17 @@ PLOT_FILES = {"pressures": "pressures.png", "loads": "loads.png", "wobble": "wob
 START_PRESSURES = ("backchamber", "suction", "discharge")
 """The rig's pressure channels ``startup.png`` draws (those the rig has)."""
 _ERR_BLOCK = 4096
+"""Samples per block of the model-vs-measured squared-error sums (blocks of the run, not of its chunks)."""
 ORDER_MAX = 12
 """Crank orders summed per revolution (``orders.png`` and ``summary.json`` show those below the Nyquist order)."""
 ORDER_REVOLUTIONS = 50
 """The last whole revolutions whose order coefficients are averaged (synchronously) for the report."""
-"""Samples per block of the model-vs-measured squared-error sums (blocks of the run, not of its chunks)."""
+
+
+def orders_shown(pieces: Any) -> Any:
+    """The highest crank order shown for windows of ``pieces`` sample intervals (an int or an array of them): the
+    Nyquist order of the sampling, half the samples in a revolution, at most :data:`ORDER_MAX` (0: none)."""
+    return np.minimum(ORDER_MAX, np.asarray(pieces) // 2)
 
 
 class CrankCounter:
@@ -877,7 +883,7 @@ class ReportAccumulator:
         if not revs:
             return None
         pieces = min(v[r][2] for v in kept.values() for r in revs)
-        kmax = min(ORDER_MAX, pieces // 2)
+        kmax = int(orders_shown(pieces))
         if kmax < 1:
             return None
         names = {"model": COORDS, "measured": COORDS, "loads": ("F_z_N", "M_x_Nm", "M_y_Nm")}

@@ -92,7 +92,7 @@ from orbiter_ros.records import (
     StateChunk,
     concat_chunks,
 )
-from orbiter_ros.report import ORDER_MAX, ORDER_REVOLUTIONS, CrankCounter
+from orbiter_ros.report import ORDER_MAX, ORDER_REVOLUTIONS, CrankCounter, orders_shown
 
 F64 = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
@@ -681,8 +681,8 @@ class RerunLogger:
             avg, fewest = running_average(all_c, all_p, ORDER_REVOLUTIONS, len(c))
             cut = len(all_c) - (ORDER_REVOLUTIONS - 1)  # the history the next averages need
             self._orders_hist[src] = (all_c[max(cut, 0):], all_p[max(cut, 0):])
-            kmax = np.minimum(ORDER_MAX, fewest // 2)
-            ok = kmax >= 1  # (orders up to the Nyquist order: half the samples in a revolution)
+            kmax = orders_shown(fewest)
+            ok = kmax >= 1
             if not ok.any():
                 continue
             lens, avg, st, cr = kmax[ok].astype(np.int64), avg[ok], st[ok], cr[ok]
