@@ -241,3 +241,75 @@ def test_tilt_ellipse_semi_major_is_the_largest_tilt() -> None:
     np.testing.assert_allclose(tilt_ellipse_semi_major(c[:, 0], c[:, 1]), brute, rtol=1e-9)
     assert tilt_ellipse_semi_major(np.array([2.0 + 0j]), np.array([-2.0j]))[0] == 2.0  # θx = 2cos, θy = 2sin
     np.testing.assert_allclose(tilt_ellipse_semi_major(np.array([3 * np.exp(0.4j)]), np.array([0j])), [3.0])
+
+
+def _reference_windows(th: np.ndarray, x: np.ndarray, max_order: int) -> list[tuple[int, np.ndarray, int]]:
+    """:class:`OrderAnalyzer`'s rule written out sample by sample, as its docstring states it: a window opens at
+    every first sample of a revolution (a forward step that crosses a boundary, or the stream's first sample on one)
+    with finite values, and is kept when the samples from it up to the first at or past one revolution further step
+    forwards (or stand), never over a whole revolution, with finite values; ``c_k`` by ``np.trapezoid`` with the
+    window's end interpolated linearly."""
+    two_pi = 2 * np.pi
+    fin = np.isfinite(x).all(axis=1)
+    out = []
+    for j in range(len(th)):
+        if not fin[j]:
+            continue
+        if j == 0:
+            if abs(th[0] - two_pi * np.round(th[0] / two_pi)) > 1e-12 * max(1.0, abs(th[0])):
+                continue
+        elif not (th[j] > th[j - 1] and np.floor(th[j] / two_pi) > np.floor(th[j - 1] / two_pi)):
+            continue
+        end = th[j] + two_pi
+        k = j + 1
+        while k < len(th) and th[k] < end - 1e-9 * two_pi:
+            k += 1
+        if k == len(th):
+            break  # the stream ends first
+        seg = slice(j, k + 1)
+        steps = np.diff(th[seg])
+        if (steps < 0).any() or not fin[seg].all() or (np.diff(np.floor(th[seg] / two_pi)) > 1).any():
+            continue
+        v = min(th[k], end)
+        f = (v - th[k - 1]) / (th[k] - th[k - 1])
+        tt = np.append(th[j:k], v)
+        xx = np.vstack([x[j:k], x[k - 1] + f * (x[k] - x[k - 1])])
+        orders = np.arange(1, max_order + 1)
+        c = np.trapezoid(xx[:, None, :] * np.exp(-1j * orders[None, :, None] * tt[:, None, None]), tt, axis=0) / np.pi
+        out.append((int(np.floor(th[j] / two_pi + 1e-12)), c, k - j - int((steps == 0).sum())))
+    return out
+
+
+def test_orders_follow_the_window_rule_when_the_crank_goes_back_over_a_boundary() -> None:
+    """Streams that step back over revolution boundaries, often while two windows are open (one ending, the next
+    begun: uneven samples), and then forwards again: every window the rule keeps is summed, with the coefficients of
+    an independent trapezoidal sum (``_reference_windows``), none more. Before a fix, the windows the crank had gone
+    back in stayed open (marked dropped) and the revolution opened on the way forward again found no free window."""
+    from orbiter_ros.model.wobble import OrderAnalyzer
+
+    rng = np.random.default_rng(3)
+    two_open = 0
+    for trial in range(30):
+        n = int(rng.integers(300, 1500))
+        step = rng.uniform(0.1, 0.5, n)
+        back = rng.random(n) < 0.03
+        step[back] = -rng.uniform(0.1, 0.6, int(back.sum()))
+        if trial % 3 == 0:
+            step[rng.random(n) < 0.004] += 2 * np.pi
+        th = np.cumsum(step) + rng.uniform(-10, 10)
+        x = np.column_stack([np.cos(th) + 0.3 * np.sin(3 * th), rng.normal(size=n)])
+        if trial % 2:
+            x[rng.random(n) < 0.003, 0] = np.nan
+        ref = _reference_windows(th, x, 4)
+        oa = OrderAnalyzer(2, 4, keep=10_000)
+        oa.update(th, x)
+        got = list(oa.revolutions)
+        assert [r[0] for r in got] == [r[0] for r in ref], trial
+        for (_, c1, n1), (_, c2, n2) in zip(got, ref, strict=True):
+            np.testing.assert_allclose(c1, c2, rtol=0, atol=1e-12)
+            assert n1 == n2
+        # the case the fix is for: a step back over a boundary while the previous window is still open
+        for i in np.flatnonzero(step < 0):
+            if i and np.floor(th[i] / (2 * np.pi)) < np.floor(th[i - 1] / (2 * np.pi)):
+                two_open += 1
+    assert two_open > 20

@@ -113,7 +113,7 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
     A window opens at the first sample of each revolution (the first sample past a revolution boundary) and spans
     exactly ``2π`` from it, its end interpolated; two can be open at once (one ending while the next has begun).
     State, carried over calls: ``st_f = (last θ, start θ of window 0, 1, radians covered by 0, 1)``,
-    ``st_i = (have a last sample, open 0, 1, revolution 0, 1, pieces 0, 1, broken 0, 1)``, ``last_x`` ``(C,)``,
+    ``st_i = (have a last sample, open 0, 1, revolution 0, 1, pieces 0, 1)``, ``last_x`` ``(C,)``,
     ``last_e`` ``(2, K)`` (its ``e^{-ikθ}``, real and imaginary parts), ``w_e`` ``(2, 2, K)`` (the windows' start
     ``e^{-ikθ}``, also their end's), ``acc`` ``(2, 2, C, K)``. Writes each whole window's ``acc / π`` into
     ``out_c`` ``(R, 2, C, K)`` (its revolution, pieces and the index of the sample that completed it into ``out_r``,
@@ -149,13 +149,13 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
                 if not np.isfinite(last_x[c]):
                     fin_a = False
             if b < a or not (fin_a and fin_b):
-                st_i[7] = 1  # the open windows are dropped
-                st_i[8] = 1
+                st_i[1] = 0  # the open windows are dropped
+                st_i[2] = 0
             elif b > a:
                 crossed = np.floor(b / two_pi) - np.floor(a / two_pi)
                 if crossed > 1:  # a gap over a whole revolution: the open windows are dropped
-                    st_i[7] = 1
-                    st_i[8] = 1
+                    st_i[1] = 0
+                    st_i[2] = 0
                 for w in range(2):
                     if st_i[1 + w] == 0:
                         continue
@@ -177,7 +177,7 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
                     st_f[3 + w] += h
                     st_i[5 + w] += 1
                     if b >= end or abs(st_f[3 + w] - two_pi) <= tol:  # the window is done
-                        if st_i[7 + w] == 0 and abs(st_f[3 + w] - two_pi) <= tol:
+                        if abs(st_f[3 + w] - two_pi) <= tol:
                             out_c[cnt] = acc[w] / np.pi
                             out_r[cnt], out_n[cnt], out_s[cnt] = st_i[3 + w], st_i[5 + w], i
                             cnt += 1
@@ -185,8 +185,8 @@ def _orders_kernel(th: F64, x: F64, st_f: F64, st_i: NDArray[np.int64], last_x: 
                 opens = crossed > 0  # b is the first sample of a revolution
         if opens and fin_b:
             w = 0 if st_i[1] == 0 else 1
-            if st_i[1 + w] == 0:  # both open: only after the crank went back; this revolution is not summed
-                st_i[1 + w], st_i[3 + w], st_i[5 + w], st_i[7 + w] = 1, int(np.floor(b / two_pi + 1e-12)), 0, 0
+            if st_i[1 + w] == 0:  # (both open cannot happen: a window ends before the next but one opens)
+                st_i[1 + w], st_i[3 + w], st_i[5 + w] = 1, int(np.floor(b / two_pi + 1e-12)), 0
                 st_f[1 + w], st_f[3 + w] = b, 0.0
                 acc[w] = 0.0
                 for k in range(nk):
@@ -250,7 +250,7 @@ class OrderAnalyzer:
         """``(revolution, coefficients (max_order, channels), pieces summed)`` of the last whole revolutions; the
         pieces are the sample intervals in it (its samples, give or take one)."""
         self._f = np.zeros(5)  # the kernel's state (see _orders_kernel)
-        self._i = np.zeros(9, dtype=np.int64)
+        self._i = np.zeros(7, dtype=np.int64)
         self._x = np.zeros(channels)
         self._e = np.zeros((2, max_order))
         self._we = np.zeros((2, 2, max_order))
