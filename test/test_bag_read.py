@@ -150,3 +150,48 @@ def test_a_bag_folder_without_its_metadata_reads_from_its_mcap(tmp_path: Path) -
         chunks = list(iter_samples(bag, TOPICS, chunk_samples=500))
         for t in TOPICS:
             np.testing.assert_array_equal(np.concatenate([c.position[t] for c in chunks]), ref[t][1])
+
+
+def _chunk_spans(data: bytes) -> list[tuple[int, int]]:
+    """(start, end) of each MCAP Chunk record of a file (its records walked from the magic)."""
+    import struct
+
+    spans, o = [], 8
+    while o < len(data) - 8 and data[o] != 0x02:  # up to the Footer
+        op, ln = data[o], struct.unpack_from("<Q", data, o + 1)[0]
+        if op == 0x06:
+            spans.append((o, o + 9 + ln))
+        o += 9 + ln
+    return spans
+
+
+def test_a_changed_bit_in_a_chunk_is_found(tmp_path: Path) -> None:
+    """The bags this project writes carry each MCAP chunk's CRC (rosbags writes 0, "none"): a bit changed in a
+    chunk's compressed bytes is an error naming the damage and ``orbiter recover``, never rows that read back
+    changed. Without the CRC, 47 of 100 such bits decoded into changed rows (the start-up bag, session 18)."""
+    from bad_inputs import tiled_rig, write_rig_bag
+
+    from orbiter_ros.errors import InputDataError
+
+    bag = write_rig_bag(tmp_path / "bag", tiled_rig(3000))
+    f = next(bag.glob("*.mcap"))
+    data = f.read_bytes()
+    want = _reference(bag)
+    spans = _chunk_spans(data)
+    assert spans
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        a, b = spans[int(rng.integers(len(spans)))]
+        at = int(rng.integers(a + 60, b))  # past the chunk's head, in the compressed records
+        bad = bytearray(data)
+        bad[at] ^= 1 << int(rng.integers(8))
+        f.write_bytes(bytes(bad))
+        try:
+            chunks = list(iter_samples(bag, TOPICS))
+        except InputDataError as e:
+            assert "damaged" in str(e) and "orbiter recover" in str(e), str(e)
+            continue
+        got = {t: np.concatenate([c.position[t] for c in chunks]) for t in TOPICS}
+        assert all(np.array_equal(got[t], want[t][1]) for t in TOPICS), f"byte {at}: changed rows, no error"
+    f.write_bytes(data)
+    assert len(list(iter_samples(bag, TOPICS)))  # the bag itself reads

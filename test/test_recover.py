@@ -142,3 +142,118 @@ def test_progress_goes_forward_over_both_passes(tmp_path: Path, monkeypatch: pyt
     recover.recover_mcap(cut, tmp_path / "rec", progress=seen.append)
     assert seen == sorted(seen) and len(seen) >= 2, seen  # one bar, never backwards, over the two passes
     assert seen[0] <= size < seen[-1] <= 2 * size, (seen, size)
+
+
+def _copy_bag(src: Path, dst: Path, *, compress: bool) -> Path:
+    """``src``'s messages written again with :class:`BagWriter` (chunks of 1 MiB of records, with their CRC)."""
+    from rosbags.highlevel import AnyReader
+
+    from orbiter_ros.adapters.bag import BagWriter
+
+    with AnyReader([src]) as r, BagWriter(dst, compress=compress) as w:
+        conns: dict[str, object] = {}
+        for c, t, raw in r.messages():
+            if c.topic not in conns:
+                conns[c.topic] = w.add_topic(c.topic, c.msgtype)
+            w.write_raw(conns[c.topic], t, raw)
+    return next(dst.glob("*.mcap"))
+
+
+def _chunks(data: bytes | bytearray) -> list[int]:
+    """The byte offset of each MCAP Chunk record (the records walked from the magic up to the Footer)."""
+    import struct
+
+    at, o = [], 8
+    while data[o] != 0x02:
+        if data[o] == 0x06:
+            at.append(o)
+        o += 9 + struct.unpack_from("<Q", data, o + 1)[0]
+    return at
+
+
+def _recovered(tmp_path: Path, capsys: pytest.CaptureFixture[str], bag: Path, name: str
+               ) -> tuple[dict[str, object], str, dict[str, list[tuple[int, bytes]]]]:
+    assert main(["recover", str(bag), str(tmp_path / name), "--json"]) == 0, capsys.readouterr().err
+    rep = json.loads(capsys.readouterr().out)
+    assert main(["recover", str(bag), str(tmp_path / f"{name}-line")]) == 0
+    return rep, capsys.readouterr().out.splitlines()[0], _messages(tmp_path / name)
+
+
+def _prefix_of(got: dict[str, list[tuple[int, bytes]]], original: dict[str, list[tuple[int, bytes]]]) -> int:
+    for topic, msgs in got.items():
+        assert msgs == original[topic][: len(msgs)], topic  # the original's first messages, byte for byte
+    return sum(len(v) for v in got.values())
+
+
+def test_a_damaged_record_in_a_chunk_stops_the_recovery(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                        original: dict[str, list[tuple[int, bytes]]]) -> None:
+    """A Message record whose length runs past its chunk (uncompressed chunks, CRC 0 as rosbags writes): the
+    recovery keeps the whole samples before it and says where it stopped. ``mcap``'s own chunk reader ended the
+    chunk there silently, and the recovery said "the file was complete" with the rest of that chunk missing."""
+    import struct
+
+    f = _copy_bag(bundled_bags_dir() / BAG, tmp_path / "plain", compress=False)
+    data = bytearray(f.read_bytes())
+    ch = _chunks(data)
+    assert len(ch) >= 2
+    c2 = ch[1]
+    data[c2 + 9 + 24:c2 + 9 + 28] = b"\0\0\0\0"  # no CRC
+    clen = struct.unpack_from("<I", data, c2 + 9 + 28)[0]
+    rec0 = c2 + 9 + 40 + clen  # the chunk's first record
+    o, k = rec0, 0
+    while k < 100:  # its 100th Message record
+        if data[o] == 0x05:
+            k += 1
+        o += 9 + struct.unpack_from("<Q", data, o + 1)[0]
+    while data[o] != 0x05:
+        o += 9 + struct.unpack_from("<Q", data, o + 1)[0]
+    struct.pack_into("<Q", data, o + 1, 1 << 30)
+    f.write_bytes(bytes(data))
+    for cmd in (["bag-info", str(f.parent)], ["replay", str(f.parent), "--out", str(tmp_path / "o"), "--no-rrd",
+                                             "--quiet"]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err
+        assert "damaged" in err and "orbiter recover" in err and "Traceback" not in err, err
+    rep, line, got = _recovered(tmp_path, capsys, f, "rec")
+    assert "DamagedChunkError" in str(rep["stopped"]) and f"chunk at byte {c2}" in str(rep["stopped"]), rep
+    assert "was complete" not in line and "damaged" in line, line
+    n = _prefix_of(got, original)
+    assert n == rep["messages"]
+    # the first chunk and the second's first 99 messages, less the sample the damage cut (whole samples only)
+    (tmp_path / "head").mkdir()
+    (tmp_path / "head" / "x.mcap").write_bytes(bytes(data[:c2]))
+    head, _, _ = _recovered(tmp_path, capsys, tmp_path / "head" / "x.mcap", "rec-head")
+    rigs = len([t for t in original if t.startswith("/rig/")])
+    assert head["messages"] + 99 - rigs < n <= head["messages"] + 99 and n % rigs == 0, (n, head["messages"])
+
+
+def test_a_chunk_failing_its_crc_stops_the_recovery(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                    original: dict[str, list[tuple[int, bytes]]]) -> None:
+    """The chunks' CRCs are checked: a second chunk whose records do not give its CRC ends the recovery before it
+    (the first chunk's whole samples only), and replay / bag reading say the file is damaged. Before, the
+    recovery did not check CRCs and copied the changed messages."""
+    import struct
+
+    f = _copy_bag(bundled_bags_dir() / BAG, tmp_path / "crc", compress=True)
+    whole, line, got = _recovered(tmp_path, capsys, f, "whole")
+    assert whole["stopped"] is None and got == original  # the copy itself is whole, its CRCs right
+    data = bytearray(f.read_bytes())
+    ch = _chunks(data)
+    assert len(ch) >= 2
+    crc_at = ch[1] + 9 + 24
+    struct.pack_into("<I", data, crc_at, struct.unpack_from("<I", data, crc_at)[0] ^ 1)
+    f.write_bytes(bytes(data))
+    assert main(["replay", str(f.parent), "--out", str(tmp_path / "o"), "--no-rrd", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "checksum" in err and "damaged" in err and "orbiter recover" in err, err
+    rep, line, got = _recovered(tmp_path, capsys, f, "rec")
+    assert "CRCValidationError" in line
+    assert "CRCValidationError" in str(rep["stopped"]) and rep["bytes_read"] == ch[1], rep
+    n = _prefix_of(got, original)
+    assert 0 < n < sum(len(v) for v in original.values())
+    # the first chunk's messages, less an incomplete last sample: read back from the first chunk alone
+    first = bytes(data[:ch[1]])
+    (tmp_path / "head").mkdir()
+    (tmp_path / "head" / "x.mcap").write_bytes(first)
+    head, _, _ = _recovered(tmp_path, capsys, tmp_path / "head" / "x.mcap", "rec-head")
+    assert head["messages"] == n

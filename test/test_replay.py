@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -551,13 +552,21 @@ def test_streaming_memory_does_not_grow(tmp_path: Path) -> None:
 
 
 def test_block_written_results_bag_is_byte_identical(tmp_path: Path) -> None:
-    """The numpy block path writes exactly the bytes of rosbags' per-message ``Writer.write`` (3+ MCAP chunks)."""
+    """The numpy block path writes exactly the bytes of rosbags' per-message ``Writer.write`` and chunk writer
+    (3+ MCAP chunks), but for each chunk's CRC, which rosbags leaves 0: there it is ``zlib.crc32`` of the chunk's
+    records, decompressed here with ``zstandard``."""
+    import zlib
+
+    import zstandard
+
     from orbiter_ros.adapters.results import ResultsBag
 
     files, chunks, events = [], [], []
     for batched in (True, False):
         rb = ResultsBag(tmp_path / str(batched) / "results", True, batched=batched)
         assert (rb._block is not None) == batched
+        if not batched:
+            del rb.w._w.storage.close_chunk  # rosbags' own McapWriter.close_chunk
         n_ev = 0
         for _rig, loads, state, mon in synthetic_run(4, 1000):
             rb.write(loads, state, mon)  # its events: per-message writes between the blocks
@@ -565,11 +574,27 @@ def test_block_written_results_bag_is_byte_identical(tmp_path: Path) -> None:
         chunks.append(len(rb.w._w.storage.chunks))  # MCAP chunks closed so far (1 MiB each)
         events.append(n_ev)
         rb.close()
-        files.append((tmp_path / str(batched) / "results" / "results.mcap").read_bytes()
-                     + (tmp_path / str(batched) / "results" / "metadata.yaml").read_bytes())
+        files.append(bytearray((tmp_path / str(batched) / "results" / "results.mcap").read_bytes()))
+        files[-1] += (tmp_path / str(batched) / "results" / "metadata.yaml").read_bytes()
     assert chunks[0] == chunks[1] >= 3
     assert events[0] == events[1] > 0
-    assert files[0] == files[1]
+    ours, ref = files
+    o, seen = 8, 0
+    while ref[o] != 0x02:  # records up to the Footer: the Chunk records' CRC (at byte 24 of the record's content)
+        op, ln = ref[o], struct.unpack_from("<Q", ref, o + 1)[0]
+        if op == 0x06:
+            size, crc_ref = struct.unpack_from("<QI", ref, o + 9 + 16)
+            (crc,) = struct.unpack_from("<I", ours, o + 9 + 24)
+            (clen,) = struct.unpack_from("<I", ref, o + 9 + 28)
+            (zlen,) = struct.unpack_from("<Q", ref, o + 9 + 32 + clen)
+            start = o + 9 + 40 + clen
+            records = zstandard.ZstdDecompressor().decompress(bytes(ref[start:start + zlen]), max_output_size=size)
+            assert crc_ref == 0 and crc == zlib.crc32(records) != 0
+            ours[o + 9 + 24:o + 9 + 28] = b"\0\0\0\0"
+            seen += 1
+        o += 9 + ln
+    assert seen == chunks[0] + 1  # the last one closed with the bag
+    assert ours == ref
 
 
 @pytest.mark.parametrize("frame_id", ["", "ab", "orbiter"])

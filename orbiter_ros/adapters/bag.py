@@ -7,7 +7,9 @@ Writer — :class:`BagWriter`::
         w.write_joint_states(h, stamp_ns, position, velocity=None)   # arrays, one row per sample
 
 MCAP (default, zstd chunk compression) or sqlite3 (``storage="sqlite3"``), rosbag2 format version
-9 with metadata.yaml written by rosbags. Messages are CDR-serialised through a per-topic byte
+9 with metadata.yaml written by rosbags; each MCAP chunk carries the CRC-32 of its records (:func:`mcap_close_chunk`:
+rosbags writes 0, "none"), so a reader finds a damaged chunk instead of decoding changed bytes. Messages are
+CDR-serialised through a per-topic byte
 template (identical bytes to ``typestore.serialize_cdr``; checked in ``test/test_contract_bags.py``).
 Nothing in the output depends on the wall clock or a random id: the same inputs give the same bytes.
 
@@ -37,9 +39,11 @@ from __future__ import annotations
 
 import itertools
 import struct
-from collections import deque
+import zlib
+from collections import defaultdict, deque
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from io import BytesIO
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -222,6 +226,9 @@ class BagWriter:
             self._w.open()
         except OSError as e:  # a full disk, a race with another writer
             raise InputDataError(f"{self.path}: cannot create the bag ({e.strerror or e})") from None
+        if mcap_chunks_supported(self._w):
+            st: Any = self._w.storage
+            st.close_chunk = lambda: mcap_close_chunk(st)  # the chunks with their CRC
         self._open = True
         return self
 
@@ -282,6 +289,59 @@ class BagWriter:
                     w.write(c, t, buf[i].tobytes())
 
 
+def mcap_chunks_supported(writer: Any) -> bool:
+    """Whether ``writer`` (an open ``rosbags.rosbag2.Writer``) has the MCAP storage of rosbags 0.11 that
+    :func:`mcap_close_chunk` replaces the chunk writing of: chunk (not per-message) compression."""
+    from rosbags.rosbag2.enums import CompressionMode
+    from rosbags.rosbag2.storage_mcap import McapWriter
+
+    st = getattr(writer, "storage", None)
+    return (type(st) is McapWriter and getattr(writer, "compression_mode", None) != CompressionMode.MESSAGE
+            and all(hasattr(st, a) for a in ("chunk", "chunks", "bio", "compressor", "compression", "close_chunk")))
+
+
+def mcap_close_chunk(st: Any) -> None:
+    """``McapWriter.close_chunk`` of rosbags 0.11 (storage ``st``), with the chunk's CRC-32.
+
+    The same records as rosbags writes but for the Chunk record's ``uncompressed_crc``: the CRC-32 of the chunk's
+    records, where rosbags writes 0 ("no CRC": a bit changed in the compressed bytes then decodes, about half the
+    time, into changed messages that no reader can tell). Then per channel (in order of first appearance) its
+    MessageIndex of ``(log time, offset)`` pairs (numpy: the ``ch.msgs`` lists hold rosbags' per-message tuples
+    and :mod:`orbiter_ros.adapters.results`' ``(n, 2)`` blocks), and the ChunkIndex kept for the summary. The
+    CRC costs ~0.3 ms per MB of records (zlib, without the GIL).
+    """
+    from rosbags.rosbag2.storage_mcap import PendingChunk
+
+    ch = st.chunk
+    size = ch.bio.tell()
+    data = ch.bio.getvalue()
+    compressed = st.compressor(data)
+    comp = st.compression.encode()
+    rec = (struct.pack("<QQQI", ch.message_start_time, ch.message_end_time, size, zlib.crc32(data))
+           + struct.pack("<I", len(comp)) + comp + struct.pack("<Q", len(compressed)) + compressed)
+    bio = st.bio
+    chunk_start = bio.tell()
+    bio.write(struct.pack("<BQ", 0x06, len(rec)))
+    bio.write(rec)
+    chunk_end = bio.tell()
+    offsets: list[tuple[int, int]] = []
+    for cid, msgs in ch.msgs.items():
+        offsets.append((cid, bio.tell()))
+        parts = [m if isinstance(m, np.ndarray) else np.array([m], dtype="<u8") for m in msgs]
+        idx = np.concatenate(parts).astype("<u8").tobytes() if parts else b""
+        bio.write(struct.pack("<BQHI", 0x07, 6 + len(idx), cid, len(idx)))
+        bio.write(idx)
+    ci = BytesIO()
+    ci.write(struct.pack("<QQQQI", ch.message_start_time, ch.message_end_time, chunk_start,
+                         chunk_end - chunk_start, len(offsets) * 10))
+    for cid, off in offsets:
+        ci.write(struct.pack("<HQ", cid, off))
+    ci.write(struct.pack("<Q", bio.tell() - chunk_end) + struct.pack("<I", len(comp)) + comp
+             + struct.pack("<QQ", len(compressed), size))
+    st.chunks.append(ci)
+    st.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+
+
 def _serialize_block(h: TopicHandle, st: NDArray[np.int64], position: ArrayLike,
                      velocity: ArrayLike | None) -> NDArray[np.uint8]:
     """CDR bytes (n, size) of n JointState samples of topic ``h`` (template + stamps + values)."""
@@ -335,14 +395,31 @@ class BagSummary:
         return max(0, self.end_ns - self.start_ns) / 1e9
 
 
+DAMAGE_WORDS = ("truncated record", "truncated chunk", "record length", "data corruption", "checksum mismatch",
+                "size mismatch", "exceeds limit", "unpack requires", "record boundary", "unexpected record",
+                "invalid mcap footer", "invalid mcap summary offset", "database disk image is malformed",
+                "file is not a database")
+"""Words (lower case) of the readers' errors on a file whose bytes were lost, inserted or changed (rosbags, zstd,
+sqlite, this module's chunk scan); a ``MemoryError`` is one too (a record's length read from the wrong bytes)."""
+
+
 def _bag_error(path: Path, e: BaseException) -> InputDataError:
+    """The one-line error for a bag the readers refuse: a cut-short MCAP and a damaged file say what to do."""
     msg = str(e).strip() or type(e).__name__
-    if "end magic" in msg.lower():  # rosbags' word for an MCAP file without its footer
-        return InputDataError(f"{path}: cannot read bag ({type(e).__name__}: {msg.splitlines()[0]}): the MCAP file "
-                              "is cut short, as when a recording is killed or loses power before its close; "
-                              f"'orbiter recover {path} OUT' copies its complete messages into a new bag")
-    return InputDataError(f"{path}: cannot read bag ({type(e).__name__}: {msg.splitlines()[0]}); "
-                          "is it a complete rosbag2 directory (metadata.yaml + .mcap/.db3) or an .mcap file?")
+    what = f"{path}: cannot read bag ({type(e).__name__}: {msg.splitlines()[0]})"
+    low = msg.lower()
+    sqlite = path.suffix == ".db3" or (path.is_dir() and any(path.glob("*.db3")))
+    if "end magic" in low:  # rosbags' word for an MCAP file without its footer
+        return InputDataError(f"{what}: the MCAP file is cut short, as when a recording is killed or loses power "
+                              f"before its close; 'orbiter recover {path} OUT' copies its complete messages into a "
+                              "new bag")
+    if isinstance(e, MemoryError) or any(w in low for w in DAMAGE_WORDS):
+        fix = ("'sqlite3 FILE .recover' may rescue its rows" if sqlite else
+               f"'orbiter recover {path} OUT' copies the messages before the damage into a new bag")
+        return InputDataError(f"{what}: the file is damaged (bytes lost, inserted or changed, e.g. by a faulty "
+                              f"disk or an interrupted copy); {fix}")
+    return InputDataError(f"{what}; is it a complete rosbag2 directory (metadata.yaml + .mcap/.db3) or an .mcap "
+                          "file?")
 
 
 def not_a_bag(path: str | Path) -> str | None:

@@ -3,7 +3,9 @@
 rosbag2 writes an MCAP file's summary, footer and end magic only when the recording is closed; a file cut
 short has none of them and ``rosbags`` refuses it. The records before the cut are still whole: this module
 reads them in file order with the ``mcap`` library's :class:`~mcap.stream_reader.StreamReader` (which needs
-no summary), stops at the first record that is incomplete or fails its CRC, and writes every message read
+no summary), stops at the first record that is incomplete, out of its chunk's bounds or fails its CRC (the chunks'
+records are framed here: ``mcap``'s own ``breakup_chunk`` ends a chunk silently at a damaged record, and the rest
+of the file then reads as complete), and writes every message read
 (raw CDR bytes, log times, topics and message types as recorded) to a new rosbag2 bag with
 :class:`orbiter_ros.adapters.bag.BagWriter`. Nothing ROS-specific is needed: no rclpy, no rosbag2.
 """
@@ -117,6 +119,59 @@ def recover_mcap(src: str | Path, dst: str | Path, progress: Callable[[int], Non
     return out
 
 
+class DamagedChunkError(ValueError):
+    """A chunk whose records do not fit it: a length that runs past its end, or stray bytes."""
+
+
+def _chunk_records(chunk: Any, at: int) -> Iterator[Any]:
+    """The Schema, Channel and Message records of an MCAP ``chunk`` (the file's byte ``at``), in order; its CRC
+    checked when it has one. Each record must end inside the chunk and be read to its length (else
+    :class:`DamagedChunkError`, after the records before it)."""
+    from mcap.opcode import Opcode
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import get_chunk_data_stream
+
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    while stream.count < n:
+        left = n - stream.count
+        if left < 9:
+            raise DamagedChunkError(f"{left} stray byte(s) at the end of the chunk at byte {at}")
+        opcode, length = stream.read1(), stream.read8()
+        start = stream.count
+        if length > n - start or (opcode == Opcode.MESSAGE and length < 22):
+            raise DamagedChunkError(f"a record of {length} bytes at byte {start - 9} of the chunk at byte {at}, "
+                                    f"which has {n - start} left")
+        rec: Any = None
+        if opcode == Opcode.MESSAGE:
+            rec = Message.read(stream, length)
+        elif opcode == Opcode.CHANNEL:
+            rec = Channel.read(stream)
+        elif opcode == Opcode.SCHEMA:
+            rec = Schema.read(stream)
+        used = stream.count - start
+        if used > length:
+            raise DamagedChunkError(f"a record at byte {start - 9} of the chunk at byte {at} reads past its own "
+                                    f"length ({used} of {length} bytes)")
+        if used < length:
+            stream.read(length - used)
+        if rec is not None:
+            yield rec
+
+
+def _records(fh: Any, out: Recovered) -> Iterator[Any]:
+    """The records of the MCAP file ``fh`` in file order, each chunk's broken up (:func:`_chunk_records`); sets
+    ``out.bytes_read`` to the end of the last whole top-level record (at a damaged chunk: its start)."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    for rec in StreamReader(fh, skip_magic=False, emit_chunks=True, validate_crcs=True).records:
+        if isinstance(rec, Chunk):
+            yield from _chunk_records(rec, out.bytes_read)
+        else:
+            yield rec
+        out.bytes_read = fh.tell()
+
+
 def _whole_messages(f_in: Path, out: Recovered, progress: Callable[[int], None] | None, done0: int) -> Iterator[
         tuple[Any, Any, Any]]:
     """(channel, schema or None, message) of every whole message of ``f_in``, in file order; sets
@@ -124,13 +179,13 @@ def _whole_messages(f_in: Path, out: Recovered, progress: Callable[[int], None] 
     ``progress(done0 + bytes read)`` every ~4 MB."""
     from mcap.exceptions import McapError
     from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
 
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     next_report = PROGRESS_EVERY_B
     with f_in.open("rb") as fh:
-        records = StreamReader(fh, skip_magic=False).records
+        out.bytes_read = 8  # the magic
+        records = _records(fh, out)
         while True:
             try:
                 rec = next(records, None)
@@ -147,7 +202,6 @@ def _whole_messages(f_in: Path, out: Recovered, progress: Callable[[int], None] 
             if rec is None:
                 out.bytes_read = out.bytes_total
                 return
-            out.bytes_read = fh.tell()
             if progress is not None and out.bytes_read >= next_report:
                 progress(done0 + out.bytes_read)
                 next_report = out.bytes_read + PROGRESS_EVERY_B

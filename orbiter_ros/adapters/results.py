@@ -18,9 +18,7 @@ from __future__ import annotations
 
 import functools
 import struct
-from collections import defaultdict
 from collections.abc import Iterator, Sequence
-from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from orbiter_ros import outputs
-from orbiter_ros.adapters.bag import BagWriter, _js_build
+from orbiter_ros.adapters.bag import BagWriter, _js_build, mcap_chunks_supported, mcap_close_chunk
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.records import FAMILIES, ContactEvent, LoadChunk, MonitorChunk, StateChunk
 
@@ -164,16 +162,13 @@ class _McapBlockWriter:
     def __init__(self, writer: Any) -> None:
         self.w = writer
         self.storage = writer.storage
-        self.storage.close_chunk = self._close_chunk  # the chunk's message index from numpy (same bytes)
+        st = self.storage
+        st.close_chunk = lambda: mcap_close_chunk(st)  # (as BagWriter's) its message index takes the blocks
 
     @staticmethod
     def supported(writer: Any) -> bool:
-        from rosbags.rosbag2.enums import CompressionMode
-        from rosbags.rosbag2.storage_mcap import McapWriter
-
         st = getattr(writer, "storage", None)
-        return (type(st) is McapWriter and writer.compression_mode != CompressionMode.MESSAGE
-                and all(hasattr(st, a) for a in ("chunk", "channel_stats", "message_start_time", "close_chunk"))
+        return (mcap_chunks_supported(writer) and all(hasattr(st, a) for a in ("channel_stats", "message_start_time"))
                 and all(hasattr(writer, a) for a in ("counts", "min_timestamp", "max_timestamp", "connections")))
 
     def write(self, conns: Sequence[Any], stamp_ns: NDArray[np.int64], bufs: Sequence[NDArray[np.uint8]]) -> None:
@@ -236,45 +231,6 @@ class _McapBlockWriter:
                 ch.msgs[c.id].append(np.column_stack([tq, oq]).astype("<u8"))
                 st.channel_stats[c.id] += int(tq.size)
                 w.counts[c.id] += int(tq.size)
-
-
-    def _close_chunk(self) -> None:
-        """``McapWriter.close_chunk`` (rosbags 0.11), same bytes, with the message index written by numpy.
-
-        The chunk record, then per channel (in order of first appearance) its MessageIndex record of
-        ``(log time, offset)`` pairs, then the ChunkIndex kept for the summary; ``ch.msgs`` lists hold the
-        per-message path's tuples and the block path's ``(n, 2)`` arrays, in write order.
-        """
-        from rosbags.rosbag2.storage_mcap import PendingChunk
-
-        st = self.storage
-        ch = st.chunk
-        size = ch.bio.tell()
-        compressed = st.compressor(ch.bio.getvalue())
-        comp = st.compression.encode()
-        rec = (struct.pack("<QQQI", ch.message_start_time, ch.message_end_time, size, 0)
-               + struct.pack("<I", len(comp)) + comp + struct.pack("<Q", len(compressed)) + compressed)
-        bio = st.bio
-        chunk_start = bio.tell()
-        bio.write(struct.pack("<BQ", 0x06, len(rec)))
-        bio.write(rec)
-        chunk_end = bio.tell()
-        offsets: list[tuple[int, int]] = []
-        for cid, msgs in ch.msgs.items():
-            offsets.append((cid, bio.tell()))
-            parts = [m if isinstance(m, np.ndarray) else np.array([m], dtype="<u8") for m in msgs]
-            idx = np.concatenate(parts).astype("<u8").tobytes() if parts else b""
-            bio.write(struct.pack("<BQHI", 0x07, 6 + len(idx), cid, len(idx)))
-            bio.write(idx)
-        ci = BytesIO()
-        ci.write(struct.pack("<QQQQI", ch.message_start_time, ch.message_end_time, chunk_start,
-                             chunk_end - chunk_start, len(offsets) * 10))
-        for cid, off in offsets:
-            ci.write(struct.pack("<HQ", cid, off))
-        ci.write(struct.pack("<Q", bio.tell() - chunk_end) + struct.pack("<I", len(comp)) + comp
-                 + struct.pack("<QQ", len(compressed), size))
-        st.chunks.append(ci)
-        st.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
 RESULTS_ZSTD_LEVEL = 1

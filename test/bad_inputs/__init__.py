@@ -227,11 +227,22 @@ def _ident(d: RigData) -> RigData:
     return d
 
 
+def _damaged(path: Path) -> Path:
+    """Seven bytes lost a third of the way into the .mcap (a faulty copy): every offset after them is wrong."""
+    bag = _bag(_ident)(path)
+    f = next(bag.glob("*.mcap"))
+    data = f.read_bytes()
+    f.write_bytes(data[:len(data) // 3] + data[len(data) // 3 + 7:])
+    return bag
+
+
 P, C = contract.PRESSURES_TOPIC, contract.CRANK_TOPIC
 BAG_CASES: list[BagCase] = [
     BagCase("truncated-mcap", _truncated, "error", "error", ("cannot read bag", "cut short", "orbiter recover"),
             ("cannot read bag", "cut short", "orbiter recover"),
             "a bag still being written or cut by a full disk"),
+    BagCase("damaged-mcap", _damaged, "error", "error", ("cannot read bag", "damaged", "orbiter recover"),
+            ("cannot read bag", "damaged", "orbiter recover"), "bytes lost in a copy or by a faulty disk"),
     BagCase("wrong-type-pressures", _bag(_ident, float_array=(P,)), "error", "error",
             (P, "Float64MultiArray"), (P, "wrong type", "Float64MultiArray")),
     BagCase("missing-pressures", _bag(_ident, omit=(P,)), "error", "error", (P,), (P, "missing required topic")),
