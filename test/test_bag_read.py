@@ -195,3 +195,58 @@ def test_a_changed_bit_in_a_chunk_is_found(tmp_path: Path) -> None:
         assert all(np.array_equal(got[t], want[t][1]) for t in TOPICS), f"byte {at}: changed rows, no error"
     f.write_bytes(data)
     assert len(list(iter_samples(bag, TOPICS)))  # the bag itself reads
+
+
+def lost_message_copy(src: Path, dst: Path, k: int) -> tuple[Path, str]:
+    """A copy of the bag ``src`` (uncompressed chunks, their CRC zeroed: no CRC, as rosbags writes) in which the
+    ``k``-th Message record of the first chunk has lost its opcode (0x05 -> 0x00, "unknown record": readers skip
+    it by its length). Returns the copy's folder and the lost message's topic."""
+    import struct
+
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([src]) as r, BagWriter(dst, compress=False) as w:
+        conns: dict[str, object] = {}
+        for c, t, raw in r.messages():
+            if c.topic not in conns:
+                conns[c.topic] = w.add_topic(c.topic, c.msgtype)
+            w.write_raw(conns[c.topic], t, raw)
+        topic_of = {c.id: c.topic for c in w._w.connections}
+    f = next(dst.glob("*.mcap"))
+    data = bytearray(f.read_bytes())
+    a, _ = _chunk_spans(bytes(data))[0]
+    data[a + 9 + 24:a + 9 + 28] = b"\0\0\0\0"
+    clen = struct.unpack_from("<I", data, a + 9 + 28)[0]
+    o, seen = a + 9 + 40 + clen, 0
+    while True:
+        if data[o] == 0x05:
+            seen += 1
+            if seen == k:
+                break
+        o += 9 + struct.unpack_from("<Q", data, o + 1)[0]
+    data[o] = 0x00
+    f.write_bytes(bytes(data))
+    return dst, topic_of[struct.unpack_from("<H", data, o + 9)[0]]
+
+
+def test_a_message_the_reader_skips_is_an_error(tmp_path: Path) -> None:
+    """A Message record whose opcode is damaged is skipped by rosbags' reader without a word (as by any MCAP
+    reader: an unknown record); read to the end, each topic must give the count its index holds, so both
+    readers (rosbags' per-message path, the node suite's; the replay's chunk path) name the damage. Before,
+    ``iter_raw`` returned one message fewer and a replay called itself complete."""
+    from orbiter_ros.adapters.bag import iter_raw
+    from orbiter_ros.errors import InputDataError
+
+    bag, topic = lost_message_copy(ROOT / "bags" / "steady-high-load-a", tmp_path / "lost", 1000)
+    want = _reference(ROOT / "bags" / "steady-high-load-a")
+    n = {t: len(v[0]) for t, v in want.items()}
+    got: dict[str, int] = {}
+    with pytest.raises(InputDataError) as e:
+        for t, _ts, _raw in iter_raw(bag, TOPICS):
+            got[t] = got.get(t, 0) + 1
+    assert f"{topic} ended after {n[topic] - 1} of the {n[topic]} messages" in str(e.value), str(e.value)
+    assert "damaged" in str(e.value) and "orbiter recover" in str(e.value)
+    assert got[topic] == n[topic] - 1 and all(got[t] == n[t] for t in TOPICS if t != topic)  # all the others read
+    with pytest.raises(InputDataError) as e2:
+        list(iter_samples(bag, TOPICS))
+    assert "orbiter recover" in str(e2.value) or topic in str(e2.value), str(e2.value)

@@ -194,6 +194,24 @@ def test_dynamics_killed_and_restarted_mid_replay(tmp_path: Path) -> None:
         suite.stop()
 
 
+def test_a_damaged_bag_ends_the_replay_with_its_samples_recorded(tmp_path: Path) -> None:
+    """A bag one of whose Message records lost its opcode (no chunk CRC to catch it; rosbags' reader skips such a
+    record without a word): the replayer plays what it can read, drains the suite, records it, and then fails
+    naming the damage, the topic and the count, instead of calling a short replay complete and lossless."""
+    from rosutil import read_topics
+    from test_bag_read import lost_message_copy
+
+    bag, topic = lost_message_copy(_suite_bag(), tmp_path / "lost", 1001)
+    with pytest.raises(OrbiterError) as e:
+        run_replay(bag, tmp_path / "out", domain_id=_next_domain(), extra_replay_params={"stall_timeout_s": 20.0})
+    msg = str(e.value)
+    assert "bag_replay failed (exit 2)" in msg and "damaged" in msg and "orbiter recover" in msg, msg
+    assert f"{topic} ended after 2160 of the 2161 messages" in msg, msg
+    state = read_topics(tmp_path / "out" / "results")[outputs.STATE_TOPIC]
+    # every sample but the damaged one and the last (its group is not published after the error)
+    assert len(state) == 2159, len(state)
+
+
 def test_live_stream_that_outruns_the_suite_is_reported(tmp_path: Path) -> None:
     """A paced replay without flow control into tiny queues: drops are counted, not absorbed."""
     dom = _next_domain()

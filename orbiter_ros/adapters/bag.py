@@ -397,8 +397,8 @@ class BagSummary:
 
 DAMAGE_WORDS = ("truncated record", "truncated chunk", "record length", "data corruption", "checksum mismatch",
                 "size mismatch", "exceeds limit", "unpack requires", "record boundary", "unexpected record",
-                "invalid mcap footer", "invalid mcap summary offset", "database disk image is malformed",
-                "file is not a database")
+                "invalid mcap footer", "invalid mcap summary offset", "can't decode",
+                "database disk image is malformed", "file is not a database")
 """Words (lower case) of the readers' errors on a file whose bytes were lost, inserted or changed (rosbags, zstd,
 sqlite, this module's chunk scan); a ``MemoryError`` is one too (a record's length read from the wrong bytes)."""
 
@@ -623,19 +623,33 @@ def iter_raw(path: str | Path, topics: Sequence[str]) -> Iterator[tuple[str, int
 
 
 def _raw_messages(r: Any, p: Path, topics: Sequence[str]) -> Iterator[tuple[str, int, bytes]]:
-    """:func:`iter_raw` over an open reader (``rosbags``' per-message iteration)."""
+    """:func:`iter_raw` over an open reader (``rosbags``' per-message iteration).
+
+    Read to its end, each topic must have given as many messages as the bag's index counts: ``rosbags`` ends a
+    chunk silently at a damaged record whose opcode is not a Message's (it skips by the record's length, past
+    the chunk's end), and a replay would then stop early and call itself complete."""
     conns = [c for c in r.connections if c.topic in topics]
     it = r.messages(connections=conns) if conns else iter(())
+    seen: dict[str, int] = {}
     while True:
         try:
             con, t, raw = next(it)
         except StopIteration:
-            return
+            break
         except InputDataError:
             raise
         except Exception as e:
             raise _bag_error(p, e) from None
+        seen[con.topic] = seen.get(con.topic, 0) + 1
         yield con.topic, t, raw
+    counted = {c.topic: 0 for c in conns}
+    for c in conns:
+        counted[c.topic] += int(getattr(c, "msgcount", 0) or 0)
+    short = [(tp, seen.get(tp, 0), n) for tp, n in counted.items() if seen.get(tp, 0) < n]
+    if short:
+        tp, got, n = short[0]
+        raise _bag_error(p, ValueError(f"truncated record: {tp} ended after {got} of the {n} messages its index "
+                                       "counts"))
 
 
 def _rows(a: NDArray[np.uint8], start: NDArray[np.int64], k: int) -> NDArray[np.uint8]:
@@ -933,10 +947,16 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
     fast = _mcap_chunks_in_order(r, topics)
     if fast is not None:  # indexed MCAP: whole chunks, payloads gathered with numpy
         chunks, cid, mcap = fast
+        seen = dict.fromkeys(topics, 0)
         for blocks in _mcap_blocks(mcap.bio, p, chunks, cid, first_samples * len(topics)):
             for topic, b in blocks.items():
                 pend[topic].append(b)
+                seen[topic] += len(b)
             yield from emit(final=False)
+        for t in topics:  # a chunk the damaged index left out (as _raw_messages checks)
+            if seen[t] < summ.topics[t].count:
+                raise _bag_error(p, ValueError(f"truncated record: {t} ended after {seen[t]} of the "
+                                               f"{summ.topics[t].count} messages its index counts"))
     else:
         n_since = 0
         raws: dict[str, list[bytes]] = {t: [] for t in topics}

@@ -41,7 +41,7 @@ from sensor_msgs.msg import JointState
 
 from orbiter_ros import contract, outputs
 from orbiter_ros.adapters.bag import header_stamp_ns
-from orbiter_ros.errors import OrbiterError
+from orbiter_ros.errors import InputDataError, OrbiterError
 from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start
 from orbiter_ros.nodes._codec import (
     CONTACT,
@@ -304,20 +304,24 @@ class BagReplay(Node):
                 executor.spin_once(timeout_sec=0.0)  # this keeps timers going otherwise (a call costs ~20-100 us)
 
         last = -1
-        for topic, _log_ns, raw in iter_raw(self.bag, topics):
-            ns = header_stamp_ns(raw)
-            if cur_ns is not None and ns != cur_ns:
-                if t0_bag is None:
-                    t0_bag = cur_ns
-                self._inflight.append(cur_ns)
-                last = cur_ns
-                flush(cur_ns)
-                group = []
-                if self.max_samples and n_pub >= self.max_samples:
-                    stop = True
-                    break
-            cur_ns = ns
-            group.append((topic, raw))
+        read_error: InputDataError | None = None
+        try:
+            for topic, _log_ns, raw in iter_raw(self.bag, topics):
+                ns = header_stamp_ns(raw)
+                if cur_ns is not None and ns != cur_ns:
+                    if t0_bag is None:
+                        t0_bag = cur_ns
+                    self._inflight.append(cur_ns)
+                    last = cur_ns
+                    flush(cur_ns)
+                    group = []
+                    if self.max_samples and n_pub >= self.max_samples:
+                        stop = True
+                        break
+                cur_ns = ns
+                group.append((topic, raw))
+        except InputDataError as e:  # a damaged bag: the samples published are drained and recorded, then the error
+            read_error, stop = e, True
         if not stop and cur_ns is not None and group:
             if t0_bag is None:
                 t0_bag = cur_ns
@@ -352,6 +356,8 @@ class BagReplay(Node):
         if self.recorder:
             self.recorder.close()
             self.recorder = None
+        if read_error is not None:
+            raise read_error
         return summary
 
     def _end_of_stream(self, executor: Any) -> int | None:
