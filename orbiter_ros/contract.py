@@ -47,6 +47,16 @@ CLOCK_TOPIC = "/clock"
 PLENUM_PRESSURE_CHANNELS = ("backchamber", "suction", "discharge")
 CRANK_CHANNEL = "crank"
 
+PRESSURE_MAX_PA = 2.0e7
+"""Largest plausible absolute pressure (Pa): above it a sample is rejected as absurd (200 bar)."""
+PRESSURE_MIN_PA = 5.0e3
+"""Smallest plausible absolute pressure (Pa): below it a sample is rejected (0.05 bar: no refrigerant or air
+compressor runs near vacuum; R134a's saturation pressure at -40 °C is 51 kPa). What it catches: a channel recorded
+in bar, kPa, psi or MPa, read as Pa (e.g. 10-34 "Pa" for 10-34 bar), which would give a model with almost no gas
+load."""
+UNIT_HINT = "in bar, kPa, psi or MPa rather than Pa? the rig contract's pressures are Pa absolute"
+"""What a pressure out of the plausible range most likely means."""
+
 
 @dataclass(frozen=True)
 class TopicSpec:

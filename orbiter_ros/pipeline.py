@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from orbiter_ros.contract import PRESSURE_MAX_PA, PRESSURE_MIN_PA, UNIT_HINT
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.reconstruct import CausalReconstruction
@@ -37,22 +38,21 @@ from orbiter_ros.records import (
     StateChunk,
 )
 
-PRESSURE_MAX_PA = 2.0e7
-"""Largest plausible absolute pressure (Pa): above it a sample is rejected as absurd (200 bar)."""
-
 
 def _stamp(ns: int) -> str:
     return f"stamp {ns * 1e-9:.6f} s"
 
 
 def check_pressures(stamp_ns: np.ndarray, names: Sequence[str], p_pa: np.ndarray, topic: str) -> None:
-    """Raise InputDataError at the first non-finite, non-positive or absurd pressure (channel and sample)."""
-    bad = ~np.isfinite(p_pa) | (p_pa <= 0) | (p_pa > PRESSURE_MAX_PA)
+    """Raise InputDataError at the first non-finite, non-positive or implausible pressure (channel and sample):
+    outside [:data:`PRESSURE_MIN_PA`, :data:`PRESSURE_MAX_PA`]."""
+    bad = ~np.isfinite(p_pa) | (p_pa < PRESSURE_MIN_PA) | (p_pa > PRESSURE_MAX_PA)
     if bad.any():
         i, j = (int(v) for v in np.argwhere(bad)[0])
         v = p_pa[i, j]
-        why = "not finite" if not math.isfinite(v) else ("not positive (absolute pressure)" if v <= 0
-                                                         else f"above {PRESSURE_MAX_PA:g} Pa")
+        why = ("not finite" if not math.isfinite(v) else "not positive (absolute pressure)" if v <= 0
+               else f"below {PRESSURE_MIN_PA:g} Pa ({UNIT_HINT})" if v < PRESSURE_MIN_PA
+               else f"above {PRESSURE_MAX_PA:g} Pa ({UNIT_HINT})")
         raise InputDataError(f"{topic}: channel {names[j]!r}, {_stamp(int(stamp_ns[i]))}: pressure {float(v)!r} Pa "
                              f"is {why}")
 

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from orbiter_ros.contract import CRANK_TOPIC, JOINT_STATE
+from orbiter_ros.contract import CRANK_TOPIC, JOINT_STATE, PRESSURE_MAX_PA, PRESSURE_MIN_PA, UNIT_HINT
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.paths import check_folder
 from orbiter_ros.records import RigChunk
@@ -1047,8 +1047,6 @@ class RigBagStream:
         warm_up()
 
     def __iter__(self) -> Iterator[RigChunk]:
-        from orbiter_ros.pipeline import PRESSURE_MAX_PA
-
         r, self._reader = self._reader, None  # the reader opened for the summary serves the first pass
         if r is None:
             r = _open_reader(self.path)
@@ -1079,7 +1077,12 @@ class RigBagStream:
             i, j = np.argwhere(~(pr <= pressure_max_pa))[0]
             raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
                                  f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} is above "
-                                 f"{pressure_max_pa:g} Pa (absurd for a compressor; a unit or scaling error?)")
+                                 f"{pressure_max_pa:g} Pa (absurd for a compressor; {UNIT_HINT})")
+        if self.validate and pr.size and not (pr >= PRESSURE_MIN_PA).all():
+            i, j = np.argwhere(~(pr >= PRESSURE_MIN_PA))[0]
+            raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
+                                 f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} is below "
+                                 f"{PRESSURE_MIN_PA:g} Pa (no compressor runs near vacuum; {UNIT_HINT})")
         if c.velocity[CRANK_TOPIC].shape[1] < 1:
             raise InputDataError(f"{self.path}: {CRANK_TOPIC}: no velocity (shaft speed, rad/s) in the crank "
                                  "messages")

@@ -63,6 +63,8 @@ class TopicStats:
     first_crank_range: str = ""
     absurd: int = 0
     first_absurd: str = ""
+    low: int = 0
+    first_low: str = ""
     negative_speed: int = 0
     first_negative_speed: str = ""
     notes: list[str] = field(default_factory=list)
@@ -117,14 +119,18 @@ def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
                     s.first_nonpositive = (f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = "
                                            f"{b.position[i, j]:g} Pa")
         if b.topic in (contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC) and b.position.size:
-            from orbiter_ros.pipeline import PRESSURE_MAX_PA
-
-            hi = np.isfinite(b.position) & (b.position > PRESSURE_MAX_PA)
+            hi = np.isfinite(b.position) & (b.position > contract.PRESSURE_MAX_PA)
             if hi.any():
                 s.absurd += int(hi.any(axis=1).sum())
                 if not s.first_absurd:
                     i, j = np.argwhere(hi)[0]
                     s.first_absurd = f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = {b.position[i, j]:g} Pa"
+            lo = np.isfinite(b.position) & (b.position > 0) & (b.position < contract.PRESSURE_MIN_PA)
+            if lo.any():
+                s.low += int(lo.any(axis=1).sum())
+                if not s.first_low:
+                    i, j = np.argwhere(lo)[0]
+                    s.first_low = f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = {b.position[i, j]:g} Pa"
         if b.topic == contract.CRANK_TOPIC and b.velocity.size:
             neg = b.velocity[:, 0] < 0
             if neg.any():
@@ -226,10 +232,11 @@ def check_bag(bag: str | Path, design: Any) -> dict[str, Any]:
         if s.crank_range:
             viol.append(f"{t}: {s.crank_range} crank angle(s) outside [0, 2 pi); first at {s.first_crank_range}")
         if s.absurd:
-            from orbiter_ros.pipeline import PRESSURE_MAX_PA
-
-            viol.append(f"{t}: {s.absurd} sample(s) with pressure above {PRESSURE_MAX_PA:g} Pa; first at "
-                        f"{s.first_absurd}")
+            viol.append(f"{t}: {s.absurd} sample(s) with pressure above {contract.PRESSURE_MAX_PA:g} Pa; first at "
+                        f"{s.first_absurd} ({contract.UNIT_HINT})")
+        if s.low:
+            viol.append(f"{t}: {s.low} sample(s) with pressure below {contract.PRESSURE_MIN_PA:g} Pa; first at "
+                        f"{s.first_low} ({contract.UNIT_HINT})")
         if s.negative_speed:
             viol.append(f"{t}: {s.negative_speed} sample(s) with negative shaft speed velocity[0] (reverse rotation); "
                         f"first at {s.first_negative_speed}")

@@ -175,6 +175,12 @@ def _set_pressure(value: float, ch: int = 1) -> Callable[[RigData], RigData]:
     return m
 
 
+def _backchamber_in_bar(d: RigData) -> RigData:
+    """The backchamber transducer's channel recorded in bar (~21 "Pa"), the others in Pa."""
+    d.pressures_pa[:, list(d.pressure_names).index("backchamber")] *= 1e-5
+    return d
+
+
 def _nan_probe(d: RigData) -> RigData:
     d.probes_m[BAD, 1] = float("nan")
     return d
@@ -256,6 +262,10 @@ BAG_CASES: list[BagCase] = [
             (P, "'t2'", f"sample {BAD}"), (P, "'t2'", f"sample {BAD}")),
     BagCase("absurd-pressure", _bag(_set_pressure(5.0e9)), "error", "error",
             (P, "'t2'", f"sample {BAD}"), (P, "'t2'", f"sample {BAD}")),
+    BagCase("pressure-channel-in-bar", _bag(_backchamber_in_bar), "error", "error",
+            (P, "'backchamber'", "below 5000 Pa", "in bar", "sample 0"),
+            (P, "below 5000 Pa", "'backchamber'", "sample 0", "in bar"),
+            "a transducer channel configured in bar: a model with almost no backchamber force"),
     BagCase("nan-probe", _bag(_nan_probe), "error", "error", ("/rig/probes", "'p2'", f"sample {BAD}"),
             ("/rig/probes", "'p2'", f"sample {BAD}")),
     BagCase("repeated-stamp", _bag(_repeat_stamp), "error", "error", ("repeated", f"sample {BAD}"),
