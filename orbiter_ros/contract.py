@@ -56,6 +56,9 @@ in bar, kPa, psi or MPa, read as Pa (e.g. 10-34 "Pa" for 10-34 bar), which would
 load."""
 UNIT_HINT = "in bar, kPa, psi or MPa rather than Pa? the rig contract's pressures are Pa absolute"
 """What a pressure out of the plausible range most likely means."""
+PROBE_MAX_M = 1.0e-3
+"""Largest plausible probe reading (m): the orbiter's axial travel is bounded by clearances of tens of µm. Above
+it: readings in mm or µm read as m (14 µm as 0.014 or 14 "m"), or a probe not zeroed at the seated reference."""
 
 
 @dataclass(frozen=True)

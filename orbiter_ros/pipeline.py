@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from orbiter_ros.contract import PRESSURE_MAX_PA, PRESSURE_MIN_PA, UNIT_HINT
+from orbiter_ros.contract import PRESSURE_MAX_PA, PRESSURE_MIN_PA, PROBE_MAX_M, UNIT_HINT
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.reconstruct import CausalReconstruction
@@ -173,6 +173,58 @@ class DynamicsJob:
     notes: list[str]
 
 
+class SpeedUnitCheck:
+    """The shaft speed's unit, checked against the crank angle's own advance (``/rig/crank``: ``position[0]``
+    rad, ``velocity[0]`` rad/s).
+
+    For each sample after the first, the ratio of the angle's advance (wrapped to (−π, π]) to the speed's
+    trapezoidal advance over the interval; the median of the first :attr:`SAMPLES` ratios where the angle
+    advances :attr:`MIN_ADVANCE_RAD` to 170° per sample (≥ 15 Hz at 1080 Hz: slow start-up samples, a lagging
+    speed filter and encoder quantisation would bias it) must lie in :attr:`LIMITS`. A speed in Hz gives 2π, in
+    rpm 2π/60, in deg/s π/180: every output of the model would be wrong (the orbiting inertia ``m r_o Ω²``, the
+    hub reaction, the step count) without a word, or with a "crank-angle jump" note at every sample. Streaming:
+    the ratios carry over chunks; decided once.
+    """
+
+    SAMPLES = 32
+    MIN_ADVANCE_RAD = math.radians(5.0)
+    LIMITS = (0.5, 2.0)
+    UNITS = ((2.0 * math.pi, "in Hz (rev/s)"), (2.0 * math.pi / 60.0, "in rpm"), (math.pi / 180.0, "in deg/s"))
+
+    def __init__(self) -> None:
+        self._ratios: list[float] = []
+        self.error: str | None = None
+        """Set once the speed is found out of step with the angle: the reason (names the field and sample)."""
+        self.decided = False
+
+    def update(self, stamp_ns: np.ndarray, th: np.ndarray, th_prev: np.ndarray, om: np.ndarray, om_prev: np.ndarray,
+               dt_s: np.ndarray, valid: np.ndarray) -> str | None:
+        """Feed samples (each with the one before it: ``th_prev``, ``om_prev``, ``dt_s``; ``valid``: it has one and
+        no gap is between them); returns :attr:`error` (None while it is not known to be wrong)."""
+        if self.decided:
+            return self.error
+        a = th - th_prev
+        a = a - 2.0 * np.pi * np.floor((a + np.pi) / (2.0 * np.pi))
+        pr = 0.5 * (om + om_prev) * dt_s
+        ok = valid & (a >= self.MIN_ADVANCE_RAD) & (a <= math.radians(170.0)) & (pr > 0)
+        idx = np.flatnonzero(ok)[: self.SAMPLES - len(self._ratios)]
+        self._ratios.extend((a[idx] / pr[idx]).tolist())
+        if len(self._ratios) < self.SAMPLES:
+            return None
+        self.decided = True
+        m = float(np.median(self._ratios))
+        if self.LIMITS[0] <= m <= self.LIMITS[1]:
+            return None
+        i = int(idx[-1])
+        guess = next((u for f, u in self.UNITS if abs(m / f - 1.0) < 0.15), None)
+        why = (f"the speed is {guess} rather than rad/s?" if guess else
+               "a scaling error, or speed and angle from different sources?")
+        self.error = (f"/rig/crank: {_stamp(int(stamp_ns[i]))}: the shaft speed velocity[0] = {float(om[i]):g} rad/s "
+                      f"does not match the crank angle position[0], which advances {m:.4g} times as fast (median of "
+                      f"{self.SAMPLES} samples): {why} The rig contract's shaft speed is rad/s")
+        return self.error
+
+
 class DynamicsStage:
     """The constrained Newmark solver in lock-step with the crank samples (paper §2.4, §3).
 
@@ -201,10 +253,12 @@ class DynamicsStage:
         self._started = False
         self._last_ns = -1
         self._last_crank = (0.0, 0.0)
+        self.speed_unit = SpeedUnitCheck()
 
     def reset(self) -> None:
         self._started = False
         self._last_ns = -1
+        self.speed_unit = SpeedUnitCheck()
 
     def warm_up(self) -> None:
         """Advance over two dummy samples and reset: the compiled solver loads now, not at sample 1."""
@@ -281,12 +335,17 @@ class DynamicsStage:
 
     def _note_crank(self, st: np.ndarray, th: np.ndarray, om: np.ndarray, dt_s: np.ndarray,
                     has_prev: np.ndarray) -> None:
-        """Notes (carry on) for crank-angle jumps and a stopped shaft (speed 0 rad/s) in a chunk."""
+        """Notes (carry on) for crank-angle jumps and a stopped shaft (speed 0 rad/s) in a chunk; InputDataError
+        for a shaft speed out of step with the angle (:class:`SpeedUnitCheck`)."""
         th_p = np.concatenate([[self._last_crank[0]], th[:-1]])
         om_p = np.concatenate([[self._last_crank[1]], om[:-1]])
+        near = has_prev & (dt_s <= self.GAP_SAMPLES * self.period_s)
+        err = self.speed_unit.update(st, th, th_p, om, om_p, dt_s, near)
+        if err is not None:
+            raise InputDataError(err)
         r = th - (th_p + 0.5 * (om + om_p) * dt_s)
         r = r - 2.0 * np.pi * np.floor((r + np.pi) / (2.0 * np.pi))
-        jump = has_prev & (dt_s <= self.GAP_SAMPLES * self.period_s) & (np.abs(r) > self.CRANK_JUMP_RAD)
+        jump = near & (np.abs(r) > self.CRANK_JUMP_RAD)
         stop = (om == 0.0) & ((om_p != 0.0) | ~has_prev)
         for i in (int(k) for k in np.flatnonzero(jump | stop)):
             if jump[i]:
@@ -324,11 +383,20 @@ class MonitorStage:
         return len(self.probe_names) >= 3
 
     def check_probes(self, stamp_ns: np.ndarray, probes_m: np.ndarray | None) -> None:
-        """Raise InputDataError naming the first non-finite probe reading (changes nothing)."""
-        if self.has_probes and probes_m is not None and not np.isfinite(probes_m).all():
+        """Raise InputDataError naming the first non-finite or implausible (|value| > :data:`PROBE_MAX_M`) probe
+        reading (changes nothing)."""
+        if not self.has_probes or probes_m is None:
+            return
+        if not np.isfinite(probes_m).all():
             i, j = (int(v) for v in np.argwhere(~np.isfinite(probes_m))[0])
             raise InputDataError(f"/rig/probes: channel {self.probe_names[j]!r}, {_stamp(int(stamp_ns[i]))}: "
                                  "value not finite")
+        if (np.abs(probes_m) > PROBE_MAX_M).any():
+            i, j = (int(v) for v in np.argwhere(np.abs(probes_m) > PROBE_MAX_M)[0])
+            raise InputDataError(f"/rig/probes: channel {self.probe_names[j]!r}, {_stamp(int(stamp_ns[i]))}: "
+                                 f"{float(probes_m[i, j]):g} m is more than {PROBE_MAX_M * 1e3:g} mm of axial "
+                                 "travel: in mm or um rather than m, or the probe not zeroed at the seated reference? "
+                                 "The rig contract's probe readings are m")
 
     def process(self, state: StateChunk, probes_m: np.ndarray | None = None) -> MonitorChunk:
         mag, ang = tilt(state.q)

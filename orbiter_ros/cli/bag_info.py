@@ -65,6 +65,8 @@ class TopicStats:
     first_absurd: str = ""
     low: int = 0
     first_low: str = ""
+    far: int = 0  # /rig/probes: readings beyond contract.PROBE_MAX_M
+    first_far: str = ""
     negative_speed: int = 0
     first_negative_speed: str = ""
     notes: list[str] = field(default_factory=list)
@@ -76,6 +78,7 @@ class TopicStats:
     speed_max: float = -math.inf
     speed_last: float | None = None
     speeds: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (stamps, speeds) of /rig/crank
+    speed_unit: Any = None  # /rig/crank: orbiter_ros.pipeline.SpeedUnitCheck
 
 
 def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
@@ -131,6 +134,13 @@ def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
                 if not s.first_low:
                     i, j = np.argwhere(lo)[0]
                     s.first_low = f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = {b.position[i, j]:g} Pa"
+        if b.topic == contract.PROBES_TOPIC and b.position.size:
+            far = np.isfinite(b.position) & (np.abs(b.position) > contract.PROBE_MAX_M)
+            if far.any():
+                s.far += int(far.any(axis=1).sum())
+                if not s.first_far:
+                    i, j = np.argwhere(far)[0]
+                    s.first_far = f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = {b.position[i, j]:g} m"
         if b.topic == contract.CRANK_TOPIC and b.velocity.size:
             neg = b.velocity[:, 0] < 0
             if neg.any():
@@ -190,6 +200,11 @@ def _crank_notes(s: TopicStats, index0: int, st: np.ndarray, th: np.ndarray, om:
     r = th - (th_p + 0.5 * (om + om_p) * dt)
     r = r - 2 * np.pi * np.floor((r + np.pi) / (2 * np.pi))
     gap = has & (dt > DynamicsStage.GAP_SAMPLES * period)
+    if s.speed_unit is None:
+        from orbiter_ros.pipeline import SpeedUnitCheck
+
+        s.speed_unit = SpeedUnitCheck()
+    s.speed_unit.update(st, th, th_p, om, om_p, dt, has & ~gap)
     jump = has & ~gap & (dt > 0) & (np.abs(r) > DynamicsStage.CRANK_JUMP_RAD)
     stop = (om == 0) & (~has | (om_p != 0))
     for i in (int(k) for k in np.flatnonzero(gap | jump | stop)):
@@ -237,6 +252,12 @@ def check_bag(bag: str | Path, design: Any) -> dict[str, Any]:
         if s.low:
             viol.append(f"{t}: {s.low} sample(s) with pressure below {contract.PRESSURE_MIN_PA:g} Pa; first at "
                         f"{s.first_low} ({contract.UNIT_HINT})")
+        if s.far:
+            viol.append(f"{t}: {s.far} sample(s) with a reading beyond {contract.PROBE_MAX_M * 1e3:g} mm of axial "
+                        f"travel; first at {s.first_far} (in mm or um rather than m, or not zeroed at the seated "
+                        "reference?)")
+        if s.speed_unit is not None and s.speed_unit.error:
+            viol.append(s.speed_unit.error)
         if s.negative_speed:
             viol.append(f"{t}: {s.negative_speed} sample(s) with negative shaft speed velocity[0] (reverse rotation); "
                         f"first at {s.first_negative_speed}")

@@ -181,6 +181,20 @@ def _backchamber_in_bar(d: RigData) -> RigData:
     return d
 
 
+def _speed_unit(factor: float) -> Callable[[RigData], RigData]:
+    """The shaft speed recorded in another unit: ``factor`` times its value in rad/s."""
+    def m(d: RigData) -> RigData:
+        d.omega_rad_s = d.omega_rad_s * factor
+        return d
+    return m
+
+
+def _probes_in_mm(d: RigData) -> RigData:
+    """The probe readings in mm (14 um as 0.014)."""
+    d.probes_m = d.probes_m * 1e3
+    return d
+
+
 def _nan_probe(d: RigData) -> RigData:
     d.probes_m[BAD, 1] = float("nan")
     return d
@@ -266,6 +280,15 @@ BAG_CASES: list[BagCase] = [
             (P, "'backchamber'", "below 5000 Pa", "in bar", "sample 0"),
             (P, "below 5000 Pa", "'backchamber'", "sample 0", "in bar"),
             "a transducer channel configured in bar: a model with almost no backchamber force"),
+    BagCase("shaft-speed-in-hz", _bag(_speed_unit(1 / (2 * math.pi))), "error", "error",
+            (C, "velocity[0] = 60 rad/s", "in Hz", "6.283 times"), (C, "velocity[0] = 60 rad/s", "in Hz"),
+            "the model's orbiting inertia 40x too small, without a word"),
+    BagCase("shaft-speed-in-rpm", _bag(_speed_unit(60 / (2 * math.pi))), "error", "error",
+            (C, "velocity[0] = 3600 rad/s", "in rpm"), (C, "velocity[0] = 3600 rad/s", "in rpm"),
+            "a crank-angle jump note at every sample, and a model seated on its thrust surface"),
+    BagCase("probes-in-mm", _bag(_probes_in_mm), "error", "error",
+            ("/rig/probes", "in mm or um rather than m", "more than 1 mm"),
+            ("/rig/probes", "beyond 1 mm", "sample 0", "in mm or um rather than m")),
     BagCase("nan-probe", _bag(_nan_probe), "error", "error", ("/rig/probes", "'p2'", f"sample {BAD}"),
             ("/rig/probes", "'p2'", f"sample {BAD}")),
     BagCase("repeated-stamp", _bag(_repeat_stamp), "error", "error", ("repeated", f"sample {BAD}"),
