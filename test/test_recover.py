@@ -201,7 +201,7 @@ def test_a_damaged_record_in_a_chunk_stops_the_recovery(tmp_path: Path, capsys: 
     clen = struct.unpack_from("<I", data, c2 + 9 + 28)[0]
     rec0 = c2 + 9 + 40 + clen  # the chunk's first record
     o, k = rec0, 0
-    while k < 100:  # its 100th Message record
+    while k < 100:  # past its first 100 Message records, to the next one
         if data[o] == 0x05:
             k += 1
         o += 9 + struct.unpack_from("<Q", data, o + 1)[0]
@@ -216,15 +216,17 @@ def test_a_damaged_record_in_a_chunk_stops_the_recovery(tmp_path: Path, capsys: 
         assert "damaged" in err and "orbiter recover" in err and "Traceback" not in err, err
     rep, line, got = _recovered(tmp_path, capsys, f, "rec")
     assert "DamagedChunkError" in str(rep["stopped"]) and f"chunk at byte {c2}" in str(rep["stopped"]), rep
-    assert "was complete" not in line and "damaged" in line, line
+    assert rep["damaged_chunk_at"] == c2 and rep["damaged_chunk_kept"] == 100, rep  # the 101st was damaged
+    assert "was complete" not in line and f"the chunk at byte {c2} is damaged" in line, line
+    assert "its 100 message(s) before the damage are read" in line, line
     n = _prefix_of(got, original)
     assert n == rep["messages"]
-    # the first chunk and the second's first 99 messages, less the sample the damage cut (whole samples only)
+    # the first chunk and the second's first 100 messages, less the sample the damage cut (whole samples only)
     (tmp_path / "head").mkdir()
     (tmp_path / "head" / "x.mcap").write_bytes(bytes(data[:c2]))
     head, _, _ = _recovered(tmp_path, capsys, tmp_path / "head" / "x.mcap", "rec-head")
     rigs = len([t for t in original if t.startswith("/rig/")])
-    assert head["messages"] + 99 - rigs < n <= head["messages"] + 99 and n % rigs == 0, (n, head["messages"])
+    assert head["messages"] + 100 - rigs < n <= head["messages"] + 100 and n % rigs == 0, (n, head["messages"])
 
 
 def test_a_chunk_failing_its_crc_stops_the_recovery(tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -249,6 +251,8 @@ def test_a_chunk_failing_its_crc_stops_the_recovery(tmp_path: Path, capsys: pyte
     rep, line, got = _recovered(tmp_path, capsys, f, "rec")
     assert "CRCValidationError" in line
     assert "CRCValidationError" in str(rep["stopped"]) and rep["bytes_read"] == ch[1], rep
+    assert rep["damaged_chunk_at"] == ch[1] and rep["damaged_chunk_kept"] == 0, rep
+    assert "none of its messages is read" in line, line
     n = _prefix_of(got, original)
     assert 0 < n < sum(len(v) for v in original.values())
     # the first chunk's messages, less an incomplete last sample: read back from the first chunk alone

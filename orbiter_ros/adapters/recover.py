@@ -36,6 +36,8 @@ class Recovered:
     bytes_total: int = 0
     stopped: str | None = None  # why the rest could not be read (None: the file was read to its end)
     dropped: int = 0  # rig messages of the last sample(s) whose other rig topics the cut took
+    damaged_chunk_at: int | None = None  # the byte of the chunk where it stopped, when the damage is inside one
+    damaged_chunk_kept: int = 0  # that chunk's messages read before the damage (copied, less ``dropped``)
 
     @property
     def messages(self) -> int:
@@ -44,9 +46,17 @@ class Recovered:
     def line(self) -> str:
         """One line for the terminal."""
         span = (self.end_ns - self.start_ns) * 1e-9 if self.messages else 0.0
-        rest = (f"the rest ({self.bytes_total - self.bytes_read} of {self.bytes_total} bytes, from byte "
-                f"{self.bytes_read}) is cut short or damaged ({self.stopped})" if self.stopped else
-                "the file was complete")
+        if self.stopped and self.damaged_chunk_at is not None:
+            kept = (f"its {self.damaged_chunk_kept} message(s) before the damage are read" if
+                    self.damaged_chunk_kept else "none of its messages is read")
+            rest = (f"the chunk at byte {self.damaged_chunk_at} is damaged ({self.stopped}): {kept}, nothing after "
+                    f"{'them' if self.damaged_chunk_kept else 'it'} ({self.bytes_total - self.damaged_chunk_at} of "
+                    f"{self.bytes_total} bytes from that chunk on)")
+        elif self.stopped:
+            rest = (f"the rest ({self.bytes_total - self.bytes_read} of {self.bytes_total} bytes, from byte "
+                    f"{self.bytes_read}) is cut short or damaged ({self.stopped})")
+        else:
+            rest = "the file was complete"
         drop = (f"; {self.dropped} message(s) of the last sample(s), which the cut left without all their rig "
                 "topics, left out" if self.dropped else "")
         return (f"recovered {self.messages} messages on {len(self.topics)} topic(s), {span:.3f} s of recording, "
@@ -161,12 +171,19 @@ def _chunk_records(chunk: Any, at: int) -> Iterator[Any]:
 def _records(fh: Any, out: Recovered) -> Iterator[Any]:
     """The records of the MCAP file ``fh`` in file order, each chunk's broken up (:func:`_chunk_records`); sets
     ``out.bytes_read`` to the end of the last whole top-level record (at a damaged chunk: its start)."""
-    from mcap.records import Chunk
+    from mcap.records import Chunk, Message
     from mcap.stream_reader import StreamReader
 
     for rec in StreamReader(fh, skip_magic=False, emit_chunks=True, validate_crcs=True).records:
         if isinstance(rec, Chunk):
-            yield from _chunk_records(rec, out.bytes_read)
+            kept = 0
+            try:
+                for r in _chunk_records(rec, out.bytes_read):
+                    kept += isinstance(r, Message)
+                    yield r
+            except Exception:  # its CRC, its zstd bytes, its records' framing: said by the caller
+                out.damaged_chunk_at, out.damaged_chunk_kept = out.bytes_read, kept
+                raise
         else:
             yield rec
         out.bytes_read = fh.tell()

@@ -50,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"source": str(r.source), "bag": str(r.bag), "messages": r.messages, "topics": r.topics,
                           "start_ns": r.start_ns, "end_ns": r.end_ns, "bytes_read": r.bytes_read,
-                          "bytes_total": r.bytes_total, "stopped": r.stopped, "dropped": r.dropped}))
+                          "bytes_total": r.bytes_total, "stopped": r.stopped, "dropped": r.dropped,
+                          "damaged_chunk_at": r.damaged_chunk_at, "damaged_chunk_kept": r.damaged_chunk_kept}))
     else:
         print(r.line())
         for t, n in sorted(r.topics.items()):
