@@ -65,3 +65,21 @@ def assert_close(a: object, b: object, where: str, rtol: float = 1e-12) -> None:
         assert abs(a - b) <= rtol * max(abs(a), abs(b)), (where, a, b)
     else:
         assert a == b, (where, a, b)
+
+
+def copy_bag(src: Path, dst: Path, *, compress: bool = True) -> tuple[Path, dict[int, str]]:
+    """``src``'s messages written again with orbiter's :class:`BagWriter` (MCAP chunks of 1 MiB of records, with
+    their CRC; zstd unless ``compress=False``): the new .mcap file and its channel ids' topics."""
+    from rosbags.highlevel import AnyReader
+
+    from orbiter_ros.adapters.bag import BagWriter
+
+    with AnyReader([src]) as r, BagWriter(dst, compress=compress) as w:
+        conns: dict[str, Any] = {}
+        for c, t, raw in r.messages():
+            if c.topic not in conns:
+                conns[c.topic] = w.add_topic(c.topic, c.msgtype)
+            w.write_raw(conns[c.topic], t, raw)
+        topics = {c.id: c.topic for c in w._w.connections}
+    return next(dst.glob("*.mcap")), topics
+

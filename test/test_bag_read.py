@@ -203,16 +203,9 @@ def lost_message_copy(src: Path, dst: Path, k: int) -> tuple[Path, str]:
     it by its length). Returns the copy's folder and the lost message's topic."""
     import struct
 
-    from rosbags.highlevel import AnyReader
+    from rosutil import copy_bag
 
-    with AnyReader([src]) as r, BagWriter(dst, compress=False) as w:
-        conns: dict[str, object] = {}
-        for c, t, raw in r.messages():
-            if c.topic not in conns:
-                conns[c.topic] = w.add_topic(c.topic, c.msgtype)
-            w.write_raw(conns[c.topic], t, raw)
-        topic_of = {c.id: c.topic for c in w._w.connections}
-    f = next(dst.glob("*.mcap"))
+    f, topic_of = copy_bag(src, dst, compress=False)
     data = bytearray(f.read_bytes())
     a, _ = _chunk_spans(bytes(data))[0]
     data[a + 9 + 24:a + 9 + 28] = b"\0\0\0\0"

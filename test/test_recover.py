@@ -8,7 +8,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from rosutil import stamp
+from rosutil import copy_bag, stamp
 
 from orbiter_ros.cli import main
 from orbiter_ros.cli._common import bundled_bags_dir
@@ -144,21 +144,6 @@ def test_progress_goes_forward_over_both_passes(tmp_path: Path, monkeypatch: pyt
     assert seen[0] <= size < seen[-1] <= 2 * size, (seen, size)
 
 
-def _copy_bag(src: Path, dst: Path, *, compress: bool) -> Path:
-    """``src``'s messages written again with :class:`BagWriter` (chunks of 1 MiB of records, with their CRC)."""
-    from rosbags.highlevel import AnyReader
-
-    from orbiter_ros.adapters.bag import BagWriter
-
-    with AnyReader([src]) as r, BagWriter(dst, compress=compress) as w:
-        conns: dict[str, object] = {}
-        for c, t, raw in r.messages():
-            if c.topic not in conns:
-                conns[c.topic] = w.add_topic(c.topic, c.msgtype)
-            w.write_raw(conns[c.topic], t, raw)
-    return next(dst.glob("*.mcap"))
-
-
 def _chunks(data: bytes | bytearray) -> list[int]:
     """The byte offset of each MCAP Chunk record (the records walked from the magic up to the Footer)."""
     import struct
@@ -192,7 +177,7 @@ def test_a_damaged_record_in_a_chunk_stops_the_recovery(tmp_path: Path, capsys: 
     chunk there silently, and the recovery said "the file was complete" with the rest of that chunk missing."""
     import struct
 
-    f = _copy_bag(bundled_bags_dir() / BAG, tmp_path / "plain", compress=False)
+    f, _ = copy_bag(bundled_bags_dir() / BAG, tmp_path / "plain", compress=False)
     data = bytearray(f.read_bytes())
     ch = _chunks(data)
     assert len(ch) >= 2
@@ -236,7 +221,7 @@ def test_a_chunk_failing_its_crc_stops_the_recovery(tmp_path: Path, capsys: pyte
     recovery did not check CRCs and copied the changed messages."""
     import struct
 
-    f = _copy_bag(bundled_bags_dir() / BAG, tmp_path / "crc", compress=True)
+    f, _ = copy_bag(bundled_bags_dir() / BAG, tmp_path / "crc")
     whole, line, got = _recovered(tmp_path, capsys, f, "whole")
     assert whole["stopped"] is None and got == original  # the copy itself is whole, its CRCs right
     data = bytearray(f.read_bytes())

@@ -114,33 +114,16 @@ def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
                     if j < len(b.names) + b.velocity.shape[1] else f"[{j}]"
                 s.first_nonfinite = f"sample {b.index0 + int(i)}, channel {ch!r}"
         if b.topic in (contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC) and b.position.size:
-            nonpos = np.isfinite(b.position) & (b.position <= 0)
-            if nonpos.any():
-                s.nonpositive += int(nonpos.any(axis=1).sum())
-                if not s.first_nonpositive:
-                    i, j = np.argwhere(nonpos)[0]
-                    s.first_nonpositive = (f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = "
-                                           f"{b.position[i, j]:g} Pa")
-        if b.topic in (contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC) and b.position.size:
-            hi = np.isfinite(b.position) & (b.position > contract.PRESSURE_MAX_PA)
-            if hi.any():
-                s.absurd += int(hi.any(axis=1).sum())
-                if not s.first_absurd:
-                    i, j = np.argwhere(hi)[0]
-                    s.first_absurd = f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = {b.position[i, j]:g} Pa"
-            lo = np.isfinite(b.position) & (b.position > 0) & (b.position < contract.PRESSURE_MIN_PA)
-            if lo.any():
-                s.low += int(lo.any(axis=1).sum())
-                if not s.first_low:
-                    i, j = np.argwhere(lo)[0]
-                    s.first_low = f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = {b.position[i, j]:g} Pa"
+            ok = np.isfinite(b.position)
+            k, first = _flagged(ok & (b.position <= 0), b, "Pa")
+            s.nonpositive, s.first_nonpositive = s.nonpositive + k, s.first_nonpositive or first
+            k, first = _flagged(ok & (b.position > contract.PRESSURE_MAX_PA), b, "Pa")
+            s.absurd, s.first_absurd = s.absurd + k, s.first_absurd or first
+            k, first = _flagged(ok & (b.position > 0) & (b.position < contract.PRESSURE_MIN_PA), b, "Pa")
+            s.low, s.first_low = s.low + k, s.first_low or first
         if b.topic == contract.PROBES_TOPIC and b.position.size:
-            far = np.isfinite(b.position) & (np.abs(b.position) > contract.PROBE_MAX_M)
-            if far.any():
-                s.far += int(far.any(axis=1).sum())
-                if not s.first_far:
-                    i, j = np.argwhere(far)[0]
-                    s.first_far = f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = {b.position[i, j]:g} m"
+            k, first = _flagged(np.isfinite(b.position) & (np.abs(b.position) > contract.PROBE_MAX_M), b, "m")
+            s.far, s.first_far = s.far + k, s.first_far or first
         if b.topic == contract.CRANK_TOPIC and b.velocity.size:
             neg = b.velocity[:, 0] < 0
             if neg.any():
@@ -179,6 +162,16 @@ def scan(bag: Path, topics: Sequence[str]) -> dict[str, TopicStats]:
         if b.topic.startswith("/rig/"):
             s.stamps.append(st.copy())
     return stats
+
+
+def _flagged(mask: np.ndarray, b: Any, unit: str) -> tuple[int, str]:
+    """How many samples of block ``b`` have a value flagged in ``mask`` (its positions' shape), and the first one
+    ("sample k, channel 'x' = v unit"; "" when none)."""
+    if not mask.any():
+        return 0, ""
+    i, j = np.argwhere(mask)[0]
+    first = f"sample {b.index0 + int(i)}, channel {b.names[j]!r} = {b.position[i, j]:g} {unit}"
+    return int(mask.any(axis=1).sum()), first
 
 
 def _crank_notes(s: TopicStats, index0: int, st: np.ndarray, th: np.ndarray, om: np.ndarray) -> None:
