@@ -24,6 +24,8 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from orbiter_ros.model.design import Design
 
 #: DAQ sample rate (Hz): a fixed time rate, 1080 Hz = one sample per 20° of crank at 60 Hz.
@@ -56,6 +58,27 @@ in bar, kPa, psi or MPa, read as Pa (e.g. 10-34 "Pa" for 10-34 bar), which would
 load."""
 UNIT_HINT = "in bar, kPa, psi or MPa rather than Pa? the rig contract's pressures are Pa absolute"
 """What a pressure out of the plausible range most likely means."""
+
+
+def implausible_pressures(p_pa: np.ndarray) -> np.ndarray:
+    """Where absolute pressures (Pa) are not plausible: outside [:data:`PRESSURE_MIN_PA`, :data:`PRESSURE_MAX_PA`],
+    NaN included (:func:`pressure_problem` says why)."""
+    return ~((p_pa >= PRESSURE_MIN_PA) & (p_pa <= PRESSURE_MAX_PA))
+
+
+def pressure_problem(p_pa: float) -> str | None:
+    """Why an absolute pressure (Pa) is not plausible (not finite, not positive, or outside [:data:`PRESSURE_MIN_PA`,
+    :data:`PRESSURE_MAX_PA`], with :data:`UNIT_HINT`), or None: the one rule of the replay, the nodes and the bag
+    reader (``np.isnan`` included: a NaN is "not finite")."""
+    if not math.isfinite(p_pa):
+        return "not finite"
+    if p_pa <= 0:
+        return "not positive (absolute pressure)"
+    if p_pa < PRESSURE_MIN_PA:
+        return f"below {PRESSURE_MIN_PA:g} Pa ({UNIT_HINT})"
+    if p_pa > PRESSURE_MAX_PA:
+        return f"above {PRESSURE_MAX_PA:g} Pa ({UNIT_HINT})"
+    return None
 PROBE_MAX_M = 1.0e-3
 """Largest plausible probe reading (m): the orbiter's axial travel is bounded by clearances of tens of µm. Above
 it: readings in mm or µm read as m (14 µm as 0.014 or 14 "m"), or a probe not zeroed at the seated reference."""

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from orbiter_ros.contract import PRESSURE_MAX_PA, PRESSURE_MIN_PA, PROBE_MAX_M, UNIT_HINT
+from orbiter_ros.contract import PROBE_MAX_M, implausible_pressures, pressure_problem
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.reconstruct import CausalReconstruction
@@ -44,17 +44,14 @@ def _stamp(ns: int) -> str:
 
 
 def check_pressures(stamp_ns: np.ndarray, names: Sequence[str], p_pa: np.ndarray, topic: str) -> None:
-    """Raise InputDataError at the first non-finite, non-positive or implausible pressure (channel and sample):
-    outside [:data:`PRESSURE_MIN_PA`, :data:`PRESSURE_MAX_PA`]."""
-    bad = ~np.isfinite(p_pa) | (p_pa < PRESSURE_MIN_PA) | (p_pa > PRESSURE_MAX_PA)
+    """Raise InputDataError at the first implausible pressure, naming the channel and the sample, with the reason of
+    :func:`~orbiter_ros.contract.pressure_problem` (not finite, not positive, outside 5 kPa to 20 MPa absolute)."""
+    bad = implausible_pressures(p_pa)
     if bad.any():
         i, j = (int(v) for v in np.argwhere(bad)[0])
-        v = p_pa[i, j]
-        why = ("not finite" if not math.isfinite(v) else "not positive (absolute pressure)" if v <= 0
-               else f"below {PRESSURE_MIN_PA:g} Pa ({UNIT_HINT})" if v < PRESSURE_MIN_PA
-               else f"above {PRESSURE_MAX_PA:g} Pa ({UNIT_HINT})")
-        raise InputDataError(f"{topic}: channel {names[j]!r}, {_stamp(int(stamp_ns[i]))}: pressure {float(v)!r} Pa "
-                             f"is {why}")
+        v = float(p_pa[i, j])
+        raise InputDataError(f"{topic}: channel {names[j]!r}, {_stamp(int(stamp_ns[i]))}: pressure {v!r} Pa "
+                             f"is {pressure_problem(v)}")
 
 
 class IngestStage:

@@ -83,3 +83,17 @@ def copy_bag(src: Path, dst: Path, *, compress: bool = True) -> tuple[Path, dict
         topics = {c.id: c.topic for c in w._w.connections}
     return next(dst.glob("*.mcap")), topics
 
+
+def mcap_chunk_spans(data: bytes | bytearray) -> list[tuple[int, int]]:
+    """``(start, end)`` byte offsets of each Chunk record of an MCAP file's bytes: its records walked from the magic
+    up to the Footer (opcode, 8-byte length, content)."""
+    import struct
+
+    spans, o = [], 8
+    while o < len(data) - 8 and data[o] != 0x02:
+        op, ln = data[o], struct.unpack_from("<Q", data, o + 1)[0]
+        if op == 0x06:
+            spans.append((o, o + 9 + ln))
+        o += 9 + ln
+    return spans
+

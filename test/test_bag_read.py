@@ -152,24 +152,12 @@ def test_a_bag_folder_without_its_metadata_reads_from_its_mcap(tmp_path: Path) -
             np.testing.assert_array_equal(np.concatenate([c.position[t] for c in chunks]), ref[t][1])
 
 
-def _chunk_spans(data: bytes) -> list[tuple[int, int]]:
-    """(start, end) of each MCAP Chunk record of a file (its records walked from the magic)."""
-    import struct
-
-    spans, o = [], 8
-    while o < len(data) - 8 and data[o] != 0x02:  # up to the Footer
-        op, ln = data[o], struct.unpack_from("<Q", data, o + 1)[0]
-        if op == 0x06:
-            spans.append((o, o + 9 + ln))
-        o += 9 + ln
-    return spans
-
-
 def test_a_changed_bit_in_a_chunk_is_found(tmp_path: Path) -> None:
     """The bags this project writes carry each MCAP chunk's CRC (rosbags writes 0, "none"): a bit changed in a
     chunk's compressed bytes is an error naming the damage and ``orbiter recover``, never rows that read back
     changed. Without the CRC, 47 of 100 such bits decoded into changed rows (the start-up bag, session 18)."""
     from bad_inputs import tiled_rig, write_rig_bag
+    from rosutil import mcap_chunk_spans
 
     from orbiter_ros.errors import InputDataError
 
@@ -177,7 +165,7 @@ def test_a_changed_bit_in_a_chunk_is_found(tmp_path: Path) -> None:
     f = next(bag.glob("*.mcap"))
     data = f.read_bytes()
     want = _reference(bag)
-    spans = _chunk_spans(data)
+    spans = mcap_chunk_spans(data)
     assert spans
     rng = np.random.default_rng(5)
     for _ in range(40):
@@ -203,11 +191,11 @@ def lost_message_copy(src: Path, dst: Path, k: int) -> tuple[Path, str]:
     it by its length). Returns the copy's folder and the lost message's topic."""
     import struct
 
-    from rosutil import copy_bag
+    from rosutil import copy_bag, mcap_chunk_spans
 
     f, topic_of = copy_bag(src, dst, compress=False)
     data = bytearray(f.read_bytes())
-    a, _ = _chunk_spans(bytes(data))[0]
+    a, _ = mcap_chunk_spans(bytes(data))[0]
     data[a + 9 + 24:a + 9 + 28] = b"\0\0\0\0"
     clen = struct.unpack_from("<I", data, a + 9 + 28)[0]
     o, seen = a + 9 + 40 + clen, 0

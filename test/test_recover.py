@@ -8,7 +8,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from rosutil import copy_bag, stamp
+from rosutil import copy_bag, mcap_chunk_spans, stamp
 
 from orbiter_ros.cli import main
 from orbiter_ros.cli._common import bundled_bags_dir
@@ -144,18 +144,6 @@ def test_progress_goes_forward_over_both_passes(tmp_path: Path, monkeypatch: pyt
     assert seen[0] <= size < seen[-1] <= 2 * size, (seen, size)
 
 
-def _chunks(data: bytes | bytearray) -> list[int]:
-    """The byte offset of each MCAP Chunk record (the records walked from the magic up to the Footer)."""
-    import struct
-
-    at, o = [], 8
-    while data[o] != 0x02:
-        if data[o] == 0x06:
-            at.append(o)
-        o += 9 + struct.unpack_from("<Q", data, o + 1)[0]
-    return at
-
-
 def _recovered(tmp_path: Path, capsys: pytest.CaptureFixture[str], bag: Path, name: str
                ) -> tuple[dict[str, object], str, dict[str, list[tuple[int, bytes]]]]:
     assert main(["recover", str(bag), str(tmp_path / name), "--json"]) == 0, capsys.readouterr().err
@@ -179,7 +167,7 @@ def test_a_damaged_record_in_a_chunk_stops_the_recovery(tmp_path: Path, capsys: 
 
     f, _ = copy_bag(bundled_bags_dir() / BAG, tmp_path / "plain", compress=False)
     data = bytearray(f.read_bytes())
-    ch = _chunks(data)
+    ch = [a for a, _ in mcap_chunk_spans(data)]
     assert len(ch) >= 2
     c2 = ch[1]
     data[c2 + 9 + 24:c2 + 9 + 28] = b"\0\0\0\0"  # no CRC
@@ -225,7 +213,7 @@ def test_a_chunk_failing_its_crc_stops_the_recovery(tmp_path: Path, capsys: pyte
     whole, line, got = _recovered(tmp_path, capsys, f, "whole")
     assert whole["stopped"] is None and got == original  # the copy itself is whole, its CRCs right
     data = bytearray(f.read_bytes())
-    ch = _chunks(data)
+    ch = [a for a, _ in mcap_chunk_spans(data)]
     assert len(ch) >= 2
     crc_at = ch[1] + 9 + 24
     struct.pack_into("<I", data, crc_at, struct.unpack_from("<I", data, crc_at)[0] ^ 1)

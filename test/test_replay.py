@@ -558,6 +558,7 @@ def test_block_written_results_bag_is_byte_identical(tmp_path: Path) -> None:
     import zlib
 
     import zstandard
+    from rosutil import mcap_chunk_spans
 
     from orbiter_ros.adapters.results import ResultsBag
 
@@ -579,21 +580,17 @@ def test_block_written_results_bag_is_byte_identical(tmp_path: Path) -> None:
     assert chunks[0] == chunks[1] >= 3
     assert events[0] == events[1] > 0
     ours, ref = files
-    o, seen = 8, 0
-    while ref[o] != 0x02:  # records up to the Footer: the Chunk records' CRC (at byte 24 of the record's content)
-        op, ln = ref[o], struct.unpack_from("<Q", ref, o + 1)[0]
-        if op == 0x06:
-            size, crc_ref = struct.unpack_from("<QI", ref, o + 9 + 16)
-            (crc,) = struct.unpack_from("<I", ours, o + 9 + 24)
-            (clen,) = struct.unpack_from("<I", ref, o + 9 + 28)
-            (zlen,) = struct.unpack_from("<Q", ref, o + 9 + 32 + clen)
-            start = o + 9 + 40 + clen
-            records = zstandard.ZstdDecompressor().decompress(bytes(ref[start:start + zlen]), max_output_size=size)
-            assert crc_ref == 0 and crc == zlib.crc32(records) != 0
-            ours[o + 9 + 24:o + 9 + 28] = b"\0\0\0\0"
-            seen += 1
-        o += 9 + ln
-    assert seen == chunks[0] + 1  # the last one closed with the bag
+    spans = mcap_chunk_spans(ref)
+    for o, _ in spans:  # each Chunk record's CRC (at byte 24 of the record's content)
+        size, crc_ref = struct.unpack_from("<QI", ref, o + 9 + 16)
+        (crc,) = struct.unpack_from("<I", ours, o + 9 + 24)
+        (clen,) = struct.unpack_from("<I", ref, o + 9 + 28)
+        (zlen,) = struct.unpack_from("<Q", ref, o + 9 + 32 + clen)
+        start = o + 9 + 40 + clen
+        records = zstandard.ZstdDecompressor().decompress(bytes(ref[start:start + zlen]), max_output_size=size)
+        assert crc_ref == 0 and crc == zlib.crc32(records) != 0
+        ours[o + 9 + 24:o + 9 + 28] = b"\0\0\0\0"
+    assert len(spans) == chunks[0] + 1  # the last one closed with the bag
     assert ours == ref
 
 

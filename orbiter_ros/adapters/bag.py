@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from orbiter_ros.contract import CRANK_TOPIC, JOINT_STATE, PRESSURE_MAX_PA, PRESSURE_MIN_PA, UNIT_HINT
+from orbiter_ros.contract import CRANK_TOPIC, JOINT_STATE, implausible_pressures, pressure_problem
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.paths import check_folder
 from orbiter_ros.records import RigChunk
@@ -645,11 +645,17 @@ def _raw_messages(r: Any, p: Path, topics: Sequence[str]) -> Iterator[tuple[str,
     counted = {c.topic: 0 for c in conns}
     for c in conns:
         counted[c.topic] += int(getattr(c, "msgcount", 0) or 0)
-    short = [(tp, seen.get(tp, 0), n) for tp, n in counted.items() if seen.get(tp, 0) < n]
-    if short:
-        tp, got, n = short[0]
-        raise _bag_error(p, ValueError(f"truncated record: {tp} ended after {got} of the {n} messages its index "
-                                       "counts"))
+    _check_counts(p, seen, counted)
+
+
+def _check_counts(p: Path, seen: Mapping[str, int], counted: Mapping[str, int]) -> None:
+    """A bag read to its end must have given each topic the messages its index counts (else the damaged-bag error
+    naming the first topic short of them): the readers' last check, as a damaged record can end a chunk early
+    without an error of its own."""
+    for tp, n in counted.items():
+        if seen.get(tp, 0) < n:
+            raise _bag_error(p, ValueError(f"truncated record: {tp} ended after {seen.get(tp, 0)} of the {n} "
+                                           "messages its index counts"))
 
 
 def _rows(a: NDArray[np.uint8], start: NDArray[np.int64], k: int) -> NDArray[np.uint8]:
@@ -953,10 +959,7 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
                 pend[topic].append(b)
                 seen[topic] += len(b)
             yield from emit(final=False)
-        for t in topics:  # a chunk the damaged index left out (as _raw_messages checks)
-            if seen[t] < summ.topics[t].count:
-                raise _bag_error(p, ValueError(f"truncated record: {t} ended after {seen[t]} of the "
-                                               f"{summ.topics[t].count} messages its index counts"))
+        _check_counts(p, seen, {t: summ.topics[t].count for t in topics})  # e.g. a chunk the index left out
     else:
         n_since = 0
         raws: dict[str, list[bytes]] = {t: [] for t in topics}
@@ -1053,7 +1056,7 @@ class RigBagStream:
         try:
             for c in _iter_samples(r, self.path, self.summary, self.topics, self.chunk_samples, self.missing,
                                    self.channels, self.validate, self.first_samples):
-                yield self._rig(c, PRESSURE_MAX_PA)
+                yield self._rig(c)
         finally:
             r.close()
 
@@ -1063,26 +1066,17 @@ class RigBagStream:
         if r is not None:
             r.close()
 
-    def _rig(self, c: SampleChunk, pressure_max_pa: float) -> RigChunk:
+    def _rig(self, c: SampleChunk) -> RigChunk:
         """The RigChunk of a SampleChunk (with the checks of ``validate=True``)."""
         if self.t0_ns is None:
             self.t0_ns = int(c.stamp_ns[0])
         pr = c.position[self.pressure_topic]
-        if self.validate and pr.size and not (pr > 0).all():
-            i, j = np.argwhere(~(pr > 0))[0]
+        bad = implausible_pressures(pr)
+        if self.validate and bad.any():
+            i, j = np.argwhere(bad)[0]
             raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
-                                 f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} must be > 0 "
-                                 "(absolute pressure)")
-        if self.validate and pr.size and not (pr <= pressure_max_pa).all():
-            i, j = np.argwhere(~(pr <= pressure_max_pa))[0]
-            raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
-                                 f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} is above "
-                                 f"{pressure_max_pa:g} Pa (absurd for a compressor; {UNIT_HINT})")
-        if self.validate and pr.size and not (pr >= PRESSURE_MIN_PA).all():
-            i, j = np.argwhere(~(pr >= PRESSURE_MIN_PA))[0]
-            raise InputDataError(f"{self.path}: {self.pressure_topic}: sample {c.index0 + int(i)}: pressure "
-                                 f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} is below "
-                                 f"{PRESSURE_MIN_PA:g} Pa (no compressor runs near vacuum; {UNIT_HINT})")
+                                 f"{pr[i, j]:g} Pa in channel {c.names[self.pressure_topic][j]!r} is "
+                                 f"{pressure_problem(float(pr[i, j]))}")
         if c.velocity[CRANK_TOPIC].shape[1] < 1:
             raise InputDataError(f"{self.path}: {CRANK_TOPIC}: no velocity (shaft speed, rad/s) in the crank "
                                  "messages")
