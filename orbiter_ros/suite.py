@@ -193,6 +193,10 @@ def node_stats(suite: Suite) -> dict[str, Any]:
     return out
 
 
+REPLAY_ERROR = "bag_replay: error: "
+"""How bag_replay's one-line error starts (its log, stderr)."""
+
+
 def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "", window: int = 200,
                domain_id: int | None = None, record: bool = True, timeout_s: float = 1800.0,
                extra_replay_params: dict[str, Any] | None = None,
@@ -259,8 +263,11 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
         tail = p.log.read_text(errors="replace")[-2000:]
         raise OrbiterError(f"node {p.name} exited with code {p.proc.returncode} during the replay; log tail:\n{tail}")
     if rp.returncode != 0 or not summary_file.exists():
-        tail = (out_dir / "logs" / "bag_replay.log").read_text(errors="replace")[-2000:]
-        raise OrbiterError(f"bag_replay failed (exit {rp.returncode}); log tail:\n{tail}")
+        text = (out_dir / "logs" / "bag_replay.log").read_text(errors="replace")
+        said = [ln.removeprefix(REPLAY_ERROR) for ln in text.splitlines() if ln.startswith(REPLAY_ERROR)]
+        if rp.returncode == 2 and said:  # bag_replay's own one-line error (bad data, a damaged bag, a shared domain)
+            raise OrbiterError(f"bag_replay failed (exit 2): {said[-1]} (node logs: {out_dir / 'logs'})")
+        raise OrbiterError(f"bag_replay failed (exit {rp.returncode}); log tail:\n{text[-2000:]}")
     summary: dict[str, Any] = json.loads(summary_file.read_text())
     summary["design_file"] = design_file or "(the bundled reference design)"
     summary["node_cpu"] = node_stats(suite)

@@ -212,6 +212,42 @@ def test_a_damaged_bag_ends_the_replay_with_its_samples_recorded(tmp_path: Path)
     assert len(state) == 2159, len(state)
 
 
+@pytest.mark.parametrize("case, node, words", [
+    ("nan-pressure", "pressure_ingest", ("/rig/pressures", "'t2'")),
+    ("shaft-speed-in-hz", "dynamics", ("/rig/crank", "in Hz (rev/s) rather than rad/s")),
+])
+def test_a_rejected_sample_ends_the_replay_with_the_node_s_diagnostic(case: str, node: str, words: tuple[str, ...],
+                                                                      tmp_path: Path) -> None:
+    """A node that rejects a sample (a NaN pressure at one sample; a shaft speed in Hz, which the dynamics refuses
+    from its 32nd sample on) ends the replay with that node's diagnostic as one line, exit 2, as ``orbiter replay``
+    stops at a bad sample, and the samples answered before are in the results bag. Before, the suite went on: the
+    NaN sample counted as one message lost, and the unit error was 380 samples lost to stall timeouts with the
+    cause only in the node's log."""
+    import json
+
+    from bad_inputs import BAD, CASES_BY_NAME
+    from rosutil import read_topics, stamp
+
+    bag = CASES_BY_NAME[case].build(tmp_path / case)
+    crank = [stamp(m) for _, m in read_topics(bag)[contract.CRANK_TOPIC]]
+    out = tmp_path / "out"
+    with pytest.raises(OrbiterError) as e:
+        run_replay(bag, out, domain_id=_next_domain(), extra_replay_params={"stall_timeout_s": 20.0})
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"bag_replay failed (exit 2): {node} node: sample at stamp "), msg
+    assert all(w in msg for w in words) and "stop_on_rejected" in msg, msg
+    assert "declared lost" not in (out / "logs" / "bag_replay.log").read_text()  # no stall timeout was waited out
+    summary = json.loads((out / "suite_summary.json").read_text())
+    assert summary["error"] in msg and summary["samples_acknowledged"] > 0, summary
+    recorded = {stamp(m) for _, m in read_topics(out / "results")[outputs.STATE_TOPIC]}
+    assert len(recorded) == summary["samples_acknowledged"], (len(recorded), summary)
+    rejected = int(msg.split("sample at stamp ")[1].split()[0])
+    assert rejected in crank and rejected not in recorded
+    assert set(crank[:crank.index(rejected)]) <= recorded  # every sample before the rejected one was answered
+    if case == "nan-pressure":
+        assert rejected == crank[BAD]
+
+
 def test_live_stream_that_outruns_the_suite_is_reported(tmp_path: Path) -> None:
     """A paced replay without flow control into tiny queues: drops are counted, not absorbed."""
     dom = _next_domain()

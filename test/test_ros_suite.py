@@ -242,12 +242,13 @@ def test_suite_refuses_a_shared_ros_domain(tmp_path: Path) -> None:
         rig.communicate(timeout=30)  # its stdin closed: it exits
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-3000:]
     lines = r.stderr.strip().splitlines()
-    assert f"ROS domain {dom} is shared" in lines[-1] and "/rig/crank" in lines[-1], r.stderr[-3000:]
-    if len(lines) > 1:  # the launcher's look (3 s of discovery) missed it, so bag_replay's check refused, still
-        # before its first sample
-        assert lines[0] == "orbiter suite: error: bag_replay failed (exit 2); log tail:", r.stderr[-3000:]
+    assert len(lines) == 1, r.stderr[-3000:]
+    assert f"ROS domain {dom} is shared" in lines[0] and "/rig/crank" in lines[0], r.stderr[-3000:]
+    if "bag_replay failed" in lines[0]:  # the launcher's look (3 s of discovery) missed it, so bag_replay's check
+        # refused, still before its first sample
+        assert lines[0].startswith("orbiter suite: error: bag_replay failed (exit 2): "), lines[0]
         assert "samples_published" not in (tmp_path / "s" / "logs" / "bag_replay.log").read_text()
-        assert "(seen after sample 0)" in lines[-1], lines[-1]
+        assert "(seen after sample 0)" in lines[0], lines[0]
     else:
         assert not (tmp_path / "s" / "logs").exists()  # no node was started
 

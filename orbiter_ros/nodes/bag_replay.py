@@ -8,7 +8,10 @@ when the monitor's ``/orbiter/wobble`` for its stamp arrives, so no queue in the
 (all queues are deeper than ``window``); once the window is full, the next ``burst`` samples go out
 together when that many are done. When paced (rate > 0) and the suite falls behind by more than
 ``late_ms``, the late samples are counted and reported: a stream that outruns the nodes is never
-silently absorbed.
+silently absorbed. When a node of the suite rejects a sample (bad data: its ``/diagnostics`` status counts it in
+``samples_rejected`` and names the topic and stamp), the replay stops publishing, lets the samples in flight come
+back and records them, and exits 2 with that node's message (``stop_on_rejected``), as ``orbiter replay`` stops at
+a bad sample: a unit error that rejects every sample ends the replay at once instead of after stall timeouts.
 
 The outputs come back in blocks of samples from the monitor on the hidden ``/orbiter/_record``
 (``record_source: block``, the suite; one message per block instead of four or five per sample: each
@@ -55,8 +58,8 @@ from orbiter_ros.nodes._codec import (
     WOBBLE,
     block_records,
 )
-from orbiter_ros.nodes._ros import DATA_QOS, QUEUE_DEPTH, CpuMeter, Health, to_time
-from orbiter_ros.suite import shared_domain
+from orbiter_ros.nodes._ros import DATA_QOS, DIAG_QOS, QUEUE_DEPTH, CpuMeter, Health, to_time
+from orbiter_ros.suite import REPLAY_ERROR, shared_domain
 
 RECORD_TOPICS = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC,
                  outputs.EVENTS_TOPIC)
@@ -91,6 +94,9 @@ WINDOW_MAX = QUEUE_DEPTH // 2
 
 DISCOVERY_S = 3.5
 """Default of the ``discovery_s`` parameter: one Fast DDS participant announcement period (3 s) and a margin."""
+REJECTED_QUIET_S = 1.0
+"""After a node rejected a sample (``stop_on_rejected``), the drain ends once no answer came for this long (s): the
+rejected sample's never comes, the samples in flight after it answer within milliseconds."""
 SHARED_CHECK_PERIOD_S = 0.25
 """How often (wall s) the replay looks at the ROS graph for a second ``/rig/crank`` or ``/orbiter/wobble``
 publisher (both counts: 0.11 ms on a slow 2-core VM, i.e. 0.04 % of the replay)."""
@@ -142,6 +148,10 @@ class BagReplay(Node):
         p("late_ms", 50.0, ParameterDescriptor(description="paced replay: a sample acknowledged later than this "
                                                "behind schedule counts as late (ms)"))
         p("max_samples", 0, ParameterDescriptor(description="stop after this many samples (0 = whole bag)"))
+        p("stop_on_rejected", True, ParameterDescriptor(
+            description="a node of the suite rejected a sample (bad data; its /diagnostics names the topic and the "
+            "stamp): stop publishing, record the samples in flight as they come back, exit 2 with that diagnostic "
+            "(as 'orbiter replay' stops at a bad sample); false = go on (each rejected sample counts as lost)"))
         g = self.get_parameter
         self.bag = Path(str(g("bag").value))
         self.rate = float(g("rate").value)
@@ -165,6 +175,9 @@ class BagReplay(Node):
         self.stall_timeout_s = float(g("stall_timeout_s").value)
         self.late_s = float(g("late_ms").value) * 1e-3
         self.max_samples = int(g("max_samples").value)
+        self.stop_on_rejected = bool(g("stop_on_rejected").value)
+        self.rejected: str | None = None  # the first rejection a node reported during this replay
+        self._rejected_before: dict[str, int] = {}  # each node's samples_rejected before sample 0 (not this replay's)
         self.health = Health(self, "bag_replay")
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.pubs: dict[str, Any] = {}
@@ -188,6 +201,9 @@ class BagReplay(Node):
         if self.record:
             self.recorder = ResultsRecorder(Path(self.record), {t: _TYPES[t] for t in RECORD_TOPICS})
         self.subs: dict[str, Any] = {}
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, DIAG_QOS)
         if self.record_source == "block":
             from std_msgs.msg import UInt8MultiArray
 
@@ -214,6 +230,23 @@ class BagReplay(Node):
                     self.latency_s.append((t_mono - t_sent) * 1e-9)
             elif kind in _KIND_TOPIC:
                 self._on_output(_KIND_TOPIC[kind], rec)
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        """A node's status: a ``samples_rejected`` count above the one it had before sample 0 is a sample of this
+        replay that the node refused (its message names the topic and stamp): noted once, for
+        ``stop_on_rejected``."""
+        for st in msg.status:
+            node = st.name.removeprefix("orbiter/")
+            if node == st.name or node == "bag_replay":
+                continue
+            n = next((int(kv.value) for kv in st.values if kv.key == "samples_rejected" and kv.value.isdigit()), 0)
+            if self.n_published == 0:
+                self._rejected_before[node] = n
+            elif n > self._rejected_before.get(node, 0) and self.rejected is None:
+                self.rejected = f"{node} node: {st.message}"
+
+    def _stop_for_rejected(self) -> bool:
+        return self.rejected is not None and self.stop_on_rejected
 
     def _make_cb(self, topic: str) -> Any:
         def cb(raw: bytes) -> None:
@@ -272,15 +305,21 @@ class BagReplay(Node):
         group: list[tuple[str, bytes]] = []
         stop = False
 
-        def flush(ns: int) -> None:
+        def flush(ns: int) -> bool:
+            """Publish the sample ``group`` (stamp ``ns``) when flow control and the schedule allow; False (and
+            nothing published) when a node rejected a sample meanwhile and the replay stops."""
             nonlocal n_pub
             if self.flow_control and n_pub - self._acked_samples() >= self.window:
                 # window full: wait until a burst's worth is done, then publish that many back to back
                 while n_pub - self._acked_samples() > self.window - self.burst:
                     executor.spin_once(timeout_sec=0.05)
                     self._check_shared()
+                    if self._stop_for_rejected():
+                        return False
                     if time.monotonic() - self.last_ack_wall > self.stall_timeout_s:
                         self._stall(n_pub, ns)
+            if self._stop_for_rejected():
+                return False
             if self.rate > 0 and t0_bag is not None:
                 due = wall0 + (ns - t0_bag) * 1e-9 / self.rate
                 while (dt := due - time.monotonic()) > 0:
@@ -302,6 +341,7 @@ class BagReplay(Node):
             self.n_published = n_pub
             if n_pub % 64 == 0:  # the outputs are taken while waiting for the window or the schedule;
                 executor.spin_once(timeout_sec=0.0)  # this keeps timers going otherwise (a call costs ~20-100 us)
+            return True
 
         last = -1
         read_error: InputDataError | None = None
@@ -311,9 +351,11 @@ class BagReplay(Node):
                 if cur_ns is not None and ns != cur_ns:
                     if t0_bag is None:
                         t0_bag = cur_ns
+                    if not flush(cur_ns):
+                        stop = True
+                        break
                     self._inflight.append(cur_ns)
                     last = cur_ns
-                    flush(cur_ns)
                     group = []
                     if self.max_samples and n_pub >= self.max_samples:
                         stop = True
@@ -325,12 +367,14 @@ class BagReplay(Node):
         if not stop and cur_ns is not None and group:
             if t0_bag is None:
                 t0_bag = cur_ns
-            self._inflight.append(cur_ns)
-            last = cur_ns
-            flush(cur_ns)
-        # drain: wait for the last sample's output (or a stall)
+            if flush(cur_ns):
+                self._inflight.append(cur_ns)
+                last = cur_ns
+        # drain: wait for the last sample's output (or a stall; after a rejection, which never comes back: until
+        # the answers to the samples in flight stop)
         self.last_ack_wall = time.monotonic()
-        while self.acked_ns < last and time.monotonic() - self.last_ack_wall < min(self.stall_timeout_s, 5.0):
+        while self.acked_ns < last and time.monotonic() - self.last_ack_wall < (
+                REJECTED_QUIET_S if self._stop_for_rejected() else min(self.stall_timeout_s, 5.0)):
             executor.spin_once(timeout_sec=0.05)
             self._check_shared()
         t_end = time.monotonic()
@@ -356,8 +400,12 @@ class BagReplay(Node):
         if self.recorder:
             self.recorder.close()
             self.recorder = None
-        if read_error is not None:
-            raise read_error
+        error = read_error or (InputDataError(f"{self.rejected}; the replay stopped there (after sample {n_pub}; "
+                                              "stop_on_rejected)") if self._stop_for_rejected() else None)
+        if error is not None:
+            if self.summary_file:  # what was replayed and recorded up to the error, for the record
+                Path(self.summary_file).write_text(json.dumps({**summary, "error": str(error)}) + "\n")
+            raise error
         return summary
 
     def _end_of_stream(self, executor: Any) -> int | None:
@@ -519,7 +567,7 @@ def main(argv: list[str] | None = None) -> int:
                                f"{summary['realtime_factor']:.2f}x real time, lost {summary['messages_lost']}")
     except OrbiterError as e:
         node.get_logger().error(str(e))
-        print(f"bag_replay: error: {e}", file=sys.stderr)
+        print(f"{REPLAY_ERROR}{e}", file=sys.stderr)
         rc = 2
     except BaseException as e:  # SIGINT: KeyboardInterrupt; SIGTERM: rclpy shuts the context down, then the next
         # spin raises ExternalShutdownException or the next publish an RCLError ("publisher's context is invalid")
