@@ -94,9 +94,10 @@ WINDOW_MAX = QUEUE_DEPTH // 2
 
 DISCOVERY_S = 3.5
 """Default of the ``discovery_s`` parameter: one Fast DDS participant announcement period (3 s) and a margin."""
-REJECTED_QUIET_S = 1.0
+REJECTED_QUIET_S = 2.0
 """After a node rejected a sample (``stop_on_rejected``), the drain ends once no answer came for this long (s): the
-rejected sample's never comes, the samples in flight after it answer within milliseconds."""
+rejected sample's never comes, the samples in flight around it answer within milliseconds (2 s: a margin for a
+loaded machine)."""
 SHARED_CHECK_PERIOD_S = 0.25
 """How often (wall s) the replay looks at the ROS graph for a second ``/rig/crank`` or ``/orbiter/wobble``
 publisher (both counts: 0.11 ms on a slow 2-core VM, i.e. 0.04 % of the replay)."""
