@@ -49,4 +49,5 @@ bag_replay:
     stall_timeout_s: 10.0
     late_ms: 50.0
     max_samples: 0
+    progress_file: ""          # write the progress (total, published, done, lost, late) here every 0.5 s (JSON)
     stop_on_rejected: true     # a node rejected a sample (bad data): stop, record what is in flight, exit 2 with its message

@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -193,6 +194,19 @@ def node_stats(suite: Suite) -> dict[str, Any]:
     return out
 
 
+PROGRESS_POLL_S = 0.25
+"""How often (s) :func:`run_replay` looks at bag_replay's progress file."""
+
+
+def _report_progress(path: Path, progress: Callable[[dict[str, int]], None]) -> None:
+    """bag_replay's progress file to ``progress`` (``{}`` if it is not there yet)."""
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):  # not written yet: the replay has not begun
+        d = {}
+    progress(d)
+
+
 REPLAY_ERROR = "bag_replay: error: "
 """How bag_replay's one-line error starts (its log, stderr)."""
 
@@ -201,12 +215,15 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
                domain_id: int | None = None, record: bool = True, timeout_s: float = 1800.0,
                extra_replay_params: dict[str, Any] | None = None,
                node_params: dict[str, Any] | None = None, composed: bool = False,
-               monitor_params: dict[str, Any] | None = None) -> dict[str, Any]:
+               monitor_params: dict[str, Any] | None = None,
+               progress: Callable[[dict[str, int]], None] | None = None) -> dict[str, Any]:
     """Start the suite, replay ``bag`` through it, stop it; returns the replayer's summary.
 
     The results bag goes to ``out_dir/results`` (when ``record``), node logs to ``out_dir/logs``.
     ``composed``: the three processing nodes in one process (``orbiter_ros.nodes.composed``). ``node_params`` go
     to every processing node, ``monitor_params`` to the monitor only (e.g. ``{"rerun": "live.rrd"}``).
+    ``progress`` is called about every 0.25 s with bag_replay's progress (``total``, ``published``, ``done``,
+    ``lost``, ``late`` samples; ``{}`` before the replay has begun), and once at its end.
     """
     from orbiter_ros.adapters.bag import bag_summary
     from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
@@ -229,6 +246,9 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     summary_file = out_dir / "suite_summary.json"
     params: dict[str, Any] = {"bag": str(bag), "rate": rate, "window": window, "summary_file": str(summary_file),
                               "record": str(results) if record else ""}
+    progress_file = out_dir / "logs" / "bag_replay.progress.json"
+    if progress is not None:
+        params["progress_file"] = str(progress_file)
     params.update(extra_replay_params or {})
     log = (out_dir / "logs" / "bag_replay.log").open("wb")
     died: list[SuiteProcess] = []
@@ -236,7 +256,11 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     try:
         rp = subprocess.Popen(node_cmd("bag_replay", params), stdout=log, stderr=subprocess.STDOUT, env=suite.env)
         t_end = time.monotonic() + timeout_s
+        t_progress = 0.0
         while rp.poll() is None:
+            if progress is not None and time.monotonic() - t_progress > PROGRESS_POLL_S:
+                t_progress = time.monotonic()
+                _report_progress(progress_file, progress)
             died = [p for p in suite.procs if p.proc.poll() is not None]
             if died or time.monotonic() > t_end:
                 rp.send_signal(signal.SIGINT)
@@ -258,6 +282,9 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
         alive_before_stop = suite.alive()
         codes = suite.stop()
         log.close()
+        if progress is not None:
+            _report_progress(progress_file, progress)
+            progress_file.unlink(missing_ok=True)
     if died:
         p = died[0]
         tail = p.log.read_text(errors="replace")[-2000:]

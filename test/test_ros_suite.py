@@ -42,12 +42,14 @@ def runs(request: pytest.FixtureRequest, offline: tuple[Path, dict[str, object]]
     off_dir, off = offline
     topics = request.param == "topics"
     live = base / "monitor.rrd"  # the monitor's live Rerun log (every 3rd sample)
+    progress: list[dict[str, int]] = []
     ros = run_replay(bag, base / "ros", domain_id=isolated_domain(1 if topics else 0),
                      node_params={"inputs": "topics"} if topics else None,
                      extra_replay_params={"record_source": "topics"} if topics else None,
-                     monitor_params={"rerun": str(live), "rerun_every_n": 3})
+                     monitor_params={"rerun": str(live), "rerun_every_n": 3}, progress=progress.append)
     return {"bag": bag, "offline": off, "ros": ros, "off_bag": off_dir / "results",
-            "ros_bag": base / "ros" / "results", "live_rrd": live}
+            "ros_bag": base / "ros" / "results", "live_rrd": live, "progress": progress,
+            "progress_file": base / "ros" / "logs" / "bag_replay.progress.json"}
 
 
 def test_lossless_and_nodes_alive(runs: dict) -> None:
@@ -57,6 +59,23 @@ def test_lossless_and_nodes_alive(runs: dict) -> None:
     assert ros["samples_published"] == off["samples"] == ros["samples_acknowledged"]
     assert all(ros["nodes_alive_at_end"].values()), ros["nodes_alive_at_end"]
     assert ros["latency_median_ms"] is not None and ros["latency_p99_ms"] >= ros["latency_median_ms"]
+
+
+def test_progress_counts_up_to_the_summary(runs: dict) -> None:
+    """bag_replay's progress (run_replay's callback, orbiter suite's bar): ``{}`` while the nodes start, then the
+    bag's sample count as the total and counts that never go back, the last of them the summary's."""
+    seen = runs["progress"]
+    ros = runs["ros"]
+    started = [d for d in seen if d]
+    assert started and all(seen[seen.index(started[0]):]), seen  # no "not begun" once it has begun
+    assert {d["total"] for d in started} == {runs["offline"]["samples"]}, started
+    for key in ("published", "done"):
+        values = [d[key] for d in started]
+        assert values == sorted(values), (key, values)
+    assert all(d["done"] <= d["published"] for d in started), started
+    assert started[-1] == {"total": ros["samples_published"], "published": ros["samples_published"],
+                           "done": ros["samples_acknowledged"], "lost": 0, "late": 0}, started[-1]
+    assert not runs["progress_file"].exists()  # a file for the run only
 
 
 def test_ros_outputs_identical_to_offline(runs: dict) -> None:
@@ -170,6 +189,8 @@ def test_orbiter_suite_cli_live_rerun_log(tmp_path: Path) -> None:
                        capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads(r.stdout)["messages_lost"] == 0
+    n = len(read_topics(bag)["/rig/crank"])
+    assert f"suite {BAG}: starting the nodes" in r.stderr and f"{n}/{n}" in r.stderr  # the progress bar (stderr)
     # the printed summary is the file's, the nodes' part included
     assert json.loads((tmp_path / "s" / "suite_summary.json").read_text()) == json.loads(r.stdout)
     assert json.loads(r.stdout)["node_exit_codes"] == {"composed": 0}  # the three nodes in one process

@@ -110,10 +110,38 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--rrd-every", type=int, default=1, metavar="N",
                    help="the monitor's Rerun log: every N-th sample of the per-sample signals (events exact; the "
                    "topics and results bag keep every sample; default 1)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--composed", action="store_true",
                    help="run pressure_ingest, dynamics and monitor as three nodes in ONE process (component-"
                    "container style: less CPU on a small machine); default: three processes")
     p.set_defaults(func=compiles(run))
+
+
+class ProgressBar:
+    """``orbiter suite``'s progress bar on stderr: the samples the suite has answered (``done``) of the bag's, with
+    those published and any lost or late; "starting the nodes" until the replay begins."""
+
+    def __init__(self, bag_name: str) -> None:
+        from tqdm import tqdm
+
+        self.name = bag_name
+        self.bar = tqdm(total=None, unit="sample", desc=f"suite {bag_name}: starting the nodes", leave=False,
+                        dynamic_ncols=True, file=sys.stderr)
+
+    def show(self, d: dict[str, int]) -> None:
+        if not d:  # the nodes are still starting: the elapsed time goes on
+            self.bar.refresh()
+            return
+        if self.bar.total != d["total"]:
+            self.bar.set_description(f"suite {self.name}", refresh=False)
+            self.bar.reset(total=d["total"])
+        extra = "".join(f", {k} {d[k]}" for k in ("lost", "late") if d.get(k))
+        self.bar.set_postfix_str(f"published {d['published']}{extra}", refresh=False)
+        self.bar.n = d["done"]
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def write_report(out: Path, bag: Path, design: Design, summary: dict[str, Any], lost: int,
@@ -185,10 +213,16 @@ def run(args: argparse.Namespace) -> int:
 
     # the report's plots: half of them in a second process, started now so that its imports are done by then
     plotter = PlotWorker.start() if report else None
+    bar = None if args.quiet else ProgressBar(bag.name)
     with plotter if plotter is not None else contextlib.nullcontext():
-        summary = run_replay(bag, out, rate=args.rate, design_file=design_file, window=args.window,
-                             record=not args.no_record, composed=args.composed,
-                             monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None)
+        try:
+            summary = run_replay(bag, out, rate=args.rate, design_file=design_file, window=args.window,
+                                 record=not args.no_record, composed=args.composed,
+                                 monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None,
+                                 progress=bar.show if bar is not None else None)
+        finally:
+            if bar is not None:
+                bar.close()
         lost = int(summary["messages_lost"])
         if report:
             summary["report"] = write_report(out, bag, design, summary, lost, plotter)

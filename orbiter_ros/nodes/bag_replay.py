@@ -98,6 +98,8 @@ REJECTED_QUIET_S = 2.0
 """After a node rejected a sample (``stop_on_rejected``), the drain ends once no answer came for this long (s): the
 rejected sample's never comes, the samples in flight around it answer within milliseconds (2 s: a margin for a
 loaded machine)."""
+PROGRESS_PERIOD_S = 0.5
+"""How often (wall s) the replay writes its ``progress_file``."""
 SHARED_CHECK_PERIOD_S = 0.25
 """How often (wall s) the replay looks at the ROS graph for a second ``/rig/crank`` or ``/orbiter/wobble``
 publisher (both counts: 0.11 ms on a slow 2-core VM, i.e. 0.04 % of the replay)."""
@@ -149,6 +151,9 @@ class BagReplay(Node):
         p("late_ms", 50.0, ParameterDescriptor(description="paced replay: a sample acknowledged later than this "
                                                "behind schedule counts as late (ms)"))
         p("max_samples", 0, ParameterDescriptor(description="stop after this many samples (0 = whole bag)"))
+        p("progress_file", "", ParameterDescriptor(
+            description="write the replay's progress here every 0.5 s (JSON: total, published, done, lost, late "
+            "samples; replaced atomically), e.g. for orbiter suite's progress bar; empty = none"))
         p("stop_on_rejected", True, ParameterDescriptor(
             description="a node of the suite rejected a sample (bad data; its /diagnostics names the topic and the "
             "stamp): stop publishing, record the samples in flight as they come back, exit 2 with that diagnostic "
@@ -177,6 +182,9 @@ class BagReplay(Node):
         self.late_s = float(g("late_ms").value) * 1e-3
         self.max_samples = int(g("max_samples").value)
         self.stop_on_rejected = bool(g("stop_on_rejected").value)
+        self.progress_file = Path(str(g("progress_file").value)) if g("progress_file").value else None
+        self._progress_wall = 0.0  # when the progress file was last written (monotonic s)
+        self._total = 0  # samples this replay will publish (the crank topic's count, or max_samples)
         self.rejected: str | None = None  # the first rejection a node reported during this replay
         self._rejected_before: dict[str, int] = {}  # each node's samples_rejected before sample 0 (not this replay's)
         self.health = Health(self, "bag_replay")
@@ -246,6 +254,20 @@ class BagReplay(Node):
             elif n > self._rejected_before.get(node, 0) and self.rejected is None:
                 self.rejected = f"{node} node: {st.message}"
 
+    def _progress(self, force: bool = False) -> None:
+        """Write the progress file (``progress_file``) if :data:`PROGRESS_PERIOD_S` has passed (or ``force``)."""
+        if self.progress_file is None:
+            return
+        now = time.monotonic()
+        if not force and now - self._progress_wall < PROGRESS_PERIOD_S:
+            return
+        self._progress_wall = now
+        d = {"total": self._total, "published": self.n_published, "done": self.acked,
+             "lost": self.health.counters.get("samples_given_up", 0), "late": self.late}
+        tmp = self.progress_file.with_name(self.progress_file.name + ".tmp")
+        tmp.write_text(json.dumps(d))
+        tmp.replace(self.progress_file)
+
     def _stop_for_rejected(self) -> bool:
         return self.rejected is not None and self.stop_on_rejected
 
@@ -297,6 +319,9 @@ class BagReplay(Node):
         for t in topics:
             self.pubs[t] = self.create_publisher(JointState, t, DATA_QOS)
         self._wait_for_suite(executor, topics)
+        n_crank = summ.topics[contract.CRANK_TOPIC].count
+        self._total = min(n_crank, self.max_samples) if self.max_samples else n_crank
+        self._progress(force=True)
         self.get_logger().info(f"the suite is up: replaying {self.bag} ({summ.duration_s:.3g} s of "
                                f"{', '.join(topics)}" + (f" at {self.rate:g}x real time)" if self.rate else ")"))
         n_pub = 0
@@ -315,6 +340,7 @@ class BagReplay(Node):
                 while n_pub - self._acked_samples() > self.window - self.burst:
                     executor.spin_once(timeout_sec=0.05)
                     self._check_shared()
+                    self._progress()
                     if self._stop_for_rejected():
                         return False
                     if time.monotonic() - self.last_ack_wall > self.stall_timeout_s:
@@ -342,6 +368,7 @@ class BagReplay(Node):
             self.n_published = n_pub
             if n_pub % 64 == 0:  # the outputs are taken while waiting for the window or the schedule;
                 executor.spin_once(timeout_sec=0.0)  # this keeps timers going otherwise (a call costs ~20-100 us)
+                self._progress()
             return True
 
         last = -1
@@ -378,6 +405,7 @@ class BagReplay(Node):
                 REJECTED_QUIET_S if self._stop_for_rejected() else min(self.stall_timeout_s, 5.0)):
             executor.spin_once(timeout_sec=0.05)
             self._check_shared()
+            self._progress()
         t_end = time.monotonic()
         for _ in range(20):  # let the last events/diagnostics arrive
             executor.spin_once(timeout_sec=0.01)
@@ -401,6 +429,7 @@ class BagReplay(Node):
         if self.recorder:
             self.recorder.close()
             self.recorder = None
+        self._progress(force=True)
         error = read_error or (InputDataError(f"{self.rejected}; the replay stopped there (after sample {n_pub}; "
                                               "stop_on_rejected)") if self._stop_for_rejected() else None)
         if error is not None:
