@@ -339,7 +339,9 @@ def test_parameter_outside_its_descriptor_is_one_line(node: str, params: dict[st
         assert w in lines[0], (w, lines[0])
 
 
-@pytest.mark.parametrize(("node", "param", "sub"), [("monitor", "rerun", "live.rrd"), ("bag_replay", "record", "res")])
+@pytest.mark.parametrize(("node", "param", "sub"), [("monitor", "rerun", "live.rrd"), ("bag_replay", "record", "res"),
+                                                   ("bag_replay", "summary_file", "s.json"),
+                                                   ("bag_replay", "progress_file", "p.json")])
 def test_unwritable_node_output_is_one_line(node: str, param: str, sub: str, tmp_path: Path) -> None:
     """A node's output path under a file (the monitor's .rrd, the replayer's results bag), or a folder where the
     .rrd file must be: one line naming the path, exit 2 (before: an OSError or Rerun RuntimeError traceback)."""

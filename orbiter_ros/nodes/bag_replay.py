@@ -59,6 +59,7 @@ from orbiter_ros.nodes._codec import (
     block_records,
 )
 from orbiter_ros.nodes._ros import DATA_QOS, DIAG_QOS, QUEUE_DEPTH, CpuMeter, Health, to_time
+from orbiter_ros.paths import check_output_file
 from orbiter_ros.suite import REPLAY_ERROR, shared_domain
 
 RECORD_TOPICS = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC,
@@ -174,6 +175,8 @@ class BagReplay(Node):
         if self.record_source not in ("block", "topics"):
             raise OrbiterError(f"parameter 'record_source' must be 'block' or 'topics', got {self.record_source!r}")
         self.summary_file = str(g("summary_file").value)
+        if self.summary_file:  # checked now, not when the replay is over
+            check_output_file(Path(self.summary_file), self.summary_file)
         self.end_of_stream_service = str(g("end_of_stream_service").value)
         self.event_messages = 0  # /orbiter/events messages received (recorded)
         self.wait_for_nodes_s = float(g("wait_for_nodes_s").value)
@@ -183,6 +186,8 @@ class BagReplay(Node):
         self.max_samples = int(g("max_samples").value)
         self.stop_on_rejected = bool(g("stop_on_rejected").value)
         self.progress_file = Path(str(g("progress_file").value)) if g("progress_file").value else None
+        if self.progress_file is not None:
+            check_output_file(self.progress_file, str(self.progress_file))
         self._progress_wall = 0.0  # when the progress file was last written (monotonic s)
         self._total = 0  # samples this replay will publish (the crank topic's count, or max_samples)
         self.rejected: str | None = None  # the first rejection a node reported during this replay
