@@ -52,6 +52,7 @@ class Driver:
         self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.diags: list[tuple[str, int, str]] = []
+        self.counters: dict[str, dict[str, str]] = {}  # status name -> its latest counters
         self.loads: list[WrenchStamped] = []
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._diag, DIAG_QOS)
         self.node.create_subscription(WrenchStamped, outputs.LOADS_TOPIC, self.loads.append, DATA_QOS)
@@ -63,6 +64,7 @@ class Driver:
 
     def _diag(self, m: DiagnosticArray) -> None:
         for st in m.status:
+            self.counters[st.name] = {kv.key: kv.value for kv in st.values}
             self.diags.append((st.name, int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
                                else int(st.level), st.message))
 
@@ -131,6 +133,39 @@ def test_nan_pressure_gives_diagnostic_and_no_output(ingest: tuple[Driver, Any])
         f = m.wrench.force
         assert all(math.isfinite(x) for x in (f.x, f.y, f.z))
     assert proc.poll() is None  # no crash
+
+
+def test_a_fault_at_every_sample_is_counted_not_flooded(ingest: tuple[Driver, Any], tmp_path: Path) -> None:
+    """300 samples in a row with a NaN pressure (a dead channel): every one is rejected and counted, but the log and
+    /diagnostics get the first and then one line per second with the count of the rest ("N more like the last
+    reported"), not 300 lines; the log's lines account for every rejection."""
+    import re
+
+    drv, proc = ingest
+    d = load_design()
+    pub_c = drv.node.create_publisher(JointState, contract.CRANK_TOPIC, DATA_QOS)
+    pub_p = drv.node.create_publisher(JointState, contract.PRESSURES_TOPIC, DATA_QOS)
+    drv.spin_until(lambda: drv.node.count_publishers(outputs.LOADS_TOPIC) > 0, 30)
+    time.sleep(0.5)
+    names, vals = _pressures(d, 1.5e6)
+    vals[names.index("t2")] = math.nan
+    n = 300
+    for k in range(n):
+        ns = contract.SYNTHETIC_EPOCH_NS + k * 1_000_000
+        pub_c.publish(joint_state(ns, "crank_case", ("crank",), [0.02 * k], [2 * math.pi * 60]))
+        pub_p.publish(joint_state(ns, "fixed_scroll", names, vals))
+
+    def accounted() -> int:  # the node's log: each plain line one rejection, each count line its count
+        lines = [ln for ln in (tmp_path / "ingest.log").read_text().splitlines() if "not finite" in ln]
+        more = [int(m[1]) for ln in lines if (m := re.search(r"\]: (\d+) more like the last reported", ln))]
+        return len(lines) - len(more) + sum(more)
+
+    node = "orbiter/pressure_ingest"
+    assert drv.spin_until(lambda: drv.counters.get(node, {}).get("samples_rejected") == str(n), 60), drv.counters
+    assert drv.spin_until(lambda: accounted() >= n, 10), (tmp_path / "ingest.log").read_text()[-3000:]
+    assert accounted() == n, (tmp_path / "ingest.log").read_text()[-3000:]
+    assert len(drv.messages("not finite")) < 20, drv.messages("not finite")  # with the once-a-second statuses
+    assert not drv.loads and proc.poll() is None
 
 
 def test_wrong_type_and_missing_topic_are_reported(ingest: tuple[Driver, Any]) -> None:

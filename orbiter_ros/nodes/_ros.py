@@ -16,6 +16,9 @@ five (measured: a message between processes costs ~40-90 us of CPU in thread wak
 
 from __future__ import annotations
 
+import math
+import re
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -151,8 +154,25 @@ def declare_queue_depth(node: Node) -> QoSProfile:
     return data_qos(int(node.get_parameter("queue_depth").value))
 
 
+PROBLEM_REPEAT_S = 1.0
+"""A problem of a kind already reported (the same text but for its numbers: stamps, values) less than this long ago
+(s) is counted, not logged nor published again; the count follows in one line once this long has passed. A rig
+channel in the wrong unit makes a node reject every sample: 1080 error lines and diagnostics a second before."""
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+def problem_kind(message: str) -> str:
+    """``message`` with its numbers replaced by ``#``: problems of one kind (e.g. every sample rejected for the same
+    reason) share it."""
+    return _NUMBER.sub("#", message)
+
+
 class Health:
     """Counters a node publishes on ``/diagnostics`` about once a second, plus immediate problems.
+
+    Repeats of a problem within :data:`PROBLEM_REPEAT_S` are counted and then reported in one line ("... and N
+    more like it"), so a fault that hits every sample does not flood the log and ``/diagnostics``; the counters
+    (e.g. ``samples_rejected``) count every one.
 
     :meth:`watch_inputs` also checks the ROS graph every few seconds: an input topic with no
     publisher, or published with another message type, is reported by name, at once and then in every
@@ -169,7 +189,9 @@ class Health:
         self.level = OK
         self._inputs: dict[str, str] = {}
         self._input_problems: dict[str, str] = {}  # input topic -> its problem now (watch_inputs)
-        node.create_timer(1.0, self.publish)
+        self._reported: dict[str, float] = {}  # problem kind -> when last logged and published (monotonic s)
+        self._held: dict[str, tuple[int, str, int]] = {}  # problem kind -> (repeats not reported, the last, level)
+        node.create_timer(1.0, self._tick)
 
     def watch_inputs(self, topics: dict[str, str], period_s: float = 2.0) -> None:
         """Watch input topics: ``{topic: 'pkg/msg/Type'}``."""
@@ -196,12 +218,34 @@ class Health:
         self.counters[key] = self.counters.get(key, 0) + n
 
     def problem(self, message: str, level: int = WARN) -> None:
-        """Report a problem now (logged and published), e.g. bad data on a topic."""
+        """Report a problem now (logged and published), e.g. bad data on a topic; a repeat of its kind within
+        :data:`PROBLEM_REPEAT_S` is held and counted (:meth:`_tick` reports the count)."""
         self.last_problem = message
         self.level = max(self.level, level)
         self.count("problems")
+        kind = problem_kind(message)
+        now = time.monotonic()
+        if now - self._reported.get(kind, -math.inf) < PROBLEM_REPEAT_S:
+            n, _, lv = self._held.get(kind, (0, "", level))
+            self._held[kind] = (n + 1, message, max(lv, level))
+            return
+        self._report(kind, message, level, now)
+
+    def _report(self, kind: str, message: str, level: int, now: float) -> None:
+        if len(self._reported) > 1000:  # many kinds (numbers in words?): forget the old ones
+            self._reported.clear()
+        self._reported[kind] = now
         self.node.get_logger().warning(message) if level == WARN else self.node.get_logger().error(message)
         self.publish(message, level)
+
+    def _tick(self) -> None:
+        """Once a second: the held repeats reported (one line per kind), then the status."""
+        now = time.monotonic()
+        for kind, (n, last, level) in list(self._held.items()):
+            if now - self._reported.get(kind, -math.inf) >= PROBLEM_REPEAT_S:
+                del self._held[kind]
+                self._report(kind, f"{n} more like the last reported, the latest: {last}", level, now)
+        self.publish()
 
     def publish(self, message: str | None = None, level: int | None = None) -> None:
         st = DiagnosticStatus()
@@ -294,16 +338,29 @@ STATS_PREFIX = "orbiter-stats: "
 
 def spin(node: Node, stop: Callable[[], bool] | None = None) -> None:
     """Spin a node with the EventsExecutor (the fastest here: ~20k msgs/s) until shutdown or ``stop()``."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
     ex = EventsExecutor()
     ex.add_node(node)
     try:
-        while rclpy.ok() and not (stop and stop()):
-            ex.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):  # SIGINT; SIGTERM (rclpy shuts the context down)
-        pass
+        spin_until_shutdown(ex, stop)
     finally:
         ex.shutdown()
+
+
+def spin_until_shutdown(ex: Any, stop: Callable[[], bool] | None = None) -> None:
+    """Spin executor ``ex`` until SIGINT, SIGTERM (rclpy shuts the context down) or ``stop()``. A SIGTERM that
+    lands while the executor builds its wait set comes out as an ``RCLError`` ("the given context is not valid")
+    rather than ``ExternalShutdownException`` (seen once in a local run of the node tests): with the context shut
+    down, that is the shutdown too, not a crash."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        while rclpy.ok() and not (stop and stop()):
+            ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise

@@ -11,10 +11,10 @@ from __future__ import annotations
 import sys
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 
 from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start
+from orbiter_ros.nodes._ros import spin_until_shutdown
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,10 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         ex.add_node(n)
     nodes[-1].get_logger().info("orbiter_nodes ready (pressure_ingest, dynamics, monitor)")
     try:
-        while rclpy.ok():
-            ex.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):  # SIGINT; SIGTERM (rclpy shuts the context down)
-        pass
+        spin_until_shutdown(ex)
     finally:
         ex.shutdown()
         for n in nodes:
