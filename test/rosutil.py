@@ -97,3 +97,40 @@ def mcap_chunk_spans(data: bytes | bytearray) -> list[tuple[int, int]]:
         o += 9 + ln
     return spans
 
+
+
+def run_on_a_terminal(cmd: list[str], env: dict[str, str], timeout_s: float) -> tuple[int, str, str]:
+    """Run ``cmd`` with its stderr on a pseudo-terminal (as in a shell, where progress bars show) and its stdout
+    captured: (exit code, stdout, what reached the terminal)."""
+    import os
+    import pty
+    import subprocess
+    import threading
+
+    import fcntl
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # a terminal has a size
+    got: list[bytes] = []
+
+    def read() -> None:  # the terminal's buffer is small: drained while the command runs
+        while True:
+            try:
+                b = os.read(master, 65536)
+            except OSError:  # EIO: the command's end of the terminal is closed
+                return
+            if not b:
+                return
+            got.append(b)
+
+    t = threading.Thread(target=read, daemon=True)
+    t.start()
+    try:
+        r = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=slave, text=True, timeout=timeout_s, env=env)
+    finally:
+        os.close(slave)
+        t.join(10)
+        os.close(master)
+    return r.returncode, r.stdout, b"".join(got).decode(errors="replace")

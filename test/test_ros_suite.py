@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosutil import assert_close, isolated_domain, numeric, read_topics, stamp
+from rosutil import assert_close, isolated_domain, numeric, read_topics, run_on_a_terminal, stamp
 
 from orbiter_ros import outputs
 from orbiter_ros.cli._common import bundled_bags_dir
@@ -184,16 +184,16 @@ def test_orbiter_suite_cli_live_rerun_log(tmp_path: Path) -> None:
     bag = bundled_bags_dir() / BAG
     live = tmp_path / "live.rrd"
     env = {**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(7))}
-    r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--out", str(tmp_path / "s"),
-                        "--no-record", "--composed", "--rrd", str(live), "--rrd-every", "5", "--json"],
-                       capture_output=True, text=True, timeout=300, env=env)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert json.loads(r.stdout)["messages_lost"] == 0
+    rc, stdout, terminal = run_on_a_terminal([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--out",
+                                              str(tmp_path / "s"), "--no-record", "--composed", "--rrd", str(live),
+                                              "--rrd-every", "5", "--json"], env, 300)
+    assert rc == 0, terminal[-3000:]
     n = len(read_topics(bag)["/rig/crank"])
-    assert f"suite {BAG}: starting the nodes" in r.stderr and f"{n}/{n}" in r.stderr  # the progress bar (stderr)
+    assert f"suite {BAG}: starting the nodes" in terminal and f"{n}/{n}" in terminal  # the progress bar
+    assert json.loads(stdout)["messages_lost"] == 0
     # the printed summary is the file's, the nodes' part included
-    assert json.loads((tmp_path / "s" / "suite_summary.json").read_text()) == json.loads(r.stdout)
-    assert json.loads(r.stdout)["node_exit_codes"] == {"composed": 0}  # the three nodes in one process
+    assert json.loads((tmp_path / "s" / "suite_summary.json").read_text()) == json.loads(stdout)
+    assert json.loads(stdout)["node_exit_codes"] == {"composed": 0}  # the three nodes in one process
     crank = np.array([stamp(m) for _, m in read_topics(bag)["/rig/crank"]], dtype=np.int64)
     np.testing.assert_array_equal(times(read_rrd(live)["/model/wobble/z_o_um"], "time"), crank[::5])
     bad = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bag), "--rrd", str(tmp_path / "x.txt")],

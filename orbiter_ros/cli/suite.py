@@ -110,7 +110,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--rrd-every", type=int, default=1, metavar="N",
                    help="the monitor's Rerun log: every N-th sample of the per-sample signals (events exact; the "
                    "topics and results bag keep every sample; default 1)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (shown only on a terminal anyway)")
     p.add_argument("--composed", action="store_true",
                    help="run pressure_ingest, dynamics and monitor as three nodes in ONE process (component-"
                    "container style: less CPU on a small machine); default: three processes")
@@ -213,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
 
     # the report's plots: half of them in a second process, started now so that its imports are done by then
     plotter = PlotWorker.start() if report else None
-    bar = None if args.quiet else ProgressBar(bag.name)
+    bar = ProgressBar(bag.name) if not args.quiet and sys.stderr.isatty() else None  # a bar is for a terminal
     with plotter if plotter is not None else contextlib.nullcontext():
         try:
             summary = run_replay(bag, out, rate=args.rate, design_file=design_file, window=args.window,

@@ -270,8 +270,13 @@ class BagReplay(Node):
         d = {"total": self._total, "published": self.n_published, "done": self.acked,
              "lost": self.health.counters.get("samples_given_up", 0), "late": self.late}
         tmp = self.progress_file.with_name(self.progress_file.name + ".tmp")
-        tmp.write_text(json.dumps(d))
-        tmp.replace(self.progress_file)
+        try:
+            tmp.write_text(json.dumps(d))
+            tmp.replace(self.progress_file)
+        except OSError as e:  # its folder removed, a full disk: the replay goes on without it
+            self.health.problem(f"{self.progress_file}: cannot write the progress ({e.strerror or e}); no more "
+                                "progress reports")
+            self.progress_file = None
 
     def _stop_for_rejected(self) -> bool:
         return self.rejected is not None and self.stop_on_rejected
