@@ -102,14 +102,13 @@ def mcap_chunk_spans(data: bytes | bytearray) -> list[tuple[int, int]]:
 def run_on_a_terminal(cmd: list[str], env: dict[str, str], timeout_s: float) -> tuple[int, str, str]:
     """Run ``cmd`` with its stderr on a pseudo-terminal (as in a shell, where progress bars show) and its stdout
     captured: (exit code, stdout, what reached the terminal)."""
+    import fcntl
     import os
     import pty
-    import subprocess
-    import threading
-
-    import fcntl
     import struct
+    import subprocess
     import termios
+    import threading
 
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # a terminal has a size

@@ -107,22 +107,30 @@ def _pressures(design: Any, p_pa: float) -> tuple[tuple[str, ...], list[float]]:
     return names, [p_pa] * len(names)
 
 
-def test_nan_pressure_gives_diagnostic_and_no_output(ingest: tuple[Driver, Any]) -> None:
-    drv, proc = ingest
-    d = load_design()
+def _rig_into(drv: Driver) -> tuple[Callable[[int, float, list[float]], None], tuple[str, ...], list[float]]:
+    """Crank and pressure publishers for the node under test, once it is up: ``send(stamp_ns, crank_rad,
+    pressures_pa)`` (shaft at 60 Hz), the design's channel names and 1.5 MPa on each."""
     pub_c = drv.node.create_publisher(JointState, contract.CRANK_TOPIC, DATA_QOS)
     pub_p = drv.node.create_publisher(JointState, contract.PRESSURES_TOPIC, DATA_QOS)
     drv.spin_until(lambda: drv.node.count_publishers(outputs.LOADS_TOPIC) > 0, 30)
     time.sleep(0.5)
-    names, vals = _pressures(d, 1.5e6)
+    names, vals = _pressures(load_design(), 1.5e6)
+
+    def send(ns: int, crank_rad: float, p_pa: list[float]) -> None:
+        pub_c.publish(joint_state(ns, "crank_case", ("crank",), [crank_rad], [2 * math.pi * 60]))
+        pub_p.publish(joint_state(ns, "fixed_scroll", names, p_pa))
+    return send, names, vals
+
+
+def test_nan_pressure_gives_diagnostic_and_no_output(ingest: tuple[Driver, Any]) -> None:
+    drv, proc = ingest
+    send, names, vals = _rig_into(drv)
     t0 = contract.SYNTHETIC_EPOCH_NS
     for k in range(3):
-        ns = t0 + k * 1_000_000
         v = list(vals)
         if k == 1:
             v[names.index("t2")] = math.nan
-        pub_c.publish(joint_state(ns, "crank_case", ("crank",), [0.1 * k], [2 * math.pi * 60]))
-        pub_p.publish(joint_state(ns, "fixed_scroll", names, v))
+        send(t0 + k * 1_000_000, 0.1 * k, v)
     assert drv.spin_until(lambda: len(drv.loads) >= 2 and drv.messages("not finite"), 30), drv.diags
     stamps = [m.header.stamp.nanosec for m in drv.loads]
     assert (t0 + 1_000_000) % 1_000_000_000 not in stamps  # nothing published from the bad sample
@@ -142,18 +150,11 @@ def test_a_fault_at_every_sample_is_counted_not_flooded(ingest: tuple[Driver, An
     import re
 
     drv, proc = ingest
-    d = load_design()
-    pub_c = drv.node.create_publisher(JointState, contract.CRANK_TOPIC, DATA_QOS)
-    pub_p = drv.node.create_publisher(JointState, contract.PRESSURES_TOPIC, DATA_QOS)
-    drv.spin_until(lambda: drv.node.count_publishers(outputs.LOADS_TOPIC) > 0, 30)
-    time.sleep(0.5)
-    names, vals = _pressures(d, 1.5e6)
+    send, names, vals = _rig_into(drv)
     vals[names.index("t2")] = math.nan
     n = 300
     for k in range(n):
-        ns = contract.SYNTHETIC_EPOCH_NS + k * 1_000_000
-        pub_c.publish(joint_state(ns, "crank_case", ("crank",), [0.02 * k], [2 * math.pi * 60]))
-        pub_p.publish(joint_state(ns, "fixed_scroll", names, vals))
+        send(contract.SYNTHETIC_EPOCH_NS + k * 1_000_000, 0.02 * k, vals)
 
     def accounted() -> int:  # the node's log: each plain line one rejection, each count line its count
         lines = [ln for ln in (tmp_path / "ingest.log").read_text().splitlines() if "not finite" in ln]
