@@ -230,6 +230,44 @@ def test_dynamics_killed_and_restarted_mid_replay(tmp_path: Path) -> None:
         suite.stop()
 
 
+def test_a_bag_played_twice_into_running_nodes_gives_the_same_results_twice(tmp_path: Path) -> None:
+    """Two bag_replay runs of one bag into the same running nodes (as an engineer plays a bag again, or with
+    'ros2 bag play'): at the second, the stamps go back by the bag's length, every node says it starts a new stream
+    (the solver restarts at rest, the monitor's detector starts over), and the second results bag holds the same
+    messages, byte for byte, as the first. Before, every node ignored the second run's messages as stale without a
+    word, and the replay stalled."""
+    from rosutil import read_topics, stamp
+
+    dom = _next_domain()
+    bag = bundled_bags_dir() / "startup"  # 3 s: the stamps go back by 3 s
+    suite = start_nodes(tmp_path / "logs", domain_id=dom)
+    try:
+        for k in (1, 2):
+            r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "record": str(tmp_path / f"run{k}"),
+                                                       "summary_file": str(tmp_path / f"s{k}.json"),
+                                                       "stall_timeout_s": 20.0}),
+                               capture_output=True, text=True, env=suite.env, timeout=300)
+            assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        assert all(suite.alive().values()), suite.alive()
+    finally:
+        suite.stop()
+    import json
+
+    for k in (1, 2):
+        s = json.loads((tmp_path / f"s{k}.json").read_text())
+        assert s["messages_lost"] == 0 and s["samples_acknowledged"] == s["samples_published"] == 3241, s
+    first, second = read_topics(tmp_path / "run1"), read_topics(tmp_path / "run2")
+    assert set(first) == set(second)
+    for topic in first:
+        a, b = [(stamp(m), repr(m)) for _, m in first[topic]], [(stamp(m), repr(m)) for _, m in second[topic]]
+        assert a == b, topic
+    logs = {p.stem: p.read_text() for p in (tmp_path / "logs").glob("*.log")}
+    for node, note in (("pressure_ingest", "the pressure reconstruction starts over"),
+                       ("dynamics", "the solver restarts at rest"), ("monitor", "detection starts over")):
+        lines = [ln for ln in logs[node].splitlines() if "the stamps went back by 3.000 s" in ln]
+        assert len(lines) == 1 and note in lines[0], logs[node][-2000:]
+
+
 def test_a_damaged_bag_ends_the_replay_with_its_samples_recorded(tmp_path: Path) -> None:
     """A bag one of whose Message records lost its opcode (no chunk CRC to catch it; rosbags' reader skips such a
     record without a word): the replayer plays what it can read, drains the suite, records it, and then fails

@@ -114,11 +114,31 @@ class SampleNode(Node):
 
     def put_many(self, i: int, parts: Iterable[tuple[int, Any]]) -> None:
         """Input ``i``'s parts of several samples ``(ns, payload)`` (a block): the samples they complete
-        go to :meth:`process_batch` together."""
-        lost = self.sync.lost
+        go to :meth:`process_batch` together. Stamps that go back (:class:`StampSync`: a bag played again, a rig's
+        clock restarted) end the stream: the samples before are processed, then :meth:`restart_stream`."""
+        lost, stale = self.sync.lost, self.sync.stale
         ready: list[tuple[int, list[Any]]] = []
         for ns, payload in parts:
-            ready += self.sync.put(i, ns, payload)
+            restarts = self.sync.restarts
+            got = self.sync.put(i, ns, payload)
+            if self.sync.restarts != restarts:
+                self._dispatch(ready)
+                ready = []
+                self.flush_pending()
+                self.restart_stream(self.sync.jumped_from, ns)
+            ready += got
+        self._dispatch(ready)
+        if self.sync.lost > lost:
+            self.health.count("samples_lost", self.sync.lost - lost)
+            self.health.problem(f"{self.sync.lost} sample(s) lost so far: a message of {self._input_names} "
+                                f"never came (last at stamp {self.sync.lost_stamps[-1]})")
+        if self.sync.stale > stale:
+            self.health.count("messages_stale", self.sync.stale - stale)
+            self.health.problem(f"{self.sync.stale} message(s) of {self._input_names} ignored so far: at or before "
+                                f"the last sample's stamp (repeated or out of order; the latest at stamp "
+                                f"{self.sync.stale_stamp})")
+
+    def _dispatch(self, ready: list[tuple[int, list[Any]]]) -> None:
         if self.batch_inputs:
             self._pending += ready
             if len(self._pending) >= self.block_samples:
@@ -127,10 +147,23 @@ class SampleNode(Node):
             self._handle(*ready[0])
         elif ready:
             self._handle_batch(ready)
-        if self.sync.lost > lost:
-            self.health.count("samples_lost", self.sync.lost - lost)
-            self.health.problem(f"{self.sync.lost} sample(s) lost so far: a message of {self._input_names} "
-                                f"never came (last at stamp {self.sync.lost_stamps[-1]})")
+
+    def restart_stream(self, last_ns: int, ns: int) -> None:
+        """The stamps went back from ``last_ns`` to ``ns`` (ns): a new stream. The node starts over (its run clock;
+        nodes with state reset it too: :meth:`reset_stream`) and says so."""
+        self.flush_block()
+        self.reset_stream()
+        self.clock.reset()
+        self.health.count("stream_restarts")
+        self.health.problem(f"the stamps went back by {(last_ns - ns) * 1e-9:.3f} s (stamp {ns} after {last_ns}): "
+                            f"a new stream (a bag played again, or the rig's clock restarted); {self.restart_note}",
+                            WARN)
+
+    restart_note = "starting over"
+    """What :meth:`restart_stream` says the node does."""
+
+    def reset_stream(self) -> None:
+        """Forget the stream so far (a node with state overrides this)."""
 
     def enable_blocks(self, topic: str, batch_inputs: bool = False) -> None:
         """Also publish every sample's records in blocks on the hidden ``topic`` (see ``_codec.BlockWriter``).

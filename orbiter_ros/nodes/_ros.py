@@ -85,6 +85,10 @@ def channel_values(msg: JointState, names: Sequence[str], topic: str) -> np.ndar
     return np.array([msg.position[idx[n]] for n in names], dtype=np.float64)
 
 
+JUMP_BACK_NS = 500_000_000
+"""A message this much (ns) or more before the last sample's stamp starts a new stream (:class:`StampSync`)."""
+
+
 @dataclass
 class StampSync:
     """Pairs the messages of several topics by header stamp, in stamp order.
@@ -92,7 +96,10 @@ class StampSync:
     ``put(i, ns, payload)`` returns the complete samples now ready (oldest first) as
     ``(ns, [payload_0, ...])``. A sample still incomplete when a later one completes is *lost*
     (one of its messages never came): it is counted in ``lost`` and its stamp kept in ``lost_stamps``
-    (last few). A message at or before the last emitted stamp is *stale* (repeated or out of order).
+    (last few). A message at or before the last emitted stamp is *stale* (repeated or out of order: counted in
+    ``stale``, the latest in ``stale_stamp``), unless it is :data:`JUMP_BACK_NS` or more before it: then the stamps
+    went back, as when a bag is played again or a rig's clock restarts, and a new stream begins (``restarts``
+    counts them, ``jumped_from`` is the last stamp before; the old stream's incomplete samples count as lost).
     """
 
     n_inputs: int
@@ -101,12 +108,22 @@ class StampSync:
     last_emitted: int = -1
     lost: int = 0
     stale: int = 0
+    stale_stamp: int = -1
+    restarts: int = 0
+    jumped_from: int = -1
     lost_stamps: list[int] = field(default_factory=list)
 
     def put(self, i: int, ns: int, payload: Any) -> list[tuple[int, list[Any]]]:
         if ns <= self.last_emitted:
-            self.stale += 1
-            return []
+            if self.last_emitted - ns < JUMP_BACK_NS:
+                self.stale += 1
+                self.stale_stamp = ns
+                return []
+            self.restarts += 1
+            self.jumped_from = self.last_emitted
+            for s in list(self.pending):
+                self._drop(s)
+            self.last_emitted = -1
         slot = self.pending.get(ns)
         if slot is None:
             slot = self.pending[ns] = [None] * self.n_inputs

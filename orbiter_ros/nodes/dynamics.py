@@ -88,6 +88,11 @@ class Dynamics(SampleNode):
         resp.success, resp.message = True, "solver reset"
         return resp
 
+    restart_note = "the solver restarts at rest"
+
+    def reset_stream(self) -> None:
+        self.stage.reset()
+
     def _on_block(self, raw: bytes) -> None:
         """A block from pressure_ingest: each sample's crank and loads messages."""
         self.take_block(raw, INGEST_BLOCK_TOPIC, LOADS, (CRANK,), header_stamp_ns)

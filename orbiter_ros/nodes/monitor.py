@@ -250,6 +250,15 @@ class Monitor(SampleNode):
         (``/orbiter/events``, the record block, the Rerun log), as the offline replay closes them at the end of a
         bag (``MonitorStage.finish``); the detector starts afresh for a next stream."""
         self.flush_pending()
+        ns = self._last_ns
+        n = self._close_episodes()
+        response.success = True
+        response.message = outputs.end_of_stream_reply(n, ns)
+        return response
+
+    def _close_episodes(self) -> int:
+        """Close the contact episodes still open at the last sample processed and publish them (the events topic,
+        the record block, the Rerun log); the detector starts afresh. Returns how many."""
         events = self.stage.finish()  # none without a sample processed (then no stamp either)
         ns = self._last_ns
         if events and ns is not None:
@@ -259,9 +268,13 @@ class Monitor(SampleNode):
                 self.emit(self.block_pub, self.block.take())
             if self.rerun is not None:
                 self.rerun.log.log_events(events)
-        response.success = True
-        response.message = outputs.end_of_stream_reply(len(events), ns)
-        return response
+        return len(events)
+
+    restart_note = "the contact episodes still open are closed at the last sample, and detection starts over"
+
+    def reset_stream(self) -> None:
+        self._close_episodes()
+        self._last_ns = None
 
     def close(self) -> None:
         if self.rerun is not None and (warning := self.rerun.close()) is not None:

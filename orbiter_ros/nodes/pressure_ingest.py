@@ -56,6 +56,11 @@ class PressureIngest(SampleNode):
         # the dynamics node's input: crank and loads per sample
         self.enable_blocks(INGEST_BLOCK_TOPIC, batch_inputs=True)
 
+    restart_note = "the pressure reconstruction starts over"
+
+    def reset_stream(self) -> None:
+        self.stage.reset()
+
     def process_batch(self, samples: list[tuple[int, list[Any]]]) -> None:
         """Loads of the samples (one stage call), then each sample's ``/orbiter/loads``."""
         n = len(samples)
