@@ -230,6 +230,22 @@ def test_dynamics_killed_and_restarted_mid_replay(tmp_path: Path) -> None:
         suite.stop()
 
 
+def test_topics_stamped_apart_end_the_replay_with_the_offset(tmp_path: Path) -> None:
+    """A bag whose pressures are stamped 10 us after the crank (the rig contract wants one stamp per sample): no
+    sample can be paired, and the ingest node says why at its first sample (the offset, both topics), which ends
+    the replay (exit 2), instead of holding the messages until 20000 were pending while the replay stalled."""
+    from bad_inputs import CASES_BY_NAME
+
+    bag = CASES_BY_NAME["topics-stamped-apart"].build(tmp_path / "apart")
+    out = tmp_path / "out"
+    with pytest.raises(OrbiterError) as e:
+        run_replay(bag, out, domain_id=_next_domain(), extra_replay_params={"stall_timeout_s": 20.0})
+    msg = str(e.value)
+    assert msg.startswith("bag_replay failed (exit 2): pressure_ingest node: sample at stamp "), msg
+    assert "/rig/pressures is stamped +10.0 us from /rig/crank" in msg and "same header.stamp" in msg, msg
+    assert "declared lost" not in (out / "logs" / "bag_replay.log").read_text()
+
+
 def test_a_bag_played_twice_into_running_nodes_gives_the_same_results_twice(tmp_path: Path) -> None:
     """Two bag_replay runs of one bag into the same running nodes (as an engineer plays a bag again, or with
     'ros2 bag play'): at the second, the stamps go back by the bag's length, every node says it starts a new stream

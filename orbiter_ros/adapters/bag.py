@@ -909,9 +909,16 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
             if missing == "error" and (not ok.all() or extra.size):
                 if not ok.all():
                     i = int(np.flatnonzero(~ok)[0])
+                    near = ""
+                    if len(s2):  # the nearest message of t: a topic stamped apart (another clock or read time)?
+                        j_near = min((int(x) for x in (idx[i] - 1, idx[i]) if 0 <= x < len(s2)),
+                                     key=lambda x: abs(int(s2[x]) - int(st[i])))
+                        off_us = (int(s2[j_near]) - int(st[i])) * 1e-3
+                        near = f"; its nearest message is stamped {off_us:+.1f} us from it"
                     raise InputDataError(f"{p}: {t}: no message with the stamp of {driver} sample "
-                                         f"{emitted + i} ({int(st[i])} ns): every channel of a sample must "
-                                         "share its header stamp (or replay with missing='hold')")
+                                         f"{emitted + i} ({int(st[i])} ns){near}: every topic of a sample must "
+                                         "carry the same header stamp, the sample's acquisition time (the rig "
+                                         "contract)")
                 raise InputDataError(f"{p}: {t}: message with stamp {int(extra[0])} ns has no {driver} sample")
             if missing == "error":
                 pos[t], vel[t] = p2[idxc], v2[idxc]

@@ -73,6 +73,7 @@ class SampleNode(Node):
         self.clock = RunClock()
         self.sync = StampSync(1)
         self._input_names = ""
+        self._inputs: list[str] = []
         self.meter = CpuMeter()
         self.block: BlockWriter | None = None
         self.block_pub: Any = None
@@ -96,7 +97,8 @@ class SampleNode(Node):
         a callback of its own (a block of samples) calls :meth:`put` for each sample it carries.
         """
         self.sync = StampSync(len(inputs))
-        self._input_names = ", ".join(str(spec[1]) for spec in inputs)
+        self._inputs = [str(spec[1]) for spec in inputs]
+        self._input_names = ", ".join(self._inputs)
         for i, spec in enumerate(inputs):
             cb = spec[3] if len(spec) > 3 else self._make_cb(i)
             self.create_subscription(spec[0], spec[1], cb, self.qos, raw=True)
@@ -132,11 +134,24 @@ class SampleNode(Node):
             self.health.count("samples_lost", self.sync.lost - lost)
             self.health.problem(f"{self.sync.lost} sample(s) lost so far: a message of {self._input_names} "
                                 f"never came (last at stamp {self.sync.lost_stamps[-1]})")
+        if self.sync.skew is not None:
+            self._report_skew(*self.sync.skew)
+            self.sync.skew = None
         if self.sync.stale > stale:
             self.health.count("messages_stale", self.sync.stale - stale)
             self.health.problem(f"{self.sync.stale} message(s) of {self._input_names} ignored so far: at or before "
                                 f"the last sample's stamp (repeated or out of order; the latest at stamp "
                                 f"{self.sync.stale_stamp})")
+
+    def _report_skew(self, i: int, j: int, offset_ns: int, ns: int) -> None:
+        """Input ``i``'s message at ``ns`` is ``offset_ns`` from input ``j``'s of the same sample: they never pair.
+        Counted as a rejected sample (``bag_replay`` stops on it, ``stop_on_rejected``)."""
+        a, b = (self._inputs[k] if k < len(self._inputs) else f"input {k}" for k in (i, j))
+        self.health.count("samples_rejected")
+        self.health.problem(f"sample at stamp {ns} rejected: {a} is stamped {offset_ns * 1e-3:+.1f} us from {b} "
+                            f"(stamp {ns} against {ns - offset_ns}): every topic of a sample must carry the same "
+                            "header.stamp, the sample's acquisition time (the rig contract), or its messages cannot "
+                            "be paired", ERROR)
 
     def _dispatch(self, ready: list[tuple[int, list[Any]]]) -> None:
         if self.batch_inputs:

@@ -87,6 +87,9 @@ def channel_values(msg: JointState, names: Sequence[str], topic: str) -> np.ndar
 
 JUMP_BACK_NS = 500_000_000
 """A message this much (ns) or more before the last sample's stamp starts a new stream (:class:`StampSync`)."""
+SKEW_MAX_NS = 400_000
+"""Two topics' messages this close in stamp (ns; under half a 1080 Hz sample period) but not equal are one sample
+stamped twice, by two clocks or two reads (:class:`StampSync`'s ``skew_ns``): the contract wants one stamp."""
 
 
 @dataclass
@@ -100,6 +103,9 @@ class StampSync:
     ``stale``, the latest in ``stale_stamp``), unless it is :data:`JUMP_BACK_NS` or more before it: then the stamps
     went back, as when a bag is played again or a rig's clock restarts, and a new stream begins (``restarts``
     counts them, ``jumped_from`` is the last stamp before; the old stream's incomplete samples count as lost).
+    A new sample's message that lands within :data:`SKEW_MAX_NS` of the previous new sample's, which came on
+    another input and is still incomplete, sets ``skew`` to ``(input, other input, ns offset, stamp)``: the
+    topics are stamped apart and can never pair.
     """
 
     n_inputs: int
@@ -111,7 +117,9 @@ class StampSync:
     stale_stamp: int = -1
     restarts: int = 0
     jumped_from: int = -1
+    skew: tuple[int, int, int, int] | None = None
     lost_stamps: list[int] = field(default_factory=list)
+    _newest: tuple[int, int] = (-1, -1)  # (stamp, input) of the message that opened the newest pending sample
 
     def put(self, i: int, ns: int, payload: Any) -> list[tuple[int, list[Any]]]:
         if ns <= self.last_emitted:
@@ -127,6 +135,10 @@ class StampSync:
         slot = self.pending.get(ns)
         if slot is None:
             slot = self.pending[ns] = [None] * self.n_inputs
+            prev_ns, prev_i = self._newest
+            if prev_i not in (-1, i) and 0 < abs(ns - prev_ns) < SKEW_MAX_NS and prev_ns in self.pending:
+                self.skew = (i, prev_i, ns - prev_ns, ns)
+            self._newest = (ns, i)
         slot[i] = payload
         if any(p is None for p in slot):
             if len(self.pending) > self.max_pending:
@@ -152,6 +164,7 @@ class StampSync:
     def reset(self) -> None:
         self.pending.clear()
         self.last_emitted = -1
+        self._newest = (-1, -1)
 
 
 def data_qos(depth: int = QUEUE_DEPTH) -> QoSProfile:

@@ -256,6 +256,26 @@ def _damaged(path: Path) -> Path:
     return bag
 
 
+def _stamped_apart(path: Path) -> Path:
+    """The pressures stamped 10 us after the crank (a rig whose DAQ stamps each topic at its own read): every
+    message rewritten with rosbags, the pressures' header stamps shifted."""
+    from rosbags.highlevel import AnyReader
+
+    src = _bag(_ident)(path.with_name(path.name + "-src"))
+    ts = typestore()
+    with AnyReader([src], default_typestore=ts) as r, BagWriter(path) as w:
+        conns = {c.topic: w.add_topic(c.topic, c.msgtype) for c in r.connections}
+        for con, t, raw in r.messages():
+            m = r.deserialize(raw, con.msgtype)
+            if con.topic == contract.PRESSURES_TOPIC:
+                m.header.stamp.sec, m.header.stamp.nanosec = divmod(
+                    m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec + STAMPED_APART_NS, 1_000_000_000)
+            w.write_message(conns[con.topic], t, m)
+    return path
+
+
+STAMPED_APART_NS = 10_000
+"""How far the ``topics-stamped-apart`` case stamps its pressures after the crank (ns)."""
 P, C = contract.PRESSURES_TOPIC, contract.CRANK_TOPIC
 BAG_CASES: list[BagCase] = [
     BagCase("truncated-mcap", _truncated, "error", "error", ("cannot read bag", "cut short", "orbiter recover"),
@@ -291,6 +311,9 @@ BAG_CASES: list[BagCase] = [
             ("/rig/probes", "beyond 1 mm", "sample 0", "in mm or um rather than m")),
     BagCase("nan-probe", _bag(_nan_probe), "error", "error", ("/rig/probes", "'p2'", f"sample {BAD}"),
             ("/rig/probes", "'p2'", f"sample {BAD}")),
+    BagCase("topics-stamped-apart", _stamped_apart, "error", "error",
+            (P, "no message with the stamp of /rig/crank sample 0", "+10.0 us", "same header stamp"),
+            (P, "matches no /rig/crank sample"), "before: 'or replay with missing=hold', an option of the Python API"),
     BagCase("repeated-stamp", _bag(_repeat_stamp), "error", "error", ("repeated", f"sample {BAD}"),
             ("repeated", f"sample {BAD}")),
     BagCase("out-of-order-stamp", _bag(_swap_stamps), "error", "error", ("out-of-order", f"sample {BAD + 1}"),
