@@ -89,7 +89,7 @@ JUMP_BACK_NS = 500_000_000
 """A message this much (ns) or more before the last sample's stamp starts a new stream (:class:`StampSync`)."""
 SKEW_MAX_NS = 400_000
 """Two topics' messages this close in stamp (ns; under half a 1080 Hz sample period) but not equal are one sample
-stamped twice, by two clocks or two reads (:class:`StampSync`'s ``skew_ns``): the contract wants one stamp."""
+stamped twice, by two clocks or two reads (:class:`StampSync`'s ``skew``): the contract wants one stamp."""
 
 
 @dataclass

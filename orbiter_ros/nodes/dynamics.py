@@ -81,7 +81,7 @@ class Dynamics(SampleNode):
         self.health.problem("started: solver at rest, waiting for the first crank sample", WARN)
 
     def _reset(self, _req: Any, resp: Any) -> Any:
-        self.stage.reset()
+        self.reset_stream()
         self.clock.reset()
         self.sync.reset()
         self.health.problem("reset requested: the solver restarts at rest at the next sample", WARN)
