@@ -230,6 +230,41 @@ def test_dynamics_killed_and_restarted_mid_replay(tmp_path: Path) -> None:
         suite.stop()
 
 
+def test_dynamics_reset_service_restarts_the_solver_at_rest(tmp_path: Path) -> None:
+    """``/dynamics/reset`` (std_srvs/Trigger): the next sample starts the solver at rest, as the first sample of a
+    run does (its state's velocities exactly 0), where without the reset the orbiter is still moving there."""
+    from std_srvs.srv import Trigger
+
+    dom = _next_domain()
+    suite = start_nodes(tmp_path / "logs", domain_id=dom, nodes=("pressure_ingest", "dynamics"),
+                        node_params={"inputs": "topics"})
+    drv = Driver(dom)
+    vel: list[tuple[float, ...]] = []  # each state's (z_o', theta_x', theta_y')
+    drv.node.create_subscription(JointState, outputs.STATE_TOPIC, lambda m: vel.append(tuple(m.velocity[:3])),
+                                 DATA_QOS)
+    try:
+        assert drv.spin_until(lambda: drv.node.count_publishers(outputs.STATE_TOPIC) > 0, 60)
+        send, _, vals = _rig_into(drv)
+        n, dt = 200, 925_926
+        cli = drv.node.create_client(Trigger, "/dynamics/reset")
+        for rnd in range(2):  # the second run 10 s later (a gap, bridged), after the reset
+            t0 = contract.SYNTHETIC_EPOCH_NS + rnd * 10_000_000_000
+            for k in range(n):
+                send(t0 + k * dt, (2 * math.pi * 60 * k * dt * 1e-9) % (2 * math.pi), vals)
+            want = (rnd + 1) * n
+            assert drv.spin_until(lambda: len(vel) == want, 60), len(vel)  # noqa: B023
+            if rnd == 0:
+                assert drv.spin_until(cli.service_is_ready, 30)
+                fut = cli.call_async(Trigger.Request())
+                assert drv.spin_until(fut.done, 30)
+                assert fut.result().success and fut.result().message == "solver reset"
+        assert vel[0] == vel[n] == (0.0, 0.0, 0.0) and any(vel[n - 1]) and any(vel[n + 1]), (vel[n - 1:n + 2])
+    finally:
+        drv.close()
+        suite.stop()
+    assert "reset requested: the solver restarts at rest" in (tmp_path / "logs" / "dynamics.log").read_text()
+
+
 def test_topics_stamped_apart_end_the_replay_with_the_offset(tmp_path: Path) -> None:
     """A bag whose pressures are stamped 10 us after the crank (the rig contract wants one stamp per sample): no
     sample can be paired, and the ingest node says why at its first sample (the offset, both topics), which ends
