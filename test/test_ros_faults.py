@@ -265,6 +265,22 @@ def test_dynamics_reset_service_restarts_the_solver_at_rest(tmp_path: Path) -> N
     assert "reset requested: the solver restarts at rest" in (tmp_path / "logs" / "dynamics.log").read_text()
 
 
+def test_a_bag_with_a_topic_logged_late_replays_lossless(tmp_path: Path) -> None:
+    """The pressures logged 1.5 ms late (receive times, as 'ros2 bag record' logs them: after the next sample's
+    crank in the bag's order). bag_replay regroups the messages by header stamp: every sample published once with
+    its three messages, lossless, a state for each crank sample. Before: the suite counted 800 'samples' for the 400
+    and said 'NOT lossless: 400 of 800 samples got no answer', exit 1 (the bundled bag: 2161 of 4322)."""
+    from bad_inputs import N_SAMPLES, late_logged
+    from rosutil import read_topics, stamp
+
+    bag = late_logged(tmp_path / "late")
+    out = tmp_path / "out"
+    s = run_replay(bag, out, domain_id=_next_domain())
+    assert s["samples_published"] == s["samples_acknowledged"] == N_SAMPLES and s["messages_lost"] == 0, s
+    crank = [stamp(m) for _, m in read_topics(bag)[contract.CRANK_TOPIC]]
+    assert [stamp(m) for _, m in read_topics(out / "results")[outputs.STATE_TOPIC]] == crank
+
+
 def test_topics_stamped_apart_end_the_replay_with_the_offset(tmp_path: Path) -> None:
     """A bag whose pressures are stamped 10 us after the crank (the rig contract wants one stamp per sample): no
     sample can be paired, and the ingest node says why at its first sample (the offset, both topics), which ends
@@ -333,8 +349,9 @@ def test_a_damaged_bag_ends_the_replay_with_its_samples_recorded(tmp_path: Path)
     assert "bag_replay failed (exit 2)" in msg and "damaged" in msg and "orbiter recover" in msg, msg
     assert f"{topic} ended after 2160 of the 2161 messages" in msg, msg
     state = read_topics(tmp_path / "out" / "results")[outputs.STATE_TOPIC]
-    # every sample but the damaged one and the last (its group is not published after the error)
-    assert len(state) == 2159, len(state)
+    # every sample but the damaged one: the samples read before the error go out, the last one included (before
+    # this session's regrouping by stamp, the last was not published: 2159)
+    assert len(state) == 2160, len(state)
 
 
 @pytest.mark.parametrize("case, node, words", [

@@ -99,6 +99,9 @@ REJECTED_QUIET_S = 2.0
 """After a node rejected a sample (``stop_on_rejected``), the drain ends once no answer came for this long (s): the
 rejected sample's never comes, the samples in flight around it answer within milliseconds (2 s: a margin for a
 loaded machine)."""
+REORDER_SAMPLES = 64
+"""A sample still missing a topic's message when this many newer samples wait behind it goes out as it is (its
+message lost, or far out of order in the bag): the bag's log-time order regrouped by header stamp."""
 PROGRESS_PERIOD_S = 0.5
 """How often (wall s) the replay writes its ``progress_file``."""
 SHARED_CHECK_PERIOD_S = 0.25
@@ -337,11 +340,9 @@ class BagReplay(Node):
         n_pub = 0
         t0_bag: int | None = None
         wall0 = time.monotonic()
-        cur_ns: int | None = None
-        group: list[tuple[str, bytes]] = []
         stop = False
 
-        def flush(ns: int) -> bool:
+        def flush(ns: int, group: list[tuple[str, bytes]]) -> bool:
             """Publish the sample ``group`` (stamp ``ns``) when flow control and the schedule allow; False (and
             nothing published) when a node rejected a sample meanwhile and the replay stops."""
             nonlocal n_pub
@@ -381,33 +382,51 @@ class BagReplay(Node):
                 self._progress()
             return True
 
-        last = -1
+        last = -1  # the newest sample published (its crank message's stamp)
         read_error: InputDataError | None = None
+        # the bag's messages regrouped into samples by header stamp: a bag's order is its log (receive) time, and a
+        # recorder can log one topic's message of a sample after the next sample's crank
+        buf: dict[int, list[tuple[str, bytes]]] = {}
+        sent = -1  # the newest stamp whose messages went out
+
+        def emit(final: bool) -> bool:
+            """Publish the samples that are complete (every topic of the bag; or :data:`REORDER_SAMPLES` newer ones
+            wait behind it; or ``final``), oldest first; False when the replay stops."""
+            nonlocal t0_bag, last, sent
+            while buf:
+                ns = min(buf)
+                if not final and len({t for t, _ in buf[ns]}) < len(topics) and len(buf) <= REORDER_SAMPLES:
+                    return True
+                group = buf.pop(ns)
+                sent = ns
+                if all(t != contract.CRANK_TOPIC for t, _ in group):  # no crank: nothing drives this stamp
+                    for t, raw in group:
+                        self.pubs[t].publish(raw)
+                    continue
+                if t0_bag is None:
+                    t0_bag = ns
+                if not flush(ns, group):
+                    return False
+                self._inflight.append(ns)
+                last = ns
+                if self.max_samples and n_pub >= self.max_samples:
+                    return False
+            return True
+
         try:
             for topic, _log_ns, raw in iter_raw(self.bag, topics):
                 ns = header_stamp_ns(raw)
-                if cur_ns is not None and ns != cur_ns:
-                    if t0_bag is None:
-                        t0_bag = cur_ns
-                    if not flush(cur_ns):
-                        stop = True
-                        break
-                    self._inflight.append(cur_ns)
-                    last = cur_ns
-                    group = []
-                    if self.max_samples and n_pub >= self.max_samples:
-                        stop = True
-                        break
-                cur_ns = ns
-                group.append((topic, raw))
-        except InputDataError as e:  # a damaged bag: the samples published are drained and recorded, then the error
-            read_error, stop = e, True
-        if not stop and cur_ns is not None and group:
-            if t0_bag is None:
-                t0_bag = cur_ns
-            if flush(cur_ns):
-                self._inflight.append(cur_ns)
-                last = cur_ns
+                if ns <= sent:  # its sample went out already (incomplete, or a stamp out of order): on its own
+                    self.pubs[topic].publish(raw)
+                    continue
+                buf.setdefault(ns, []).append((topic, raw))
+                if not emit(False):
+                    stop = True
+                    break
+        except InputDataError as e:  # a damaged bag: the samples read are published, drained and recorded, then
+            read_error = e  # the error
+        if not stop:
+            emit(True)
         # drain: wait for the last sample's output (or a stall; after a rejection, which never comes back: until
         # the answers to the samples in flight stop)
         self.last_ack_wall = time.monotonic()

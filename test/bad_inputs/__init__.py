@@ -274,6 +274,21 @@ def _stamped_apart(path: Path) -> Path:
     return path
 
 
+def late_logged(path: Path, topic: str = contract.PRESSURES_TOPIC, delay_ns: int = 1_500_000) -> Path:
+    """A valid corpus bag whose ``topic`` was logged ``delay_ns`` late, as ``ros2 bag record`` logs receive times: in
+    the bag's (log-time) order that topic's message of a sample comes after the next sample's crank."""
+    from rosbags.highlevel import AnyReader
+
+    src = _bag(_ident)(path.with_name(path.name + "-src"))
+    with AnyReader([src], default_typestore=typestore()) as r, BagWriter(path) as w:
+        conns = {c.topic: w.add_topic(c.topic, c.msgtype) for c in r.connections}
+        msgs = sorted((t + (delay_ns if con.topic == topic else 0), con.topic, bytes(raw))
+                      for con, t, raw in r.messages())
+        for t, tp, raw in msgs:
+            w.write_raw(conns[tp], t, raw)
+    return path
+
+
 STAMPED_APART_NS = 10_000
 """How far the ``topics-stamped-apart`` case stamps its pressures after the crank (ns)."""
 P, C = contract.PRESSURES_TOPIC, contract.CRANK_TOPIC
