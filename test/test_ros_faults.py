@@ -281,6 +281,24 @@ def test_a_bag_with_a_topic_logged_late_replays_lossless(tmp_path: Path) -> None
     assert [stamp(m) for _, m in read_topics(out / "results")[outputs.STATE_TOPIC]] == crank
 
 
+@pytest.mark.parametrize("case", ["repeated-stamp", "out-of-order-stamp"])
+def test_a_stamp_out_of_order_in_the_bag_ends_the_replay_as_offline(case: str, tmp_path: Path) -> None:
+    """A repeated or decreasing header stamp in the bag: bag_replay refuses it with the offline reader's words (the
+    topic, the sample), exit 2, after recording the samples before it. Before: the suite called a replay with one
+    sample fewer "lossless" (out of order; exit 0) or lost one (repeated; exit 1)."""
+    from bad_inputs import BAD, CASES_BY_NAME
+    from rosutil import read_topics
+
+    bag = CASES_BY_NAME[case].build(tmp_path / case)
+    out = tmp_path / "out"
+    with pytest.raises(OrbiterError) as e:
+        run_replay(bag, out, domain_id=_next_domain())
+    msg = str(e.value)
+    assert msg.startswith("bag_replay failed (exit 2): ") and contract.CRANK_TOPIC in msg, msg
+    assert all(w in msg for w in CASES_BY_NAME[case].replay_words), msg  # the words of 'orbiter replay'
+    assert len(read_topics(out / "results")[outputs.STATE_TOPIC]) >= BAD  # the samples before it, recorded
+
+
 def test_topics_stamped_apart_end_the_replay_with_the_offset(tmp_path: Path) -> None:
     """A bag whose pressures are stamped 10 us after the crank (the rig contract wants one stamp per sample): no
     sample can be paired, and the ingest node says why at its first sample (the offset, both topics), which ends

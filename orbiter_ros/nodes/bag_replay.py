@@ -413,10 +413,17 @@ class BagReplay(Node):
                     return False
             return True
 
+        last_of = dict.fromkeys(topics, -1)  # each topic's newest stamp and its message count: each topic's stamps
+        count_of = dict.fromkeys(topics, 0)  # increase strictly (the rig contract), checked as the offline reader does
         try:
             for topic, _log_ns, raw in iter_raw(self.bag, topics):
                 ns = header_stamp_ns(raw)
-                if ns <= sent:  # its sample went out already (incomplete, or a stamp out of order): on its own
+                if ns <= last_of[topic]:
+                    kind = "repeated" if ns == last_of[topic] else "out-of-order (decreasing)"
+                    raise InputDataError(f"{self.bag}: {topic}: sample {count_of[topic]}: {kind} header stamp {ns} ns")
+                last_of[topic] = ns
+                count_of[topic] += 1
+                if ns <= sent:  # its sample went out already, incomplete: on its own
                     self.pubs[topic].publish(raw)
                     continue
                 buf.setdefault(ns, []).append((topic, raw))
