@@ -225,10 +225,13 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     ``progress`` is called about every 0.25 s with bag_replay's progress (``total``, ``published``, ``done``,
     ``lost``, ``late`` samples; ``{}`` before the replay has begun), and once at its end.
     """
-    from orbiter_ros.adapters.bag import bag_summary
+    from orbiter_ros.adapters.bag import bag_summary, pressure_source, replay_topics
     from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
 
     summ = bag_summary(bag)
+    replay_topics(summ, bag)  # a topic missing or of another type: refused now, as offline, not after the nodes start
+    # the pressures the ingest node reads: as offline, /rig/pressures if the bag has them, else /rig/chamber_pressures
+    node_params = {"source": pressure_source(summ, bag), **(node_params or {})}
     if monitor_params and monitor_params.get("rerun") and "rerun_pressures_topic" not in monitor_params:
         # the monitor's Rerun log shows the pressures the bag has (pairing with an absent topic would stall it)
         p_topic = next((t for t in (PRESSURES_TOPIC, CHAMBER_PRESSURES_TOPIC) if t in summ.topics), "")

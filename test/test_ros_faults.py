@@ -299,6 +299,22 @@ def test_a_stamp_out_of_order_in_the_bag_ends_the_replay_as_offline(case: str, t
     assert len(read_topics(out / "results")[outputs.STATE_TOPIC]) >= BAD  # the samples before it, recorded
 
 
+@pytest.mark.parametrize("case", ["missing-pressures", "missing-crank", "wrong-type-pressures"])
+def test_a_bag_without_the_rig_topics_is_refused_before_the_nodes_start(case: str, tmp_path: Path) -> None:
+    """A bag missing the crank or the pressures, or with its pressures of another type: the suite refuses it with the
+    offline reader's words before any node starts. Before: no pressures gave 400 samples "lost" after a stall
+    timeout and then a TypeError traceback in orbiter suite's summary (no latency); the Float64MultiArray
+    pressures, headerless, were refused as "repeated header stamp 0 ns" after the nodes started."""
+    from bad_inputs import CASES_BY_NAME
+
+    c = CASES_BY_NAME[case]
+    bag = c.build(tmp_path / case)
+    with pytest.raises(OrbiterError) as e:
+        run_replay(bag, tmp_path / "out", domain_id=_next_domain())
+    assert all(w in str(e.value) for w in c.replay_words), str(e.value)
+    assert not (tmp_path / "out" / "logs").exists()  # no node was started
+
+
 def test_topics_stamped_apart_end_the_replay_with_the_offset(tmp_path: Path) -> None:
     """A bag whose pressures are stamped 10 us after the crank (the rig contract wants one stamp per sample): no
     sample can be paired, and the ingest node says why at its first sample (the offset, both topics), which ends

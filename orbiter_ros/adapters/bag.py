@@ -51,7 +51,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from orbiter_ros.contract import CRANK_TOPIC, JOINT_STATE, implausible_pressures, pressure_problem
+from orbiter_ros.contract import (
+    CHAMBER_PRESSURES_TOPIC,
+    CRANK_TOPIC,
+    JOINT_STATE,
+    PRESSURES_TOPIC,
+    PROBES_TOPIC,
+    implausible_pressures,
+    pressure_problem,
+)
 from orbiter_ros.errors import InputDataError
 from orbiter_ros.paths import check_folder
 from orbiter_ros.records import RigChunk
@@ -796,6 +804,37 @@ def chunk_sizes(chunk_samples: int, first_samples: int = 0) -> Iterator[int]:
         yield chunk_samples
 
 
+def check_rig_topics(summ: BagSummary, p: Path, topics: Sequence[str]) -> None:
+    """Raise InputDataError for a topic of ``topics`` that the bag ``p`` lacks, or that is not a JointState (the
+    offline reader's check, and the node suite's replayer's before it publishes)."""
+    for t in topics:
+        if t not in summ.topics:
+            raise InputDataError(f"{p}: missing topic {t} (the bag has {', '.join(sorted(summ.topics)) or 'none'})")
+        if summ.topics[t].msgtype != JOINT_STATE:
+            raise InputDataError(f"{p}: {t}: type {summ.topics[t].msgtype}, expected {JOINT_STATE}")
+
+
+def pressure_source(summ: BagSummary, p: Path) -> str:
+    """The pressures a replay of bag ``p`` takes: ``"transducers"`` (``/rig/pressures``) if the bag has them, else
+    ``"chambers"`` (``/rig/chamber_pressures``); InputDataError if it has neither."""
+    if PRESSURES_TOPIC in summ.topics:
+        return "transducers"
+    if CHAMBER_PRESSURES_TOPIC in summ.topics:
+        return "chambers"
+    raise InputDataError(f"{p}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in the bag (it has "
+                         f"{', '.join(sorted(summ.topics)) or 'none'})")
+
+
+def replay_topics(summ: BagSummary, p: Path) -> list[str]:
+    """The rig topics a replay of bag ``p`` plays: the crank, the pressures it has (:func:`pressure_source`; both
+    kinds if it has both), the probes if it has them; each checked (:func:`check_rig_topics`)."""
+    pressure_source(summ, p)
+    topics = [t for t in (CRANK_TOPIC, PRESSURES_TOPIC, CHAMBER_PRESSURES_TOPIC, PROBES_TOPIC)
+              if t in summ.topics or t == CRANK_TOPIC]
+    check_rig_topics(summ, p, topics)
+    return topics
+
+
 def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | None, chunk_samples: int,
                   missing: str, channels: Mapping[str, Sequence[str]] | None,
                   validate: bool, first_samples: int = 0) -> Iterator[SampleChunk]:
@@ -805,11 +844,7 @@ def _iter_samples(r: Any, p: Path, summ: BagSummary, topics: Sequence[str] | Non
                      and t != CRANK_TOPIC)
         topics = [CRANK_TOPIC, *rig]
     topics = list(topics)
-    for t in topics:
-        if t not in summ.topics:
-            raise InputDataError(f"{p}: missing topic {t} (the bag has {', '.join(sorted(summ.topics)) or 'none'})")
-        if summ.topics[t].msgtype != JOINT_STATE:
-            raise InputDataError(f"{p}: {t}: type {summ.topics[t].msgtype}, expected {JOINT_STATE}")
+    check_rig_topics(summ, p, topics)
     chans = channels or {}
     dec = {t: _TopicDecoder(p, t, chans.get(t)) for t in topics}
     pend: dict[str, list[list[bytes] | NDArray[np.uint8]]] = {t: [] for t in topics}  # batches of messages
@@ -1020,8 +1055,6 @@ class RigBagStream:
                  chunk_samples: int = 4096, missing: str = "error", validate: bool = True,
                  pressure_channels: Sequence[str] | None = None,
                  probe_channels: Sequence[str] | None = None, first_samples: int = 0) -> None:
-        from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
-
         if source not in ("transducers", "chambers", "auto"):
             raise InputDataError(f"pressure source must be 'transducers', 'chambers' or 'auto', got {source!r}")
         self.path = Path(path)
@@ -1032,11 +1065,11 @@ class RigBagStream:
             self.close()
             raise
         if source == "auto":  # /rig/pressures (transducers) if the bag has it, else /rig/chamber_pressures
-            if PRESSURES_TOPIC not in self.summary.topics and CHAMBER_PRESSURES_TOPIC not in self.summary.topics:
+            try:
+                source = pressure_source(self.summary, self.path)
+            except InputDataError:
                 self.close()
-                raise InputDataError(f"{self.path}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in "
-                                     "the bag")
-            source = "transducers" if PRESSURES_TOPIC in self.summary.topics else "chambers"
+                raise
         self.source = source
         self.pressure_topic = PRESSURES_TOPIC if source == "transducers" else CHAMBER_PRESSURES_TOPIC
         self.probe_topic = PROBES_TOPIC if probes and PROBES_TOPIC in self.summary.topics else None

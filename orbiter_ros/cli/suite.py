@@ -41,8 +41,10 @@ def summary_lines(s: dict[str, Any], out: Path, args: argparse.Namespace) -> str
     lines = [f"replayed {s['samples_published']} samples ({s['bag_duration_s']:.3f} s of rig data) of {s['bag']} "
              f"through the node suite ({how}) in {s['wall_s']:.2f} s: {s['realtime_factor']:.2f}x real time, "
              + ("lossless" if lost == 0 else f"NOT lossless ({lost} messages lost)"),
-             f"  latency crank sample -> state: median {s['latency_median_ms']:.1f} ms, p99 "
-             f"{s['latency_p99_ms']:.1f} ms; late samples {s['late_samples']}"]
+             "  latency crank sample -> state: " + (
+                 f"median {s['latency_median_ms']:.1f} ms, p99 {s['latency_p99_ms']:.1f} ms"
+                 if s.get("latency_median_ms") is not None else "none measured (no sample answered)")
+             + f"; late samples {s['late_samples']}"]
     if getattr(args, "overrides", None):
         from orbiter_ros.model.design import set_flags
 

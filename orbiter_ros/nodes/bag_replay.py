@@ -322,13 +322,10 @@ class BagReplay(Node):
     # ----------------------------------------------------------------------------------------
     def run(self, executor: Any) -> dict[str, Any]:
         """Play the bag; returns the summary."""
-        from orbiter_ros.adapters.bag import bag_summary, iter_raw
+        from orbiter_ros.adapters.bag import bag_summary, iter_raw, replay_topics
 
         summ = bag_summary(self.bag)
-        topics = [t for t in (contract.CRANK_TOPIC, contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC,
-                              contract.PROBES_TOPIC) if t in summ.topics]
-        if contract.CRANK_TOPIC not in topics:
-            raise OrbiterError(f"{self.bag}: no {contract.CRANK_TOPIC} topic: nothing to drive the replay")
+        topics = replay_topics(summ, self.bag)
         for t in topics:
             self.pubs[t] = self.create_publisher(JointState, t, DATA_QOS)
         self._wait_for_suite(executor, topics)
