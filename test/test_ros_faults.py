@@ -315,6 +315,35 @@ def test_a_bag_without_the_rig_topics_is_refused_before_the_nodes_start(case: st
     assert not (tmp_path / "out" / "logs").exists()  # no node was started
 
 
+def test_a_bag_with_chamber_pressures_only_replays_through_the_suite(tmp_path: Path) -> None:
+    """A bag with /rig/chamber_pressures and no /rig/pressures (a simulation's per-chamber pressures): the suite's
+    ingest node reads them, as the offline replay does (source 'auto'), lossless. Before, the ingest node always
+    read /rig/pressures and the replay stalled."""
+    import sys
+
+    from rosbags.highlevel import AnyReader
+    from rosutil import read_topics, stamp
+
+    from orbiter_ros.adapters.bag import BagWriter, typestore
+
+    sim = tmp_path / "sim"
+    r = subprocess.run([sys.executable, "-m", "orbiter_ros", "rig-sim", "--scenario", "steady-high-load-a",
+                        "--duration", "0.1", "--chamber-pressures", "--out", str(sim)], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    bag = tmp_path / "chambers-only"
+    with AnyReader([sim], default_typestore=typestore()) as rd, BagWriter(bag) as w:
+        conns = {c.topic: w.add_topic(c.topic, c.msgtype) for c in rd.connections
+                 if c.topic != contract.PRESSURES_TOPIC}
+        for con, t, raw in rd.messages():
+            if con.topic in conns:
+                w.write_raw(conns[con.topic], t, raw)
+    s = run_replay(bag, tmp_path / "out", domain_id=_next_domain())
+    crank = [stamp(m) for _, m in read_topics(bag)[contract.CRANK_TOPIC]]
+    assert s["messages_lost"] == 0 and s["samples_acknowledged"] == len(crank) > 100, s
+    assert [stamp(m) for _, m in read_topics(tmp_path / "out" / "results")[outputs.STATE_TOPIC]] == crank
+
+
 def test_topics_stamped_apart_end_the_replay_with_the_offset(tmp_path: Path) -> None:
     """A bag whose pressures are stamped 10 us after the crank (the rig contract wants one stamp per sample): no
     sample can be paired, and the ingest node says why at its first sample (the offset, both topics), which ends
