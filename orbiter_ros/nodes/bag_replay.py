@@ -410,8 +410,9 @@ class BagReplay(Node):
                     return False
             return True
 
-        last_of = dict.fromkeys(topics, -1)  # each topic's newest stamp and its message count: each topic's stamps
-        count_of = dict.fromkeys(topics, 0)  # increase strictly (the rig contract), checked as the offline reader does
+        # each topic's stamps increase strictly (the rig contract), checked as the offline reader checks them
+        last_of = dict.fromkeys(topics, -1)  # each topic's newest stamp
+        count_of = dict.fromkeys(topics, 0)  # and its messages so far
         try:
             for topic, _log_ns, raw in iter_raw(self.bag, topics):
                 ns = header_stamp_ns(raw)
