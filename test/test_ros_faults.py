@@ -344,6 +344,27 @@ def test_a_bag_with_chamber_pressures_only_replays_through_the_suite(tmp_path: P
     assert [stamp(m) for _, m in read_topics(tmp_path / "out" / "results")[outputs.STATE_TOPIC]] == crank
 
 
+def test_a_short_bag_played_again_is_refused_not_stalled(tmp_path: Path) -> None:
+    """A 0.37 s bag played a second time into running nodes goes back by less than JUMP_BACK_NS: its messages are
+    stale. The ingest node says so as rejected samples, so the second replay ends at once with that line (exit 2),
+    not in stall timeouts."""
+    from bad_inputs import CASES_BY_NAME
+
+    bag = CASES_BY_NAME["crank-angle-jump"].build(tmp_path / "short")  # 400 samples, 0.37 s (a note, no error)
+    dom = _next_domain()
+    suite = start_nodes(tmp_path / "logs", domain_id=dom)
+    try:
+        runs = [subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "stall_timeout_s": 20.0}),
+                               capture_output=True, text=True, env=suite.env, timeout=300) for _ in range(2)]
+    finally:
+        suite.stop()
+    assert runs[0].returncode == 0, runs[0].stderr[-2000:]
+    assert runs[1].returncode == 2, runs[1].stdout[-2000:] + runs[1].stderr[-2000:]
+    line = runs[1].stderr.strip().splitlines()[-1]
+    assert "ignored so far: at or before the last sample's stamp" in line and "stop_on_rejected" in line, line
+    assert "declared lost" not in runs[1].stdout + runs[1].stderr
+
+
 def test_topics_stamped_apart_end_the_replay_with_the_offset(tmp_path: Path) -> None:
     """A bag whose pressures are stamped 10 us after the crank (the rig contract wants one stamp per sample): no
     sample can be paired, and the ingest node says why at its first sample (the offset, both topics), which ends

@@ -28,7 +28,17 @@ from orbiter_ros.errors import OrbiterError
 from orbiter_ros.kernels import compile_notice
 from orbiter_ros.model.design import Design, load_design
 from orbiter_ros.nodes._codec import BlockWriter, split_block
-from orbiter_ros.nodes._ros import ERROR, STATS_PREFIX, WARN, CpuMeter, Health, StampSync, declare_queue_depth, spin
+from orbiter_ros.nodes._ros import (
+    ERROR,
+    JUMP_BACK_NS,
+    STATS_PREFIX,
+    WARN,
+    CpuMeter,
+    Health,
+    StampSync,
+    declare_queue_depth,
+    spin,
+)
 
 BAD_SAMPLE_ERRORS = (OrbiterError, ValueError, KeyError, IndexError, struct.error)
 BLOCK_HOLD_S = 5.0
@@ -137,11 +147,12 @@ class SampleNode(Node):
         if self.sync.skew is not None:
             self._report_skew(*self.sync.skew)
             self.sync.skew = None
-        if self.sync.stale > stale:
+        if self.sync.stale > stale:  # rejected samples too (bag_replay's stop_on_rejected stops on them)
             self.health.count("messages_stale", self.sync.stale - stale)
+            self.health.count("samples_rejected", self.sync.stale - stale)
             self.health.problem(f"{self.sync.stale} message(s) of {self._input_names} ignored so far: at or before "
-                                f"the last sample's stamp (repeated or out of order; the latest at stamp "
-                                f"{self.sync.stale_stamp})")
+                                f"the last sample's stamp (repeated or out of order, or a stream played again less "
+                                f"than {JUMP_BACK_NS * 1e-9:g} s back; the latest at stamp {self.sync.stale_stamp})")
 
     def _report_skew(self, i: int, j: int, offset_ns: int, ns: int) -> None:
         """Input ``i``'s message at ``ns`` is ``offset_ns`` from input ``j``'s of the same sample: they never pair.
