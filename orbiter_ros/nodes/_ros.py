@@ -201,8 +201,8 @@ class Health:
     """Counters a node publishes on ``/diagnostics`` about once a second, plus immediate problems.
 
     Repeats of a problem within :data:`PROBLEM_REPEAT_S` are counted and then reported in one line ("N more like
-    the last reported, the latest: ..."), so a fault that hits every sample does not flood the log and ``/diagnostics``; the counters
-    (e.g. ``samples_rejected``) count every one.
+    the last reported, the latest: ..."), so a fault that hits every sample does not flood the log and
+    ``/diagnostics``; the counters (e.g. ``samples_rejected``) count every one.
 
     :meth:`watch_inputs` also checks the ROS graph every few seconds: an input topic with no
     publisher, or published with another message type, is reported by name, at once and then in every
