@@ -9,6 +9,7 @@ pressure_ingest:
     queue_depth: 5000          # reliable keep-last depth of every data topic (samples)
     block_samples: 20          # samples per message to dynamics on the hidden /orbiter/_ingest_block
     block_period_ms: 5         # a partly filled block goes out after at most this long (ms)
+    new_stream_jump_s: 0.5     # stamps going back by >= this (s) start a new stream (a bag played again); less: stale, rejected
 
 dynamics:
   ros__parameters:
@@ -18,6 +19,7 @@ dynamics:
     queue_depth: 5000
     block_samples: 20          # samples per message to the monitor on the hidden /orbiter/_dynamics_block
     block_period_ms: 5
+    new_stream_jump_s: 0.5     # stamps going back by >= this (s) start a new stream (a bag played again); less: stale, rejected
 
 monitor:
   ros__parameters:
@@ -31,6 +33,7 @@ monitor:
     queue_depth: 5000
     block_samples: 20          # samples per message to bag_replay on the hidden /orbiter/_record
     block_period_ms: 5
+    new_stream_jump_s: 0.5     # stamps going back by >= this (s) start a new stream (a bag played again); less: stale, rejected
 
 bag_replay:
   ros__parameters:

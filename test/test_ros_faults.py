@@ -365,6 +365,35 @@ def test_a_short_bag_played_again_is_refused_not_stalled(tmp_path: Path) -> None
     assert "declared lost" not in runs[1].stdout + runs[1].stderr
 
 
+def test_a_short_bag_played_again_replays_with_a_shorter_new_stream_jump(tmp_path: Path) -> None:
+    """The same 0.37 s bag played twice into nodes started with ``new_stream_jump_s`` 0.1 s (below the bag's length):
+    the second run's stamps go back by 0.37 s, a new stream for every node, and it replays lossless, each crank
+    sample's state in its results bag (with the default 0.5 s it is refused: the test above)."""
+    import json
+
+    from bad_inputs import CASES_BY_NAME
+    from rosutil import read_topics, stamp
+
+    bag = CASES_BY_NAME["crank-angle-jump"].build(tmp_path / "short")
+    suite = start_nodes(tmp_path / "logs", domain_id=_next_domain(), node_params={"new_stream_jump_s": 0.1})
+    try:
+        for k in (1, 2):
+            r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "record": str(tmp_path / f"run{k}"),
+                                                       "summary_file": str(tmp_path / f"s{k}.json"),
+                                                       "stall_timeout_s": 20.0}),
+                               capture_output=True, text=True, env=suite.env, timeout=300)
+            assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    finally:
+        suite.stop()
+    crank = [stamp(m) for _, m in read_topics(bag)[contract.CRANK_TOPIC]]
+    s = json.loads((tmp_path / "s2.json").read_text())
+    assert s["messages_lost"] == 0 and s["samples_acknowledged"] == len(crank) == 400, s
+    assert [stamp(m) for _, m in read_topics(tmp_path / "run2")[outputs.STATE_TOPIC]] == crank
+    for node in ("pressure_ingest", "dynamics", "monitor"):
+        log = (tmp_path / "logs" / f"{node}.log").read_text()
+        assert sum("the stamps went back by 0.369 s" in ln for ln in log.splitlines()) == 1, log[-2000:]
+
+
 def test_topics_stamped_apart_end_the_replay_with_the_offset(tmp_path: Path) -> None:
     """A bag whose pressures are stamped 10 us after the crank (the rig contract wants one stamp per sample): no
     sample can be paired, and the ingest node says why at its first sample (the offset, both topics), which ends

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -81,7 +81,13 @@ class SampleNode(Node):
         self.qos: QoSProfile = declare_queue_depth(self)
         self.health = Health(self, name)
         self.clock = RunClock()
-        self.sync = StampSync(1)
+        self.declare_parameter("new_stream_jump_s", JUMP_BACK_NS * 1e-9, ParameterDescriptor(
+            description="stamps that go back by at least this much (s) start a new stream (a bag played again, a "
+            "rig's clock restarted): the node finishes the samples before and starts over; messages less far back "
+            "are stale (repeated or out of order) and rejected", read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=1e-3, to_value=86400.0)]))
+        self.jump_back_ns = round(float(self.get_parameter("new_stream_jump_s").value) * 1e9)
+        self.sync = StampSync(1, jump_back_ns=self.jump_back_ns)
         self._input_names = ""
         self._inputs: list[str] = []
         self.meter = CpuMeter()
@@ -106,7 +112,7 @@ class SampleNode(Node):
         Without a callback, input ``i``'s messages are its parts of the samples (by ``header.stamp``);
         a callback of its own (a block of samples) calls :meth:`put` for each sample it carries.
         """
-        self.sync = StampSync(len(inputs))
+        self.sync = StampSync(len(inputs), jump_back_ns=self.jump_back_ns)
         self._inputs = [str(spec[1]) for spec in inputs]
         self._input_names = ", ".join(self._inputs)
         for i, spec in enumerate(inputs):
@@ -152,7 +158,8 @@ class SampleNode(Node):
             self.health.count("samples_rejected", self.sync.stale - stale)
             self.health.problem(f"{self.sync.stale} message(s) of {self._input_names} ignored so far: at or before "
                                 f"the last sample's stamp (repeated or out of order, or a stream played again less "
-                                f"than {JUMP_BACK_NS * 1e-9:g} s back; the latest at stamp {self.sync.stale_stamp})")
+                                f"than {self.jump_back_ns * 1e-9:g} s back, the parameter new_stream_jump_s; the "
+                                f"latest at stamp {self.sync.stale_stamp})")
 
     def _report_skew(self, i: int, j: int, offset_ns: int, ns: int) -> None:
         """Input ``i``'s message at ``ns`` is ``offset_ns`` from input ``j``'s of the same sample: they never pair.

@@ -86,7 +86,8 @@ def channel_values(msg: JointState, names: Sequence[str], topic: str) -> np.ndar
 
 
 JUMP_BACK_NS = 500_000_000
-"""A message this much (ns) or more before the last sample's stamp starts a new stream (:class:`StampSync`)."""
+"""A message this much (ns) or more before the last sample's stamp starts a new stream (:class:`StampSync`'s default;
+the processing nodes' parameter ``new_stream_jump_s``)."""
 SKEW_MAX_NS = 400_000
 """Two topics' messages this close in stamp (ns; under half a 1080 Hz sample period) but not equal are one sample
 stamped twice, by two clocks or two reads (:class:`StampSync`'s ``skew``): the contract wants one stamp."""
@@ -100,7 +101,7 @@ class StampSync:
     ``(ns, [payload_0, ...])``. A sample still incomplete when a later one completes is *lost*
     (one of its messages never came): it is counted in ``lost`` and its stamp kept in ``lost_stamps``
     (last few). A message at or before the last emitted stamp is *stale* (repeated or out of order: counted in
-    ``stale``, the latest in ``stale_stamp``), unless it is :data:`JUMP_BACK_NS` or more before it: then the stamps
+    ``stale``, the latest in ``stale_stamp``), unless it is ``jump_back_ns`` or more before it: then the stamps
     went back, as when a bag is played again or a rig's clock restarts, and a new stream begins (``restarts``
     counts them, ``jumped_from`` is the last stamp before; the old stream's incomplete samples count as lost).
     A new sample's message that lands within :data:`SKEW_MAX_NS` of the previous new sample's, which came on
@@ -110,6 +111,7 @@ class StampSync:
 
     n_inputs: int
     max_pending: int = 20000
+    jump_back_ns: int = JUMP_BACK_NS
     pending: dict[int, list[Any]] = field(default_factory=dict)
     last_emitted: int = -1
     lost: int = 0
@@ -123,7 +125,7 @@ class StampSync:
 
     def put(self, i: int, ns: int, payload: Any) -> list[tuple[int, list[Any]]]:
         if ns <= self.last_emitted:
-            if self.last_emitted - ns < JUMP_BACK_NS:
+            if self.last_emitted - ns < self.jump_back_ns:
                 self.stale += 1
                 self.stale_stamp = ns
                 return []
