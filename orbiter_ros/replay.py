@@ -40,7 +40,6 @@ pipeline's stages are run once on dummy input before the loop's clock counts.
 from __future__ import annotations
 
 import contextlib
-import json
 import signal
 import sys
 import time
@@ -130,11 +129,16 @@ def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict
     from orbiter_ros.adapters.results import ResultsBag
     from orbiter_ros.contract import CRANK_TOPIC, probe_channels
     from orbiter_ros.pipeline import Pipeline
+    from orbiter_ros.report import PLOT_FILES, SUMMARY_FILE, write_summary
 
     out = opts.out_dir
     for name in ("results", "recording.rrd"):
         if (out / name).exists():
             raise OrbiterError(f"{out / name} exists already; not overwriting (remove it or choose another --out)")
+    for name in (SUMMARY_FILE, *(PLOT_FILES.values() if opts.report else ())):  # found now, not after the whole bag
+        if (out / name).is_dir():
+            raise OrbiterError(f"{out / name}: is a folder, where the replay writes a file; remove it or choose "
+                               "another --out")
     clock = time.perf_counter
     t_wall0 = clock()
     tm = dict.fromkeys(("setup_s", "read_s", "wait_s", "pipeline_s", "pipeline_main_s", "results_bag_s", "rerun_s",
@@ -313,10 +317,9 @@ def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict
             f" (last processed: stamp {last_stamp} ns, t = {last_t:.6f} s); the results bag and recording in "
             f"{out} hold every sample up to there" if last_stamp is not None else "; no sample was processed"),)
         with contextlib.suppress(OSError):
-            (out / "summary.json").write_text(json.dumps(
-                {"bag": str(bag), "error": str(e), "samples": n_done, "samples_in_bag": n_total,
-                 "last_sample_stamp_ns": last_stamp, "last_sample_t_s": last_t, "notes": notes[:100],
-                 "notes_total": len(notes)}, indent=2) + "\n", encoding="utf-8")
+            write_summary(out, {"bag": str(bag), "error": str(e), "samples": n_done, "samples_in_bag": n_total,
+                                "last_sample_stamp_ns": last_stamp, "last_sample_t_s": last_t, "notes": notes[:100],
+                                "notes_total": len(notes)})
         raise
     except OSError as e:  # the outputs' file system refused (a full disk): which folder, where it stopped
         raise OrbiterError(f"{e.filename or out}: {e.strerror or e} while writing the outputs; stopped after {n_done}"
@@ -353,26 +356,30 @@ def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict
         **opts.extra_summary,
     }
     if acc is not None:
+        summary.update(acc.summary(run_time_s=wall, realtime_factor=summary["realtime_factor"]))
+        summary["samples"] = n_done
+    stream_s = t_loop - (tm["setup_s"] - setup0)  # the loop's wall-clock time, less the set-up at its first chunk
+    summary["timings"] = {"stream_s": stream_s, **tm, "total_s": wall}
+    summary["stream_realtime_factor"] = duration / stream_s if stream_s > 0 else None
+    if acc is not None:  # summary.json (the run time without the plots), then the plots; the run time updated after
         t0 = clock()
         if opts.progress and sys.stderr.isatty():  # the bar is gone; the plots take ~1-3 s
             print(f"replay {bag.name}: writing the plots ...", end="\r", file=sys.stderr, flush=True)
         try:
-            acc.write(out, run_time_s=wall, realtime_factor=summary["realtime_factor"],  # plots (+ its summary)
-                      plotter=opts.plotter)
+            acc.write(out, plotter=opts.plotter, summary=summary)
+        except OSError as e:  # a full disk, or a file refused: the outputs before the plots are complete
+            raise OrbiterError(f"{e.filename or out}: {e.strerror or e} while writing the plots; the results bag, "
+                               f"recording and summary.json in {out} are complete") from None
         finally:
             if opts.progress and sys.stderr.isatty():
                 print(" " * (len(bag.name) + 30), end="\r", file=sys.stderr, flush=True)
         tm["plots_s"] = clock() - t0
         wall = clock() - t_wall0
         summary["run_time_s"], summary["realtime_factor"] = wall, duration / wall
-        summary.update(acc.summary(run_time_s=wall, realtime_factor=summary["realtime_factor"]))
-        summary["samples"] = n_done
-    stream_s = t_loop - (tm["setup_s"] - setup0)  # the loop's wall-clock time, less the set-up at its first chunk
-    summary["timings"] = {"stream_s": stream_s, **tm, "total_s": wall}
-    summary["stream_realtime_factor"] = duration / stream_s if stream_s > 0 else None
+        summary["timings"] = {"stream_s": stream_s, **tm, "total_s": wall}
     if stop.signal and not summary["interrupted"]:  # after the last chunk was read: every sample is in
         summary["interrupted"], summary["stopped_by"] = True, stop.signal
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    write_summary(out, summary)
     return summary
 
 
@@ -621,9 +628,8 @@ def _report_from(results: Path, bag: Path, design: Design, out_dir: Path, rig_st
     duration = t_last + 1.0 / _rate(n, t_last)
     out_dir.mkdir(parents=True, exist_ok=True)
     rtf = duration / run_time_s if run_time_s else None
-    acc.write(out_dir, run_time_s=run_time_s, realtime_factor=rtf, plotter=plotter)
     summary = {"bag": str(bag), "results_bag": str(results), "design": design.name, "design_file": design.source,
                "design_overrides": list(design.overrides), "samples": n, "samples_in_bag": n + rest_in_bag,
                "duration_s": duration, **acc.summary(run_time_s=run_time_s, realtime_factor=rtf)}
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    acc.write(out_dir, plotter=plotter, summary=summary)
     return summary

@@ -64,6 +64,16 @@ COORDS = ("z_o_m", "theta_x_rad", "theta_y_rad")
 PLOT_FILES = {"pressures": "pressures.png", "loads": "loads.png", "wobble": "wobble.png",
               "revolutions": "revolutions.png", "orders": "orders.png", "startup": "startup.png"}
 """The PNGs :meth:`ReportAccumulator.write` can write, by name (a plot with nothing to draw is not written)."""
+SUMMARY_FILE = "summary.json"
+
+
+def write_summary(out_dir: Path, summary: dict[str, Any]) -> Path:
+    """``summary`` as ``out_dir/summary.json`` (indented JSON, strict: a NaN is an error, never written)."""
+    p = out_dir / SUMMARY_FILE
+    p.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    return p
+
+
 START_PRESSURES = ("backchamber", "suction", "discharge")
 """The rig's pressure channels ``startup.png`` draws (those the rig has)."""
 _ERR_BLOCK = 4096
@@ -898,19 +908,20 @@ class ReportAccumulator:
         return out
 
     def write(self, out_dir: str | Path, *, run_time_s: float | None = None,
-              realtime_factor: float | None = None, plotter: PlotWorker | None = None) -> dict[str, Path]:
-        """Write ``summary.json`` and the plots (:data:`PLOT_FILES`) into ``out_dir``.
+              realtime_factor: float | None = None, plotter: PlotWorker | None = None,
+              summary: dict[str, Any] | None = None) -> dict[str, Path]:
+        """Write ``summary.json`` and the plots (:data:`PLOT_FILES`) into ``out_dir``, the summary first.
 
-        Plots with nothing to draw (no rig pressures, no loads) are skipped. ``plotter``: a second process that
-        draws every other plot meanwhile (:class:`PlotWorker`; the same files). Returns name -> path.
+        ``summary``: the content to write, which must hold :meth:`summary`'s (a replay's, with its own fields
+        around it); by default :meth:`summary` with ``run_time_s`` and ``realtime_factor``. Plots with nothing to
+        draw (no rig pressures, no loads) are skipped. ``plotter``: a second process that draws every other plot
+        meanwhile (:class:`PlotWorker`; the same files). Returns name -> path.
         """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         paths: dict[str, Path] = {}
-        summ = self.summary(run_time_s=run_time_s, realtime_factor=realtime_factor)
-        p = out / "summary.json"
-        p.write_text(json.dumps(summ, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-        paths["summary"] = p
+        summ = self.summary(run_time_s=run_time_s, realtime_factor=realtime_factor) if summary is None else summary
+        paths["summary"] = write_summary(out, summ)
         w = self.window()
         jobs: list[tuple[str, Callable[..., Path], tuple[Any, ...]]] = []
         if len(w):

@@ -499,6 +499,39 @@ def test_out_exists_without_force_is_a_clear_error(run: Run) -> None:
     assert (run.out / "summary.json").read_bytes() == before
 
 
+def test_a_folder_where_a_plot_goes_is_refused_before_the_replay(tmp_path: Path) -> None:
+    """A folder named like one of the plots in --out: one line naming it, before any sample is replayed (before, it
+    was found after the whole bag, by matplotlib), and nothing written."""
+    out = tmp_path / "out"
+    (out / "wobble.png").mkdir(parents=True)
+    r = orbiter("replay", str(BAG), "--out", str(out), "--quiet")
+    assert r.returncode == 2, r.stderr[-3000:]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and f"{out / 'wobble.png'}: is a folder" in lines[0], r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["wobble.png"]
+
+
+def test_a_plot_that_cannot_be_written_leaves_the_whole_summary(run: Run, tmp_path: Path) -> None:
+    """wobble.png a link into a folder that does not exist: the plots fail after the loop. The error names the file
+    and says what is complete, and summary.json is the replay's whole summary (the bag, notes, timings, the
+    outputs, the same figures as a run that wrote every plot), not the report's part only (before: no bag, notes
+    or timings)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "wobble.png").symlink_to(tmp_path / "no-such-folder" / "wobble.png")
+    r = orbiter("replay", str(BAG), "--out", str(out), "--quiet")
+    assert r.returncode == 2, r.stderr[-3000:]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "wobble.png" in lines[0] and "while writing the plots" in lines[0], r.stderr
+    assert "summary.json in" in lines[0] and "are complete" in lines[0], lines[0]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["bag"] == str(BAG) and s["samples"] == s["samples_in_bag"] == 2161
+    assert {"notes", "timings", "outputs", "stream_realtime_factor"} <= set(s), sorted(s)
+    assert list(s) == list(run.summary)  # the same fields, in the same order
+    for k in ("wobble", "contacts", "model_vs_measured", "orders", "design_frequencies_hz"):
+        assert s[k] == run.summary[k], k
+
+
 # ------------------------------------------------------------------------------------------------
 # Memory and the block writer
 # ------------------------------------------------------------------------------------------------
