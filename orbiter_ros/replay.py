@@ -563,13 +563,18 @@ def report_from_results(results: Path, bag: Path, design: Design, out_dir: Path,
     ``orbiter replay``'s results); the first sample whose stamp or crank angle differs is an InputDataError naming
     both. A run cut short (the results end before the bag) is reported over the samples it has. Returns the summary.
     """
-    from orbiter_ros.adapters.bag import RigBagStream, bag_summary
+    from orbiter_ros.adapters.bag import RigBagStream, bag_summary, results_bag_hint
     from orbiter_ros.adapters.results import RESULTS_TOPICS
 
     in_results = bag_summary(results).topics
     if missing := [t for t in RESULTS_TOPICS if t not in in_results]:
+        swapped = False  # the two bags given the other way round?
+        if any(t.startswith("/rig/") for t in in_results):
+            with contextlib.suppress(InputDataError, OSError):
+                swapped = bool(results_bag_hint(bag_summary(bag).topics))
         raise InputDataError(f"{results}: not a results bag of the node suite's topics: no {', '.join(missing)} (it "
-                             f"has {', '.join(sorted(in_results)) or 'no topics'})")
+                             f"has {', '.join(sorted(in_results)) or 'no topics'})"
+                             + (f"; {bag} is one: the results bag comes first, then the rig bag" if swapped else ""))
     rig_stream = RigBagStream(bag, source="auto", chunk_samples=chunk_samples)
     rigs = iter(rig_stream)
     try:

@@ -423,6 +423,23 @@ def test_report_from_results_refuses_the_results_of_another_bag(run: Run, tmp_pa
         assert rep[key] == want[key], key
 
 
+def test_a_results_bag_given_for_a_rig_bag_is_named_as_one(run: Run, tmp_path: Path) -> None:
+    """A replay's results bag given where a rig bag goes (replay, bag-info, suite), or first and second swapped in
+    ``orbiter report``: one line that says what it is and what to give instead (before: only the missing rig
+    topics), exit 2, nothing written."""
+    res = str(run.out / "results")
+    cases = {("replay", res, "--out", str(tmp_path / "r"), "--quiet"): "it is a results bag",
+             ("bag-info", res): "it is a results bag",
+             ("suite", res, "--out", str(tmp_path / "s")): "it is a results bag",
+             ("report", str(BAG), res, "--out", str(tmp_path / "p")): "the results bag comes first, then the rig bag"}
+    for cmd, said in cases.items():
+        r = orbiter(*cmd)
+        assert r.returncode == 2, (cmd, r.stderr[-2000:])
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and said in lines[0] and "Traceback" not in r.stderr, (cmd, r.stderr)
+    assert not any(tmp_path.iterdir())
+
+
 def test_orbiter_report_cli(run: Run, tmp_path: Path) -> None:
     """``orbiter report RESULTS BAG``: the replay's summary and plots, its lines; errors are one line, exit 2: the
     results of another bag (naming the sample), a RESULTS that is not there, an earlier report without --force."""

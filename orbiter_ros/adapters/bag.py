@@ -41,7 +41,7 @@ import itertools
 import struct
 import zlib
 from collections import defaultdict, deque
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from io import BytesIO
 from pathlib import Path
@@ -804,12 +804,25 @@ def chunk_sizes(chunk_samples: int, first_samples: int = 0) -> Iterator[int]:
         yield chunk_samples
 
 
+def results_bag_hint(topics: Iterable[str]) -> str:
+    """What to do with a bag whose ``topics`` are a results bag's (the model's ``/orbiter/...`` outputs, no
+    ``/rig/...`` topic), for the end of an error about its missing rig topics; else ''."""
+    from orbiter_ros.outputs import STATE_TOPIC
+
+    ts = set(topics)
+    if STATE_TOPIC not in ts or any(t.startswith("/rig/") for t in ts):
+        return ""
+    return ("; it is a results bag (the model's outputs, /orbiter/...), not a rig bag: replay the rig bag it came "
+            "from, or make its report with 'orbiter report RESULTS RIG_BAG'")
+
+
 def check_rig_topics(summ: BagSummary, p: Path, topics: Sequence[str]) -> None:
     """Raise InputDataError for a topic of ``topics`` that the bag ``p`` lacks, or that is not a JointState (the
     offline reader's check, and the node suite's replayer's before it publishes)."""
     for t in topics:
         if t not in summ.topics:
-            raise InputDataError(f"{p}: missing topic {t} (the bag has {', '.join(sorted(summ.topics)) or 'none'})")
+            raise InputDataError(f"{p}: missing topic {t} (the bag has {', '.join(sorted(summ.topics)) or 'none'})"
+                                 + results_bag_hint(summ.topics))
         if summ.topics[t].msgtype != JOINT_STATE:
             raise InputDataError(f"{p}: {t}: type {summ.topics[t].msgtype}, expected {JOINT_STATE}")
 
@@ -822,7 +835,7 @@ def pressure_source(summ: BagSummary, p: Path) -> str:
     if CHAMBER_PRESSURES_TOPIC in summ.topics:
         return "chambers"
     raise InputDataError(f"{p}: neither {PRESSURES_TOPIC} nor {CHAMBER_PRESSURES_TOPIC} is in the bag (it has "
-                         f"{', '.join(sorted(summ.topics)) or 'none'})")
+                         f"{', '.join(sorted(summ.topics)) or 'none'})" + results_bag_hint(summ.topics))
 
 
 def replay_topics(summ: BagSummary, p: Path) -> list[str]:

@@ -340,8 +340,11 @@ def run(args: argparse.Namespace) -> int:
         if not rep["violations"]:
             print(f"contract: OK (design {design.name}; {contract.SAMPLE_RATE_HZ:g} Hz nominal)")
     if rep["violations"]:
+        from orbiter_ros.adapters.bag import results_bag_hint
+
         if not args.json:
             for v in rep["violations"]:
                 print(f"violation: {v}")
-        raise InputDataError(f"{args.bag}: {len(rep['violations'])} contract violation(s): {rep['violations'][0]}")
+        raise InputDataError(f"{args.bag}: {len(rep['violations'])} contract violation(s): {rep['violations'][0]}"
+                             + results_bag_hint(rep["topics"]))
     return 0
