@@ -365,6 +365,26 @@ def test_a_short_bag_played_again_is_refused_not_stalled(tmp_path: Path) -> None
     assert "declared lost" not in runs[1].stdout + runs[1].stderr
 
 
+def test_a_node_that_never_comes_up_is_named(tmp_path: Path) -> None:
+    """bag_replay started with the monitor missing (an engineer who starts the nodes by hand and forgets one): when
+    it gives up waiting, its one line names what is missing and the node it points to, the ROS domain and the nodes
+    it saw there (before: "no subscriber on /rig/crank, or an /orbiter/* output not published yet", whichever)."""
+    from bad_inputs import CASES_BY_NAME
+
+    bag = CASES_BY_NAME["crank-angle-jump"].build(tmp_path / "short")
+    dom = _next_domain()
+    suite = start_nodes(tmp_path / "logs", domain_id=dom, nodes=("pressure_ingest", "dynamics"))
+    try:
+        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "wait_for_nodes_s": 20.0}),
+                           capture_output=True, text=True, env=suite.env, timeout=300)
+    finally:
+        suite.stop()
+    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
+    line = r.stderr.strip().splitlines()[-1]
+    assert "did not come up within 20 s: " in line and "nothing publishes /orbiter/_record (monitor)" in line, line
+    assert f"the nodes seen on ROS domain {dom}: " in line and "start pressure_ingest, dynamics, monitor" in line, line
+
+
 def test_a_short_bag_played_again_replays_with_a_shorter_new_stream_jump(tmp_path: Path) -> None:
     """The same 0.37 s bag played twice into nodes started with ``new_stream_jump_s`` 0.1 s (below the bag's length):
     the second run's stamps go back by 0.37 s, a new stream for every node, and it replays lossless, each crank

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -60,7 +61,7 @@ from orbiter_ros.nodes._codec import (
 )
 from orbiter_ros.nodes._ros import DATA_QOS, DIAG_QOS, QUEUE_DEPTH, CpuMeter, Health, to_time
 from orbiter_ros.paths import check_output_file
-from orbiter_ros.suite import REPLAY_ERROR, shared_domain
+from orbiter_ros.suite import NODES, REPLAY_ERROR, shared_domain
 
 RECORD_TOPICS = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC,
                  outputs.EVENTS_TOPIC)
@@ -107,6 +108,10 @@ PROGRESS_PERIOD_S = 0.5
 SHARED_CHECK_PERIOD_S = 0.25
 """How often (wall s) the replay looks at the ROS graph for a second ``/rig/crank`` or ``/orbiter/wobble``
 publisher (both counts: 0.11 ms on a slow 2-core VM, i.e. 0.04 % of the replay)."""
+
+_OUTPUT_NODE = {outputs.LOADS_TOPIC: "pressure_ingest", outputs.STATE_TOPIC: "dynamics",
+                outputs.CONTACT_TOPIC: "dynamics", outputs.WOBBLE_TOPIC: "monitor", RECORD_BLOCK_TOPIC: "monitor"}
+"""The node that publishes each output the replayer records (to name it when it does not come up)."""
 
 
 class BagReplay(Node):
@@ -553,19 +558,31 @@ class BagReplay(Node):
                 raise OrbiterError(shared_domain(f"{topic} has {n} publishers (seen after sample "
                                                  f"{self.n_published})"))
 
+    def _suite_missing(self, topics: list[str]) -> list[str]:
+        """What the node suite still lacks before sample 0 can go out (empty: ready), each with the node it points
+        to: every subscriber the graph knows of each rig topic matched (crank: ingest AND dynamics); every
+        per-sample output matched to this node's subscription (volatile topics: else the first samples' outputs
+        would miss the results bag); with blocks, the dynamics node's block published (it subscribes its inputs
+        first)."""
+        out = []
+        for t in topics:
+            if t in (contract.CRANK_TOPIC, contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC):
+                known, matched = self.count_subscribers(t), self.pubs[t].get_subscription_count()
+                if known == 0:
+                    out.append(f"nothing subscribes to {t} (pressure_ingest)")
+                elif matched != known:
+                    out.append(f"{matched} of the {known} subscribers of {t} matched (a QoS that does not match?)")
+        for t, sub in self.subs.items():
+            if t != outputs.EVENTS_TOPIC and sub.get_publisher_count() == 0:
+                out.append(f"nothing publishes {t} ({_OUTPUT_NODE.get(t, 'monitor')})")
+        if self.record_source == "block" and self.count_publishers(DYNAMICS_BLOCK_TOPIC) == 0:
+            out.append(f"nothing publishes {DYNAMICS_BLOCK_TOPIC} (dynamics)")
+        return out
+
     def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
         t_end = time.monotonic() + self.wait_for_nodes_s
         while time.monotonic() < t_end:
-            # every subscriber the graph knows of each rig topic is matched (crank: ingest AND dynamics) ...
-            ready = all(0 < self.pubs[t].get_subscription_count() == self.count_subscribers(t) for t in topics
-                        if t in (contract.CRANK_TOPIC, contract.PRESSURES_TOPIC, contract.CHAMBER_PRESSURES_TOPIC))
-            # every per-sample output must be matched to this node's subscription before sample 0 goes out,
-            # or the first samples' outputs would miss the results bag (volatile topics)
-            ready = ready and all(s.get_publisher_count() > 0 for t, s in self.subs.items()
-                                  if t != outputs.EVENTS_TOPIC)
-            # blocks: the dynamics node is up once it publishes its block (it subscribes its inputs first)
-            ready = ready and (self.record_source != "block" or self.count_publishers(DYNAMICS_BLOCK_TOPIC) > 0)
-            if ready:
+            if not self._suite_missing(topics):
                 for _ in range(10):
                     executor.spin_once(timeout_sec=0.05)
                 while time.monotonic() - self._t_started < self.discovery_s:  # a participant there before us
@@ -574,8 +591,11 @@ class BagReplay(Node):
                 self._check_shared(force=True)
                 return
             executor.spin_once(timeout_sec=0.1)
-        raise OrbiterError(f"the node suite did not come up within {self.wait_for_nodes_s:g} s (no subscriber on "
-                           f"{contract.CRANK_TOPIC}, or an /orbiter/* output not published yet)")
+        seen = sorted({n for n in self.get_node_names() if n != self.get_name()})
+        raise OrbiterError(f"the node suite did not come up within {self.wait_for_nodes_s:g} s: "
+                           f"{'; '.join(self._suite_missing(topics))}; the nodes seen on ROS domain "
+                           f"{os.environ.get('ROS_DOMAIN_ID') or '0'}: {', '.join(seen) or 'none'} (start "
+                           f"{', '.join(NODES)} first, on the same ROS_DOMAIN_ID, or use 'orbiter suite')")
 
 
 class InterruptBetweenCallbacks:
