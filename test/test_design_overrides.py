@@ -22,7 +22,7 @@ from rosutil import assert_close, isolated_domain, numeric, read_topics
 from orbiter_ros import outputs
 from orbiter_ros.cli._common import bundled_bags_dir
 from orbiter_ros.errors import DesignError
-from orbiter_ros.model.design import Design, config_path, design_yaml, load_design
+from orbiter_ros.model.design import Design, config_path, design_fingerprint, design_yaml, load_design
 from orbiter_ros.replay import ReplayOptions, replay
 
 REFERENCE = config_path("reference_compressor.yaml")
@@ -63,6 +63,9 @@ def test_override_equals_the_edited_file(tmp_path: Path, override: str, pattern:
     written = tmp_path / "design.yaml"
     written.write_text(design_yaml(None, [override]))
     assert values(load_design(written)) == values(got)
+    # the fingerprint (the node suite's check that its nodes run one design) follows the values, not the source
+    fps = {design_fingerprint(d) for d in (got, want, load_design(written))}
+    assert len(fps) == 1 and design_fingerprint(load_design()) not in fps
 
 
 def test_overrides_apply_in_order_and_leave_the_file_alone() -> None:

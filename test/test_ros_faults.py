@@ -385,6 +385,34 @@ def test_a_node_that_never_comes_up_is_named(tmp_path: Path) -> None:
     assert f"the nodes seen on ROS domain {dom}: " in line and "start pressure_ingest, dynamics, monitor" in line, line
 
 
+def test_nodes_on_different_designs_are_refused_before_sample_0(tmp_path: Path) -> None:
+    """The dynamics node started with another design file than the ingest and monitor nodes (one seal's stiffness
+    changed): bag_replay refuses to start, naming each node's design and file, instead of replaying the loads of
+    one compressor through the motion of another without a word."""
+    from orbiter_ros.model.design import design_yaml
+
+    bag = bundled_bags_dir() / "startup"
+    other = tmp_path / "stiffer.yaml"
+    other.write_text(design_yaml(None, ["seals[0].stiffness_N_per_m2=8e6"]), encoding="utf-8")
+    dom = _next_domain()
+    suites = [start_nodes(tmp_path / "logs", domain_id=dom, nodes=("pressure_ingest", "monitor")),
+              start_nodes(tmp_path / "logs", domain_id=dom, nodes=("dynamics",), design_file=str(other))]
+    try:
+        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "record": str(tmp_path / "run")}),
+                           capture_output=True, text=True, env=suites[0].env, timeout=300)
+    finally:
+        for s in suites:
+            s.stop()
+    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
+    line = r.stderr.strip().splitlines()[-1]
+    assert "the nodes of the suite run different designs" in line, line
+    assert "dynamics: reference-residential-scroll (fingerprint " in line and f"design_file {other})" in line, line
+    assert "pressure_ingest: reference-residential-scroll" in line and "empty: the bundled reference" in line, line
+    from rosutil import read_topics
+
+    assert not any(read_topics(tmp_path / "run").values())  # refused before sample 0: no output recorded
+
+
 def test_a_short_bag_played_again_replays_with_a_shorter_new_stream_jump(tmp_path: Path) -> None:
     """The same 0.37 s bag played twice into nodes started with ``new_stream_jump_s`` 0.1 s (below the bag's length):
     the second run's stamps go back by 0.37 s, a new stream for every node, and it replays lossless, each crank

@@ -720,6 +720,14 @@ def design_yaml(path: str | Path | None, overrides: Sequence[str]) -> str:
     return head + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
 
 
+def design_fingerprint(d: Design) -> str:
+    """A short hash (12 hex digits) of the design's values, not of where they came from (its file, ``--set``): two
+    processes whose designs have one fingerprint compute the same numbers (the node suite checks its nodes')."""
+    import hashlib
+
+    return hashlib.sha256(repr(replace(d, source=None, overrides=())).encode()).hexdigest()[:12]
+
+
 def load_design(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Design:
     """Load and validate a design YAML file; ``None`` loads the bundled reference design.
 

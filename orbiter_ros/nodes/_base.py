@@ -26,7 +26,7 @@ from rclpy.qos import QoSProfile
 from orbiter_ros.adapters.bag import header_stamp_ns
 from orbiter_ros.errors import OrbiterError
 from orbiter_ros.kernels import compile_notice
-from orbiter_ros.model.design import Design, load_design
+from orbiter_ros.model.design import Design, design_fingerprint, load_design
 from orbiter_ros.nodes._codec import BlockWriter, split_block
 from orbiter_ros.nodes._ros import (
     ERROR,
@@ -80,6 +80,8 @@ class SampleNode(Node):
         self.design = declare_design(self)
         self.qos: QoSProfile = declare_queue_depth(self)
         self.health = Health(self, name)
+        self.health.info.update({"design": self.design.name, "design_fingerprint": design_fingerprint(self.design),
+                                 "design_file": str(self.get_parameter("design_file").value)})
         self.clock = RunClock()
         self.declare_parameter("new_stream_jump_s", JUMP_BACK_NS * 1e-9, ParameterDescriptor(
             description="stamps that go back by at least this much (s) start a new stream (a bag played again, a "

@@ -217,6 +217,7 @@ class Health:
         self.name = name
         self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", DIAG_QOS)
         self.counters: dict[str, int] = {}
+        self.info: dict[str, str] = {}  # fixed facts published with the counters (e.g. the node's design)
         self.last_problem = ""
         self.level = OK
         self._inputs: dict[str, str] = {}
@@ -290,7 +291,7 @@ class Health:
                 now.append(self.last_problem)
             message = "; ".join(now) or "ok"
         st.message = message
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(self.counters.items())]
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted({**self.counters, **self.info}.items())]
         arr = DiagnosticArray()
         arr.header.stamp = self.node.get_clock().now().to_msg()
         arr.status = [st]

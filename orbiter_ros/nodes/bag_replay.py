@@ -105,6 +105,9 @@ REORDER_SAMPLES = 64
 message lost, or far out of order in the bag): the bag's log-time order regrouped by header stamp."""
 PROGRESS_PERIOD_S = 0.5
 """How often (wall s) the replay writes its ``progress_file``."""
+DESIGN_REPORT_S = 3.0
+"""Before sample 0, how long (s) the replay waits for each processing node's ``/diagnostics`` to give its design (a
+node publishes its status once a second)."""
 SHARED_CHECK_PERIOD_S = 0.25
 """How often (wall s) the replay looks at the ROS graph for a second ``/rig/crank`` or ``/orbiter/wobble``
 publisher (both counts: 0.11 ms on a slow 2-core VM, i.e. 0.04 % of the replay)."""
@@ -200,6 +203,7 @@ class BagReplay(Node):
         self._total = 0  # samples this replay will publish (the crank topic's count, or max_samples)
         self.rejected: str | None = None  # the first rejection a node reported during this replay
         self._rejected_before: dict[str, int] = {}  # each node's samples_rejected before sample 0 (not this replay's)
+        self._designs: dict[str, tuple[str, str, str]] = {}  # node -> its design's (fingerprint, name, file)
         self.health = Health(self, "bag_replay")
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.pubs: dict[str, Any] = {}
@@ -261,7 +265,10 @@ class BagReplay(Node):
             node = st.name.removeprefix("orbiter/")
             if node == st.name or node == "bag_replay":
                 continue
-            n = next((int(kv.value) for kv in st.values if kv.key == "samples_rejected" and kv.value.isdigit()), 0)
+            vals = {kv.key: kv.value for kv in st.values}
+            if "design_fingerprint" in vals:
+                self._designs[node] = (vals["design_fingerprint"], vals.get("design", "?"), vals.get("design_file", ""))
+            n = int(vals["samples_rejected"]) if vals.get("samples_rejected", "").isdigit() else 0
             if self.n_published == 0:
                 self._rejected_before[node] = n
             elif n > self._rejected_before.get(node, 0) and self.rejected is None:
@@ -579,6 +586,20 @@ class BagReplay(Node):
             out.append(f"nothing publishes {DYNAMICS_BLOCK_TOPIC} (dynamics)")
         return out
 
+    def _check_designs(self, executor: Any) -> None:
+        """The processing nodes must run one design (their ``/diagnostics`` give its fingerprint): nodes started
+        by hand with ``design_file`` set on one of them only would compute loads of one compressor and the motion
+        of another, without a word. Waits up to :data:`DESIGN_REPORT_S` for the nodes on the graph to report."""
+        t_end = time.monotonic() + DESIGN_REPORT_S
+        on_graph = set(self.get_node_names())
+        while any(n in on_graph and n not in self._designs for n in NODES) and time.monotonic() < t_end:
+            executor.spin_once(timeout_sec=0.05)
+        if len({fp for fp, _, _ in self._designs.values()}) > 1:
+            nodes = "; ".join(f"{n}: {name} (fingerprint {fp}, design_file {file or 'empty: the bundled reference'})"
+                              for n, (fp, name, file) in sorted(self._designs.items()))
+            raise OrbiterError(f"the nodes of the suite run different designs ({nodes}): their numbers would not fit "
+                               "together; start every node with the same design_file (orbiter suite does)")
+
     def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
         t_end = time.monotonic() + self.wait_for_nodes_s
         while time.monotonic() < t_end:
@@ -589,6 +610,7 @@ class BagReplay(Node):
                     executor.spin_once(timeout_sec=0.05)  # announces itself only every 3 s
                 # one replayer and one suite on this domain: a second would feed these nodes (and they its)
                 self._check_shared(force=True)
+                self._check_designs(executor)
                 return
             executor.spin_once(timeout_sec=0.1)
         seen = sorted({n for n in self.get_node_names() if n != self.get_name()})
