@@ -368,8 +368,9 @@ def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict
         try:
             acc.write(out, plotter=opts.plotter, summary=summary)
         except OSError as e:  # a full disk, or a file refused: the outputs before the plots are complete
-            raise OrbiterError(f"{e.filename or out}: {e.strerror or e} while writing the plots; the results bag, "
-                               f"recording and summary.json in {out} are complete") from None
+            done = [n for n, on in (("the results bag", results is not None), ("the recording", opts.rrd)) if on]
+            raise OrbiterError(f"{e.filename or out}: {e.strerror or e} while writing the plots; "
+                               f"{', '.join([*done, 'summary.json'])} in {out} are complete") from None
         finally:
             if opts.progress and sys.stderr.isatty():
                 print(" " * (len(bag.name) + 30), end="\r", file=sys.stderr, flush=True)

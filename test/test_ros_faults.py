@@ -375,13 +375,13 @@ def test_a_node_that_never_comes_up_is_named(tmp_path: Path) -> None:
     dom = _next_domain()
     suite = start_nodes(tmp_path / "logs", domain_id=dom, nodes=("pressure_ingest", "dynamics"))
     try:
-        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "wait_for_nodes_s": 20.0}),
+        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "wait_for_nodes_s": 6.0}),
                            capture_output=True, text=True, env=suite.env, timeout=300)
     finally:
         suite.stop()
     assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
     line = r.stderr.strip().splitlines()[-1]
-    assert "did not come up within 20 s: " in line and "nothing publishes /orbiter/_record (monitor)" in line, line
+    assert "did not come up within 6 s: " in line and "nothing publishes /orbiter/_record (monitor)" in line, line
     assert f"the nodes seen on ROS domain {dom}: " in line and "start pressure_ingest, dynamics, monitor" in line, line
 
 
@@ -413,6 +413,23 @@ def test_nodes_on_different_designs_are_refused_before_sample_0(tmp_path: Path) 
     assert not any(read_topics(tmp_path / "run").values())  # refused before sample 0: no output recorded
 
 
+def _play_twice(bag: Path, tmp_path: Path, node_params: dict[str, Any] | None = None) -> None:
+    """Start the processing nodes (``node_params``), run bag_replay on ``bag`` twice into them (results bags
+    ``tmp_path/run1``, ``run2``, summaries ``s1.json``, ``s2.json``, node logs in ``logs/``); both must end with
+    exit 0 and the nodes still running."""
+    suite = start_nodes(tmp_path / "logs", domain_id=_next_domain(), node_params=node_params)
+    try:
+        for k in (1, 2):
+            r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "record": str(tmp_path / f"run{k}"),
+                                                       "summary_file": str(tmp_path / f"s{k}.json"),
+                                                       "stall_timeout_s": 20.0}),
+                               capture_output=True, text=True, env=suite.env, timeout=300)
+            assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        assert all(suite.alive().values()), suite.alive()
+    finally:
+        suite.stop()
+
+
 def test_a_short_bag_played_again_replays_with_a_shorter_new_stream_jump(tmp_path: Path) -> None:
     """The same 0.37 s bag played twice into nodes started with ``new_stream_jump_s`` 0.1 s (below the bag's length):
     the second run's stamps go back by 0.37 s, a new stream for every node, and it replays lossless, each crank
@@ -423,16 +440,7 @@ def test_a_short_bag_played_again_replays_with_a_shorter_new_stream_jump(tmp_pat
     from rosutil import read_topics, stamp
 
     bag = CASES_BY_NAME["crank-angle-jump"].build(tmp_path / "short")
-    suite = start_nodes(tmp_path / "logs", domain_id=_next_domain(), node_params={"new_stream_jump_s": 0.1})
-    try:
-        for k in (1, 2):
-            r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "record": str(tmp_path / f"run{k}"),
-                                                       "summary_file": str(tmp_path / f"s{k}.json"),
-                                                       "stall_timeout_s": 20.0}),
-                               capture_output=True, text=True, env=suite.env, timeout=300)
-            assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    finally:
-        suite.stop()
+    _play_twice(bag, tmp_path, {"new_stream_jump_s": 0.1})
     crank = [stamp(m) for _, m in read_topics(bag)[contract.CRANK_TOPIC]]
     s = json.loads((tmp_path / "s2.json").read_text())
     assert s["messages_lost"] == 0 and s["samples_acknowledged"] == len(crank) == 400, s
@@ -466,19 +474,8 @@ def test_a_bag_played_twice_into_running_nodes_gives_the_same_results_twice(tmp_
     word, and the replay stalled."""
     from rosutil import read_topics, stamp
 
-    dom = _next_domain()
     bag = bundled_bags_dir() / "startup"  # 3 s: the stamps go back by 3 s
-    suite = start_nodes(tmp_path / "logs", domain_id=dom)
-    try:
-        for k in (1, 2):
-            r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "record": str(tmp_path / f"run{k}"),
-                                                       "summary_file": str(tmp_path / f"s{k}.json"),
-                                                       "stall_timeout_s": 20.0}),
-                               capture_output=True, text=True, env=suite.env, timeout=300)
-            assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-        assert all(suite.alive().values()), suite.alive()
-    finally:
-        suite.stop()
+    _play_twice(bag, tmp_path)
     import json
 
     for k in (1, 2):
