@@ -52,7 +52,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from orbiter_ros.errors import InputDataError, OrbiterError
-from orbiter_ros.model.design import Design
+from orbiter_ros.model.design import Design, design_fingerprint, design_record
 
 if TYPE_CHECKING:
     from orbiter_ros.report import PlotWorker
@@ -212,7 +212,8 @@ def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict
                     pipe.warm_up()  # the compiled kernels load in the set-up, not in the first chunk's time
                     if opts.results_bag:
                         results = ResultsBag(out / "results", pipe.monitor.has_probes,
-                                             {"producer": "orbiter replay", "source_bag": str(bag)})
+                                             {"producer": "orbiter replay", "source_bag": str(bag),
+                                              **design_record(design)})
                     rr = _start_rerun(design, opts, rig.pressure_names, probes)
                     acc = _start_report(design, opts, pipe.monitor.events.threshold_N)
                     if bar is not None:  # its rate and time left count from here, not from the set-up (the
@@ -567,7 +568,8 @@ def report_from_results(results: Path, bag: Path, design: Design, out_dir: Path,
     from orbiter_ros.adapters.bag import RigBagStream, bag_summary, results_bag_hint
     from orbiter_ros.adapters.results import RESULTS_TOPICS
 
-    in_results = bag_summary(results).topics
+    res_summary = bag_summary(results)
+    in_results = res_summary.topics
     if missing := [t for t in RESULTS_TOPICS if t not in in_results]:
         swapped = False  # the two bags given the other way round?
         if any(t.startswith("/rig/") for t in in_results):
@@ -576,6 +578,15 @@ def report_from_results(results: Path, bag: Path, design: Design, out_dir: Path,
         raise InputDataError(f"{results}: not a results bag of the node suite's topics: no {', '.join(missing)} (it "
                              f"has {', '.join(sorted(in_results)) or 'no topics'})"
                              + (f"; {bag} is one: the results bag comes first, then the rig bag" if swapped else ""))
+    made_with = res_summary.custom_data.get("design_fingerprint")  # (results bags of before session 20: none)
+    if made_with and made_with != design_fingerprint(design):
+        cd = res_summary.custom_data
+        raise InputDataError(f"{results}: computed with the design {cd.get('design', '?')} (fingerprint {made_with}, "
+                             f"{cd.get('design_source', 'source not recorded')}), not with the one given "
+                             f"({design.name}, fingerprint {design_fingerprint(design)}, "
+                             f"{design.source or 'given'}{design.with_overrides}): the report would mix two "
+                             "designs; give its design (--config FILE and its --set; orbiter suite --set writes it "
+                             "to OUT/design.yaml)")
     rig_stream = RigBagStream(bag, source="auto", chunk_samples=chunk_samples)
     rigs = iter(rig_stream)
     try:

@@ -440,6 +440,22 @@ def test_a_results_bag_given_for_a_rig_bag_is_named_as_one(run: Run, tmp_path: P
     assert not any(tmp_path.iterdir())
 
 
+def test_report_refuses_results_of_another_design(run: Run, tmp_path: Path) -> None:
+    """``orbiter report`` of the default design's results given another design (one seal stiffer): one line naming
+    both designs' fingerprints and sources, exit 2, nothing written (before: a report mixing the two, the design
+    frequencies and the probes' contact gaps of one over the motion of the other)."""
+    from orbiter_ros.model.design import design_fingerprint, load_design
+
+    r = orbiter("report", str(run.out / "results"), str(BAG), "--out", str(tmp_path / "p"),
+                "--set", "seals[0].stiffness_N_per_m2=8e6")
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    fp_made, fp_given = (design_fingerprint(load_design(None, o)) for o in ([], ["seals[0].stiffness_N_per_m2=8e6"]))
+    assert len(lines) == 1 and "computed with the design reference-residential-scroll (fingerprint " in lines[0]
+    assert fp_made in lines[0] and fp_given in lines[0] and "--set seals[0].stiffness_N_per_m2=8e6" in lines[0]
+    assert not (tmp_path / "p").exists()
+
+
 def test_orbiter_report_cli(run: Run, tmp_path: Path) -> None:
     """``orbiter report RESULTS BAG``: the replay's summary and plots, its lines; errors are one line, exit 2: the
     results of another bag (naming the sample), a RESULTS that is not there, an earlier report without --force."""

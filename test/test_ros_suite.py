@@ -167,6 +167,18 @@ def test_report_of_the_suite_results_is_the_offline_report(runs: dict, tmp_path:
         assert (tmp_path / "report" / png).stat().st_size > 20_000, png
 
 
+def test_results_bags_record_the_design_they_were_computed_with(runs: dict) -> None:
+    """The suite's and the offline results bags say in their metadata which design computed them (name and
+    fingerprint, the same for both; ``orbiter report`` checks it against the design it is given)."""
+    from orbiter_ros.adapters.bag import bag_summary
+    from orbiter_ros.model.design import design_fingerprint
+
+    want = {"design": "reference-residential-scroll", "design_fingerprint": design_fingerprint(load_design())}
+    for bag in (runs["ros_bag"], runs["off_bag"]):
+        cd = bag_summary(bag).custom_data
+        assert {k: cd.get(k) for k in want} == want, (bag, cd)
+
+
 def test_summary_is_json(runs: dict) -> None:
     json.dumps(runs["ros"])
     assert runs["ros"]["realtime_factor"] > 0

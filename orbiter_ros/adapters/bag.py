@@ -244,6 +244,10 @@ class BagWriter:
         self._w.__exit__(et, ev, tb)
         self._open = False
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """One more key/value of ``metadata.yaml``'s custom_data (written at the close)."""
+        self._w.set_custom_data(str(key), str(value))
+
     def add_joint_state_topic(self, topic: str, frame_id: str, names: Sequence[str], *,
                               with_velocity: bool = False) -> TopicHandle:
         """Register a JointState topic with fixed channel ``names`` (and velocity if asked)."""

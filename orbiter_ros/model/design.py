@@ -728,6 +728,13 @@ def design_fingerprint(d: Design) -> str:
     return hashlib.sha256(repr(replace(d, source=None, overrides=())).encode()).hexdigest()[:12]
 
 
+def design_record(d: Design) -> dict[str, str]:
+    """What a results bag keeps of the design it was computed with (``metadata.yaml``'s custom_data): its name,
+    :func:`design_fingerprint` and where it came from (file and ``--set`` overrides)."""
+    return {"design": d.name, "design_fingerprint": design_fingerprint(d),
+            "design_source": f"{d.source or 'given'}{d.with_overrides}"}
+
+
 def load_design(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Design:
     """Load and validate a design YAML file; ``None`` loads the bundled reference design.
 

@@ -599,6 +599,11 @@ class BagReplay(Node):
                               for n, (fp, name, file) in sorted(self._designs.items()))
             raise OrbiterError(f"the nodes of the suite run different designs ({nodes}): their numbers would not fit "
                                "together; start every node with the same design_file (orbiter suite does)")
+        if self.recorder is not None and self._designs:  # the results bag says what it was computed with
+            fp, name, file = next(iter(self._designs.values()))
+            for k, v in (("design", name), ("design_fingerprint", fp),
+                         ("design_source", file or "the bundled reference design")):
+                self.recorder.w.set_custom_data(k, v)
 
     def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
         t_end = time.monotonic() + self.wait_for_nodes_s
