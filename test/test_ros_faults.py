@@ -639,6 +639,54 @@ def test_parameter_outside_its_descriptor_is_one_line(node: str, params: dict[st
         assert w in lines[0], (w, lines[0])
 
 
+_DECLARED = """
+import json, sys
+import rclpy
+import rclpy.node
+from orbiter_ros.nodes.bag_replay import BagReplay
+from orbiter_ros.nodes.dynamics import Dynamics
+from orbiter_ros.nodes.monitor import Monitor
+from orbiter_ros.nodes.pressure_ingest import PressureIngest
+rclpy.init(args=["declared", "--ros-args", "-p", "bag:=" + sys.argv[1]])
+bare = rclpy.node.Node("bare")  # rclpy's own parameters (use_sim_time, ...), declared by every node
+own = set(bare.list_parameters([], 0).names)
+bare.destroy_node()
+out = {}
+for cls in (PressureIngest, Dynamics, Monitor, BagReplay):
+    n = cls()
+    out[n.get_name()] = sorted(set(n.list_parameters([], 0).names) - own)
+    n.destroy_node()
+rclpy.shutdown()
+print(json.dumps(out))
+"""
+
+
+def test_nodes_yaml_and_help_list_every_declared_parameter() -> None:
+    """Each node's block of config/nodes.yaml (the defaults orbiter suite passes, and the parameters' documentation
+    here, without a ros2 CLI to describe them) has exactly the parameters the node declares, and ``NODE --help``
+    prints it (before, a parameter added to a node reached the file only by hand)."""
+    import json
+    import sys
+
+    import yaml
+
+    from orbiter_ros.model.design import config_path
+
+    r = subprocess.run([sys.executable, "-c", _DECLARED, str(bundled_bags_dir() / "startup")], capture_output=True,
+                       text=True, env=ros_env(_next_domain()), timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    declared = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(declared) == {"pressure_ingest", "dynamics", "monitor", "bag_replay"}
+    in_file = yaml.safe_load(config_path("nodes.yaml").read_text(encoding="utf-8"))
+    for node, params in declared.items():
+        assert sorted(in_file[node]["ros__parameters"]) == params, node
+        h = subprocess.run([sys.executable, "-m", f"orbiter_ros.nodes.{node}", "--help"], capture_output=True,
+                           text=True, timeout=60)
+        assert h.returncode == 0 and h.stdout.startswith(f"usage: {node} "), h.stdout[:500] + h.stderr[-1000:]
+        assert all(f"\n    {p}: " in h.stdout for p in params), (node, h.stdout)
+        assert "ready" not in h.stdout + h.stderr  # it printed its help; it did not start
+
+
 @pytest.mark.parametrize(("node", "param", "sub"), [("monitor", "rerun", "live.rrd"), ("bag_replay", "record", "res"),
                                                    ("bag_replay", "summary_file", "s.json"),
                                                    ("bag_replay", "progress_file", "p.json")])

@@ -370,18 +370,60 @@ def params_file_error(path: str) -> str | None:
     return None
 
 
+HELP_MODULES = {"pressure_ingest": ("pressure_ingest",), "dynamics": ("dynamics",), "monitor": ("monitor",),
+                "bag_replay": ("bag_replay",), "orbiter_nodes": ("composed", "pressure_ingest", "dynamics", "monitor")}
+"""Per console script: the modules whose docstrings its ``--help`` shows (the first's in full), whose parameter blocks
+of ``config/nodes.yaml`` it lists (those that are nodes)."""
+
+
+def params_block(node: str) -> str:
+    """The block of ``node`` in the bundled ``config/nodes.yaml`` (its parameters, defaults and comments), or ''."""
+    from orbiter_ros.model.design import config_path
+
+    try:
+        lines = config_path("nodes.yaml").read_text(encoding="utf-8").splitlines()
+    except (OSError, OrbiterError):
+        return ""
+    start = next((i for i, ln in enumerate(lines) if ln == f"{node}:"), None)
+    if start is None:
+        return ""
+    end = next((i for i in range(start + 1, len(lines)) if lines[i] and not lines[i][0].isspace()), len(lines))
+    return "\n".join(ln for ln in lines[start:end] if ln.strip())
+
+
+def node_help(name: str) -> str:
+    """What ``NAME --help`` prints: the node's docstring, how to set its parameters, and its ``config/nodes.yaml``
+    block (every declared parameter with its default and a comment)."""
+    import importlib
+
+    mods = HELP_MODULES.get(name, (name,))
+    doc = (importlib.import_module(f"orbiter_ros.nodes.{mods[0]}").__doc__ or "").strip()
+    blocks = [b for b in (params_block(m) for m in mods) if b]
+    return (f"usage: {name} [--ros-args [-p NAME:=VALUE ...] [--params-file config/nodes.yaml] [-r OLD:=NEW ...]]\n\n"
+            f"{doc}\n\nParameters (SI units; the defaults of config/nodes.yaml, which orbiter suite passes to every "
+            "node it starts):\n\n" + "\n\n".join(blocks)
+            + "\n\nThe ROS domain is ROS_DOMAIN_ID (default 0). " + (
+                "It ends at the bag's end with its summary (JSON, messages_lost among it) on stdout and exit 0; 2 on "
+                "an error (one line on stderr); 130 / 143 on SIGINT / SIGTERM." if name == "bag_replay" else
+                "Stop with Ctrl-C or SIGTERM: the node prints its CPU report (orbiter-stats) and exits 0.") + "\n")
+
+
 def init_ros(name: str, argv: list[str] | None) -> int | None:
-    """``rclpy.init`` with the node's command line; None, or the exit code (2) after one line on stderr if rcl
-    refuses it (a malformed ``--ros-args``), a ``--params-file`` is not a parameter file
-    (:func:`params_file_error`, checked first so that rcl's own log line does not precede ours) or
-    ``ROS_DOMAIN_ID`` is invalid (Fast DDS would exit without saying why)."""
+    """``rclpy.init`` with the node's command line; None, or the exit code: 0 after :func:`node_help` for ``-h`` or
+    ``--help`` before ``--ros-args``; 2 after one line on stderr if rcl refuses it (a malformed ``--ros-args``), a
+    ``--params-file`` is not a parameter file (:func:`params_file_error`, checked first so that rcl's own log line
+    does not precede ours) or ``ROS_DOMAIN_ID`` is invalid (Fast DDS would exit without saying why)."""
     from orbiter_ros.suite import domain_id_error
 
+    args = argv if argv is not None else sys.argv
+    own = args[1:args.index("--ros-args")] if "--ros-args" in args else args[1:]
+    if "-h" in own or "--help" in own:
+        print(node_help(name), end="")
+        return 0
     err = domain_id_error(os.environ.get("ROS_DOMAIN_ID"))
     if err is not None:
         print(f"{name}: error: {err}", file=sys.stderr)
         return 2
-    args = argv if argv is not None else sys.argv
     for f in params_files(args):
         if (err := params_file_error(f)) is not None:
             print(f"{name}: error: {err}", file=sys.stderr)
