@@ -385,6 +385,26 @@ def test_a_node_that_never_comes_up_is_named(tmp_path: Path) -> None:
     assert f"the nodes seen on ROS domain {dom}: " in line and "start pressure_ingest, dynamics, monitor" in line, line
 
 
+def test_a_monitor_waiting_for_probes_the_bag_lacks_is_refused(tmp_path: Path) -> None:
+    """Nodes started by hand with the monitor's default ``use_probes: true``, and a bag without /rig/probes: the
+    monitor would wait for a probe message at every sample. bag_replay refuses at once, naming the monitor, the
+    topic and the parameter (before: all 400 samples declared lost after stall timeouts, exit 0, with "a node down
+    or restarting?")."""
+    from bad_inputs import _bag, _ident
+
+    bag = _bag(_ident, omit=(contract.PROBES_TOPIC,))(tmp_path / "no-probes")
+    suite = start_nodes(tmp_path / "logs", domain_id=_next_domain(), use_probes=True)
+    try:
+        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "stall_timeout_s": 5.0}),
+                           capture_output=True, text=True, env=suite.env, timeout=300)
+    finally:
+        suite.stop()
+    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
+    line = r.stderr.strip().splitlines()[-1]
+    assert "monitor subscribes to /rig/probes, which the bag" in line and "-p use_probes:=false" in line, line
+    assert "declared lost" not in r.stdout + r.stderr
+
+
 def test_nodes_on_different_designs_are_refused_before_sample_0(tmp_path: Path) -> None:
     """The dynamics node started with another design file than the ingest and monitor nodes (one seal's stiffness
     changed): bag_replay refuses to start, naming each node's design and file, instead of replaying the loads of

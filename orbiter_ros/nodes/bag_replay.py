@@ -115,6 +115,9 @@ publisher (both counts: 0.11 ms on a slow 2-core VM, i.e. 0.04 % of the replay).
 _OUTPUT_NODE = {outputs.LOADS_TOPIC: "pressure_ingest", outputs.STATE_TOPIC: "dynamics",
                 outputs.CONTACT_TOPIC: "dynamics", outputs.WOBBLE_TOPIC: "monitor", RECORD_BLOCK_TOPIC: "monitor"}
 """The node that publishes each output the replayer records (to name it when it does not come up)."""
+_INPUT_FIX = {contract.PROBES_TOPIC: "-p use_probes:=false", contract.PRESSURES_TOPIC: "-p source:=chambers",
+              contract.CHAMBER_PRESSURES_TOPIC: "-p source:=transducers"}
+"""The rig topics a node may subscribe to that a bag may lack, and the parameter that stops the subscription."""
 
 
 class BagReplay(Node):
@@ -605,6 +608,19 @@ class BagReplay(Node):
                          ("design_source", file or "the bundled reference design")):
                 self.recorder.w.set_custom_data(k, v)
 
+    def _check_inputs_the_bag_lacks(self, topics: list[str]) -> None:
+        """A node of the suite that subscribes to a rig topic this bag does not have (the monitor's ``/rig/probes``
+        with ``use_probes: true``, the ingest's other pressures) pairs every sample with a message that never comes:
+        its samples never complete, and all of them would be declared lost, one stall timeout after another (other
+        nodes, e.g. a plotting tool, may subscribe to what they like)."""
+        for t, fix in _INPUT_FIX.items():
+            if t in topics:
+                continue
+            if subs := sorted({i.node_name for i in self.get_subscriptions_info_by_topic(t)} & set(NODES)):
+                raise OrbiterError(f"{', '.join(subs)} subscribes to {t}, which the bag {self.bag} does not have: "
+                                   f"its samples would never complete; start it with {fix} (orbiter suite sets it "
+                                   "from the bag)")
+
     def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
         t_end = time.monotonic() + self.wait_for_nodes_s
         while time.monotonic() < t_end:
@@ -615,6 +631,7 @@ class BagReplay(Node):
                     executor.spin_once(timeout_sec=0.05)  # announces itself only every 3 s
                 # one replayer and one suite on this domain: a second would feed these nodes (and they its)
                 self._check_shared(force=True)
+                self._check_inputs_the_bag_lacks(topics)
                 self._check_designs(executor)
                 return
             executor.spin_once(timeout_sec=0.1)
