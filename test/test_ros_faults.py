@@ -385,6 +385,24 @@ def test_a_node_that_never_comes_up_is_named(tmp_path: Path) -> None:
     assert f"the nodes seen on ROS domain {dom}: " in line and "start pressure_ingest, dynamics, monitor" in line, line
 
 
+def test_a_monitor_on_topics_inputs_is_named_with_the_replay_parameter(tmp_path: Path) -> None:
+    """The monitor started by hand with ``inputs:=topics`` publishes no ``/orbiter/_record`` block, which the replay
+    records by default: the error says that the monitor is running and gives the replay's parameter that fits it."""
+    from bad_inputs import CASES_BY_NAME
+
+    bag = CASES_BY_NAME["crank-angle-jump"].build(tmp_path / "short")
+    suite = start_nodes(tmp_path / "logs", domain_id=_next_domain(), monitor_params={"inputs": "topics"})
+    try:
+        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "wait_for_nodes_s": 12.0}),
+                           capture_output=True, text=True, env=suite.env, timeout=300)
+    finally:
+        suite.stop()
+    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
+    line = r.stderr.strip().splitlines()[-1]
+    assert "nothing publishes /orbiter/_record (monitor: it is running, so probably with inputs:=topics; then give " \
+           "this replay -p record_source:=topics)" in line, line
+
+
 def test_a_monitor_waiting_for_probes_the_bag_lacks_is_refused(tmp_path: Path) -> None:
     """Nodes started by hand with the monitor's default ``use_probes: true``, and a bag without /rig/probes: the
     monitor would wait for a probe message at every sample. bag_replay refuses at once, naming the monitor, the

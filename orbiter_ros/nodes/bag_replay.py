@@ -584,7 +584,10 @@ class BagReplay(Node):
                     out.append(f"{matched} of the {known} subscribers of {t} matched (a QoS that does not match?)")
         for t, sub in self.subs.items():
             if t != outputs.EVENTS_TOPIC and sub.get_publisher_count() == 0:
-                out.append(f"nothing publishes {t} ({_OUTPUT_NODE.get(t, 'monitor')})")
+                node = _OUTPUT_NODE.get(t, "monitor")
+                why = (": it is running, so probably with inputs:=topics; then give this replay "
+                       "-p record_source:=topics" if t == RECORD_BLOCK_TOPIC and node in self.get_node_names() else "")
+                out.append(f"nothing publishes {t} ({node}{why})")
         if self.record_source == "block" and self.count_publishers(DYNAMICS_BLOCK_TOPIC) == 0:
             out.append(f"nothing publishes {DYNAMICS_BLOCK_TOPIC} (dynamics)")
         return out
