@@ -178,18 +178,25 @@ class SpeedUnitCheck:
     trapezoidal advance over the interval; the median of the first :attr:`SAMPLES` ratios where the angle
     advances :attr:`MIN_ADVANCE_RAD` to 170° per sample (≥ 15 Hz at 1080 Hz: slow start-up samples, a lagging
     speed filter and encoder quantisation would bias it) must lie in :attr:`LIMITS`. A speed in Hz gives 2π, in
-    rpm 2π/60, in deg/s π/180: every output of the model would be wrong (the orbiting inertia ``m r_o Ω²``, the
-    hub reaction, the step count) without a word, or with a "crank-angle jump" note at every sample. Streaming:
-    the ratios carry over chunks; decided once.
+    rpm 2π/60, in deg/s π/180. An angle in revolutions gives 1/(2π), an encoder counting the other way −1
+    (:attr:`ANGLES`): their angles never advance 5–170°, so the same median over the first samples whose *speed*
+    advances that much decides these two (only these: on a start-up a speed in rpm reaches that window first at
+    a few Hz, where the lag biases the ratio). Each makes every output of the model wrong (the orbiting inertia
+    ``m r_o Ω²``, the hub reaction, the step count, the phase of the loads) without a word, or with a "crank-angle
+    jump" note at every sample. Streaming: the ratios carry over chunks; decided once.
     """
 
     SAMPLES = 32
     MIN_ADVANCE_RAD = math.radians(5.0)
     LIMITS = (0.5, 2.0)
     UNITS = ((2.0 * math.pi, "in Hz (rev/s)"), (2.0 * math.pi / 60.0, "in rpm"), (math.pi / 180.0, "in deg/s"))
+    ANGLES = ((1.0 / (2.0 * math.pi), "the crank angle position[0] is in revolutions (0 to 1) rather than rad?"),
+              (-1.0, "the crank angle runs backwards against the shaft speed: the encoder counts the other way, or the "
+                     "speed's sign is flipped?"))
 
     def __init__(self) -> None:
         self._ratios: list[float] = []
+        self._by_speed: list[float] = []  # the same ratios, of the samples picked by the speed's advance
         self.error: str | None = None
         """Set once the speed is found out of step with the angle: the reason (names the field and sample)."""
         self.decided = False
@@ -203,22 +210,35 @@ class SpeedUnitCheck:
         a = th - th_prev
         a = a - 2.0 * np.pi * np.floor((a + np.pi) / (2.0 * np.pi))
         pr = 0.5 * (om + om_prev) * dt_s
-        ok = valid & (a >= self.MIN_ADVANCE_RAD) & (a <= math.radians(170.0)) & (pr > 0)
-        idx = np.flatnonzero(ok)[: self.SAMPLES - len(self._ratios)]
+        lo, hi = self.MIN_ADVANCE_RAD, math.radians(170.0)
+        base = valid & (pr > 0)
+        idx = np.flatnonzero(base & (a >= lo) & (a <= hi))[: self.SAMPLES - len(self._ratios)]
         self._ratios.extend((a[idx] / pr[idx]).tolist())
-        if len(self._ratios) < self.SAMPLES:
-            return None
-        self.decided = True
-        m = float(np.median(self._ratios))
-        if self.LIMITS[0] <= m <= self.LIMITS[1]:
-            return None
-        i = int(idx[-1])
-        guess = next((u for f, u in self.UNITS if abs(m / f - 1.0) < 0.15), None)
-        why = (f"the speed is {guess} rather than rad/s?" if guess else
-               "a scaling error, or speed and angle from different sources?")
+        jdx = np.flatnonzero(base & (pr >= lo) & (pr <= hi))[: self.SAMPLES - len(self._by_speed)]
+        self._by_speed.extend((a[jdx] / pr[jdx]).tolist())
+        if len(self._ratios) >= self.SAMPLES:  # picked by the angle's advance: decides
+            self.decided = True
+            m = float(np.median(self._ratios))
+            if self.LIMITS[0] <= m <= self.LIMITS[1]:
+                return None
+            guess = next((f"the speed is {u} rather than rad/s?" for f, u in self.UNITS if abs(m / f - 1.0) < 0.15),
+                         None)
+            return self._fail(stamp_ns, om, int(idx[-1]), m, guess)
+        if len(self._by_speed) == self.SAMPLES and len(jdx):  # picked by the speed's: an angle that does not advance
+            m = float(np.median(self._by_speed))  # 5-170 deg while the speed says it does (a unit, a direction)
+            guess = next((u for f, u in self.ANGLES if abs(m / f - 1.0) < 0.15), None)
+            if guess is not None:
+                self.decided = True
+                return self._fail(stamp_ns, om, int(jdx[-1]), m, guess)
+        return None
+
+    def _fail(self, stamp_ns: np.ndarray, om: np.ndarray, i: int, m: float, guess: str | None) -> str:
+        """Set :attr:`error` for the ratio ``m`` (median), at sample ``i`` of this update."""
+        why = guess or "a scaling error, or speed and angle from different sources?"
         self.error = (f"/rig/crank: {_stamp(int(stamp_ns[i]))}: the shaft speed velocity[0] = {float(om[i]):g} rad/s "
                       f"does not match the crank angle position[0], which advances {m:.4g} times as fast (median of "
-                      f"{self.SAMPLES} samples): {why} The rig contract's shaft speed is rad/s")
+                      f"{self.SAMPLES} samples): {why} The rig contract: the crank angle in rad, in [0, 2 pi) and "
+                      "growing with the shaft's rotation, the shaft speed in rad/s")
         return self.error
 
 

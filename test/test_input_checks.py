@@ -57,6 +57,21 @@ def test_speed_unit_check_passes_a_lagging_startup_and_names_the_units(cuts: lis
     assert msgs[:2] == whole  # (the stamp it names included)
 
 
+@pytest.mark.parametrize("cuts", [[], [1, 2, 3, 700], list(range(7, 3000, 7))])
+def test_speed_unit_check_names_an_angle_in_revolutions_or_running_backwards(cuts: list[int]) -> None:
+    """The same lagging start-up with its crank angle in revolutions, or counting backwards (an encoder the other
+    way round): the angle never advances 5-170 deg per sample, so before neither was decided; now each is named,
+    with the ratio, at the same sample whatever the chunks."""
+    st, th, om = _startup()
+    for angle, words, ratio in ((th / (2 * math.pi), "in revolutions (0 to 1) rather than rad", 1 / (2 * math.pi)),
+                                (np.mod(-th, 2 * np.pi), "runs backwards against the shaft speed", -1.0)):
+        err = _feed(SpeedUnitCheck(), st, angle, om, cuts)
+        assert err is not None and words in err and "/rig/crank" in err, err
+        got = float(err.split("advances ")[1].split(" times")[0])
+        assert got == pytest.approx(ratio, rel=0.05), got
+        assert err == _feed(SpeedUnitCheck(), st, angle, om, [])  # (the stamp it names included)
+
+
 def test_speed_unit_check_needs_a_moving_shaft() -> None:
     """At rest or below ~15 Hz (less than 5 deg per sample) nothing is decided, right or wrong."""
     st, th, om = _startup(400)  # 0 -> 4.3 Hz

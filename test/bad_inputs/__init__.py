@@ -189,6 +189,18 @@ def _speed_unit(factor: float) -> Callable[[RigData], RigData]:
     return m
 
 
+def _crank_in_revolutions(d: RigData) -> RigData:
+    """The crank angle recorded in revolutions (0 to 1) instead of rad (the speed still in rad/s)."""
+    d.crank_rad = d.crank_rad / (2 * math.pi)
+    return d
+
+
+def _crank_backwards(d: RigData) -> RigData:
+    """An encoder counting the other way: the crank angle falls while the shaft speed is positive."""
+    d.crank_rad = np.mod(-d.crank_rad, 2 * math.pi)
+    return d
+
+
 def _probes_in_mm(d: RigData) -> RigData:
     """The probe readings in mm (14 um as 0.014)."""
     d.probes_m = d.probes_m * 1e3
@@ -321,6 +333,14 @@ BAG_CASES: list[BagCase] = [
     BagCase("shaft-speed-in-rpm", _bag(_speed_unit(60 / (2 * math.pi))), "error", "error",
             (C, "velocity[0] = 3600 rad/s", "in rpm"), (C, "velocity[0] = 3600 rad/s", "in rpm"),
             "a crank-angle jump note at every sample, and a model seated on its thrust surface"),
+    BagCase("crank-angle-in-revolutions", _bag(_crank_in_revolutions), "error", "error",
+            (C, "velocity[0] = 376.991 rad/s", "0.1592 times", "in revolutions (0 to 1) rather than rad"),
+            (C, "in revolutions (0 to 1) rather than rad"),
+            "before: replayed, 0 complete revolutions, tilt error 4x the bundled bag's, no note"),
+    BagCase("crank-angle-backwards", _bag(_crank_backwards), "error", "error",
+            (C, "velocity[0] = 376.991 rad/s", "-1 times", "runs backwards against the shaft speed"),
+            (C, "runs backwards against the shaft speed"),
+            "before: replayed with the loads' phase mirrored, z_o error 3x the bundled bag's, no note"),
     BagCase("probes-in-mm", _bag(_probes_in_mm), "error", "error",
             ("/rig/probes", "in mm or um rather than m", "more than 1 mm"),
             ("/rig/probes", "beyond 1 mm", "sample 0", "in mm or um rather than m")),
