@@ -185,6 +185,20 @@ def test_wrong_type_and_missing_topic_are_reported(ingest: tuple[Driver, Any]) -
     assert proc.poll() is None
 
 
+def test_a_best_effort_rig_publisher_is_named(ingest: tuple[Driver, Any]) -> None:
+    """A live rig's driver that publishes /rig/crank best-effort (ROS's sensor-data QoS): DDS never matches it to
+    the node's reliable subscription, so no message of it arrives while the graph shows a publisher of the right
+    type. The node says so, naming the publisher and the QoS to use (before: silence, the node waiting)."""
+    from rclpy.qos import qos_profile_sensor_data
+
+    drv, proc = ingest
+    drv.node.create_publisher(JointState, contract.CRANK_TOPIC, qos_profile_sensor_data)
+    needle = f"{contract.CRANK_TOPIC}: published best-effort (by test_driver), but this node subscribes reliable"
+    assert drv.spin_until(lambda: bool(drv.messages(needle)), 30), drv.diags
+    assert "publish it RELIABLE" in drv.messages(needle)[0]
+    assert proc.poll() is None
+
+
 def _suite_bag() -> Path:
     return bundled_bags_dir() / "steady-high-load-a"
 

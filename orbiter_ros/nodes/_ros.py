@@ -233,17 +233,28 @@ class Health:
 
     def _check_graph(self) -> None:
         for topic, want in self._inputs.items():
-            types = sorted({i.topic_type for i in self.node.get_publishers_info_by_topic(topic)})
+            pubs = self.node.get_publishers_info_by_topic(topic)
+            types = sorted({i.topic_type for i in pubs})
             wrong = [t for t in types if t != want]
+            # a best-effort publisher never matches this node's reliable subscription (DDS: incompatible QoS), so
+            # none of its messages arrives, while the graph shows a publisher of the right type
+            unreliable = sorted({i.node_name or "?" for i in pubs
+                                 if i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT})
             key = ""
+            level = ERROR
             if wrong:
                 key = f"{topic}: published with type {', '.join(wrong)}, but this node expects {want}"
+            elif unreliable:
+                key = (f"{topic}: published best-effort (by {', '.join(unreliable)}), but this node subscribes "
+                       "reliable, the lossless replay's QoS: none of its messages arrives (DDS: incompatible QoS); "
+                       "publish it RELIABLE (e.g. rclpy QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE) "
+                       "instead of qos_profile_sensor_data)")
             elif not types:
-                key = f"{topic}: no publisher (missing topic)"
+                key, level = f"{topic}: no publisher (missing topic)", WARN
             if key and self._input_problems.get(topic) != key:
                 self._input_problems[topic] = key
                 self.count("input_topic_problems")
-                self.problem(key, ERROR if "type" in key else WARN)
+                self.problem(key, level)
             elif not key:
                 self._input_problems.pop(topic, None)
 
