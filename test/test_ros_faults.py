@@ -713,6 +713,27 @@ print(json.dumps(out))
 """
 
 
+def test_a_misspelt_parameter_is_named_with_the_one_meant(tmp_path: Path) -> None:
+    """The monitor started with ``-p use_probe:=false`` and ``-p rerun_every:=3`` (typos): rclpy ignores both
+    without a word, so the probes would still be waited for. The node warns of each, naming the parameter meant,
+    in its log and on /diagnostics; it still runs."""
+    log = tmp_path / "monitor.log"
+    with log.open("wb") as f:
+        proc = subprocess.Popen(node_cmd("monitor", {"use_probe": False, "rerun_every": 3}), stdout=f,
+                                stderr=subprocess.STDOUT, env=ros_env(_next_domain()))
+        try:
+            t_end = time.monotonic() + 120
+            while time.monotonic() < t_end and " ready" not in log.read_text(errors="replace"):
+                time.sleep(0.2)
+            text = log.read_text(errors="replace")
+            assert proc.poll() is None, text
+        finally:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(30)
+    for typo, meant in (("use_probe", "use_probes"), ("rerun_every", "rerun_every_n")):
+        assert f"parameter '{typo}' is not one of monitor's and is ignored: did you mean '{meant}'?" in text, text
+
+
 def test_nodes_yaml_and_help_list_every_declared_parameter() -> None:
     """Each node's block of config/nodes.yaml (the defaults orbiter suite passes, and the parameters' documentation
     here, without a ros2 CLI to describe them) has exactly the parameters the node declares, and ``NODE --help``

@@ -179,6 +179,15 @@ def test_results_bags_record_the_design_they_were_computed_with(runs: dict) -> N
         assert {k: cd.get(k) for k in want} == want, (bag, cd)
 
 
+def test_the_suite_gives_its_nodes_no_parameter_they_lack(runs: dict) -> None:
+    """orbiter suite's parameters (config/nodes.yaml, its own -p) raise no misspelt-parameter warning in any node's
+    log (``warn_misspelt_parameters``)."""
+    logs = list((runs["ros_bag"].parent / "logs").glob("*.log"))
+    assert len(logs) >= 4, logs
+    for log in logs:
+        assert "did you mean" not in log.read_text(errors="replace"), log
+
+
 def test_summary_is_json(runs: dict) -> None:
     json.dumps(runs["ros"])
     assert runs["ros"]["realtime_factor"] > 0

@@ -451,6 +451,30 @@ def refuse_to_start(name: str, e: Exception) -> int:
     return 2
 
 
+def warn_misspelt_parameters(node: Node, declared_elsewhere: Iterable[str] = ()) -> list[str]:
+    """Warn of each parameter given to ``node`` (``-p``, a params file) that it does not declare but that is close
+    to one it does (``use_probe`` for ``use_probes``): rclpy ignores it without a word, so the setting is lost.
+    Given parameters far from every declared one are left alone: a params file's ``/**`` section and ``orbiter
+    suite`` give every node the same ones; so are those ``declared_elsewhere`` (by another node of the same
+    process: a ``-p`` reaches them all). Returns the warnings."""
+    import difflib
+
+    declared = set(node.list_parameters([], 0).names)
+    out = []
+    for given in sorted(set(getattr(node, "_parameter_overrides", {})) - declared - set(declared_elsewhere)):
+        close = difflib.get_close_matches(given, sorted(declared), n=1, cutoff=0.8)
+        if close:
+            out.append(f"parameter '{given}' is not one of {node.get_name()}'s and is ignored: did you mean "
+                       f"'{close[0]}'? ({node.get_name()} --help lists them)")
+    for text in out:
+        health = getattr(node, "health", None)
+        if health is not None:
+            health.problem(text, WARN)
+        else:
+            node.get_logger().warning(text)
+    return out
+
+
 def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = None) -> int:
     """``main()`` of a node: init, construct (a bad parameter or design: one line, exit 2), spin, clean up."""
     if (rc := init_ros(name, argv)) is not None:
@@ -464,6 +488,7 @@ def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = No
             rclpy.shutdown()
         return 130
     try:
+        warn_misspelt_parameters(node)
         node.get_logger().info(f"{name} ready")
         spin(node)
     except KeyboardInterrupt:  # SIGINT at "ready" (in the logging call itself), or before spin's loop: a stop

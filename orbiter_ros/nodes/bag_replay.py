@@ -46,7 +46,7 @@ from sensor_msgs.msg import JointState
 from orbiter_ros import contract, outputs
 from orbiter_ros.adapters.bag import header_stamp_ns
 from orbiter_ros.errors import InputDataError, OrbiterError
-from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start
+from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start, warn_misspelt_parameters
 from orbiter_ros.nodes._codec import (
     CONTACT,
     DYNAMICS_BLOCK_TOPIC,
@@ -683,6 +683,7 @@ def main(argv: list[str] | None = None) -> int:
         node = BagReplay()
     except STARTUP_ERRORS as e:
         return refuse_to_start("bag_replay", e)
+    warn_misspelt_parameters(node)
     ex = EventsExecutor()
     ex.add_node(node)
     rc = 0

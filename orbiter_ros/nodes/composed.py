@@ -13,7 +13,7 @@ import sys
 import rclpy
 from rclpy.experimental import EventsExecutor
 
-from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start
+from orbiter_ros.nodes._base import STARTUP_ERRORS, init_ros, refuse_to_start, warn_misspelt_parameters
 from orbiter_ros.nodes._ros import spin_until_shutdown
 
 
@@ -29,6 +29,9 @@ def main(argv: list[str] | None = None) -> int:
         nodes = [PressureIngest(), Dynamics(), Monitor()]
     except STARTUP_ERRORS as e:
         return refuse_to_start("orbiter_nodes", e)
+    declared = {name for n in nodes for name in n.list_parameters([], 0).names}
+    for n in nodes:  # a -p NAME:=VALUE reaches all three: what goes unused is what none of them declares
+        warn_misspelt_parameters(n, declared)
     ex = EventsExecutor()
     for n in nodes:
         ex.add_node(n)
