@@ -321,9 +321,23 @@ def test_ctrl_c_while_the_plot_worker_starts_is_not_lost(monkeypatch: pytest.Mon
     with pytest.raises(KeyboardInterrupt):
         PlotWorker()
     assert dispositions == [before] and signal.getsignal(signal.SIGINT) is before
+    def gone(p: Any) -> bool:
+        """Killed and reaped. (The executor's own thread may reap it: then this process's waitpid finds no child,
+        and ``exitcode`` stays None although the worker is gone: seen once in CI, 1 in ~20 runs on a loaded host.)"""
+        if p.exitcode is not None:
+            return True
+        try:
+            os.kill(p.pid, 0)
+        except ProcessLookupError:
+            return True
+        return False
+
     for p in started:
         p.join(10)
-    assert started and all(p.exitcode is not None for p in started), [(p, p.exitcode) for p in started]  # killed
+    t_end = time.monotonic() + 10
+    while not all(gone(p) for p in started) and time.monotonic() < t_end:
+        time.sleep(0.05)
+    assert started and all(gone(p) for p in started), [(p, p.exitcode) for p in started]  # killed
     monkeypatch.setattr(ProcessPoolExecutor, "submit", real)
     import sys
 

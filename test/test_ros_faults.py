@@ -379,6 +379,20 @@ def test_a_short_bag_played_again_is_refused_not_stalled(tmp_path: Path) -> None
     assert "declared lost" not in runs[1].stdout + runs[1].stderr
 
 
+def _refused(tmp_path: Path, bag: Path, replay_params: dict[str, Any], domain_id: int | None = None,
+             **start: Any) -> tuple[str, str]:
+    """Start processing nodes (``start``: start_nodes' arguments), run bag_replay on ``bag`` with ``replay_params``
+    into them; it must exit 2: its last line on stderr, and all it printed."""
+    suite = start_nodes(tmp_path / "logs", domain_id=domain_id if domain_id is not None else _next_domain(), **start)
+    try:
+        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), **replay_params}),
+                           capture_output=True, text=True, env=suite.env, timeout=300)
+    finally:
+        suite.stop()
+    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
+    return r.stderr.strip().splitlines()[-1], r.stdout + r.stderr
+
+
 def test_a_node_that_never_comes_up_is_named(tmp_path: Path) -> None:
     """bag_replay started with the monitor missing (an engineer who starts the nodes by hand and forgets one): when
     it gives up waiting, its one line names what is missing and the node it points to, the ROS domain and the nodes
@@ -387,14 +401,7 @@ def test_a_node_that_never_comes_up_is_named(tmp_path: Path) -> None:
 
     bag = CASES_BY_NAME["crank-angle-jump"].build(tmp_path / "short")
     dom = _next_domain()
-    suite = start_nodes(tmp_path / "logs", domain_id=dom, nodes=("pressure_ingest", "dynamics"))
-    try:
-        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "wait_for_nodes_s": 6.0}),
-                           capture_output=True, text=True, env=suite.env, timeout=300)
-    finally:
-        suite.stop()
-    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
-    line = r.stderr.strip().splitlines()[-1]
+    line, _ = _refused(tmp_path, bag, {"wait_for_nodes_s": 6.0}, dom, nodes=("pressure_ingest", "dynamics"))
     assert "did not come up within 6 s: " in line and "nothing publishes /orbiter/_record (monitor)" in line, line
     assert f"the nodes seen on ROS domain {dom}: " in line and "start pressure_ingest, dynamics, monitor" in line, line
 
@@ -405,14 +412,7 @@ def test_a_monitor_on_topics_inputs_is_named_with_the_replay_parameter(tmp_path:
     from bad_inputs import CASES_BY_NAME
 
     bag = CASES_BY_NAME["crank-angle-jump"].build(tmp_path / "short")
-    suite = start_nodes(tmp_path / "logs", domain_id=_next_domain(), monitor_params={"inputs": "topics"})
-    try:
-        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "wait_for_nodes_s": 12.0}),
-                           capture_output=True, text=True, env=suite.env, timeout=300)
-    finally:
-        suite.stop()
-    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
-    line = r.stderr.strip().splitlines()[-1]
+    line, _ = _refused(tmp_path, bag, {"wait_for_nodes_s": 12.0}, monitor_params={"inputs": "topics"})
     assert "nothing publishes /orbiter/_record (monitor: it is running, so probably with inputs:=topics; then give " \
            "this replay -p record_source:=topics)" in line, line
 
@@ -425,16 +425,9 @@ def test_a_monitor_waiting_for_probes_the_bag_lacks_is_refused(tmp_path: Path) -
     from bad_inputs import _bag, _ident
 
     bag = _bag(_ident, omit=(contract.PROBES_TOPIC,))(tmp_path / "no-probes")
-    suite = start_nodes(tmp_path / "logs", domain_id=_next_domain(), use_probes=True)
-    try:
-        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "stall_timeout_s": 5.0}),
-                           capture_output=True, text=True, env=suite.env, timeout=300)
-    finally:
-        suite.stop()
-    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
-    line = r.stderr.strip().splitlines()[-1]
+    line, printed = _refused(tmp_path, bag, {"stall_timeout_s": 5.0}, use_probes=True)
     assert "monitor subscribes to /rig/probes, which the bag" in line and "-p use_probes:=false" in line, line
-    assert "declared lost" not in r.stdout + r.stderr
+    assert "declared lost" not in printed
 
 
 def test_nodes_on_different_designs_are_refused_before_sample_0(tmp_path: Path) -> None:
