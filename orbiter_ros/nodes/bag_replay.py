@@ -632,10 +632,11 @@ class BagReplay(Node):
                     executor.spin_once(timeout_sec=0.05)
                 while time.monotonic() - self._t_started < self.discovery_s:  # a participant there before us
                     executor.spin_once(timeout_sec=0.05)  # announces itself only every 3 s
-                # one replayer and one suite on this domain: a second would feed these nodes (and they its)
-                self._check_shared(force=True)
                 self._check_inputs_the_bag_lacks(topics)
-                self._check_designs(executor)
+                self._check_designs(executor)  # (may spin up to DESIGN_REPORT_S: before the last look at the graph)
+                # one replayer and one suite on this domain: a second would feed these nodes (and they its); the
+                # last check before sample 0
+                self._check_shared(force=True)
                 return
             executor.spin_once(timeout_sec=0.1)
         seen = sorted({n for n in self.get_node_names() if n != self.get_name()})
