@@ -37,6 +37,7 @@ No ROS or Rerun imports; matplotlib (Agg) only in the plot functions.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -959,9 +960,29 @@ def _pyplot() -> Any:
     return plt
 
 
+class _Stop(BaseException):
+    """Raised in the plot worker by SIGTERM while it imports (:meth:`PlotWorker.close` before any plot)."""
+
+
+_WORKER_IMPORTING = [False]
+
+
+def _on_sigterm(_signum: int, _frame: object) -> None:
+    if _WORKER_IMPORTING[0]:
+        raise _Stop  # unwinds the imports: a lock file matplotlib holds (its font cache, built once) is removed
+    os._exit(0)
+
+
 def _plot_worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops after the plot at hand
-    _pyplot()  # the imports (~1-1.5 s) now, while the parent sets up and replays
+    _WORKER_IMPORTING[0] = True
+    signal.signal(signal.SIGTERM, _on_sigterm)  # the parent is done without a plot (an error): exit, imports or not
+    try:
+        _pyplot()  # the imports (~1-1.5 s) now, while the parent sets up and replays
+    except _Stop:
+        os._exit(0)
+    finally:
+        _WORKER_IMPORTING[0] = False
 
 
 def _ready() -> bool:
@@ -992,6 +1013,7 @@ class PlotWorker:
         from multiprocessing import spawn
 
         self._ex: Executor | None = None
+        self._used = False  # a plot was submitted (not only the start-up's no-op)
         # the worker is born with Ctrl-C ignored, so that a Ctrl-C during its start and imports is not its
         # KeyboardInterrupt traceback (Ctrl-C is this process's): its interpreter is started by a shell that ignores
         # SIGINT first (an ignored signal stays ignored through exec). Not by ignoring SIGINT here while it is
@@ -1028,6 +1050,7 @@ class PlotWorker:
         """``fn(*args)`` in the worker, or None if it is gone (the caller draws it)."""
         if self._ex is None:
             return None
+        self._used = True
         try:
             return self._ex.submit(fn, *args)
         except RuntimeError:  # BrokenProcessPool (a RuntimeError) or shut down
@@ -1044,10 +1067,17 @@ class PlotWorker:
             ex.shutdown(wait=False, cancel_futures=True)
 
     def close(self) -> None:
-        """End the worker (waits for a plot it is drawing; the plots not started are dropped)."""
-        if self._ex is not None:
-            self._ex.shutdown(wait=True, cancel_futures=True)
-            self._ex = None
+        """End the worker (waits for a plot it is drawing; the plots not started are dropped). A worker that was
+        given no plot (the command ended early, on an error say) is stopped at once, not after its imports: a bad
+        option's error took 1.9 s instead of 0.5 s."""
+        if self._ex is None:
+            return
+        if not self._used:
+            for proc in list((getattr(self._ex, "_processes", None) or {}).values()):
+                with contextlib.suppress(OSError, ValueError):  # gone already
+                    proc.terminate()  # SIGTERM: see _plot_worker_init
+        self._ex.shutdown(wait=True, cancel_futures=True)
+        self._ex = None
 
     def __enter__(self) -> PlotWorker:
         return self

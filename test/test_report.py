@@ -478,6 +478,66 @@ def _hang_in_worker(parent_pid: int, path: Path) -> Path:
     return path
 
 
+_SLOW_IMPORTS = """
+import contextlib, os, sys, time
+from pathlib import Path
+import orbiter_ros.report as report
+
+lock = Path(sys.argv[1])
+
+def slow_pyplot():  # as matplotlib building its font cache: a lock file, removed on the way out
+    lock.write_text("held")
+    try:
+        time.sleep(60)
+    finally:
+        lock.unlink()
+
+report._pyplot = slow_pyplot
+report._plot_worker_init()
+print("imports done")
+"""
+
+
+def test_a_plot_worker_stopped_in_its_imports_exits_cleanly(tmp_path: Path) -> None:
+    """SIGTERM (what :meth:`PlotWorker.close` sends a worker given no plot) while the worker imports: the imports
+    unwind, their ``finally`` blocks run (matplotlib's lock file of its font cache goes with them: left behind,
+    every later matplotlib import here would wait for it and fail), and the worker exits 0. Killed outright, the
+    lock would stay and the exit code be -15."""
+    import signal
+    import subprocess
+    import sys
+
+    lock = tmp_path / "fontlist.json.matplotlib-lock"
+    p = subprocess.Popen([sys.executable, "-c", _SLOW_IMPORTS, str(lock)], stdout=subprocess.PIPE, text=True)
+    t_end = time.monotonic() + 60
+    while not lock.exists() and time.monotonic() < t_end and p.poll() is None:
+        time.sleep(0.01)
+    assert lock.exists(), p.poll()
+    p.send_signal(signal.SIGTERM)
+    out, _ = p.communicate(timeout=30)
+    assert p.returncode == 0 and not lock.exists() and "imports done" not in out, (p.returncode, out)
+
+
+def test_a_command_that_fails_at_once_does_not_wait_for_the_plot_worker(tmp_path: Path) -> None:
+    """``orbiter replay`` with a bad option starts its plot worker first (its imports overlap the replay's): on the
+    error the worker is stopped where it is, not left to finish its ~1-1.5 s of imports (the error took 1.9 s, now
+    0.5 s). Seen from outside: with a fresh matplotlib config folder, the worker never got as far as writing its
+    font cache, and it left no lock behind; a later import of pyplot there works."""
+    import subprocess
+    import sys
+
+    mpl = tmp_path / "mplconfig"
+    mpl.mkdir()
+    env = {**os.environ, "MPLCONFIGDIR": str(mpl)}
+    r = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--rrd-every", "0", "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 2 and r.stderr.strip() == "orbiter replay: error: --rrd-every must be >= 1, got 0", r
+    assert not list(mpl.iterdir()), list(mpl.iterdir())  # no font cache (the imports were cut), no lock file
+    r = subprocess.run([sys.executable, "-c", "import matplotlib; matplotlib.use('Agg'); "
+                        "import matplotlib.pyplot"], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
 @pytest.mark.timeout(180)
 def test_plot_worker_that_hangs_is_killed_and_its_plots_drawn_here(tmp_path: Path,
                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
