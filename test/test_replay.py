@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from imgutil import colours
 from rosutil import numeric, read_topics, stamp
 from test_rerun import column, read_rrd, synthetic_run, times
 
@@ -489,8 +490,8 @@ def test_pngs_are_plots(run: Run) -> None:
         assert img.shape[0] >= 400 and img.shape[1] >= 600, name
         px = (img.reshape(-1, 3) * 255).astype(np.uint8)
         not_white = np.any(px < 245, axis=1).mean()
-        colours = np.unique(px, axis=0).shape[0]
-        assert 0.02 < not_white < 0.9 and colours > 100, f"{name}: {not_white:.1%} ink, {colours} colours"
+        n_colours = colours(px)
+        assert 0.02 < not_white < 0.9 and n_colours > 100, f"{name}: {not_white:.1%} ink, {n_colours} colours"
 
 
 # ------------------------------------------------------------------------------------------------

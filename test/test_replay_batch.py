@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from imgutil import colours
 
 ROOT = Path(__file__).resolve().parent.parent
 BAGS = ROOT / "bags"
@@ -70,7 +71,7 @@ def test_several_bags_each_in_its_folder_and_compared(tmp_path: Path) -> None:
 
     img = np.asarray(mpimg.imread(str(out / "runs.png")))[..., :3]
     assert img.shape[0] > 200 and img.shape[1] > 1000
-    assert np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0).shape[0] > 50
+    assert colours(img) > 50
     assert 0.01 < float((img.mean(axis=-1) < 0.6).mean()) < 0.6
     assert f"comparison in {out / 'runs.csv'} and {out / 'runs.png'}" in p.stdout
     # the terminal table has the same max tilt, in mrad

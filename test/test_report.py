@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from imgutil import colours
 from test_rerun import FS_HZ, OMEGA, PEAK_TIP_N, closed_form, synthetic_run, tip_events_released_in
 
 from orbiter_ros.model.design import Design
@@ -258,9 +259,9 @@ def test_pngs(run: tuple[ReportAccumulator, dict[str, np.ndarray]], tmp_path: Pa
     for name in ("pressures", "loads", "wobble", "revolutions", "orders"):
         img = np.asarray(mpimg.imread(str(paths[name])))[..., :3]
         assert img.shape[0] > 400 and img.shape[1] > 600
-        colours = np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0).shape[0]
+        n_colours = colours(img)
         dark = float((img.mean(axis=-1) < 0.6).mean())
-        assert colours > 100, f"{name}.png has only {colours} colours"
+        assert n_colours > 100, f"{name}.png has only {n_colours} colours"
         assert 0.01 < dark < 0.5, f"{name}.png: {dark:.1%} of the pixels are drawn"
 
 
@@ -463,7 +464,7 @@ def test_startup_png_drawn_for_a_start_up_only(reference_design: Design, tmp_pat
     img = np.asarray(mpimg.imread(str(paths["startup"])))[..., :3]
     assert img.shape[0] > 800 and img.shape[1] > 600
     dark = float((img.mean(axis=-1) < 0.6).mean())
-    assert np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0).shape[0] > 100 and 0.01 < dark < 0.5
+    assert colours(img) > 100 and 0.01 < dark < 0.5
     steady = ReportAccumulator(reference_design, keep_revolutions=2)
     for ch in synthetic_run(n // chunk, chunk):
         steady.add(*ch)

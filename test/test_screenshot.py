@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from imgutil import colours
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -113,8 +114,8 @@ def test_headless_screenshot_shows_layout(tmp_path: Path, monkeypatch: pytest.Mo
             p = tmp_path / f"view_{abs(hash(n))}.png"
             viewer.save_screenshot(str(p), view_id=names[n].view_id)
             v = _image(p).reshape(-1, 3)
-            colours = np.unique(v, axis=0).shape[0]
-            assert colours > 20, f"view {n!r} looks empty ({colours} colours)"
+            n_colours = colours(v)
+            assert n_colours > 20, f"view {n!r} looks empty ({n_colours} colours)"
         # the crank-order bar charts: bars of both colours, model and measured (an empty chart has axes and text)
         from orbiter_ros.adapters.rerun_log import MEASURED_COLOR, MODEL_COLOR
 
@@ -143,6 +144,6 @@ def test_headless_screenshot_shows_layout(tmp_path: Path, monkeypatch: pytest.Mo
 
     busy, busy_blank = busy_tiles(img), busy_tiles(ref)
     assert busy >= 14 and busy >= busy_blank + 8, f"{busy} of 16 screen tiles have content (blank: {busy_blank})"
-    colours = np.unique(img.reshape(-1, 3), axis=0).shape[0]
-    colours_blank = np.unique(ref.reshape(-1, 3), axis=0).shape[0]
-    assert colours > 5 * colours_blank, f"{colours} colours vs {colours_blank} on the blank viewer"
+    n_colours = colours(img)
+    n_blank = colours(ref)
+    assert n_colours > 5 * n_blank, f"{n_colours} colours vs {n_blank} on the blank viewer"
