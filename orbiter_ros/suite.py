@@ -216,7 +216,8 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
                extra_replay_params: dict[str, Any] | None = None,
                node_params: dict[str, Any] | None = None, composed: bool = False,
                monitor_params: dict[str, Any] | None = None,
-               progress: Callable[[dict[str, int]], None] | None = None) -> dict[str, Any]:
+               progress: Callable[[dict[str, int]], None] | None = None,
+               domain_probe_s: float = DOMAIN_PROBE_S) -> dict[str, Any]:
     """Start the suite, replay ``bag`` through it, stop it; returns the replayer's summary.
 
     The results bag goes to ``out_dir/results`` (when ``record``), node logs to ``out_dir/logs``.
@@ -224,6 +225,8 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     to every processing node, ``monitor_params`` to the monitor only (e.g. ``{"rerun": "live.rrd"}``).
     ``progress`` is called about every 0.25 s with bag_replay's progress (``total``, ``published``, ``done``,
     ``lost``, ``late`` samples; ``{}`` before the replay has begun), and once at its end.
+    ``domain_probe_s``: how long to look at the ROS domain for another suite, replayer or rig before starting a
+    node (:func:`domain_in_use`); 0: no look, for a domain known to be this run's own (a test's).
     """
     from orbiter_ros.adapters.bag import bag_summary, pressure_source, replay_topics
     from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
@@ -241,7 +244,8 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     if record and results.exists():
         raise OrbiterError(f"{results} exists already; not overwriting (choose another --out)")
     env = ros_env(domain_id)
-    if (busy := domain_in_use(env)) is not None:  # before any node of this run is there to mix with it
+    # before any node of this run is there to mix with it
+    if domain_probe_s > 0 and (busy := domain_in_use(env, domain_probe_s)) is not None:
         raise OrbiterError(shared_domain(busy, env.get("ROS_DOMAIN_ID")))
     suite = start_nodes(out_dir / "logs", design_file, PROBES_TOPIC in summ.topics, domain_id,
                         monitor_params=monitor_params, node_params=node_params,

@@ -1,7 +1,9 @@
 """Faults around the real nodes over DDS: bad data, missing and mistyped topics, a killed node, overload.
 
 Each test starts the node(s) as separate processes on a domain of its own and drives them from
-an rclpy node in the test process.
+an rclpy node in the test process. A domain of its own: the looks for another suite, replayer or rig on the
+domain before sample 0 (``orbiter suite``'s probe, bag_replay's ``discovery_s``), 4-7 s of waiting a replay, are
+left out here (:data:`OWN_DOMAIN`, :func:`_replay`); test_ros_suite tests them.
 """
 
 from __future__ import annotations
@@ -40,6 +42,18 @@ def _next_domain() -> int:
     """A fresh (valid) domain id per test: this process's id, 21, 22 ... ids on."""
     _DOMAIN[0] += 1
     return isolated_domain(_DOMAIN[0])
+
+
+OWN_DOMAIN = {"discovery_s": 0.0}
+"""bag_replay's parameters on a domain of the test's own: no wait for a participant that was there first."""
+
+
+def _replay(bag: Path, out: Path, domain_id: int | None = None, **kw: Any) -> dict[str, Any]:
+    """:func:`run_replay` on a domain of its own (a fresh one unless ``domain_id``), without the looks for another
+    suite there."""
+    kw["extra_replay_params"] = {**OWN_DOMAIN, **(kw.get("extra_replay_params") or {})}
+    return run_replay(bag, out, domain_id=_next_domain() if domain_id is None else domain_id, domain_probe_s=0.0,
+                      **kw)
 
 
 class Driver:
@@ -213,7 +227,7 @@ def test_dynamics_killed_and_restarted_mid_replay(tmp_path: Path) -> None:
         assert drv.spin_until(lambda: drv.node.count_publishers(outputs.WOBBLE_TOPIC) > 0
                               and drv.node.count_publishers(DYNAMICS_BLOCK_TOPIC) > 0
                               and drv.node.count_subscribers(contract.CRANK_TOPIC) >= 1, 60)
-        rp = subprocess.Popen(node_cmd("bag_replay", {"bag": str(_suite_bag()), "rate": 1.0,
+        rp = subprocess.Popen(node_cmd("bag_replay", {**OWN_DOMAIN, "bag": str(_suite_bag()), "rate": 1.0,
                                                       "summary_file": str(tmp_path / "s.json"),
                                                       "stall_timeout_s": 8.0}),
                               stdout=(tmp_path / "replay.log").open("wb"), stderr=subprocess.STDOUT, env=suite.env)
@@ -289,7 +303,7 @@ def test_a_bag_with_a_topic_logged_late_replays_lossless(tmp_path: Path) -> None
 
     bag = late_logged(tmp_path / "late")
     out = tmp_path / "out"
-    s = run_replay(bag, out, domain_id=_next_domain())
+    s = _replay(bag, out)
     assert s["samples_published"] == s["samples_acknowledged"] == N_SAMPLES and s["messages_lost"] == 0, s
     crank = [stamp(m) for _, m in read_topics(bag)[contract.CRANK_TOPIC]]
     assert [stamp(m) for _, m in read_topics(out / "results")[outputs.STATE_TOPIC]] == crank
@@ -306,7 +320,7 @@ def test_a_stamp_out_of_order_in_the_bag_ends_the_replay_as_offline(case: str, t
     bag = CASES_BY_NAME[case].build(tmp_path / case)
     out = tmp_path / "out"
     with pytest.raises(OrbiterError) as e:
-        run_replay(bag, out, domain_id=_next_domain())
+        _replay(bag, out)
     msg = str(e.value)
     assert msg.startswith("bag_replay failed (exit 2): ") and contract.CRANK_TOPIC in msg, msg
     assert all(w in msg for w in CASES_BY_NAME[case].replay_words), msg  # the words of 'orbiter replay'
@@ -324,7 +338,7 @@ def test_a_bag_without_the_rig_topics_is_refused_before_the_nodes_start(case: st
     c = CASES_BY_NAME[case]
     bag = c.build(tmp_path / case)
     with pytest.raises(OrbiterError) as e:
-        run_replay(bag, tmp_path / "out", domain_id=_next_domain())
+        _replay(bag, tmp_path / "out")
     assert all(w in str(e.value) for w in c.replay_words), str(e.value)
     assert not (tmp_path / "out" / "logs").exists()  # no node was started
 
@@ -352,7 +366,7 @@ def test_a_bag_with_chamber_pressures_only_replays_through_the_suite(tmp_path: P
         for con, t, raw in rd.messages():
             if con.topic in conns:
                 w.write_raw(conns[con.topic], t, raw)
-    s = run_replay(bag, tmp_path / "out", domain_id=_next_domain())
+    s = _replay(bag, tmp_path / "out")
     crank = [stamp(m) for _, m in read_topics(bag)[contract.CRANK_TOPIC]]
     assert s["messages_lost"] == 0 and s["samples_acknowledged"] == len(crank) > 100, s
     assert [stamp(m) for _, m in read_topics(tmp_path / "out" / "results")[outputs.STATE_TOPIC]] == crank
@@ -368,7 +382,7 @@ def test_a_short_bag_played_again_is_refused_not_stalled(tmp_path: Path) -> None
     dom = _next_domain()
     suite = start_nodes(tmp_path / "logs", domain_id=dom)
     try:
-        runs = [subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "stall_timeout_s": 20.0}),
+        runs = [subprocess.run(node_cmd("bag_replay", {**OWN_DOMAIN, "bag": str(bag), "stall_timeout_s": 20.0}),
                                capture_output=True, text=True, env=suite.env, timeout=300) for _ in range(2)]
     finally:
         suite.stop()
@@ -385,7 +399,7 @@ def _refused(tmp_path: Path, bag: Path, replay_params: dict[str, Any], domain_id
     into them; it must exit 2: its last line on stderr, and all it printed."""
     suite = start_nodes(tmp_path / "logs", domain_id=domain_id if domain_id is not None else _next_domain(), **start)
     try:
-        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), **replay_params}),
+        r = subprocess.run(node_cmd("bag_replay", {**OWN_DOMAIN, "bag": str(bag), **replay_params}),
                            capture_output=True, text=True, env=suite.env, timeout=300)
     finally:
         suite.stop()
@@ -430,6 +444,34 @@ def test_a_monitor_waiting_for_probes_the_bag_lacks_is_refused(tmp_path: Path) -
     assert "declared lost" not in printed
 
 
+def test_the_replay_waits_for_every_link_of_the_suite_to_be_matched(tmp_path: Path) -> None:
+    """Each end of a DDS link is matched on its own: a node on the graph, even one publishing to the replayer, may not
+    reach the other nodes yet, and its first messages are then lost without a trace (CI, ``inputs:=topics``: the
+    first 181 samples). bag_replay waits until each node's status says its outputs have matched every subscriber.
+    One that can never match (it requests a deadline the publisher does not offer) holds it ``link_wait_s``; then
+    the replay starts, with a warning naming the link and its real counts: the ingest's loads reach the replayer,
+    the dynamics and the driver's own subscription, 3 of 4."""
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from orbiter_ros.nodes.bag_replay import LINK_WAIT_S
+
+    dom = _next_domain()
+    drv = Driver(dom)
+    drv.node.create_subscription(WrenchStamped, outputs.LOADS_TOPIC, lambda _m: None, QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.RELIABLE, deadline=Duration(seconds=1)))
+    try:
+        s = _replay(_suite_bag(), tmp_path, domain_id=dom, node_params={"inputs": "topics"},
+                       extra_replay_params={"record_source": "topics", "link_wait_s": 2.0})
+    finally:
+        drv.close()
+    assert s["messages_lost"] == 0 and s["samples_published"] == s["samples_acknowledged"], s
+    log = (tmp_path / "logs" / "bag_replay.log").read_text()
+    assert ("links of the suite still not matched after 2 s: pressure_ingest's /orbiter/loads has matched 3 of its "
+            "4 subscribers (bag_replay, dynamics and 2 other(s)); their first samples may be lost") in log, log
+    assert LINK_WAIT_S == 10.0  # the default: a suite's own links match within milliseconds
+
+
 def test_nodes_on_different_designs_are_refused_before_sample_0(tmp_path: Path) -> None:
     """The dynamics node started with another design file than the ingest and monitor nodes (one seal's stiffness
     changed): bag_replay refuses to start, naming each node's design and file, instead of replaying the loads of
@@ -443,7 +485,7 @@ def test_nodes_on_different_designs_are_refused_before_sample_0(tmp_path: Path) 
     suites = [start_nodes(tmp_path / "logs", domain_id=dom, nodes=("pressure_ingest", "monitor")),
               start_nodes(tmp_path / "logs", domain_id=dom, nodes=("dynamics",), design_file=str(other))]
     try:
-        r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "record": str(tmp_path / "run")}),
+        r = subprocess.run(node_cmd("bag_replay", {**OWN_DOMAIN, "bag": str(bag), "record": str(tmp_path / "run")}),
                            capture_output=True, text=True, env=suites[0].env, timeout=300)
     finally:
         for s in suites:
@@ -465,7 +507,8 @@ def _play_twice(bag: Path, tmp_path: Path, node_params: dict[str, Any] | None = 
     suite = start_nodes(tmp_path / "logs", domain_id=_next_domain(), node_params=node_params)
     try:
         for k in (1, 2):
-            r = subprocess.run(node_cmd("bag_replay", {"bag": str(bag), "record": str(tmp_path / f"run{k}"),
+            r = subprocess.run(node_cmd("bag_replay", {**OWN_DOMAIN, "bag": str(bag),
+                                                       "record": str(tmp_path / f"run{k}"),
                                                        "summary_file": str(tmp_path / f"s{k}.json"),
                                                        "stall_timeout_s": 20.0}),
                                capture_output=True, text=True, env=suite.env, timeout=300)
@@ -504,7 +547,7 @@ def test_topics_stamped_apart_end_the_replay_with_the_offset(tmp_path: Path) -> 
     bag = CASES_BY_NAME["topics-stamped-apart"].build(tmp_path / "apart")
     out = tmp_path / "out"
     with pytest.raises(OrbiterError) as e:
-        run_replay(bag, out, domain_id=_next_domain(), extra_replay_params={"stall_timeout_s": 20.0})
+        _replay(bag, out, extra_replay_params={"stall_timeout_s": 20.0})
     msg = str(e.value)
     assert msg.startswith("bag_replay failed (exit 2): pressure_ingest node: sample at stamp "), msg
     assert "/rig/pressures is stamped +10.0 us from /rig/crank" in msg and "same header.stamp" in msg, msg
@@ -547,7 +590,7 @@ def test_a_damaged_bag_ends_the_replay_with_its_samples_recorded(tmp_path: Path)
 
     bag, topic = lost_message_copy(_suite_bag(), tmp_path / "lost", 1001)
     with pytest.raises(OrbiterError) as e:
-        run_replay(bag, tmp_path / "out", domain_id=_next_domain(), extra_replay_params={"stall_timeout_s": 20.0})
+        _replay(bag, tmp_path / "out", extra_replay_params={"stall_timeout_s": 20.0})
     msg = str(e.value)
     assert "bag_replay failed (exit 2)" in msg and "damaged" in msg and "orbiter recover" in msg, msg
     assert f"{topic} ended after 2160 of the 2161 messages" in msg, msg
@@ -577,7 +620,7 @@ def test_a_rejected_sample_ends_the_replay_with_the_node_s_diagnostic(case: str,
     crank = [stamp(m) for _, m in read_topics(bag)[contract.CRANK_TOPIC]]
     out = tmp_path / "out"
     with pytest.raises(OrbiterError) as e:
-        run_replay(bag, out, domain_id=_next_domain(), extra_replay_params={"stall_timeout_s": 20.0})
+        _replay(bag, out, extra_replay_params={"stall_timeout_s": 20.0})
     msg = str(e.value)
     assert "\n" not in msg and msg.startswith(f"bag_replay failed (exit 2): {node} node: sample at stamp "), msg
     assert all(w in msg for w in words) and "stop_on_rejected" in msg, msg
@@ -596,7 +639,7 @@ def test_a_rejected_sample_ends_the_replay_with_the_node_s_diagnostic(case: str,
 def test_live_stream_that_outruns_the_suite_is_reported(tmp_path: Path) -> None:
     """A paced replay without flow control into tiny queues: drops are counted, not absorbed."""
     dom = _next_domain()
-    s = run_replay(_suite_bag(), tmp_path / "out", rate=50.0, domain_id=dom, record=False,
+    s = _replay(_suite_bag(), tmp_path / "out", rate=50.0, domain_id=dom, record=False,
                    extra_replay_params={"flow_control": False, "stall_timeout_s": 5.0,
                                         "end_of_stream_service": "/nobody/end_of_stream"},
                    node_params={"queue_depth": 2})

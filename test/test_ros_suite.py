@@ -57,6 +57,8 @@ def test_lossless_and_nodes_alive(runs: dict) -> None:
     off = runs["offline"]
     assert ros["messages_lost"] == 0
     assert ros["samples_published"] == off["samples"] == ros["samples_acknowledged"]
+    log = (runs["ros_bag"].parent / "logs" / "bag_replay.log").read_text()
+    assert "links of the suite still not matched" not in log, log  # each node said its outputs matched, in time
     assert all(ros["nodes_alive_at_end"].values()), ros["nodes_alive_at_end"]
     assert ros["latency_median_ms"] is not None and ros["latency_p99_ms"] >= ros["latency_median_ms"]
 

@@ -302,11 +302,26 @@ class Health:
                 now.append(self.last_problem)
             message = "; ".join(now) or "ok"
         st.message = message
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted({**self.counters, **self.info}.items())]
+        st.values = [KeyValue(key=k, value=str(v))
+                     for k, v in sorted({**self.counters, **self.info, **self.endpoints()}.items())]
         arr = DiagnosticArray()
         arr.header.stamp = self.node.get_clock().now().to_msg()
         arr.status = [st]
         self.pub.publish(arr)
+
+    def endpoints(self) -> dict[str, str]:
+        """The node's data topics, for ``bag_replay``'s look before sample 0 at every link of the suite: ``inputs``,
+        the topics it subscribes to; ``outputs_matched``, each topic it publishes with the subscriptions matched to
+        it now (``/orbiter/loads=2,...``). A link not matched yet loses its first messages without a trace (volatile
+        topics); the graph alone does not show it: each side of a link is matched on its own."""
+        subs = sorted({s.topic_name for s in self.node.subscriptions} - NOT_DATA_TOPICS)
+        pubs = sorted((q.topic_name, q.get_subscription_count()) for q in self.node.publishers
+                      if q.topic_name not in NOT_DATA_TOPICS)
+        return {"inputs": ",".join(subs), "outputs_matched": ",".join(f"{t}={n}" for t, n in pubs)}
+
+
+NOT_DATA_TOPICS = frozenset({"/diagnostics", "/rosout", "/parameter_events", "/clock"})
+"""Topics of a node that carry no samples (left out of :meth:`Health.endpoints`)."""
 
 
 def _stat_cpu_s(path: str, tick: float) -> tuple[str, float]:

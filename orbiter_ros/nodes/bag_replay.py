@@ -59,7 +59,7 @@ from orbiter_ros.nodes._codec import (
     WOBBLE,
     block_records,
 )
-from orbiter_ros.nodes._ros import DATA_QOS, DIAG_QOS, QUEUE_DEPTH, CpuMeter, Health, to_time
+from orbiter_ros.nodes._ros import DATA_QOS, DIAG_QOS, QUEUE_DEPTH, WARN, CpuMeter, Health, to_time
 from orbiter_ros.paths import check_output_file
 from orbiter_ros.suite import NODES, REPLAY_ERROR, shared_domain
 
@@ -108,6 +108,10 @@ PROGRESS_PERIOD_S = 0.5
 DESIGN_REPORT_S = 3.0
 """Before sample 0, how long (s) the replay waits for each processing node's ``/diagnostics`` to give its design (a
 node publishes its status once a second)."""
+LINK_WAIT_S = 10.0
+"""Default of the ``link_wait_s`` parameter: before sample 0, how long (s) the replay waits for every link of the
+suite to be matched at its publishing end (:meth:`BagReplay._unmatched`); then it starts with a warning naming the
+links still unmatched."""
 SHARED_CHECK_PERIOD_S = 0.25
 """How often (wall s) the replay looks at the ROS graph for a second ``/rig/crank`` or ``/orbiter/wobble``
 publisher (both counts: 0.11 ms on a slow 2-core VM, i.e. 0.04 % of the replay)."""
@@ -162,6 +166,11 @@ class BagReplay(Node):
             "no sooner than this long after this node started (s): Fast DDS's participants announce themselves "
             "every 3 s, and one that was there first took up to 2.4 s to be seen (26 of 60 tries took > 0.3 s)",
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)]))
+        p("link_wait_s", LINK_WAIT_S, ParameterDescriptor(
+            description="before sample 0, wait up to this long (s) for each node's outputs to be matched to every "
+            "node subscribing to them (the nodes' /diagnostics say it); then start with a warning naming the links "
+            "not matched: their first samples may be lost",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0)]))
         p("stall_timeout_s", 10.0, ParameterDescriptor(description="give up when nothing comes back for this long (s)"))
         p("late_ms", 50.0, ParameterDescriptor(description="paced replay: a sample acknowledged later than this "
                                                "behind schedule counts as late (ms)"))
@@ -195,6 +204,7 @@ class BagReplay(Node):
         self.event_messages = 0  # /orbiter/events messages received (recorded)
         self.wait_for_nodes_s = float(g("wait_for_nodes_s").value)
         self.discovery_s = float(g("discovery_s").value)
+        self.link_wait_s = float(g("link_wait_s").value)
         self.stall_timeout_s = float(g("stall_timeout_s").value)
         self.late_s = float(g("late_ms").value) * 1e-3
         self.max_samples = int(g("max_samples").value)
@@ -207,6 +217,7 @@ class BagReplay(Node):
         self.rejected: str | None = None  # the first rejection a node reported during this replay
         self._rejected_before: dict[str, int] = {}  # each node's samples_rejected before sample 0 (not this replay's)
         self._designs: dict[str, tuple[str, str, str]] = {}  # node -> its design's (fingerprint, name, file)
+        self._endpoints: dict[str, tuple[set[str], dict[str, int]]] = {}  # node -> (its inputs, outputs' matches)
         self.health = Health(self, "bag_replay")
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.pubs: dict[str, Any] = {}
@@ -269,6 +280,10 @@ class BagReplay(Node):
             if node == st.name or node == "bag_replay":
                 continue
             vals = {kv.key: kv.value for kv in st.values}
+            if "outputs_matched" in vals:
+                self._endpoints[node] = (set(filter(None, vals.get("inputs", "").split(","))),
+                                         {t: int(n) for t, _, n in (x.rpartition("=") for x in
+                                                                     vals["outputs_matched"].split(",") if x)})
             if "design_fingerprint" in vals:
                 self._designs[node] = (vals["design_fingerprint"], vals.get("design", "?"), vals.get("design_file", ""))
             n = int(vals["samples_rejected"]) if vals.get("samples_rejected", "").isdigit() else 0
@@ -611,6 +626,50 @@ class BagReplay(Node):
                          ("design_source", file or "the bundled reference design")):
                 self.recorder.w.set_custom_data(k, v)
 
+    def _unmatched(self) -> list[str]:
+        """The suite's links whose publishing end has not matched every subscriber yet, each named. A link: a topic
+        that a processing node (by the inputs its last status lists) or this replayer subscribes to; its publisher:
+        a processing node (by the matches its last status gives) or this replayer. Each end of a DDS link is
+        matched on its own, and a message published before its end matched is lost without a trace (volatile
+        topics): a node seen on the graph, even publishing to this replayer, does not mean that the other nodes
+        hear it yet (``inputs:=topics``, CI: the first 181 samples lost). Subscribers of another program count
+        too, unless their QoS cannot match (transient local)."""
+        from rclpy.qos import DurabilityPolicy
+
+        me = self.get_name()
+        wanted: dict[str, set[str]] = {}  # topic -> the nodes of the suite (and this one) subscribing to it
+        for node, (inputs, _) in self._endpoints.items():
+            for t in inputs:
+                wanted.setdefault(t, set()).add(node)
+        for t in self.subs:
+            wanted.setdefault(t, set()).add(me)
+        ends = {**{n: m for n, (_, m) in self._endpoints.items()},
+                me: {t: p.get_subscription_count() for t, p in self.pubs.items()}}
+        out = []
+        for node, matched in sorted(ends.items()):
+            for t, n in sorted(matched.items()):
+                want = wanted.get(t, set()) - {node}
+                if not want:
+                    continue
+                others = [i for i in self.get_subscriptions_info_by_topic(t) if i.node_name not in want
+                          and i.node_name != node and i.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL]
+                if n < len(want) + len(others):
+                    out.append(f"{node}'s {t} has matched {n} of its {len(want) + len(others)} subscribers "
+                               f"({', '.join(sorted(want))}{f' and {len(others)} other(s)' if others else ''})")
+        return out
+
+    def _wait_for_links(self, executor: Any) -> None:
+        """Before sample 0: every link of the suite matched at its publishing end (:meth:`_unmatched`; the nodes'
+        statuses come once a second), up to ``link_wait_s``. Then the replay starts anyway, with a warning
+        naming the links: their first samples may be lost (and are counted as lost)."""
+        t_end = time.monotonic() + self.link_wait_s
+        while (missing := self._unmatched()) and time.monotonic() < t_end:
+            executor.spin_once(timeout_sec=0.05)
+        if missing:
+            self.health.problem(f"links of the suite still not matched after {self.link_wait_s:g} s: "
+                                f"{'; '.join(missing)}; their first samples may be lost (counted in messages_lost)",
+                                WARN)
+
     def _check_inputs_the_bag_lacks(self, topics: list[str]) -> None:
         """A node of the suite that subscribes to a rig topic this bag does not have (the monitor's ``/rig/probes``
         with ``use_probes: true``, the ingest's other pressures) pairs every sample with a message that never comes:
@@ -634,6 +693,7 @@ class BagReplay(Node):
                     executor.spin_once(timeout_sec=0.05)  # announces itself only every 3 s
                 self._check_inputs_the_bag_lacks(topics)
                 self._check_designs(executor)  # (may spin up to DESIGN_REPORT_S: before the last look at the graph)
+                self._wait_for_links(executor)  # (up to LINK_WAIT_S, idem)
                 # one replayer and one suite on this domain: a second would feed these nodes (and they its); the
                 # last check before sample 0
                 self._check_shared(force=True)
