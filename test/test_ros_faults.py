@@ -431,6 +431,22 @@ def test_a_monitor_on_topics_inputs_is_named_with_the_replay_parameter(tmp_path:
            "this replay -p record_source:=topics)" in line, line
 
 
+def test_another_suite_s_ingest_node_alone_on_the_domain_is_refused(tmp_path: Path) -> None:
+    """A second pressure_ingest on the domain (another suite's, up before its monitor and replayer, or still running
+    after them) takes this replay's rig samples and feeds its blocks to this suite's dynamics node, with no second
+    publisher of /rig/crank or /orbiter/wobble, the two topics bag_replay used to look at: CI once ended such a run
+    "not lossless: 87 of 2161 samples got no answer", without the shared-domain error. Now any output topic of the
+    suite with a second publisher is that error."""
+    dom = _next_domain()
+    other = start_nodes(tmp_path / "other", domain_id=dom, nodes=("pressure_ingest",))
+    try:
+        line, _ = _refused(tmp_path, _suite_bag(), {}, dom)
+    finally:
+        other.stop()
+    assert "ROS domain" in line and "is shared: " in line and "has 2 publishers (seen after sample 0)" in line, line
+    assert f"{outputs.LOADS_TOPIC} has 2 publishers" in line or "/orbiter/_ingest_block has 2 publishers" in line, line
+
+
 def test_a_monitor_waiting_for_probes_the_bag_lacks_is_refused(tmp_path: Path) -> None:
     """Nodes started by hand with the monitor's default ``use_probes: true``, and a bag without /rig/probes: the
     monitor would wait for a probe message at every sample. bag_replay refuses at once, naming the monitor, the

@@ -51,6 +51,7 @@ from orbiter_ros.nodes._codec import (
     CONTACT,
     DYNAMICS_BLOCK_TOPIC,
     EVENTS,
+    INGEST_BLOCK_TOPIC,
     LOADS,
     RECORD_BLOCK_TOPIC,
     STATE,
@@ -113,8 +114,8 @@ LINK_WAIT_S = 10.0
 suite to be matched at its publishing end (:meth:`BagReplay._unmatched`); then it starts with a warning naming the
 links still unmatched."""
 SHARED_CHECK_PERIOD_S = 0.25
-"""How often (wall s) the replay looks at the ROS graph for a second ``/rig/crank`` or ``/orbiter/wobble``
-publisher (both counts: 0.11 ms on a slow 2-core VM, i.e. 0.04 % of the replay)."""
+"""How often (wall s) the replay looks at the ROS graph for a second publisher of one of :data:`RUN_SHARED_TOPICS`
+(8 counts of :data:`SHARED_TOPICS` take 0.11 ms here, i.e. 0.04 % of the replay)."""
 
 _OUTPUT_NODE = {outputs.LOADS_TOPIC: "pressure_ingest", outputs.STATE_TOPIC: "dynamics",
                 outputs.CONTACT_TOPIC: "dynamics", outputs.WOBBLE_TOPIC: "monitor", RECORD_BLOCK_TOPIC: "monitor"}
@@ -122,6 +123,16 @@ _OUTPUT_NODE = {outputs.LOADS_TOPIC: "pressure_ingest", outputs.STATE_TOPIC: "dy
 _INPUT_FIX = {contract.PROBES_TOPIC: "-p use_probes:=false", contract.PRESSURES_TOPIC: "-p source:=chambers",
               contract.CHAMBER_PRESSURES_TOPIC: "-p source:=transducers"}
 """The rig topics a node may subscribe to that a bag may lack, and the parameter that stops the subscription."""
+SHARED_TOPICS = (contract.CRANK_TOPIC, outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC,
+                 outputs.WOBBLE_TOPIC, INGEST_BLOCK_TOPIC, DYNAMICS_BLOCK_TOPIC, RECORD_BLOCK_TOPIC)
+"""Topics one replayer and one suite each publish once: before sample 0, a second publisher of any is another
+replayer, rig or suite on the domain. Not the crank and wobble only: another suite's ingest or dynamics node, up
+before its monitor or still running after it, feeds this suite's nodes without a publisher of either (CI: a run of
+two suites started together on one domain ended "not lossless: 87 of 2161 samples got no answer", without the
+error)."""
+RUN_SHARED_TOPICS = (contract.CRANK_TOPIC, outputs.WOBBLE_TOPIC)
+"""After sample 0, the topics looked at: a node killed (SIGKILL) and restarted mid-replay, which the replay rides
+through, stays on the graph beside its restart for Fast DDS's lease (20 s), a second publisher of its outputs."""
 
 
 class BagReplay(Node):
@@ -566,10 +577,11 @@ class BagReplay(Node):
 
     def _check_shared(self, force: bool = False) -> None:
         """Stop when another replayer, rig or suite shares this ROS domain: an answer came out of stamp order (the
-        suite answers in order, so it was another replay's), or the graph has a second publisher of the rig's crank
-        or of the wobble. The graph is looked at whenever ``force`` and otherwise at most every
-        :data:`SHARED_CHECK_PERIOD_S` over the whole replay, not only before sample 0: a process that was there
-        first can take seconds to be discovered, and two suites started together check before the other is up."""
+        suite answers in order, so it was another replay's), or the graph has a second publisher of one of
+        :data:`SHARED_TOPICS` (before sample 0; then of :data:`RUN_SHARED_TOPICS`). The graph is looked at whenever
+        ``force`` and otherwise at most every :data:`SHARED_CHECK_PERIOD_S` over the whole replay, not only before
+        sample 0: a process that was there first can take seconds to be discovered, and two suites started together
+        check before the other is up."""
         if self.foreign:
             raise OrbiterError(shared_domain(f"{self.foreign} {outputs.WOBBLE_TOPIC} sample(s) arrived out of stamp "
                                              f"order, which this replay's suite never does (seen after sample "
@@ -578,7 +590,7 @@ class BagReplay(Node):
         if not force and now - self._graph_checked < SHARED_CHECK_PERIOD_S:
             return
         self._graph_checked = now
-        for topic in (contract.CRANK_TOPIC, outputs.WOBBLE_TOPIC):
+        for topic in SHARED_TOPICS if self.n_published == 0 else RUN_SHARED_TOPICS:
             if (n := self.count_publishers(topic)) > 1:
                 raise OrbiterError(shared_domain(f"{topic} has {n} publishers (seen after sample "
                                                  f"{self.n_published})"))
