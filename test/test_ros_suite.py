@@ -21,7 +21,7 @@ from orbiter_ros import outputs
 from orbiter_ros.cli._common import bundled_bags_dir
 from orbiter_ros.model.design import load_design
 from orbiter_ros.replay import ReplayOptions, replay
-from orbiter_ros.suite import run_replay
+from orbiter_ros.suite import NODES, run_replay
 
 BAG = "steady-high-load-a"
 COMPARED = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC)
@@ -319,12 +319,17 @@ def test_two_suites_on_one_domain_never_mix(tmp_path: Path) -> None:
     assert any(p.returncode == 2 for p in runs)  # they cannot both have had the domain to themselves
 
 
-def test_a_suite_that_comes_up_mid_replay_stops_the_replay(tmp_path: Path) -> None:
+@pytest.mark.parametrize("others", [NODES, ("pressure_ingest", "dynamics")], ids=["a-whole-suite", "no-monitor"])
+def test_a_suite_that_comes_up_mid_replay_stops_the_replay(others: tuple[str, ...], tmp_path: Path) -> None:
     """A second suite's nodes coming up on the domain while a replay runs (they take its samples, and their
     monitor answers it): the replay stops with the shared-domain error once the graph shows them, instead of
     finishing with mixed numbers (the replayer looks at the graph every 0.25 s over the whole replay, not only
     before sample 0; CI once saw a mixed run exit 1 with no word why). Paced at 0.05x: played to its end it
-    would take 40 s, time for the other nodes to come up on a slow machine."""
+    would take 40 s, time for the other nodes to come up on a slow machine.
+
+    Without their monitor (no second /orbiter/wobble), or before it is up, the other nodes feed this suite's
+    stamps it has seen already, and a node rejects them: that rejection is said as the shared domain too (CI: it
+    was "monitor node: 8 message(s) of /orbiter/_dynamics_block ... ignored", a wrong diagnosis)."""
     import os
     import subprocess
     import sys
@@ -342,7 +347,7 @@ def test_a_suite_that_comes_up_mid_replay_stops_the_replay(tmp_path: Path) -> No
                                                                   log.read_text(errors="replace")):
         time.sleep(0.1)
     assert a.poll() is None, a.communicate()
-    other = start_nodes(tmp_path / "b", domain_id=dom)  # another suite's nodes, without their launcher's look
+    other = start_nodes(tmp_path / "b", domain_id=dom, nodes=others)  # another suite's, without their launcher's look
     try:
         out, err = a.communicate(timeout=120)
     finally:

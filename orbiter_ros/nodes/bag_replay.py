@@ -484,7 +484,9 @@ class BagReplay(Node):
         t_end = time.monotonic()
         for _ in range(20):  # let the last events/diagnostics arrive
             executor.spin_once(timeout_sec=0.01)
-        self._check_shared(force=True)
+        # a node's rejection may be another suite's nodes feeding these (stamps they saw already): that is said
+        # instead. Every topic then, as before sample 0 (a node killed and restarted rejects nothing)
+        self._check_shared(force=True, every_topic=self._stop_for_rejected())
         closed_at_end = self._end_of_stream(executor) if n_pub else None
         span_s = (last - t0_bag) * 1e-9 + 1.0 / contract.SAMPLE_RATE_HZ if t0_bag is not None else 0.0
         wall = t_end - wall0
@@ -575,13 +577,13 @@ class BagReplay(Node):
             self._done += 1
         return self._done
 
-    def _check_shared(self, force: bool = False) -> None:
+    def _check_shared(self, force: bool = False, every_topic: bool = False) -> None:
         """Stop when another replayer, rig or suite shares this ROS domain: an answer came out of stamp order (the
         suite answers in order, so it was another replay's), or the graph has a second publisher of one of
-        :data:`SHARED_TOPICS` (before sample 0; then of :data:`RUN_SHARED_TOPICS`). The graph is looked at whenever
-        ``force`` and otherwise at most every :data:`SHARED_CHECK_PERIOD_S` over the whole replay, not only before
-        sample 0: a process that was there first can take seconds to be discovered, and two suites started together
-        check before the other is up."""
+        :data:`SHARED_TOPICS` (before sample 0 or ``every_topic``; else of :data:`RUN_SHARED_TOPICS`). The graph is
+        looked at whenever ``force`` and otherwise at most every :data:`SHARED_CHECK_PERIOD_S` over the whole
+        replay, not only before sample 0: a process that was there first can take seconds to be discovered, and two
+        suites started together check before the other is up."""
         if self.foreign:
             raise OrbiterError(shared_domain(f"{self.foreign} {outputs.WOBBLE_TOPIC} sample(s) arrived out of stamp "
                                              f"order, which this replay's suite never does (seen after sample "
@@ -590,7 +592,7 @@ class BagReplay(Node):
         if not force and now - self._graph_checked < SHARED_CHECK_PERIOD_S:
             return
         self._graph_checked = now
-        for topic in SHARED_TOPICS if self.n_published == 0 else RUN_SHARED_TOPICS:
+        for topic in SHARED_TOPICS if self.n_published == 0 or every_topic else RUN_SHARED_TOPICS:
             if (n := self.count_publishers(topic)) > 1:
                 raise OrbiterError(shared_domain(f"{topic} has {n} publishers (seen after sample "
                                                  f"{self.n_published})"))
