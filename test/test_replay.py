@@ -582,6 +582,12 @@ def on_chunk(res):
     traced.append(tracemalloc.get_traced_memory()[0])
     produced.append(sum(v.nbytes for c in (res.rig, res.loads, res.state, res.monitor) for v in vars(c).values()
                         if isinstance(v, np.ndarray)))
+import orbiter_ros.report as report
+_write = report.ReportAccumulator.write
+def write(self, *a, **k):  # the plots, after the last chunk: not the stream's memory, and 14 s under tracemalloc
+    tracemalloc.stop()
+    return _write(self, *a, **k)
+report.ReportAccumulator.write = write
 # imports and numba's cache load untraced (slow under tracemalloc)
 replay(bag, design, ReplayOptions(out_dir=out / "warm", results_bag=False, rrd=False, report=False,
                                   progress=False, max_samples=20))

@@ -25,7 +25,6 @@ from rclpy.qos import QoSProfile
 
 from orbiter_ros.adapters.bag import header_stamp_ns
 from orbiter_ros.errors import OrbiterError
-from orbiter_ros.kernels import compile_notice
 from orbiter_ros.model.design import Design, design_fingerprint, load_design
 from orbiter_ros.nodes._codec import BlockWriter, split_block
 from orbiter_ros.nodes._ros import (
@@ -104,6 +103,8 @@ class SampleNode(Node):
         """Call each of ``warm_ups`` (e.g. a stage's ``warm_up``): the compiled kernels load before the first sample
         arrives. If numba has to compile them (the first run after an install or a code change: ~1.5 min), the
         log says so, kernel by kernel."""
+        from orbiter_ros.kernels import compile_notice  # numba (~0.4 s of imports): not for bag_replay
+
         with compile_notice(self.get_logger().info):
             for f in warm_ups:
                 f()
