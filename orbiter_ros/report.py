@@ -989,6 +989,11 @@ def _ready() -> bool:
     return True
 
 
+PLOT_WORKER_ENV = "ORBITER_PLOT_WORKER"
+"""``ORBITER_PLOT_WORKER=0``: no second process for the plots, every plot drawn by the command itself. The worker
+buys wall time with a core that is free; where none is (a busy machine, a test suite running on every core) it
+only adds its start and imports, ~1 s of CPU a command. The test suite sets it (test/conftest.py)."""
+
 PLOT_TIMEOUT_S = 120.0
 """How long :func:`draw_plots` waits for the worker's plots (each takes ~0.5-2 s) before it kills the worker and
 draws them here: a stuck worker must not hang the replay."""
@@ -1037,9 +1042,9 @@ class PlotWorker:
 
     @classmethod
     def start(cls) -> PlotWorker | None:
-        """A worker, or None where there is one core or no process can be started (no ``/dev/shm``, say): then
-        every plot is drawn here."""
-        if len(os.sched_getaffinity(0)) < 2:
+        """A worker, or None where there is one core, :data:`PLOT_WORKER_ENV` is ``0``, or no process can be started
+        (no ``/dev/shm``, say): then every plot is drawn here."""
+        if len(os.sched_getaffinity(0)) < 2 or os.environ.get(PLOT_WORKER_ENV, "1").strip() == "0":
             return None
         try:
             return cls()

@@ -10,6 +10,7 @@ import pytest
 
 from orbiter_ros.model.cache import CACHE_ENV
 from orbiter_ros.model.design import Design, load_design
+from orbiter_ros.report import PLOT_WORKER_ENV
 
 _OWN_CACHE: str | None = None
 
@@ -21,6 +22,9 @@ def pytest_configure(config: pytest.Config) -> None:
         from rosutil import isolated_domain
 
         os.environ["ROS_DOMAIN_ID"] = str(isolated_domain(90))
+    # the suite runs on every core (pytest-xdist): a plot worker per command would only add its start and imports
+    # (~1 s of CPU each, ~100 commands); the tests of the worker set it back (test_report)
+    os.environ.setdefault(PLOT_WORKER_ENV, "0")
     if CACHE_ENV not in os.environ:
         _OWN_CACHE = tempfile.mkdtemp(prefix="orbiter-test-cache-")
         os.environ[CACHE_ENV] = _OWN_CACHE

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import struct
 import subprocess
 import sys
@@ -26,15 +27,17 @@ from test_rerun import column, read_rrd, synthetic_run, times
 from orbiter_ros import outputs
 from orbiter_ros.model.design import Design
 from orbiter_ros.records import FAMILIES
+from orbiter_ros.report import PLOT_WORKER_ENV
 
 ROOT = Path(__file__).resolve().parent.parent
 BAG = ROOT / "bags" / "steady-high-load-a"
 PER_SAMPLE = (outputs.LOADS_TOPIC, outputs.STATE_TOPIC, outputs.CONTACT_TOPIC, outputs.WOBBLE_TOPIC)
 
 
-def orbiter(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+def orbiter(*args: str, cwd: Path | None = None, env: dict[str, str] | None = None
+            ) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "orbiter_ros", *args], capture_output=True, text=True,
-                          timeout=300, cwd=cwd)
+                          timeout=300, cwd=cwd, env=env)
 
 
 class Run:
@@ -60,7 +63,8 @@ class Run:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     out = tmp_path_factory.mktemp("replay") / "run"
-    r = orbiter("replay", str(BAG), "--out", str(out), "--quiet")
+    # as a user runs it: half of the plots in the plot worker (the suite turns it off elsewhere: conftest.py)
+    r = orbiter("replay", str(BAG), "--out", str(out), "--quiet", env={**os.environ, PLOT_WORKER_ENV: "1"})
     assert r.returncode == 0, r.stderr[-3000:]
     assert "real time" in r.stdout and "streaming loop" in r.stdout
     return Run(out, BAG)

@@ -19,7 +19,7 @@ from test_rerun import FS_HZ, OMEGA, PEAK_TIP_N, closed_form, synthetic_run, tip
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.eom import modes
 from orbiter_ros.records import FAMILIES
-from orbiter_ros.report import CrankCounter, PlotWorker, ReportAccumulator, draw_plots
+from orbiter_ros.report import PLOT_WORKER_ENV, CrankCounter, PlotWorker, ReportAccumulator, draw_plots
 
 N_CHUNKS, CHUNK = 12, 450
 
@@ -519,6 +519,17 @@ def test_a_plot_worker_stopped_in_its_imports_exits_cleanly(tmp_path: Path) -> N
     assert p.returncode == 0 and not lock.exists() and "imports done" not in out, (p.returncode, out)
 
 
+def test_orbiter_plot_worker_0_draws_every_plot_here(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``ORBITER_PLOT_WORKER=0`` (a busy machine; this test suite, on every core): no second process."""
+    monkeypatch.setenv(PLOT_WORKER_ENV, "0")
+    assert PlotWorker.start() is None
+    monkeypatch.setenv(PLOT_WORKER_ENV, "1")
+    w = PlotWorker.start()
+    assert w is not None
+    with w:
+        assert w.submit(os.getpid).result(timeout=60) != os.getpid()
+
+
 def test_a_command_that_fails_at_once_does_not_wait_for_the_plot_worker(tmp_path: Path) -> None:
     """``orbiter replay`` with a bad option starts its plot worker first (its imports overlap the replay's): on the
     error the worker is stopped where it is, not left to finish its ~1-1.5 s of imports (the error took 1.9 s, now
@@ -529,7 +540,7 @@ def test_a_command_that_fails_at_once_does_not_wait_for_the_plot_worker(tmp_path
 
     mpl = tmp_path / "mplconfig"
     mpl.mkdir()
-    env = {**os.environ, "MPLCONFIGDIR": str(mpl)}
+    env = {**os.environ, "MPLCONFIGDIR": str(mpl), PLOT_WORKER_ENV: "1"}
     r = subprocess.run([sys.executable, "-m", "orbiter_ros", "replay", "--rrd-every", "0", "--out",
                         str(tmp_path / "o")], capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 2 and r.stderr.strip() == "orbiter replay: error: --rrd-every must be >= 1, got 0", r
