@@ -678,6 +678,32 @@ def test_end_of_stream_reply_round_trip() -> None:
             outputs.end_of_stream_count(bad)
 
 
+def test_bag_replay_reads_the_nodes_endpoints_from_their_statuses() -> None:
+    """bag_replay's reading of a node's ``inputs`` and ``outputs_matched`` (the link check before sample 0), on a
+    real node: the counts as numbers; a status of another program with the same keys but no numbers is no link, not
+    an exception in the callback."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    from orbiter_ros.nodes.bag_replay import BagReplay
+
+    rclpy.init(domain_id=_next_domain())
+    try:
+        node = BagReplay()
+
+        def status(name: str, inputs: str, matched: str) -> DiagnosticArray:
+            return DiagnosticArray(status=[DiagnosticStatus(name=name, values=[
+                KeyValue(key="inputs", value=inputs), KeyValue(key="outputs_matched", value=matched)])])
+
+        node._on_diagnostics(status("orbiter/dynamics", "/orbiter/_ingest_block,/rig/crank",
+                                    "/orbiter/contact=2,/orbiter/state=12"))
+        node._on_diagnostics(status("orbiter/monitor", "", "/orbiter/wobble=x"))
+        assert node._endpoints == {"dynamics": ({"/orbiter/_ingest_block", "/rig/crank"},
+                                                {"/orbiter/contact": 2, "/orbiter/state": 12})}
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
 def test_params_file_is_loaded_and_bad_values_named(tmp_path: Path) -> None:
     """--params-file reaches the node: a bad value in it is rejected with the parameter's name."""
     f = tmp_path / "p.yaml"

@@ -25,6 +25,7 @@ given) and exits.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -292,9 +293,11 @@ class BagReplay(Node):
                 continue
             vals = {kv.key: kv.value for kv in st.values}
             if "outputs_matched" in vals:
-                self._endpoints[node] = (set(filter(None, vals.get("inputs", "").split(","))),
-                                         {t: int(n) for t, _, n in (x.rpartition("=") for x in
-                                                                     vals["outputs_matched"].split(",") if x)})
+                # a count that is not a number: not a status of ours (another program's "orbiter/..."): no link
+                with contextlib.suppress(ValueError):
+                    self._endpoints[node] = (set(filter(None, vals.get("inputs", "").split(","))),
+                                             {t: int(n) for t, _, n in (x.rpartition("=") for x in
+                                                                         vals["outputs_matched"].split(",") if x)})
             if "design_fingerprint" in vals:
                 self._designs[node] = (vals["design_fingerprint"], vals.get("design", "?"), vals.get("design_file", ""))
             n = int(vals["samples_rejected"]) if vals.get("samples_rejected", "").isdigit() else 0
