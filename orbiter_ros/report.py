@@ -989,6 +989,11 @@ def _ready() -> bool:
     return True
 
 
+def _processes(ex: Executor) -> list[Any]:
+    """The worker processes of a ProcessPoolExecutor (its own ``_processes``: pid -> Process)."""
+    return list((getattr(ex, "_processes", None) or {}).values())
+
+
 PLOT_WORKER_ENV = "ORBITER_PLOT_WORKER"
 """``ORBITER_PLOT_WORKER=0``: no second process for the plots, every plot drawn by the command itself. The worker
 buys wall time with a core that is free; where none is (a busy machine, a test suite running on every core) it
@@ -1066,19 +1071,18 @@ class PlotWorker:
         """Kill the worker now (it did not answer within :data:`PLOT_TIMEOUT_S`); later plots are drawn here."""
         ex, self._ex = self._ex, None
         if ex is not None:
-            procs = getattr(ex, "_processes", None) or {}  # ProcessPoolExecutor's own: pid -> Process
-            for proc in list(procs.values()):
+            for proc in _processes(ex):
                 proc.kill()
             ex.shutdown(wait=False, cancel_futures=True)
 
     def close(self) -> None:
         """End the worker (waits for a plot it is drawing; the plots not started are dropped). A worker that was
         given no plot (the command ended early, on an error say) is stopped at once, not after its imports: a bad
-        option's error took 1.9 s instead of 0.5 s."""
+        option's error took 1.9 s, now 0.95 s."""
         if self._ex is None:
             return
         if not self._used:
-            for proc in list((getattr(self._ex, "_processes", None) or {}).values()):
+            for proc in _processes(self._ex):
                 with contextlib.suppress(OSError, ValueError):  # gone already
                     proc.terminate()  # SIGTERM: see _plot_worker_init
         self._ex.shutdown(wait=True, cancel_futures=True)

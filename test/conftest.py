@@ -23,7 +23,7 @@ def pytest_configure(config: pytest.Config) -> None:
 
         os.environ["ROS_DOMAIN_ID"] = str(isolated_domain(90))
     # the suite runs on every core (pytest-xdist): a plot worker per command would only add its start and imports
-    # (~1 s of CPU each, ~100 commands); the tests of the worker set it back (test_report)
+    # (~1 s of CPU each, ~100 commands); test_report's tests of the worker and test_replay's main run set it back
     os.environ.setdefault(PLOT_WORKER_ENV, "0")
     if CACHE_ENV not in os.environ:
         _OWN_CACHE = tempfile.mkdtemp(prefix="orbiter-test-cache-")

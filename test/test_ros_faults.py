@@ -434,9 +434,10 @@ def test_a_monitor_on_topics_inputs_is_named_with_the_replay_parameter(tmp_path:
 def test_another_suite_s_ingest_node_alone_on_the_domain_is_refused(tmp_path: Path) -> None:
     """A second pressure_ingest on the domain (another suite's, up before its monitor and replayer, or still running
     after them) takes this replay's rig samples and feeds its blocks to this suite's dynamics node, with no second
-    publisher of /rig/crank or /orbiter/wobble, the two topics bag_replay used to look at: CI once ended such a run
-    "not lossless: 87 of 2161 samples got no answer", without the shared-domain error. Now any output topic of the
-    suite with a second publisher is that error."""
+    publisher of /rig/crank or /orbiter/wobble, the two topics bag_replay used to look at: the replay stopped with
+    "dynamics node: ... ignored ... repeated or out of order", a wrong diagnosis (and CI once ended two suites
+    started together "not lossless: 87 of 2161 samples got no answer", likely this way). Now any output topic of
+    the suite with a second publisher before sample 0 is the shared-domain error."""
     dom = _next_domain()
     other = start_nodes(tmp_path / "other", domain_id=dom, nodes=("pressure_ingest",))
     try:
@@ -478,7 +479,7 @@ def test_the_replay_waits_for_every_link_of_the_suite_to_be_matched(tmp_path: Pa
         depth=10, reliability=ReliabilityPolicy.RELIABLE, deadline=Duration(seconds=1)))
     try:
         s = _replay(_suite_bag(), tmp_path, domain_id=dom, node_params={"inputs": "topics"},
-                       extra_replay_params={"record_source": "topics", "link_wait_s": 2.0})
+                    extra_replay_params={"record_source": "topics", "link_wait_s": 2.0})
     finally:
         drv.close()
     assert s["messages_lost"] == 0 and s["samples_published"] == s["samples_acknowledged"], s
@@ -656,9 +657,9 @@ def test_live_stream_that_outruns_the_suite_is_reported(tmp_path: Path) -> None:
     """A paced replay without flow control into tiny queues: drops are counted, not absorbed."""
     dom = _next_domain()
     s = _replay(_suite_bag(), tmp_path / "out", rate=50.0, domain_id=dom, record=False,
-                   extra_replay_params={"flow_control": False, "stall_timeout_s": 5.0,
-                                        "end_of_stream_service": "/nobody/end_of_stream"},
-                   node_params={"queue_depth": 2})
+                extra_replay_params={"flow_control": False, "stall_timeout_s": 5.0,
+                                     "end_of_stream_service": "/nobody/end_of_stream"},
+                node_params={"queue_depth": 2})
     assert s["messages_lost"] > 0
     assert s["late_samples"] > 0 or s["messages_lost"] > 0
     logs = "".join(p.read_text(errors="replace") for p in (tmp_path / "out" / "logs").glob("*.log"))
