@@ -467,7 +467,8 @@ def test_the_replay_waits_for_every_link_of_the_suite_to_be_matched(tmp_path: Pa
     first 181 samples). bag_replay waits until each node's status says its outputs have matched every subscriber.
     One that can never match (it requests a deadline the publisher does not offer) holds it ``link_wait_s``; then
     the replay starts, with a warning naming the link and its real counts: the ingest's loads reach the replayer,
-    the dynamics and the driver's own subscription, 3 of 4."""
+    the dynamics and the driver's own subscription, 3 of 4. The wait is 5 s: the statuses come once a second, and
+    on a loaded 2-core CI the suite's own links took more than the 2 s first given (CI: "2 of its 4")."""
     from rclpy.duration import Duration
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -479,12 +480,12 @@ def test_the_replay_waits_for_every_link_of_the_suite_to_be_matched(tmp_path: Pa
         depth=10, reliability=ReliabilityPolicy.RELIABLE, deadline=Duration(seconds=1)))
     try:
         s = _replay(_suite_bag(), tmp_path, domain_id=dom, node_params={"inputs": "topics"},
-                    extra_replay_params={"record_source": "topics", "link_wait_s": 2.0})
+                    extra_replay_params={"record_source": "topics", "link_wait_s": 5.0})
     finally:
         drv.close()
     assert s["messages_lost"] == 0 and s["samples_published"] == s["samples_acknowledged"], s
     log = (tmp_path / "logs" / "bag_replay.log").read_text()
-    assert ("links of the suite still not matched after 2 s: pressure_ingest's /orbiter/loads has matched 3 of its "
+    assert ("links of the suite still not matched after 5 s: pressure_ingest's /orbiter/loads has matched 3 of its "
             "4 subscribers (bag_replay, dynamics and 2 other(s)); their first samples may be lost") in log, log
     assert LINK_WAIT_S == 10.0  # the default: a suite's own links match within milliseconds
 
