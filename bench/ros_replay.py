@@ -18,20 +18,49 @@ overall (headline figures as ``name: value``):
   bags; the CPU figures do not depend on what else runs on the machine as much as the wall-clock ones
   (other processes share the 2 cores).
 
+- ``suite_cli_s`` / ``suite_first_sample_s``: a cold ``orbiter suite --no-report`` process on the default 2 s
+  bag (its look at the ROS domain, the nodes' start-ups, the replay, the stop), the fastest of ``--cli-runs``
+  (default 3): the whole command, and from its start to bag_replay's first sample ("the suite is up" in its log).
+
 Per bag it also prints each node's messages taken and published per sample.
 
-Usage: ``python bench/ros_replay.py [--window N] [--bags a,b]``. Machine: 2 cores (shared).
+Usage: ``python bench/ros_replay.py [--window N] [--bags a,b] [--cli-runs N]``. Machine: 2 cores (shared).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import re
+import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
+
+
+def suite_cli(tmp: Path, runs: int, domain_id: int = 190) -> tuple[float, float]:
+    """The fastest of ``runs`` cold ``orbiter suite --no-report --quiet`` processes on the default bag: the whole
+    command (s) and its start to bag_replay's first sample (s, from the log line's ROS time stamp)."""
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
+    total, first = [], []
+    for i in range(runs):
+        out = tmp / f"cli-{i}"
+        t0 = time.time()
+        r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", "--out", str(out), "--no-report", "--quiet"],
+                           capture_output=True, text=True, env=env, timeout=600, check=False)
+        total.append(time.time() - t0)
+        if r.returncode != 0:
+            raise SystemExit(f"orbiter suite failed (exit {r.returncode}): {r.stderr[-2000:]}")
+        up = re.search(r"\[(\d+\.\d+)\] \[bag_replay\]: the suite is up", (out / "logs" / "bag_replay.log").read_text())
+        if up is None:
+            raise SystemExit(f"no 'the suite is up' line in {out / 'logs' / 'bag_replay.log'}")
+        first.append(float(up.group(1)) - t0)
+        print(f"  orbiter suite (cold process, default bag): {total[-1]:.2f} s in all, first sample after "
+              f"{first[-1]:.2f} s")
+    return min(total), min(first)
 
 
 def main() -> int:
@@ -39,6 +68,7 @@ def main() -> int:
     ap.add_argument("--window", type=int, default=200, help="samples in flight (flow control)")
     ap.add_argument("--bags", default="")
     ap.add_argument("--no-composed", action="store_true", help="skip the one-process (composed) run")
+    ap.add_argument("--cli-runs", type=int, default=3, help="cold orbiter suite processes timed (0: none)")
     args = ap.parse_args()
     from orbiter_ros.cli._common import bundled_bags_dir
     from orbiter_ros.suite import run_replay
@@ -51,7 +81,10 @@ def main() -> int:
     cpu: dict[str, list[float]] = {}
     lat_med, lat_p99 = [], []
     composed: list[float] = []
+    cli: tuple[float, float] | None = None
     with tempfile.TemporaryDirectory() as tmp:
+        if args.cli_runs > 0:
+            cli = suite_cli(Path(tmp), args.cli_runs)
         if not args.no_composed:
             for i, bag in enumerate(bags):
                 c = run_replay(bag, Path(tmp) / f"c-{bag.name}", rate=0.0, window=args.window, domain_id=170 + i,
@@ -85,6 +118,9 @@ def main() -> int:
         print(f"ros_cpu_us_per_sample_{name}: {float(np.median(v)):.0f}")
     if cpu:
         print(f"ros_cpu_us_per_sample_total: {sum(float(np.median(v)) for v in cpu.values()):.0f}")
+    if cli is not None:
+        print(f"suite_cli_s: {cli[0]:.2f}")
+        print(f"suite_first_sample_s: {cli[1]:.2f}")
     met = rtf >= 2 and all(r["messages_lost"] == 0 for r in rows)
     print(f"target: >= 2x real time, 0 lost  ->  {'met' if met else 'NOT met'}")
     return 0

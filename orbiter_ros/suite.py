@@ -9,8 +9,10 @@ keeps DDS discovery on this machine.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,6 +25,10 @@ from typing import Any
 from orbiter_ros.errors import OrbiterError
 
 NODES = ("pressure_ingest", "dynamics", "monitor")
+START_GATE_ENV = "ORBITER_START_GATE"
+"""Set to 1 in a node's environment: it loads its kernels, then waits for :data:`GATE_GO` on stdin before it joins
+the ROS domain (:func:`orbiter_ros.nodes._base.at_start_gate`; stdin's end without it: exit 0)."""
+GATE_GO = "go"
 
 
 def default_params_file() -> Path | None:
@@ -54,9 +60,16 @@ class Suite:
     def alive(self) -> dict[str, bool]:
         return {p.name: p.proc.poll() is None for p in self.procs}
 
+    def release(self) -> None:
+        """Let every node held at its start gate go on (:func:`start_nodes`' ``gated``)."""
+        for p in self.procs:
+            release_gate(p.proc)
+
     def stop(self, timeout_s: float = 10.0) -> dict[str, int | None]:
         for p in self.procs:
-            if p.proc.poll() is None:
+            if held_at_gate(p.proc):  # it exits (0) without joining the domain
+                release_gate(p.proc, go=False)
+            elif p.proc.poll() is None:
                 p.proc.send_signal(signal.SIGINT)
         t_end = time.monotonic() + timeout_s
         for p in self.procs:
@@ -144,28 +157,85 @@ than 0.3 s; with 1.5 s, CI once missed a publisher). Missing it would start node
 samples and answer it, spoiling that run too (its replayer then stops with the shared-domain error)."""
 
 
-def domain_in_use(env: dict[str, str], wait_s: float = DOMAIN_PROBE_S) -> str | None:
+class DomainProbe:
     """What is already on the ROS domain of ``env`` that would mix with a replay (another suite's nodes, a replayer
-    or a live rig publishing the rig topics), after ``wait_s`` of discovery; None if nothing. A probe node in a
-    process of its own (this process may hold rclpy contexts of its own)."""
-    from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, CRANK_TOPIC, PRESSURES_TOPIC
-    from orbiter_ros.outputs import WOBBLE_TOPIC
+    or a live rig publishing the rig topics), after ``wait_s`` of discovery: a probe node in a process of its own
+    (this process may hold rclpy contexts of its own), started at once, so that the nodes can start (held at their
+    gate, :data:`START_GATE_ENV`) while it looks; :meth:`result` waits for its answer. A context manager: the probe
+    is stopped at the end of the block if it is still looking (an error before the nodes started)."""
 
-    ours = (*NODES, "bag_replay", "orbiter_nodes")
-    topics = (CRANK_TOPIC, PRESSURES_TOPIC, CHAMBER_PRESSURES_TOPIC, WOBBLE_TOPIC)
-    r = subprocess.run([sys.executable, "-c", _PROBE, str(wait_s), ",".join(ours), ",".join(topics)],
-                       capture_output=True, text=True, env=env, timeout=60, check=False)
-    if r.returncode != 0 or ";" not in r.stdout:
-        return None  # the probe itself failed: the replayer's own check still stands
-    names, pubs = r.stdout.strip().rsplit("\n", 1)[-1].split(";")
-    found = ([f"node(s) {names}"] if names else []) + ([f"publishers on {pubs}"] if pubs else [])
-    return " and ".join(found) or None
+    def __init__(self, env: dict[str, str], wait_s: float = DOMAIN_PROBE_S) -> None:
+        from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, CRANK_TOPIC, PRESSURES_TOPIC
+        from orbiter_ros.outputs import WOBBLE_TOPIC
+
+        ours = (*NODES, "bag_replay", "orbiter_nodes")
+        topics = (CRANK_TOPIC, PRESSURES_TOPIC, CHAMBER_PRESSURES_TOPIC, WOBBLE_TOPIC)
+        self.proc = subprocess.Popen([sys.executable, "-c", _PROBE, str(wait_s), ",".join(ours), ",".join(topics)],
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=env)
+
+    def result(self, timeout_s: float = 60.0) -> str | None:
+        """What the probe found (e.g. ``node(s) dynamics and publishers on /rig/crank``), None if nothing."""
+        try:
+            out, _ = self.proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.close()
+            return None  # the probe itself failed: the replayer's own check still stands
+        if self.proc.returncode != 0 or ";" not in out:
+            return None  # idem
+        names, pubs = out.strip().rsplit("\n", 1)[-1].split(";")
+        found = ([f"node(s) {names}"] if names else []) + ([f"publishers on {pubs}"] if pubs else [])
+        return " and ".join(found) or None
+
+    def done(self) -> bool:
+        """Whether the probe has ended its look."""
+        return self.proc.poll() is not None
+
+    def close(self) -> None:
+        """Stop the probe if it is still looking (nothing after :meth:`result`)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f is not None:
+                f.close()
+
+    def __enter__(self) -> DomainProbe:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def gated_popen(cmd: list[str], log: Any, env: dict[str, str]) -> subprocess.Popen[bytes]:
+    """Start node ``cmd`` held at its start gate (:data:`START_GATE_ENV`); :func:`release_gate` lets it go on."""
+    return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT,
+                            env={**env, START_GATE_ENV: "1"})
+
+
+def held_at_gate(proc: subprocess.Popen[bytes]) -> bool:
+    """Whether ``proc`` was started at its gate (:func:`gated_popen`) and not released yet."""
+    return proc.stdin is not None and not proc.stdin.closed
+
+
+def release_gate(proc: subprocess.Popen[bytes], go: bool = True) -> None:
+    """Let a node held at its start gate go on (``go``), or end its stdin without a go (it exits 0). Nothing for a
+    node started without a gate, or already released."""
+    if not held_at_gate(proc) or proc.stdin is None:
+        return
+    try:
+        if go:
+            proc.stdin.write(f"{GATE_GO}\n".encode())
+        proc.stdin.close()
+    except BrokenPipeError:  # it has exited already (its exit code says why)
+        pass
 
 
 def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, domain_id: int | None = None,
                 monitor_params: dict[str, Any] | None = None, nodes: tuple[str, ...] = NODES,
-                node_params: dict[str, Any] | None = None) -> Suite:
-    """Start the processing nodes; their stdout/stderr go to ``log_dir/<node>.log``."""
+                node_params: dict[str, Any] | None = None, gated: bool = False) -> Suite:
+    """Start the processing nodes; their stdout/stderr go to ``log_dir/<node>.log``. ``gated``: each loads its
+    kernels, then waits at its start gate for :meth:`Suite.release` before it joins the domain."""
     log_dir.mkdir(parents=True, exist_ok=True)
     env = ros_env(domain_id)
     suite = Suite(env=env)
@@ -176,7 +246,8 @@ def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, d
             params.update(monitor_params or {})
         log = log_dir / f"{name}.log"
         f = log.open("wb")
-        proc = subprocess.Popen(node_cmd(name, params), stdout=f, stderr=subprocess.STDOUT, env=env)
+        proc = gated_popen(node_cmd(name, params), f, env) if gated else subprocess.Popen(
+            node_cmd(name, params), stdout=f, stderr=subprocess.STDOUT, env=env)
         suite.procs.append(SuiteProcess(name, proc, log))
     return suite
 
@@ -211,13 +282,43 @@ REPLAY_ERROR = "bag_replay: error: "
 """How bag_replay's one-line error starts (its log, stderr)."""
 
 
+def _interrupt(proc: subprocess.Popen[bytes], wait_s: float = 10.0) -> None:
+    """SIGINT to ``proc`` if it runs, as a Ctrl-C; killed if it has not exited after ``wait_s``."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(wait_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def _wait_for_replayer(rp: subprocess.Popen[bytes], suite: Suite, timeout_s: float,
+                       progress: Callable[[dict[str, int]], None] | None, progress_file: Path) -> list[SuiteProcess]:
+    """Until bag_replay ``rp`` exits (its progress to ``progress`` meanwhile); stopped early if a node of ``suite``
+    exits (returned: the nodes that did) or after ``timeout_s``."""
+    t_end = time.monotonic() + timeout_s
+    t_progress = 0.0
+    while rp.poll() is None:
+        if progress is not None and time.monotonic() - t_progress > PROGRESS_POLL_S:
+            t_progress = time.monotonic()
+            _report_progress(progress_file, progress)
+        died = [p for p in suite.procs if p.proc.poll() is not None]
+        if died or time.monotonic() > t_end:
+            _interrupt(rp)
+            return died
+        time.sleep(0.05)
+    return []
+
+
 def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "", window: int = 200,
                domain_id: int | None = None, record: bool = True, timeout_s: float = 1800.0,
                extra_replay_params: dict[str, Any] | None = None,
                node_params: dict[str, Any] | None = None, composed: bool = False,
                monitor_params: dict[str, Any] | None = None,
                progress: Callable[[dict[str, int]], None] | None = None,
-               domain_probe_s: float = DOMAIN_PROBE_S) -> dict[str, Any]:
+               domain_probe_s: float = DOMAIN_PROBE_S, probe: DomainProbe | None = None) -> dict[str, Any]:
     """Start the suite, replay ``bag`` through it, stop it; returns the replayer's summary.
 
     The results bag goes to ``out_dir/results`` (when ``record``), node logs to ``out_dir/logs``.
@@ -225,8 +326,10 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     to every processing node, ``monitor_params`` to the monitor only (e.g. ``{"rerun": "live.rrd"}``).
     ``progress`` is called about every 0.25 s with bag_replay's progress (``total``, ``published``, ``done``,
     ``lost``, ``late`` samples; ``{}`` before the replay has begun), and once at its end.
-    ``domain_probe_s``: how long to look at the ROS domain for another suite, replayer or rig before starting a
-    node (:func:`domain_in_use`); 0: no look, for a domain known to be this run's own (a test's).
+    ``domain_probe_s``: how long to look at the ROS domain for another suite, replayer or rig before any node of
+    this run joins it (:class:`DomainProbe`, started at once; the nodes start meanwhile, held at their gates); 0: no
+    look, for a domain known to be this run's own (a test's). ``probe``: one the caller started earlier (its own
+    context manager stops it), instead, unless it has ended already (its answer would be old: a new one looks).
     """
     from orbiter_ros.adapters.bag import bag_summary, pressure_source, replay_topics
     from orbiter_ros.contract import CHAMBER_PRESSURES_TOPIC, PRESSURES_TOPIC, PROBES_TOPIC
@@ -243,55 +346,59 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     results = out_dir / "results"
     if record and results.exists():
         raise OrbiterError(f"{results} exists already; not overwriting (choose another --out)")
-    env = ros_env(domain_id)
-    # before any node of this run is there to mix with it
-    if domain_probe_s > 0 and (busy := domain_in_use(env, domain_probe_s)) is not None:
-        raise OrbiterError(shared_domain(busy, env.get("ROS_DOMAIN_ID")))
-    suite = start_nodes(out_dir / "logs", design_file, PROBES_TOPIC in summ.topics, domain_id,
-                        monitor_params=monitor_params, node_params=node_params,
-                        nodes=("composed",) if composed else NODES)
+    if probe is not None and probe.done():  # its answer would be old (a compile took longer than its look): again
+        probe = None
+    own_probe = probe is None and domain_probe_s > 0
+    if own_probe:  # its look overlaps the nodes' start-ups
+        probe = DomainProbe(ros_env(domain_id), domain_probe_s)
+    logs_existed = (out_dir / "logs").exists()
+    try:
+        suite = start_nodes(out_dir / "logs", design_file, PROBES_TOPIC in summ.topics, domain_id,
+                            monitor_params=monitor_params, node_params=node_params,
+                            nodes=("composed",) if composed else NODES, gated=True)
+    except BaseException:
+        if own_probe and probe is not None:
+            probe.close()
+        raise
     summary_file = out_dir / "suite_summary.json"
     params: dict[str, Any] = {"bag": str(bag), "rate": rate, "window": window, "summary_file": str(summary_file),
                               "record": str(results) if record else ""}
     progress_file = out_dir / "logs" / "bag_replay.progress.json"
     if progress is not None:
         params["progress_file"] = str(progress_file)
+    if probe is not None:  # a run there before: the probe has just looked for one as long; bag_replay, started at
+        params["discovery_s"] = 0.0  # its end, would wait another announcement period before its first look
     params.update(extra_replay_params or {})
     log = (out_dir / "logs" / "bag_replay.log").open("wb")
     died: list[SuiteProcess] = []
     rp: subprocess.Popen[bytes] | None = None
+    busy: str | None = None
     try:
-        rp = subprocess.Popen(node_cmd("bag_replay", params), stdout=log, stderr=subprocess.STDOUT, env=suite.env)
-        t_end = time.monotonic() + timeout_s
-        t_progress = 0.0
-        while rp.poll() is None:
-            if progress is not None and time.monotonic() - t_progress > PROGRESS_POLL_S:
-                t_progress = time.monotonic()
-                _report_progress(progress_file, progress)
-            died = [p for p in suite.procs if p.proc.poll() is not None]
-            if died or time.monotonic() > t_end:
-                rp.send_signal(signal.SIGINT)
-                try:
-                    rp.wait(10)
-                except subprocess.TimeoutExpired:
-                    rp.kill()
-                    rp.wait()
-                break
-            time.sleep(0.05)
+        rp = gated_popen(node_cmd("bag_replay", params), log, suite.env)
+        # the probe's answer before any node of this run joins the domain to mix with it
+        if probe is None or (busy := probe.result()) is None:
+            suite.release()
+            release_gate(rp)
+            died = _wait_for_replayer(rp, suite, timeout_s, progress, progress_file)
     finally:
-        if rp is not None and rp.poll() is None:  # interrupted here (a Ctrl-C reaches bag_replay too, a kill does
-            rp.send_signal(signal.SIGINT)          # not): it stops as on a Ctrl-C, its results bag closed
-            try:
+        if own_probe and probe is not None:
+            probe.close()
+        if rp is not None and held_at_gate(rp):  # the domain is another run's: it exits (0) at its gate
+            release_gate(rp, go=False)
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 rp.wait(10)
-            except subprocess.TimeoutExpired:
-                rp.kill()
-                rp.wait()
+        if rp is not None:  # interrupted here (a Ctrl-C reaches bag_replay too, a kill does not): it stops as on a
+            _interrupt(rp)  # Ctrl-C, its results bag closed
         alive_before_stop = suite.alive()
         codes = suite.stop()
         log.close()
         if progress is not None:
             _report_progress(progress_file, progress)
             progress_file.unlink(missing_ok=True)
+    if busy is not None:  # no node of this run joined the domain: nothing of it is kept (a run again needs no --force)
+        if not logs_existed:
+            shutil.rmtree(out_dir / "logs", ignore_errors=True)
+        raise OrbiterError(shared_domain(busy, suite.env.get("ROS_DOMAIN_ID")))
     if died:
         p = died[0]
         tail = p.log.read_text(errors="replace")[-2000:]

@@ -461,6 +461,44 @@ def test_a_monitor_waiting_for_probes_the_bag_lacks_is_refused(tmp_path: Path) -
     assert "declared lost" not in printed
 
 
+def test_a_node_at_its_start_gate_stays_off_the_domain_until_released(tmp_path: Path) -> None:
+    """``orbiter suite`` starts its nodes while it looks at the domain for another run (3 s), each held at its start
+    gate (``ORBITER_START_GATE``): it loads its kernels, but joins the domain only on the suite's go, so the look
+    does not see the run's own nodes and no node of a refused run ever joins. Two nodes held: the driver sees neither
+    for 4 s; the dynamics node, released, comes up; the ingest node, whose stdin ends without a go (the suite
+    refused), exits 0 without a line, never seen."""
+    from orbiter_ros.suite import gated_popen, release_gate
+
+    dom = _next_domain()
+    drv = Driver(dom)
+    names = ("dynamics", "pressure_ingest")
+    logs = {n: (tmp_path / f"{n}.log").open("wb") for n in names}
+    procs = {n: gated_popen(node_cmd(n, {}), logs[n], ros_env(dom)) for n in names}
+    seen: set[str] = set()
+
+    def watch(until: Callable[[], bool], timeout_s: float) -> bool:
+        return drv.spin_until(lambda: bool(seen.update(drv.node.get_node_names())) or until(), timeout_s)
+
+    try:
+        t_held = time.monotonic() + 4.0
+        watch(lambda: time.monotonic() > t_held, 10.0)
+        assert not seen & set(names), seen
+        release_gate(procs["dynamics"])
+        release_gate(procs["pressure_ingest"], go=False)
+        assert watch(lambda: "dynamics" in seen and procs["pressure_ingest"].poll() is not None, 60.0), seen
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                proc.wait(30)
+        drv.close()
+        for f in logs.values():
+            f.close()
+    assert "pressure_ingest" not in seen and procs["pressure_ingest"].returncode == 0, seen
+    assert (tmp_path / "pressure_ingest.log").read_text() == ""
+    assert procs["dynamics"].returncode == 0 and "dynamics ready" in (tmp_path / "dynamics.log").read_text()
+
+
 def test_the_replay_waits_for_every_link_of_the_suite_to_be_matched(tmp_path: Path) -> None:
     """Each end of a DDS link is matched on its own: a node on the graph, even one publishing to the replayer, may not
     reach the other nodes yet, and its first messages are then lost without a trace (CI, ``inputs:=topics``: the

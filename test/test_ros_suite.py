@@ -263,8 +263,10 @@ def test_orbiter_suite_does_not_wait_for_a_viewer_that_is_not_there(tmp_path: Pa
 def test_suite_refuses_a_shared_ros_domain(tmp_path: Path) -> None:
     """Something already publishing the rig topics on the run's ROS domain (a live rig, another replay: here a real
     rclpy publisher on /rig/crank in a process of its own): ``orbiter suite`` refuses, one line naming the domain and
-    what is on it, before starting a node (or, when its look missed it, bag_replay before its first sample).
-    Before: the two runs' samples mixed, 5273 samples acknowledged of 2161 published, ``messages_lost: -3112``."""
+    what is on it, before any node of the run joins the domain (they start during the look, held at their gates), and
+    keeps nothing of the run (or, when its look missed it, bag_replay refuses before its first sample). The rig
+    process lists every node it saw on the domain. Before: the two runs' samples mixed, 5273 samples acknowledged of
+    2161 published, ``messages_lost: -3112``."""
     import os
     import subprocess
     import sys
@@ -275,15 +277,19 @@ def test_suite_refuses_a_shared_ros_domain(tmp_path: Path) -> None:
     env = ros_env(dom)  # the discovery settings of the suite's own processes
     rig = subprocess.Popen([sys.executable, "-c", (
         "import rclpy, sys\nfrom rclpy.node import Node\nfrom sensor_msgs.msg import JointState\nrclpy.init()\n"
-        "n = Node('live_rig')\nn.create_publisher(JointState, '/rig/crank', 10)\nprint('up', flush=True)\n"
-        "sys.stdin.read()\n")], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+        "import threading\nn = Node('live_rig')\nn.create_publisher(JointState, '/rig/crank', 10)\n"
+        "done = threading.Event()\n"
+        "threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()\n"
+        "print('up', flush=True)\nseen = set()\nwhile not done.is_set():\n    rclpy.spin_once(n, timeout_sec=0.05)\n"
+        "    seen.update(n.get_node_names())\nprint(','.join(sorted(seen)), flush=True)\n")],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
     try:
         assert rig.stdout is not None and rig.stdout.readline().strip() == "up"
         r = subprocess.run([sys.executable, "-m", "orbiter_ros", "suite", str(bundled_bags_dir() / BAG), "--out",
                             str(tmp_path / "s"), "--no-record"], capture_output=True, text=True, timeout=300,
                            env={**os.environ, "ROS_DOMAIN_ID": str(dom)})
     finally:
-        rig.communicate(timeout=30)  # its stdin closed: it exits
+        seen = set(rig.communicate(timeout=30)[0].split()[-1].split(","))  # its stdin closed: it exits
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-3000:]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, r.stderr[-3000:]
@@ -294,7 +300,8 @@ def test_suite_refuses_a_shared_ros_domain(tmp_path: Path) -> None:
         assert "samples_published" not in (tmp_path / "s" / "logs" / "bag_replay.log").read_text()
         assert "(seen after sample 0)" in lines[0], lines[0]
     else:
-        assert not (tmp_path / "s" / "logs").exists()  # no node was started
+        assert "live_rig" in seen and not seen & {*NODES, "bag_replay"}, seen  # none of the run's nodes joined
+        assert not (tmp_path / "s" / "logs").exists()  # and nothing of the run is kept: a run again needs no --force
 
 
 def test_two_suites_on_one_domain_never_mix(tmp_path: Path) -> None:

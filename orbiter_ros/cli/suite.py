@@ -25,6 +25,7 @@ from orbiter_ros.cli._common import (
 if TYPE_CHECKING:
     from orbiter_ros.model.design import Design
     from orbiter_ros.report import PlotWorker
+    from orbiter_ros.suite import DomainProbe
 
 DESIGN_FILE = "design.yaml"
 """The design with the ``--set`` overrides applied, which the nodes load (written only with ``--set``)."""
@@ -169,7 +170,7 @@ def write_report(out: Path, bag: Path, design: Design, summary: dict[str, Any], 
 def run(args: argparse.Namespace) -> int:
     from orbiter_ros.errors import OrbiterError
     from orbiter_ros.nodes.bag_replay import RATE_MAX, WINDOW_MAX
-    from orbiter_ros.suite import run_replay
+    from orbiter_ros.suite import DomainProbe, ros_env
 
     if not (math.isfinite(args.rate) and 0.0 <= args.rate <= RATE_MAX):
         raise OrbiterError(f"--rate must be in [0, {RATE_MAX:g}] (1 = real time, 0 = as fast as lossless lock-step "
@@ -199,7 +200,16 @@ def run(args: argparse.Namespace) -> int:
             shutil.rmtree(out / n)
         else:
             (out / n).unlink()
+    # the look at the ROS domain for another run (3 s) starts now: the design's checks and kernels, and the nodes'
+    # start-ups (held at their gates until it answers), go on meanwhile
+    with DomainProbe(ros_env()) as probe:
+        return _run(args, bag, out, target, probe)
+
+
+def _run(args: argparse.Namespace, bag: Path, out: Path, target: str, probe: DomainProbe) -> int:
+    """:func:`run` from the design on, its domain probe looking."""
     from orbiter_ros.kernels import load_all
+    from orbiter_ros.suite import run_replay
 
     design = design_of(args)
     design_file = args.config or ""
@@ -221,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
             summary = run_replay(bag, out, rate=args.rate, design_file=design_file, window=args.window,
                                  record=not args.no_record, composed=args.composed,
                                  monitor_params={"rerun": target, "rerun_every_n": args.rrd_every} if target else None,
-                                 progress=bar.show if bar is not None else None)
+                                 progress=bar.show if bar is not None else None, probe=probe)
         finally:
             if bar is not None:
                 bar.close()

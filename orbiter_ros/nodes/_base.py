@@ -99,6 +99,12 @@ class SampleNode(Node):
         self._held_since: float | None = None  # the block is held (no matched subscriber) since (monotonic s)
         self._pending: list[tuple[int, list[Any]]] = []
 
+    @classmethod
+    def preload(cls) -> None:
+        """Before the start gate (:func:`init_ros`, the suite's ``ORBITER_START_GATE``): load what this node's
+        constructor would, with the bundled design, while the suite looks at its domain; the node's own design then
+        finds its kernels loaded (numba's compiled code does not depend on the design's values)."""
+
     def warm_up(self, *warm_ups: Callable[[], None]) -> None:
         """Call each of ``warm_ups`` (e.g. a stage's ``warm_up``): the compiled kernels load before the first sample
         arrives. If numba has to compile them (the first run after an install or a code change: ~1.5 min), the
@@ -409,11 +415,34 @@ def node_help(name: str) -> str:
                 "Stop with Ctrl-C or SIGTERM: the node prints its CPU report (orbiter-stats) and exits 0.") + "\n")
 
 
-def init_ros(name: str, argv: list[str] | None) -> int | None:
+def at_start_gate(preload: Callable[[], None] | None) -> int | None:
+    """With ``ORBITER_START_GATE=1`` (set by ``orbiter suite``): ``preload``, then wait for the suite's go (a line
+    ``go`` on stdin) before joining the ROS domain, so that the node's start-up overlaps the suite's look at the
+    domain (:class:`~orbiter_ros.suite.DomainProbe`) without the look seeing it. None: go on; or the exit code:
+    0 when stdin ends without a go (the suite stopped: the domain is another run's, or an error), 130 on SIGINT.
+    A compile in ``preload`` (stale cache) is said on stderr, as :meth:`SampleNode.warm_up` says it in the log."""
+    from orbiter_ros.suite import GATE_GO, START_GATE_ENV
+
+    if os.environ.get(START_GATE_ENV) != "1":
+        return None
+    try:
+        if preload is not None:
+            from orbiter_ros.kernels import compile_notice
+
+            with compile_notice(lambda text: print(text, file=sys.stderr, flush=True)):
+                preload()
+        line = sys.stdin.readline()
+    except KeyboardInterrupt:
+        return 130
+    return None if line.strip() == GATE_GO else 0
+
+
+def init_ros(name: str, argv: list[str] | None, preload: Callable[[], None] | None = None) -> int | None:
     """``rclpy.init`` with the node's command line; None, or the exit code: 0 after :func:`node_help` for ``-h`` or
     ``--help`` before ``--ros-args``; 2 after one line on stderr if rcl refuses it (a malformed ``--ros-args``), a
     ``--params-file`` is not a parameter file (:func:`params_file_error`, checked first so that rcl's own log line
-    does not precede ours) or ``ROS_DOMAIN_ID`` is invalid (Fast DDS would exit without saying why)."""
+    does not precede ours) or ``ROS_DOMAIN_ID`` is invalid (Fast DDS would exit without saying why). Before
+    ``rclpy.init``: the suite's start gate (:func:`at_start_gate`, with ``preload``)."""
     from orbiter_ros.suite import domain_id_error
 
     args = argv if argv is not None else sys.argv
@@ -429,6 +458,8 @@ def init_ros(name: str, argv: list[str] | None) -> int | None:
         if (err := params_file_error(f)) is not None:
             print(f"{name}: error: {err}", file=sys.stderr)
             return 2
+    if (rc := at_start_gate(preload)) is not None:
+        return rc
     try:
         rclpy.init(args=args)
     except RuntimeError as e:  # rclpy's RCLError: "failed to initialize rcl: ..., at /project/src/...c:841, ..."
@@ -477,8 +508,9 @@ def warn_misspelt_parameters(node: Node, declared_elsewhere: Iterable[str] = ())
 
 
 def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = None) -> int:
-    """``main()`` of a node: init, construct (a bad parameter or design: one line, exit 2), spin, clean up."""
-    if (rc := init_ros(name, argv)) is not None:
+    """``main()`` of a node: init (the start gate: a :class:`SampleNode`'s ``preload``), construct (a bad parameter or
+    design: one line, exit 2), spin, clean up."""
+    if (rc := init_ros(name, argv, getattr(factory, "preload", None))) is not None:
         return rc
     try:
         node = factory()

@@ -23,7 +23,11 @@ def main(argv: list[str] | None = None) -> int:
     from orbiter_ros.nodes.monitor import Monitor
     from orbiter_ros.nodes.pressure_ingest import PressureIngest
 
-    if (rc := init_ros("orbiter_nodes", argv)) is not None:
+    def preload() -> None:
+        for cls in (PressureIngest, Dynamics, Monitor):
+            cls.preload()
+
+    if (rc := init_ros("orbiter_nodes", argv, preload)) is not None:
         return rc
     try:
         nodes = [PressureIngest(), Dynamics(), Monitor()]

@@ -50,6 +50,14 @@ _WRENCH_COLUMNS = [LOAD_COLUMNS.index(c) for c in ("Fx_N", "Fy_N", "Fz_N", "Mx_N
 class Dynamics(SampleNode):
     """Advances the orbiter model sample by sample."""
 
+    @classmethod
+    def preload(cls) -> None:
+        """The solver's kernels, with the bundled design (:meth:`SampleNode.preload`)."""
+        from orbiter_ros.model.design import load_design
+
+        d = load_design(None)
+        DynamicsStage(d, d.solver.scheme).warm_up()
+
     def __init__(self) -> None:
         super().__init__("dynamics")
         self.declare_parameter("scheme", self.design.solver.scheme, ParameterDescriptor(

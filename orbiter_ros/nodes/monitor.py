@@ -86,6 +86,17 @@ class LiveRerun:
 class Monitor(SampleNode):
     """Turns the model state into wobble, events and model-vs-measured."""
 
+    @classmethod
+    def preload(cls) -> None:
+        """The monitor stage's kernels (probe reconstruction included) and the events' CDR assembly, with the
+        bundled design (:meth:`SampleNode.preload`)."""
+        from orbiter_ros.adapters.results import warm_up_cdr
+        from orbiter_ros.model.design import load_design
+
+        d = load_design(None)
+        MonitorStage(d, contract.probe_channels(d)).warm_up()
+        warm_up_cdr()
+
     def __init__(self) -> None:
         super().__init__("monitor")
         self.declare_parameter("use_probes", True, ParameterDescriptor(

@@ -29,6 +29,14 @@ from orbiter_ros.records import RigChunk
 class PressureIngest(SampleNode):
     """Pairs crank and pressure samples by stamp and publishes the loads of each sample."""
 
+    @classmethod
+    def preload(cls) -> None:
+        """The ingest stage's kernels, with the bundled design (:meth:`SampleNode.preload`)."""
+        from orbiter_ros.model.design import load_design
+
+        d = load_design(None)
+        IngestStage(d, contract.pressure_channels(d)).warm_up()
+
     def __init__(self) -> None:
         super().__init__("pressure_ingest")
         self.declare_parameter("source", "transducers", ParameterDescriptor(
