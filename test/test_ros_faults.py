@@ -485,7 +485,9 @@ def test_a_node_at_its_start_gate_stays_off_the_domain_until_released(tmp_path: 
         assert not seen & set(names), seen
         release_gate(procs["dynamics"])
         release_gate(procs["pressure_ingest"], go=False)
-        assert watch(lambda: "dynamics" in seen and procs["pressure_ingest"].poll() is not None, 60.0), seen
+        ready = tmp_path / "dynamics.log"  # (a SIGINT before "ready", in its constructor, ends it with 130)
+        assert watch(lambda: "dynamics" in seen and "dynamics ready" in ready.read_text()
+                     and procs["pressure_ingest"].poll() is not None, 60.0), seen
     finally:
         for proc in procs.values():
             if proc.poll() is None:
@@ -496,7 +498,7 @@ def test_a_node_at_its_start_gate_stays_off_the_domain_until_released(tmp_path: 
             f.close()
     assert "pressure_ingest" not in seen and procs["pressure_ingest"].returncode == 0, seen
     assert (tmp_path / "pressure_ingest.log").read_text() == ""
-    assert procs["dynamics"].returncode == 0 and "dynamics ready" in (tmp_path / "dynamics.log").read_text()
+    assert procs["dynamics"].returncode == 0
 
 
 def test_the_replay_waits_for_every_link_of_the_suite_to_be_matched(tmp_path: Path) -> None:

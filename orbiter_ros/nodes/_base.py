@@ -412,7 +412,9 @@ def node_help(name: str) -> str:
             + "\n\nThe ROS domain is ROS_DOMAIN_ID (default 0). " + (
                 "It ends at the bag's end with its summary (JSON, messages_lost among it) on stdout and exit 0; 2 on "
                 "an error (one line on stderr); 130 / 143 on SIGINT / SIGTERM." if name == "bag_replay" else
-                "Stop with Ctrl-C or SIGTERM: the node prints its CPU report (orbiter-stats) and exits 0.") + "\n")
+                "Stop with Ctrl-C or SIGTERM: the node prints its CPU report (orbiter-stats) and exits 0.")
+            + " With ORBITER_START_GATE=1 (orbiter suite sets it) it waits for a line 'go' on stdin before it joins "
+            "the domain (the suite looks at the domain meanwhile); stdin's end without one: exit 0.\n")
 
 
 def at_start_gate(preload: Callable[[], None] | None) -> int | None:
