@@ -67,8 +67,8 @@ class Suite:
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int | None]:
         for p in self.procs:
-            if held_at_gate(p.proc):  # it exits (0) without joining the domain
-                release_gate(p.proc, go=False)
+            if held_at_gate(p.proc):
+                drop_held(p.proc)
             elif p.proc.poll() is None:
                 p.proc.send_signal(signal.SIGINT)
         t_end = time.monotonic() + timeout_s
@@ -231,6 +231,14 @@ def release_gate(proc: subprocess.Popen[bytes], go: bool = True) -> None:
         pass
 
 
+def drop_held(proc: subprocess.Popen[bytes]) -> None:
+    """End a node still held at its start gate: it has not joined the domain, so SIGTERM at once (its stdin's end
+    alone would wait for its kernels to load: up to ~1.5 s more of a Ctrl-C or a refused run)."""
+    release_gate(proc, go=False)
+    with contextlib.suppress(OSError):  # gone already
+        proc.terminate()
+
+
 def start_nodes(log_dir: Path, design_file: str = "", use_probes: bool = True, domain_id: int | None = None,
                 monitor_params: dict[str, Any] | None = None, nodes: tuple[str, ...] = NODES,
                 node_params: dict[str, Any] | None = None, gated: bool = False) -> Suite:
@@ -383,8 +391,8 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
     finally:
         if own_probe and probe is not None:
             probe.close()
-        if rp is not None and held_at_gate(rp):  # the domain is another run's: it exits (0) at its gate
-            release_gate(rp, go=False)
+        if rp is not None and held_at_gate(rp):  # the domain is another run's, or a Ctrl-C during the look
+            drop_held(rp)
             with contextlib.suppress(subprocess.TimeoutExpired):
                 rp.wait(10)
         if rp is not None:  # interrupted here (a Ctrl-C reaches bag_replay too, a kill does not): it stops as on a

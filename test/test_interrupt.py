@@ -304,3 +304,46 @@ def test_orbiter_suite_interrupted_stops_its_bag_replay(tmp_path: Path) -> None:
     n = len(msgs[outputs.WOBBLE_TOPIC])
     assert 0 < n < N_SUITE
     np.testing.assert_array_equal([stamp(x) for _t, x in msgs[outputs.WOBBLE_TOPIC]], d.stamp_ns[:n])
+
+
+def _on_domain(domain: int, needle: bytes) -> list[int]:
+    """The processes with ``needle`` in their command line and ``ROS_DOMAIN_ID=domain`` in their environment."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd, env = (d / "cmdline").read_bytes(), (d / "environ").read_bytes().split(b"\0")
+            except OSError:  # gone meanwhile, or not ours to read
+                continue
+            if needle in cmd and f"ROS_DOMAIN_ID={domain}".encode() in env:
+                found.append(int(d.name))
+    return found
+
+
+def test_orbiter_suite_interrupted_during_its_look_at_the_domain(tmp_path: Path) -> None:
+    """SIGINT to ``orbiter suite`` alone while it looks at its ROS domain for another run, its nodes started meanwhile
+    and held at their start gates (not on the domain yet): one line, exit 130, and no node process left behind, the
+    held ones ended at once (they never joined the domain)."""
+    out = tmp_path / "s"
+    dom = isolated_domain(59)
+    p = subprocess.Popen([sys.executable, "-m", "orbiter_ros", "suite", "--out", str(out), "--no-report"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "ROS_DOMAIN_ID": str(dom)},
+                         start_new_session=True)
+    t_end = time.monotonic() + 120
+    while not (len(_on_domain(dom, b"orbiter_ros.nodes.")) == 4 and _on_domain(dom, b"orbiter_suite_probe")) \
+            and p.poll() is None and time.monotonic() < t_end:
+        time.sleep(0.05)
+    assert p.poll() is None and _on_domain(dom, b"orbiter_suite_probe"), "not seen during the look"
+    log = out / "logs" / "bag_replay.log"
+    assert "the suite is up" not in log.read_text()
+    p.send_signal(signal.SIGINT)
+    try:
+        _, err = p.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        pytest.fail("hang: orbiter suite did not stop after SIGINT")
+    text = err.decode(errors="replace")
+    assert p.returncode == 130 and "Traceback" not in text, text[-3000:]
+    assert text.strip().splitlines() == ["orbiter suite: interrupted"], text[-3000:]
+    assert _on_domain(dom, b"orbiter_ros.nodes.") == [] and _on_domain(dom, b"orbiter_suite_probe") == []
+    assert "the suite is up" not in log.read_text()
