@@ -271,6 +271,20 @@ def test_signal_after_the_last_chunk_finishes_the_outputs(where: str, tmp_path: 
     assert signal.getsignal(signal.SIGINT) is before  # the replay's handler is gone again
 
 
+def _sigint_suite(p: subprocess.Popen[bytes]) -> str:
+    """SIGINT to the ``orbiter suite`` process ``p`` alone: it must exit 130 within 60 s, without a traceback; its
+    stderr."""
+    p.send_signal(signal.SIGINT)
+    try:
+        _, err = p.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        pytest.fail("hang: orbiter suite did not stop after SIGINT")
+    text = err.decode(errors="replace")
+    assert p.returncode == 130 and "Traceback" not in text, text[-3000:]
+    return text
+
+
 def test_orbiter_suite_interrupted_stops_its_bag_replay(tmp_path: Path) -> None:
     """SIGINT to the ``orbiter suite`` process alone (a kill, a supervisor: not a terminal's Ctrl-C, which reaches
     the whole process group) while it replays: one line, exit 130, and its bag_replay node stopped too, its results
@@ -289,14 +303,7 @@ def test_orbiter_suite_interrupted_stops_its_bag_replay(tmp_path: Path) -> None:
     while size() < 300_000 and p.poll() is None and time.monotonic() < t_end:
         time.sleep(0.1)
     assert p.poll() is None, p.stderr.read().decode()[-3000:] if p.stderr else ""
-    p.send_signal(signal.SIGINT)
-    try:
-        _, err = p.communicate(timeout=60)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        pytest.fail("hang: orbiter suite did not stop after SIGINT")
-    text = err.decode(errors="replace")
-    assert p.returncode == 130 and "Traceback" not in text, text[-3000:]
+    text = _sigint_suite(p)
     assert text.strip().splitlines()[-1] == "orbiter suite: interrupted", text[-3000:]
     left = subprocess.run(["pgrep", "-f", f"record:={out / 'results'}"], capture_output=True, text=True)
     assert left.stdout.strip() == "", f"bag_replay still running: {left.stdout}"
@@ -336,14 +343,7 @@ def test_orbiter_suite_interrupted_during_its_look_at_the_domain(tmp_path: Path)
     assert p.poll() is None and _on_domain(dom, b"orbiter_suite_probe"), "not seen during the look"
     log = out / "logs" / "bag_replay.log"
     assert "the suite is up" not in log.read_text()
-    p.send_signal(signal.SIGINT)
-    try:
-        _, err = p.communicate(timeout=60)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        pytest.fail("hang: orbiter suite did not stop after SIGINT")
-    text = err.decode(errors="replace")
-    assert p.returncode == 130 and "Traceback" not in text, text[-3000:]
+    text = _sigint_suite(p)
     assert text.strip().splitlines() == ["orbiter suite: interrupted"], text[-3000:]
     assert _on_domain(dom, b"orbiter_ros.nodes.") == [] and _on_domain(dom, b"orbiter_suite_probe") == []
     assert "the suite is up" not in log.read_text()
