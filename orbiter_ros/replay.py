@@ -89,6 +89,9 @@ class ReplayOptions:
     """Pressure source of ``rig_chunks``: ``"transducers"`` or ``"chambers"``."""
     total_samples: int = 0
     """Number of samples in ``rig_chunks`` (progress bar only; 0 = unknown)."""
+    plots: bool = True
+    """Draw the report's plots (:data:`orbiter_ros.report.PLOT_FILES`); False: ``summary.json`` alone (a sweep's
+    runs compared in ``runs.csv``/``runs.png`` in a fraction of the time: the plots are most of a short bag's)."""
     plotter: PlotWorker | None = None
     """A second process that draws half of the plots meanwhile (:class:`orbiter_ros.report.PlotWorker`, the
     caller's to start ahead and close; the same files); None: all drawn here."""
@@ -364,16 +367,17 @@ def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict
     summary["stream_realtime_factor"] = duration / stream_s if stream_s > 0 else None
     if acc is not None:  # summary.json (the run time without the plots), then the plots; the run time updated after
         t0 = clock()
-        if opts.progress and sys.stderr.isatty():  # the bar is gone; the plots take ~1-3 s
+        shown = opts.plots and opts.progress and sys.stderr.isatty()  # the bar is gone; the plots take ~1-3 s
+        if shown:
             print(f"replay {bag.name}: writing the plots ...", end="\r", file=sys.stderr, flush=True)
         try:
-            acc.write(out, plotter=opts.plotter, summary=summary)
+            acc.write(out, plotter=opts.plotter, summary=summary, plots=opts.plots)
         except OSError as e:  # a full disk, or a file refused: the outputs before the plots are complete
             done = [n for n, on in (("the results bag", results is not None), ("the recording", opts.rrd)) if on]
             raise OrbiterError(f"{e.filename or out}: {e.strerror or e} while writing the plots; "
                                f"{', '.join([*done, 'summary.json'])} in {out} are complete") from None
         finally:
-            if opts.progress and sys.stderr.isatty():
+            if shown:
                 print(" " * (len(bag.name) + 30), end="\r", file=sys.stderr, flush=True)
         tm["plots_s"] = clock() - t0
         wall = clock() - t_wall0

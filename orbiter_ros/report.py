@@ -910,8 +910,9 @@ class ReportAccumulator:
 
     def write(self, out_dir: str | Path, *, run_time_s: float | None = None,
               realtime_factor: float | None = None, plotter: PlotWorker | None = None,
-              summary: dict[str, Any] | None = None) -> dict[str, Path]:
-        """Write ``summary.json`` and the plots (:data:`PLOT_FILES`) into ``out_dir``, the summary first.
+              summary: dict[str, Any] | None = None, plots: bool = True) -> dict[str, Path]:
+        """Write ``summary.json`` and the plots (:data:`PLOT_FILES`; none unless ``plots``) into ``out_dir``, the
+        summary first.
 
         ``summary``: the content to write, which must hold :meth:`summary`'s (a replay's, with its own fields
         around it); by default :meth:`summary` with ``run_time_s`` and ``realtime_factor``. Plots with nothing to
@@ -923,6 +924,8 @@ class ReportAccumulator:
         paths: dict[str, Path] = {}
         summ = self.summary(run_time_s=run_time_s, realtime_factor=realtime_factor) if summary is None else summary
         paths["summary"] = write_summary(out, summ)
+        if not plots:
+            return paths
         w = self.window()
         jobs: list[tuple[str, Callable[..., Path], tuple[Any, ...]]] = []
         if len(w):

@@ -133,11 +133,12 @@ def test_ctrl_c_stops_the_batch_and_keeps_the_comparison(tmp_path: Path) -> None
 def test_sweep_of_a_design_field(tmp_path: Path) -> None:
     """``--sweep contacts.crank_case.clearance_m=40e-6,60e-6`` on the start-up bag: one folder per value, runs.csv
     with the field's column; seated flat on the crank case the orbiter sits exactly 20 µm higher with 20 µm less
-    clearance (the constraint's geometry), and the run at the file's own value (60e-6) is the plain replay's."""
+    clearance (the constraint's geometry), and the run at the file's own value (60e-6) is the plain replay's. The
+    sweep with ``--no-plots``: no run's plots, the same numbers, still runs.png."""
     out = tmp_path / "sw"
     n = "300"  # 0.28 s: the orbiter is flat on the crank case over 0.15-0.195 s
     p = orbiter("replay", str(BAGS / "startup"), "--sweep", "contacts.crank_case.clearance_m=40e-6,60e-6",
-                "--out", str(out), "--max-samples", n, "--quiet", "--no-rrd")
+                "--out", str(out), "--max-samples", n, "--quiet", "--no-rrd", "--no-plots")
     assert p.returncode == 0, p.stderr
     assert "[2/2]" in p.stdout and "2 of 2 runs replayed" in p.stdout
     table = rows(out / "runs.csv")
@@ -155,8 +156,10 @@ def test_sweep_of_a_design_field(tmp_path: Path) -> None:
                     "--no-rrd")
     assert plain.returncode == 0, plain.stderr
     sp = json.loads((tmp_path / "plain" / "summary.json").read_text())
-    for key in ("wobble", "contacts", "model_vs_measured", "lift_off"):
+    for key in ("wobble", "contacts", "model_vs_measured", "lift_off", "orders", "revolutions"):
         assert sp[key] == s60[key], key
+    assert sorted(x.name for x in (out / "startup" / "clearance_m=60e-6").iterdir()) == ["results", "summary.json"]
+    assert (tmp_path / "plain" / "wobble.png").is_file() and (tmp_path / "plain" / "startup.png").is_file()
     assert next(ln for ln in p.stdout.splitlines() if ln.startswith("clearance_m=40e-6 "))
     # runs.png: the sweep against the swept value, a plot (not a blank page)
     import matplotlib.image as mpimg

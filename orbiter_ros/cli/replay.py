@@ -39,6 +39,8 @@ examples:
   orbiter replay bags/*/ --out out/sweep   # several bags: out/sweep/<bag name>/ each, out/sweep/runs.csv, runs.png
   orbiter replay bags/startup --set contacts.crank_case.clearance_m=40e-6 --out out/cc40   # another design
   orbiter replay bags/startup --sweep contacts.crank_case.clearance_m=40e-6,60e-6,80e-6 --out out/cc
+  orbiter replay bags/startup --sweep contacts.crank_case.clearance_m=20e-6,30e-6,40e-6,50e-6,60e-6,70e-6,80e-6 \
+      --no-plots --no-rrd --out out/cc7   # the comparison (runs.csv, runs.png) only: ~0.4 s a run, not ~2
   orbiter replay bags/startup --sweep contacts.crank_case.clearance_m=40e-6,80e-6 \\
       --sweep 'seals[0].stiffness_N_per_m2=5e6,10e6' --out out/grid    # a grid: every pair of values, 4 runs
 
@@ -103,6 +105,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="also stream to a running Rerun viewer at URL (rerun+http://HOST:9876/proxy); start the "
                    "viewer first (`rerun`): if none answers there, a warning and the replay writes the .rrd only")
     p.add_argument("--no-rrd", action="store_true", help="do not write recording.rrd")
+    p.add_argument("--no-plots", action="store_true",
+                   help="do not draw each run's plots (pressures.png, ..., startup.png): summary.json, the results bag "
+                   "and the recording as usual, and with several runs runs.csv, runs.png (and grid.png): a sweep "
+                   "compared in a fraction of the time (the plots are most of a short bag's)")
     p.add_argument("--rrd-every", type=int, default=1, metavar="N",
                    help="Rerun recording/viewer: every N-th sample of the per-sample signals (contact changes and "
                         "events stay exact; the results bag and report keep every sample). An hour of rig data "
@@ -120,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
 
     # the plots are most of a short bag's time: half of them in a second process, started now so that its imports
     # overlap ours and the set-up (one core: all drawn here)
-    plotter = PlotWorker.start()
+    plotter = None if args.no_plots else PlotWorker.start()
     with plotter if plotter is not None else contextlib.nullcontext():
         with sigint_held() as held:
             for name in REPLAY_IMPORTS:
@@ -301,7 +307,7 @@ def _replay_one(args: argparse.Namespace, design: Design, bag: Path, out: Path,
                 t.unlink()
     opts = ReplayOptions(out_dir=out, rrd=not args.no_rrd, connect_url=connect,
                          scheme=args.scheme, max_samples=args.max_samples, progress=not args.quiet,
-                         rrd_every=args.rrd_every, plotter=plotter)
+                         rrd_every=args.rrd_every, plotter=plotter, plots=not args.no_plots)
     s = replay(bag, design, opts)
     for w in s.get("warnings", []):
         print(f"orbiter replay: warning: {w}", file=sys.stderr)
