@@ -49,7 +49,8 @@ bag_replay:
     summary_file: ""
     wait_for_nodes_s: 120.0     # a numba compile after a cache miss: 30-70 s on a busy 2-core machine
     discovery_s: 3.5           # look for another replayer/rig/suite on the domain no sooner than this after start (s)
-    link_wait_s: 10.0          # wait up to this long for every node's outputs to reach the nodes subscribing (s)
+    link_wait_s: 10.0          # wait up to this long for every link of the suite to be matched at both ends (s)
+    expect_nodes: ""           # the processing nodes whose statuses the look before sample 0 waits for (orbiter suite: its own)
     stall_timeout_s: 10.0
     late_ms: 50.0
     max_samples: 0

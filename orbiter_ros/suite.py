@@ -370,7 +370,7 @@ def run_replay(bag: Path, out_dir: Path, rate: float = 0.0, design_file: str = "
         raise
     summary_file = out_dir / "suite_summary.json"
     params: dict[str, Any] = {"bag": str(bag), "rate": rate, "window": window, "summary_file": str(summary_file),
-                              "record": str(results) if record else ""}
+                              "record": str(results) if record else "", "expect_nodes": ",".join(NODES)}
     progress_file = out_dir / "logs" / "bag_replay.progress.json"
     if progress is not None:
         params["progress_file"] = str(progress_file)

@@ -721,9 +721,9 @@ def test_end_of_stream_reply_round_trip() -> None:
 
 
 def test_bag_replay_reads_the_nodes_endpoints_from_their_statuses() -> None:
-    """bag_replay's reading of a node's ``inputs`` and ``outputs_matched`` (the link check before sample 0), on a
-    real node: the counts as numbers; a status of another program with the same keys but no numbers is no link, not
-    an exception in the callback."""
+    """bag_replay's reading of a node's ``inputs_matched`` and ``outputs_matched`` (the link check before sample 0),
+    on a real node: the counts as numbers; a status of another program with the same keys but no numbers is no
+    link, not an exception in the callback."""
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
     from orbiter_ros.nodes.bag_replay import BagReplay
@@ -734,13 +734,21 @@ def test_bag_replay_reads_the_nodes_endpoints_from_their_statuses() -> None:
 
         def status(name: str, inputs: str, matched: str) -> DiagnosticArray:
             return DiagnosticArray(status=[DiagnosticStatus(name=name, values=[
-                KeyValue(key="inputs", value=inputs), KeyValue(key="outputs_matched", value=matched)])])
+                KeyValue(key="inputs_matched", value=inputs), KeyValue(key="outputs_matched", value=matched)])])
 
-        node._on_diagnostics(status("orbiter/dynamics", "/orbiter/_ingest_block,/rig/crank",
+        node._on_diagnostics(status("orbiter/dynamics", "/orbiter/_ingest_block=1,/rig/crank=0",
                                     "/orbiter/contact=2,/orbiter/state=12"))
         node._on_diagnostics(status("orbiter/monitor", "", "/orbiter/wobble=x"))
-        assert node._endpoints == {"dynamics": ({"/orbiter/_ingest_block", "/rig/crank"},
+        node._on_diagnostics(status("orbiter/pressure_ingest", "/rig/crank=?", "/orbiter/loads=1"))
+        assert node._endpoints == {"dynamics": ({"/orbiter/_ingest_block": 1, "/rig/crank": 0},
                                                 {"/orbiter/contact": 2, "/orbiter/state": 12})}
+        # both ends of a link: the ingest's block has matched the dynamics node, not the dynamics node the block
+        node._on_diagnostics(status("orbiter/pressure_ingest", "", "/orbiter/_ingest_block=1"))
+        node._on_diagnostics(status("orbiter/dynamics", "/orbiter/_ingest_block=0", "/orbiter/state=1"))
+        assert "dynamics's subscription to /orbiter/_ingest_block has matched 0 of its 1 publishers (pressure_ingest)" \
+            in node._unmatched()
+        node._on_diagnostics(status("orbiter/dynamics", "/orbiter/_ingest_block=1", "/orbiter/state=1"))
+        assert not [u for u in node._unmatched() if "_ingest_block" in u], node._unmatched()
         node.destroy_node()
     finally:
         rclpy.shutdown()

@@ -310,14 +310,17 @@ class Health:
         self.pub.publish(arr)
 
     def endpoints(self) -> dict[str, str]:
-        """The node's data topics, for ``bag_replay``'s look before sample 0 at every link of the suite: ``inputs``,
-        the topics it subscribes to; ``outputs_matched``, each topic it publishes with the subscriptions matched to
-        it now (``/orbiter/loads=2,...``). A link not matched yet loses its first messages without a trace (volatile
-        topics); the graph alone does not show it: each side of a link is matched on its own."""
-        subs = sorted({s.topic_name for s in self.node.subscriptions} - NOT_DATA_TOPICS)
+        """The node's data topics, for ``bag_replay``'s look before sample 0 at every link of the suite:
+        ``inputs_matched``, each topic it subscribes to with the publishers matched to its subscription now;
+        ``outputs_matched``, each topic it publishes with the subscriptions matched to it now
+        (``/orbiter/loads=2,...``). A link not matched at both ends yet loses its first messages without a trace
+        (volatile topics); the graph alone does not show it: each end of a link is matched on its own."""
+        subs = sorted((s.topic_name, s.get_publisher_count()) for s in self.node.subscriptions
+                      if s.topic_name not in NOT_DATA_TOPICS)
         pubs = sorted((q.topic_name, q.get_subscription_count()) for q in self.node.publishers
                       if q.topic_name not in NOT_DATA_TOPICS)
-        return {"inputs": ",".join(subs), "outputs_matched": ",".join(f"{t}={n}" for t, n in pubs)}
+        return {"inputs_matched": ",".join(f"{t}={n}" for t, n in subs),
+                "outputs_matched": ",".join(f"{t}={n}" for t, n in pubs)}
 
 
 NOT_DATA_TOPICS = frozenset({"/diagnostics", "/rosout", "/parameter_events", "/clock"})

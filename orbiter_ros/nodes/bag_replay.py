@@ -179,10 +179,14 @@ class BagReplay(Node):
             "every 3 s, and one that was there first took up to 2.4 s to be seen (26 of 60 tries took > 0.3 s)",
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)]))
         p("link_wait_s", LINK_WAIT_S, ParameterDescriptor(
-            description="before sample 0, wait up to this long (s) for each node's outputs to be matched to every "
-            "node subscribing to them (the nodes' /diagnostics say it); then start with a warning naming the links "
-            "not matched: their first samples may be lost",
+            description="before sample 0, wait up to this long (s) for every link of the suite to be matched at both "
+            "ends (the nodes' /diagnostics say it); then start with a warning naming the links not matched: their "
+            "first samples may be lost",
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0)]))
+        p("expect_nodes", "", ParameterDescriptor(
+            description="the processing nodes whose statuses the look before sample 0 waits for (comma-separated; "
+            "orbiter suite: those it started), besides those on the graph: a node's name can reach the graph after "
+            "its topics, and a link of a node not heard of is not checked", read_only=True))
         p("stall_timeout_s", 10.0, ParameterDescriptor(description="give up when nothing comes back for this long (s)"))
         p("late_ms", 50.0, ParameterDescriptor(description="paced replay: a sample acknowledged later than this "
                                                "behind schedule counts as late (ms)"))
@@ -217,6 +221,7 @@ class BagReplay(Node):
         self.wait_for_nodes_s = float(g("wait_for_nodes_s").value)
         self.discovery_s = float(g("discovery_s").value)
         self.link_wait_s = float(g("link_wait_s").value)
+        self.expect_nodes = set(filter(None, str(g("expect_nodes").value).split(",")))
         self.stall_timeout_s = float(g("stall_timeout_s").value)
         self.late_s = float(g("late_ms").value) * 1e-3
         self.max_samples = int(g("max_samples").value)
@@ -229,7 +234,8 @@ class BagReplay(Node):
         self.rejected: str | None = None  # the first rejection a node reported during this replay
         self._rejected_before: dict[str, int] = {}  # each node's samples_rejected before sample 0 (not this replay's)
         self._designs: dict[str, tuple[str, str, str]] = {}  # node -> its design's (fingerprint, name, file)
-        self._endpoints: dict[str, tuple[set[str], dict[str, int]]] = {}  # node -> (its inputs, outputs' matches)
+        # node -> (its inputs' matched publishers, its outputs' matched subscriptions), by topic
+        self._endpoints: dict[str, tuple[dict[str, int], dict[str, int]]] = {}
         self.health = Health(self, "bag_replay")
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.pubs: dict[str, Any] = {}
@@ -292,12 +298,10 @@ class BagReplay(Node):
             if node == st.name or node == "bag_replay":
                 continue
             vals = {kv.key: kv.value for kv in st.values}
-            if "outputs_matched" in vals:
+            if "outputs_matched" in vals and "inputs_matched" in vals:
                 # a count that is not a number: not a status of ours (another program's "orbiter/..."): no link
                 with contextlib.suppress(ValueError):
-                    self._endpoints[node] = (set(filter(None, vals.get("inputs", "").split(","))),
-                                             {t: int(n) for t, _, n in (x.rpartition("=") for x in
-                                                                         vals["outputs_matched"].split(",") if x)})
+                    self._endpoints[node] = (_counts(vals["inputs_matched"]), _counts(vals["outputs_matched"]))
             if "design_fingerprint" in vals:
                 self._designs[node] = (vals["design_fingerprint"], vals.get("design", "?"), vals.get("design_file", ""))
             n = int(vals["samples_rejected"]) if vals.get("samples_rejected", "").isdigit() else 0
@@ -627,10 +631,13 @@ class BagReplay(Node):
     def _check_designs(self, executor: Any) -> None:
         """The processing nodes must run one design (their ``/diagnostics`` give its fingerprint): nodes started
         by hand with ``design_file`` set on one of them only would compute loads of one compressor and the motion
-        of another, without a word. Waits up to :data:`DESIGN_REPORT_S` for the nodes on the graph to report."""
+        of another, without a word. Waits up to :data:`DESIGN_REPORT_S` for the nodes on the graph, and those
+        ``expect_nodes`` names, to report (their links too: :meth:`_unmatched`)."""
         t_end = time.monotonic() + DESIGN_REPORT_S
-        on_graph = set(self.get_node_names())
-        while any(n in on_graph and n not in self._designs for n in NODES) and time.monotonic() < t_end:
+        while time.monotonic() < t_end:
+            heard = set(self.get_node_names()) | self.expect_nodes
+            if all(n in self._designs and n in self._endpoints for n in NODES if n in heard):
+                break
             executor.spin_once(timeout_sec=0.05)
         if len({fp for fp, _, _ in self._designs.values()}) > 1:
             nodes = "; ".join(f"{n}: {name} (fingerprint {fp}, design_file {file or 'empty: the bundled reference'})"
@@ -644,25 +651,36 @@ class BagReplay(Node):
                 self.recorder.w.set_custom_data(k, v)
 
     def _unmatched(self) -> list[str]:
-        """The suite's links whose publishing end has not matched every subscriber yet, each named. A link: a topic
-        that a processing node (by the inputs its last status lists) or this replayer subscribes to; its publisher:
-        a processing node (by the matches its last status gives) or this replayer. Each end of a DDS link is
-        matched on its own, and a message published before its end matched is lost without a trace (volatile
-        topics): a node seen on the graph, even publishing to this replayer, does not mean that the other nodes
-        hear it yet (``inputs:=topics``, CI: the first 181 samples lost). Subscribers of another program count
-        too, unless their QoS cannot match (transient local)."""
+        """The suite's links not matched at both ends yet, each named. A link: a topic that a processing node or
+        this replayer publishes and another subscribes to (by the matches each node's last status gives, this
+        replayer's own counts). Each end of a DDS link is matched on its own, and a message published before both
+        ends matched is lost without a trace (volatile topics): a node seen on the graph, even publishing to this
+        replayer, does not mean that the other nodes hear it yet (``inputs:=topics``, CI: the first 181 samples
+        lost), nor a publisher matched to a subscription that the subscription has matched the publisher (the
+        link test, without the 0.5 s that :meth:`_wait_for_suite` waits first: 200 samples lost). Subscribers of
+        another program count too at the publishing end, unless their QoS cannot match (transient local)."""
         from rclpy.qos import DurabilityPolicy
 
         me = self.get_name()
-        wanted: dict[str, set[str]] = {}  # topic -> the nodes of the suite (and this one) subscribing to it
-        for node, (inputs, _) in self._endpoints.items():
-            for t in inputs:
-                wanted.setdefault(t, set()).add(node)
-        for t in self.subs:
-            wanted.setdefault(t, set()).add(me)
-        ends = {**{n: m for n, (_, m) in self._endpoints.items()},
+        ins = {**{n: i for n, (i, _) in self._endpoints.items()},
+               me: {t: s.get_publisher_count() for t, s in self.subs.items()}}
+        ends = {**{n: o for n, (_, o) in self._endpoints.items()},
                 me: {t: p.get_subscription_count() for t, p in self.pubs.items()}}
+        wanted: dict[str, set[str]] = {}  # topic -> the nodes of the suite (and this one) subscribing to it
+        for node, matched in ins.items():
+            for t in matched:
+                wanted.setdefault(t, set()).add(node)
+        sources: dict[str, set[str]] = {}  # topic -> the nodes of the suite (and this one) publishing it
+        for node, matched in ends.items():
+            for t in matched:
+                sources.setdefault(t, set()).add(node)
         out = []
+        for node, matched in sorted(ins.items()):
+            for t, n in sorted(matched.items()):
+                pubs = sources.get(t, set()) - {node}
+                if n < len(pubs):
+                    out.append(f"{node}'s subscription to {t} has matched {n} of its {len(pubs)} publishers "
+                               f"({', '.join(sorted(pubs))})")
         for node, matched in sorted(ends.items()):
             for t, n in sorted(matched.items()):
                 want = wanted.get(t, set()) - {node}
@@ -676,8 +694,8 @@ class BagReplay(Node):
         return out
 
     def _wait_for_links(self, executor: Any) -> None:
-        """Before sample 0: every link of the suite matched at its publishing end (:meth:`_unmatched`; the nodes'
-        statuses come once a second), up to ``link_wait_s``. Then the replay starts anyway, with a warning
+        """Before sample 0: every link of the suite matched at both ends (:meth:`_unmatched`; the nodes' statuses
+        come once a second), up to ``link_wait_s``. Then the replay starts anyway, with a warning
         naming the links: their first samples may be lost (and are counted as lost)."""
         t_end = time.monotonic() + self.link_wait_s
         while (missing := self._unmatched()) and time.monotonic() < t_end:
@@ -721,6 +739,12 @@ class BagReplay(Node):
                            f"{'; '.join(self._suite_missing(topics))}; the nodes seen on ROS domain "
                            f"{os.environ.get('ROS_DOMAIN_ID') or '0'}: {', '.join(seen) or 'none'} (start "
                            f"{', '.join(NODES)} first, on the same ROS_DOMAIN_ID, or use 'orbiter suite')")
+
+
+def _counts(text: str) -> dict[str, int]:
+    """``/orbiter/loads=2,/orbiter/state=1`` (a node's status: :meth:`~orbiter_ros.nodes._ros.Health.endpoints`)
+    -> ``{topic: count}``; ValueError if a count is not a number."""
+    return {t: int(n) for t, _, n in (x.rpartition("=") for x in text.split(",") if x)}
 
 
 class InterruptBetweenCallbacks:
