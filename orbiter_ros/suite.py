@@ -26,8 +26,10 @@ from orbiter_ros.errors import OrbiterError
 
 NODES = ("pressure_ingest", "dynamics", "monitor")
 START_GATE_ENV = "ORBITER_START_GATE"
-"""Set to 1 in a node's environment: it loads its kernels, then waits for :data:`GATE_GO` on stdin before it joins
-the ROS domain (:func:`orbiter_ros.nodes._base.at_start_gate`; stdin's end without it: exit 0)."""
+"""Set in a node's environment to the process id of the suite that starts it (:func:`gated_popen`): the node, when
+its parent is that process, loads its kernels, then waits for :data:`GATE_GO` on stdin before it joins the ROS
+domain (:func:`orbiter_ros.nodes._base.at_start_gate`; stdin's end without it: exit 0). Inherited by anything else
+(exported in a shell, a node started by a script the suite started), it is ignored."""
 GATE_GO = "go"
 
 
@@ -210,7 +212,7 @@ class DomainProbe:
 def gated_popen(cmd: list[str], log: Any, env: dict[str, str]) -> subprocess.Popen[bytes]:
     """Start node ``cmd`` held at its start gate (:data:`START_GATE_ENV`); :func:`release_gate` lets it go on."""
     return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT,
-                            env={**env, START_GATE_ENV: "1"})
+                            env={**env, START_GATE_ENV: str(os.getpid())})
 
 
 def held_at_gate(proc: subprocess.Popen[bytes]) -> bool:

@@ -466,14 +466,18 @@ def test_a_node_at_its_start_gate_stays_off_the_domain_until_released(tmp_path: 
     gate (``ORBITER_START_GATE``): it loads its kernels, but joins the domain only on the suite's go, so the look
     does not see the run's own nodes and no node of a refused run ever joins. Two nodes held: the driver sees neither
     for 4 s; the dynamics node, released, comes up; the ingest node, whose stdin ends without a go (the suite
-    refused), exits 0 without a line, never seen."""
-    from orbiter_ros.suite import gated_popen, release_gate
+    refused), exits 0 without a line, never seen. The gate is the suite's own: a monitor started by another process
+    with ``ORBITER_START_GATE=1`` inherited (exported in a user's shell) ignores it and comes up without a go."""
+    from orbiter_ros.suite import START_GATE_ENV, gated_popen, release_gate
 
     dom = _next_domain()
     drv = Driver(dom)
     names = ("dynamics", "pressure_ingest")
     logs = {n: (tmp_path / f"{n}.log").open("wb") for n in names}
     procs = {n: gated_popen(node_cmd(n, {}), logs[n], ros_env(dom)) for n in names}
+    logs["monitor"] = (tmp_path / "monitor.log").open("wb")
+    procs["monitor"] = subprocess.Popen(node_cmd("monitor", {}), stdin=subprocess.PIPE, stdout=logs["monitor"],
+                                        stderr=subprocess.STDOUT, env={**ros_env(dom), START_GATE_ENV: "1"})
     seen: set[str] = set()
 
     def watch(until: Callable[[], bool], timeout_s: float) -> bool:
@@ -481,8 +485,8 @@ def test_a_node_at_its_start_gate_stays_off_the_domain_until_released(tmp_path: 
 
     try:
         t_held = time.monotonic() + 4.0
-        watch(lambda: time.monotonic() > t_held, 10.0)
-        assert not seen & set(names), seen
+        watch(lambda: time.monotonic() > t_held and "monitor" in seen, 60.0)
+        assert not seen & set(names) and "monitor" in seen, seen
         release_gate(procs["dynamics"])
         release_gate(procs["pressure_ingest"], go=False)
         ready = tmp_path / "dynamics.log"  # (a SIGINT before "ready", in its constructor, ends it with 130)

@@ -413,19 +413,21 @@ def node_help(name: str) -> str:
                 "It ends at the bag's end with its summary (JSON, messages_lost among it) on stdout and exit 0; 2 on "
                 "an error (one line on stderr); 130 / 143 on SIGINT / SIGTERM." if name == "bag_replay" else
                 "Stop with Ctrl-C or SIGTERM: the node prints its CPU report (orbiter-stats) and exits 0.")
-            + " With ORBITER_START_GATE=1 (orbiter suite sets it) it waits for a line 'go' on stdin before it joins "
-            "the domain (the suite looks at the domain meanwhile); stdin's end without one: exit 0.\n")
+            + " Started by orbiter suite (ORBITER_START_GATE set to the suite's process id; inherited by anything "
+            "else, it is ignored), it waits for a line 'go' on stdin before it joins the domain (the suite looks at "
+            "the domain meanwhile); stdin's end without one: exit 0.\n")
 
 
 def at_start_gate(preload: Callable[[], None] | None) -> int | None:
-    """With ``ORBITER_START_GATE=1`` (set by ``orbiter suite``): ``preload``, then wait for the suite's go (a line
+    """With ``ORBITER_START_GATE`` set to its parent's process id (by ``orbiter suite``; any other value, as when
+    exported in a shell, is ignored): ``preload``, then wait for the suite's go (a line
     ``go`` on stdin) before joining the ROS domain, so that the node's start-up overlaps the suite's look at the
     domain (:class:`~orbiter_ros.suite.DomainProbe`) without the look seeing it. None: go on; or the exit code:
     0 when stdin ends without a go (the suite stopped: the domain is another run's, or an error), 130 on SIGINT.
     A compile in ``preload`` (stale cache) is said on stderr, as :meth:`SampleNode.warm_up` says it in the log."""
     from orbiter_ros.suite import GATE_GO, START_GATE_ENV
 
-    if os.environ.get(START_GATE_ENV) != "1":
+    if os.environ.get(START_GATE_ENV) != str(os.getppid()):
         return None
     try:
         if preload is not None:
