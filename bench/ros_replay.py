@@ -21,6 +21,9 @@ overall (headline figures as ``name: value``):
 - ``suite_cli_s`` / ``suite_first_sample_s``: a cold ``orbiter suite --no-report`` process on the default 2 s
   bag (its look at the ROS domain, the nodes' start-ups, the replay, the stop), the fastest of ``--cli-runs``
   (default 3): the whole command, and from its start to bag_replay's first sample ("the suite is up" in its log).
+- ``suite_interrupt_s``: SIGINT to a cold ``orbiter suite`` during its look at the ROS domain (its four nodes
+  started and held at their start gates, the probe looking) until it has exited 130 with none of its processes
+  left, the slowest of ``--cli-runs``.
 
 Per bag it also prints each node's messages taken and published per sample.
 
@@ -32,6 +35,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import signal
 import subprocess
 import sys
 import tempfile
@@ -63,6 +67,45 @@ def suite_cli(tmp: Path, runs: int, domain_id: int = 190) -> tuple[float, float]
     return min(total), min(first)
 
 
+def suite_interrupt(tmp: Path, runs: int, domain_id: int = 191) -> float:
+    """The slowest of ``runs``: SIGINT to a cold ``orbiter suite`` once its four nodes are held at their gates and
+    its probe looks at the domain, to the exit (130) of the suite with none of its processes left (s)."""
+    from orbiter_ros.suite import processes_on_domain
+
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
+
+    def nodes() -> list[int]:
+        return processes_on_domain(domain_id, b"orbiter_ros.nodes.")
+
+    def probe() -> list[int]:
+        return processes_on_domain(domain_id, b"orbiter_suite_probe")
+
+    took = []
+    for i in range(runs):
+        p = subprocess.Popen([sys.executable, "-m", "orbiter_ros", "suite", "--out", str(tmp / f"int-{i}"),
+                              "--no-report"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
+                             start_new_session=True)
+        t_end = time.monotonic() + 120
+        while not (len(nodes()) == 4 and probe()) and p.poll() is None and time.monotonic() < t_end:
+            time.sleep(0.02)
+        if p.poll() is not None or time.monotonic() >= t_end:
+            p.kill()
+            raise SystemExit("orbiter suite ended, or its nodes were not seen, before its look at the domain ended")
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+        while nodes() or probe():
+            if time.monotonic() > t0 + 60:
+                raise SystemExit("processes of the interrupted orbiter suite left running")
+            time.sleep(0.01)
+        took.append(time.monotonic() - t0)
+        if p.returncode != 130:
+            raise SystemExit(f"orbiter suite interrupted: exit {p.returncode}, not 130: {err[-2000:]!r}")
+        print(f"  orbiter suite interrupted during its look at the domain: exit 130, all stopped after "
+              f"{took[-1]:.2f} s")
+    return max(took)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--window", type=int, default=200, help="samples in flight (flow control)")
@@ -82,9 +125,11 @@ def main() -> int:
     lat_med, lat_p99 = [], []
     composed: list[float] = []
     cli: tuple[float, float] | None = None
+    interrupt: float | None = None
     with tempfile.TemporaryDirectory() as tmp:
         if args.cli_runs > 0:
             cli = suite_cli(Path(tmp), args.cli_runs)
+            interrupt = suite_interrupt(Path(tmp), args.cli_runs)
         if not args.no_composed:
             for i, bag in enumerate(bags):
                 c = run_replay(bag, Path(tmp) / f"c-{bag.name}", rate=0.0, window=args.window, domain_id=170 + i,
@@ -121,6 +166,8 @@ def main() -> int:
     if cli is not None:
         print(f"suite_cli_s: {cli[0]:.2f}")
         print(f"suite_first_sample_s: {cli[1]:.2f}")
+    if interrupt is not None:
+        print(f"suite_interrupt_s: {interrupt:.2f}")
     met = rtf >= 2 and all(r["messages_lost"] == 0 for r in rows)
     print(f"target: >= 2x real time, 0 lost  ->  {'met' if met else 'NOT met'}")
     return 0

@@ -209,6 +209,22 @@ class DomainProbe:
         self.close()
 
 
+def processes_on_domain(domain: int, needle: bytes) -> list[int]:
+    """The process ids (Linux ``/proc``) with ``needle`` in their command line and ``ROS_DOMAIN_ID=domain`` in their
+    environment: what a run on that domain has left running (``b"orbiter_ros.nodes."``, the probe's
+    ``b"orbiter_suite_probe"``; the tests and ``bench/ros_replay.py`` check it)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd, env = (d / "cmdline").read_bytes(), (d / "environ").read_bytes().split(b"\0")
+            except OSError:  # gone meanwhile, or not ours to read
+                continue
+            if needle in cmd and f"ROS_DOMAIN_ID={domain}".encode() in env:
+                found.append(int(d.name))
+    return found
+
+
 def gated_popen(cmd: list[str], log: Any, env: dict[str, str]) -> subprocess.Popen[bytes]:
     """Start node ``cmd`` held at its start gate (:data:`START_GATE_ENV`); :func:`release_gate` lets it go on."""
     return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT,

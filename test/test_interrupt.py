@@ -35,6 +35,7 @@ from test_bad_inputs import read_results, rrd_times
 from orbiter_ros import outputs
 from orbiter_ros.adapters.bag import chunk_sizes
 from orbiter_ros.replay import PACE_SAMPLES, ReplayOptions
+from orbiter_ros.suite import processes_on_domain
 
 N_OFFLINE = 60_000
 """Samples of the offline bag (55.6 s of rig data at 1080 Hz)."""
@@ -313,20 +314,6 @@ def test_orbiter_suite_interrupted_stops_its_bag_replay(tmp_path: Path) -> None:
     np.testing.assert_array_equal([stamp(x) for _t, x in msgs[outputs.WOBBLE_TOPIC]], d.stamp_ns[:n])
 
 
-def _on_domain(domain: int, needle: bytes) -> list[int]:
-    """The processes with ``needle`` in their command line and ``ROS_DOMAIN_ID=domain`` in their environment."""
-    found = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd, env = (d / "cmdline").read_bytes(), (d / "environ").read_bytes().split(b"\0")
-            except OSError:  # gone meanwhile, or not ours to read
-                continue
-            if needle in cmd and f"ROS_DOMAIN_ID={domain}".encode() in env:
-                found.append(int(d.name))
-    return found
-
-
 def test_orbiter_suite_interrupted_during_its_look_at_the_domain(tmp_path: Path) -> None:
     """SIGINT to ``orbiter suite`` alone while it looks at its ROS domain for another run, its nodes started meanwhile
     and held at their start gates (not on the domain yet): one line, exit 130, and no node process left behind, the
@@ -337,13 +324,15 @@ def test_orbiter_suite_interrupted_during_its_look_at_the_domain(tmp_path: Path)
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "ROS_DOMAIN_ID": str(dom)},
                          start_new_session=True)
     t_end = time.monotonic() + 120
-    while not (len(_on_domain(dom, b"orbiter_ros.nodes.")) == 4 and _on_domain(dom, b"orbiter_suite_probe")) \
+    while not (len(processes_on_domain(dom, b"orbiter_ros.nodes.")) == 4
+               and processes_on_domain(dom, b"orbiter_suite_probe")) \
             and p.poll() is None and time.monotonic() < t_end:
         time.sleep(0.05)
-    assert p.poll() is None and _on_domain(dom, b"orbiter_suite_probe"), "not seen during the look"
+    assert p.poll() is None and processes_on_domain(dom, b"orbiter_suite_probe"), "not seen during the look"
     log = out / "logs" / "bag_replay.log"
     assert "the suite is up" not in log.read_text()
     text = _sigint_suite(p)
     assert text.strip().splitlines() == ["orbiter suite: interrupted"], text[-3000:]
-    assert _on_domain(dom, b"orbiter_ros.nodes.") == [] and _on_domain(dom, b"orbiter_suite_probe") == []
+    assert processes_on_domain(dom, b"orbiter_ros.nodes.") == []
+    assert processes_on_domain(dom, b"orbiter_suite_probe") == []
     assert "the suite is up" not in log.read_text()
