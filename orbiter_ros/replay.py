@@ -169,6 +169,10 @@ def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict
     last_t = 0.0
     notes: list[str] = []
     warnings: list[str] = []  # about the outputs (not the data): e.g. a live viewer that never answered
+    if (opts.scheme or design.solver.scheme) == "paper":
+        from orbiter_ros.model.solver import PAPER_SCHEME_WARNING
+
+        warnings.append(PAPER_SCHEME_WARNING)
     stopped = None
     bar: Any = None
     if opts.progress:

@@ -511,6 +511,19 @@ def test_default_bag_default_out_max_samples(tmp_path: Path) -> None:
     assert not (out / "recording.rrd").exists()
     topics = read_topics(out / "results")
     assert all(len(topics[t]) == 300 for t in PER_SAMPLE)
+    assert "warning" not in r.stderr and s["warnings"] == [], r.stderr
+
+
+def test_the_paper_scheme_is_said_to_be_unphysical(tmp_path: Path) -> None:
+    """``--scheme paper`` (the printed position-level step, offered for comparison: its contact forces reach MN)
+    replays, and says on stderr and in ``summary.json``'s warnings that its results are not physical."""
+    out = tmp_path / "paper"
+    r = orbiter("replay", str(BAG), "--out", str(out), "--max-samples", "60", "--no-rrd", "--no-plots", "--quiet",
+                "--scheme", "paper")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert [w for w in s["warnings"] if "'paper' scheme" in w and "not physical" in w] == s["warnings"], s["warnings"]
+    assert f"orbiter replay: warning: {s['warnings'][0]}" in r.stderr, r.stderr
 
 
 def test_force_replaces_every_earlier_output(tmp_path: Path) -> None:

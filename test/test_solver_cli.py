@@ -29,3 +29,28 @@ def test_simulate_bad_loads_csv(tmp_path, capsys):
     assert main(["simulate", "--loads", str(p)]) == 2
     err = capsys.readouterr().err
     assert "row 3" in err and "Fz_N" in err
+
+
+def test_the_help_examples_run_as_pasted(tmp_path, capsys, monkeypatch):
+    """Each example of ``orbiter simulate --help``, in order, as a user pastes it (relative paths, in a fresh
+    directory): each exits 0 and writes what it names (the first once lacked ``--synthetic`` and was refused). The
+    paper's scheme, offered "for comparison", says on stderr that its results are not physical; the default does
+    not."""
+    import shlex
+
+    from orbiter_ros.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    epilog = sub.choices["simulate"].epilog  # type: ignore[attr-defined]
+    examples = [ln.split("#")[0].strip() for ln in epilog.splitlines() if ln.strip().startswith("orbiter ")]
+    assert len(examples) == 3, epilog
+    monkeypatch.chdir(tmp_path)
+    for ex in examples:
+        argv = shlex.split(ex)[1:]
+        assert main(argv) == 0, (ex, capsys.readouterr().err)
+        err = capsys.readouterr().err
+        paper = "--scheme paper" in ex
+        assert ("warning: the 'paper' scheme" in err and "not physical" in err) == paper, (ex, err)
+        for flag in ("--out", "--plot"):
+            if flag in argv:
+                assert (tmp_path / argv[argv.index(flag) + 1]).stat().st_size > 0, ex

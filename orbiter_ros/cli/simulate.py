@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from orbiter_ros.cli._common import add_config_arg, compiles, design_of, output_
 from orbiter_ros.errors import InputDataError, not_text
 from orbiter_ros.model.constraints import FAMILIES
 from orbiter_ros.model.design import Design
-from orbiter_ros.model.solver import SCHEMES, BatchResult, OrbiterSolver
+from orbiter_ros.model.solver import PAPER_SCHEME_WARNING, SCHEMES, BatchResult, OrbiterSolver
 
 LOAD_COLUMNS = ("crank_rad", "Fz_N", "Mx_Nm", "My_Nm")
 OUT_COLUMNS = ("t_s", "crank_rad", "z_m", "theta_x_rad", "theta_y_rad", "z_dot_m_s", "theta_x_dot_rad_s",
@@ -35,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "representative load is used (a few hundred N upward, tilting moments of a few N m rotating "
         "with the crank).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="examples:\n  orbiter loads --out out/loads.csv\n"
+        epilog="examples:\n  orbiter loads --synthetic --out out/loads.csv\n"
         "  orbiter simulate --loads out/loads.csv --revs 5 --out out/result.csv --plot out/wobble.png\n"
         "  orbiter simulate --scheme paper --revs 2          # the printed scheme, for comparison",
     )
@@ -160,6 +161,8 @@ def run(args: argparse.Namespace) -> int:
     out_csv, plot = output_file(args.out, "--out"), output_file(args.plot, "--plot", ".png")
     loads = read_loads_csv(args.loads) if args.loads else synthetic_loads(d)
     r = run_periodic(d, loads, args.revs, speed, args.scheme)
+    if (args.scheme or d.solver.scheme) == "paper":
+        print(f"orbiter simulate: warning: {PAPER_SCHEME_WARNING}", file=sys.stderr)
     n = loads["crank_rad"].size
     last = slice(max(0, len(r) - n), len(r))
     print(f"design: {d.name}{d.with_overrides}; {args.revs} rev at {speed:g} Hz, {len(r)} samples, "

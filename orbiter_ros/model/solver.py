@@ -52,6 +52,10 @@ from orbiter_ros.model.qp import FEAS_TOL, OK, chol_inv_t, chol_inv_t_into, gi_s
 
 F64 = NDArray[np.float64]
 SCHEMES = ("stabilised", "paper")
+PAPER_SCHEME_WARNING = ("the 'paper' scheme (the position-level step as printed, kept for comparison) lets a closed "
+                        "contact's velocity alternate +-v and creates energy at impacts: its contact forces and "
+                        "motion are not physical (docs/model.md); use the default 'stabilised' scheme for results")
+"""Said by ``orbiter simulate`` and ``orbiter replay`` (and in ``summary.json``'s warnings) when a run uses it."""
 ENERGY_COLUMNS = ("kinetic_J", "seal_potential_J", "work_loads_J", "seal_dissipation_J", "impact_loss_J",
                   "contact_work_J", "residual_J")
 """Columns of the cumulative energy terms (J); residual = balance error of the discrete identity."""
