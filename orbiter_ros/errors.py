@@ -8,14 +8,17 @@ class OrbiterError(Exception):
 
 
 class DesignError(OrbiterError):
-    """An invalid design file: names the file, the field and the reason."""
+    """An invalid design file: names the file, the field and the reason. A ``field`` in angle brackets (``<file>``,
+    ``<--set>``) is not a field of the design: the file itself, or an override's form, and the message says only
+    the reason."""
 
     def __init__(self, field: str, reason: str, source: str | None = None) -> None:
         self.field = field
         self.reason = reason
         self.source = source
         where = f"{source}: " if source else ""
-        super().__init__(f"{where}invalid design field '{field}': {reason}")
+        what = "" if field.startswith("<") else f"invalid design field '{field}': "
+        super().__init__(f"{where}{what}{reason}")
 
 
 class InputDataError(OrbiterError):

@@ -175,5 +175,9 @@ def test_cli_rejects_unreadable_and_non_yaml(tmp_path: Path) -> None:
     assert p.returncode == 2 and "YAML" in p.stderr and "Traceback" not in p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "at line 2, column 1" in lines[0], p.stderr  # one line, with where (not yaml's excerpt)
+    assert lines[0] == f"orbiter modes: error: {f}: not valid YAML: expected ',' or ']', but got '<stream end>' at " \
+        "line 2, column 1", lines[0]  # the file is not called a design field ("invalid design field '<file>'")
     p = _cli("modes", "--config", str(tmp_path / "missing.yaml"))
-    assert p.returncode == 2 and "cannot read" in p.stderr
+    assert p.returncode == 2
+    assert p.stderr == f"orbiter modes: error: {tmp_path / 'missing.yaml'}: cannot read design file: No such file or " \
+        "directory\n", p.stderr

@@ -247,14 +247,22 @@ def test_grid_of_two_seals_names_them_apart(tmp_path: Path) -> None:
 
 
 def test_bad_sweeps_refused_before_any_work(tmp_path: Path) -> None:
-    for sweep, says in [("contacts.crank_case.clearance_m=40e-6,wide", "'contacts.crank_case.clearance_m': must be a "
-                         "number"),
+    """A bad ``--sweep`` is one line, exit 2, before any replay; a value the design refuses is named with its
+    ``--sweep`` and value (it used to be called a ``--set`` the user never typed), and the same number written
+    twice (``40e-6``, ``4e-5``) is one value given twice, not two identical runs."""
+    cc = "contacts.crank_case.clearance_m"
+    for sweep, says in [(f"{cc}=40e-6,wide", f"error: --sweep {cc}=40e-6,wide: {cc}=wide: must be a number"),
+                        (f"{cc}=40e-6,-1", f"error: --sweep {cc}=40e-6,-1: {cc}=-1: must be >= 0, got -1"),
+                        ("contacts.crank_case.clerance_m=1e-6,2e-6",
+                         "error: --sweep contacts.crank_case.clerance_m=1e-6,2e-6: "
+                         "contacts.crank_case.clerance_m=1e-6: unknown key"),
                         ("contacts.crank_case.clearance_m=40e-6,40e-6", "a value is given twice"),
+                        (f"{cc}=40e-6,60e-6,4e-5", "a value is given twice (40e-6 and 4e-5 are the same number)"),
                         ("contacts.crank_case.clearance_m", "expected FIELD=V1,V2,..."),
                         ("contacts.crank_case.clearance_m=40e-6,", "expected FIELD=V1,V2,..."),
-                        ("gravity.acceleration_m_s2=[0,0,-9.8]", "each value names a folder"),
-                        ("contacts.crank_case.clerance_m=1e-6,2e-6", "unknown key")]:
+                        ("gravity.acceleration_m_s2=[0,0,-9.8]", "each value names a folder")]:
         out = tmp_path / "never"
         p = orbiter("replay", str(BAGS / "startup"), "--sweep", sweep, "--out", str(out), "--quiet")
         assert p.returncode == 2 and says in p.stderr and "Traceback" not in p.stderr, (sweep, p.stderr)
+        assert "--set" not in p.stderr or "a list field is overridden with --set" in p.stderr, p.stderr
         assert p.stderr.count("\n") == 1 and "[1/" not in p.stdout and not (out / "startup").exists(), sweep

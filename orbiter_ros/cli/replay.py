@@ -224,6 +224,15 @@ SWEEP_VALUE = re.compile(r"^[A-Za-z0-9.+_-]+$")
 """A swept value names a folder: a number or a word."""
 
 
+def _sweep_key(value: str) -> object:
+    """What a swept value means, to find one given twice: a number by its value (``40e-6`` is ``4e-5``), else the
+    word."""
+    try:
+        return float(value)
+    except ValueError:
+        return value
+
+
 def parse_sweep(text: str) -> tuple[str, list[str]]:
     """``--sweep FIELD=V1,V2,...`` into the field and its values (each a number or a word)."""
     field_, eq, rest = text.partition("=")
@@ -234,8 +243,13 @@ def parse_sweep(text: str) -> tuple[str, list[str]]:
     if bad := [v for v in values if not SWEEP_VALUE.match(v)]:
         raise OrbiterError(f"--sweep {text!r}: value {bad[0]!r}: each value names a folder, so a number or a word "
                            "(letters, digits, . + - _); a list field is overridden with --set")
-    if len(set(values)) < len(values):
-        raise OrbiterError(f"--sweep {text!r}: a value is given twice")
+    seen: dict[object, str] = {}
+    for v in values:
+        key = _sweep_key(v)
+        if key in seen:
+            same = "" if seen[key] == v else f" ({seen[key]} and {v} are the same number)"
+            raise OrbiterError(f"--sweep {text!r}: a value is given twice{same}")
+        seen[key] = v
     return field_.strip(), values
 
 
@@ -257,14 +271,12 @@ def batch_runs(args: argparse.Namespace, design: Design, bags: list[Path], names
     replay)."""
     if not sweep:
         return [BatchRun(b, design, parent / n, n, {}) for b, n in zip(bags, names, strict=True)]
-    from orbiter_ros.model.design import load_design
     from orbiter_ros.report import sweep_names
 
     fields = list(sweep)
     short = sweep_names(fields)
     combos = list(itertools.product(*sweep.values()))
-    designs = [load_design(args.config, [*args.overrides, *(f"{f}={v}" for f, v in zip(fields, c, strict=True))])
-               for c in combos]
+    designs = [_swept_design(args, sweep, dict(zip(fields, c, strict=True))) for c in combos]
     runs = []
     for b, n in zip(bags, names, strict=True):
         for d, c in zip(designs, combos, strict=True):
@@ -272,6 +284,24 @@ def batch_runs(args: argparse.Namespace, design: Design, bags: list[Path], names
             runs.append(BatchRun(b, d, parent.joinpath(n, *parts), " ".join([n] * (len(bags) > 1) + parts),
                                  dict(zip(fields, c, strict=True))))
     return runs
+
+
+def _swept_design(args: argparse.Namespace, sweep: dict[str, list[str]], values: dict[str, str]) -> Design:
+    """The design of ``--config`` and ``--set`` with one combination of the swept ``values``; a value the design
+    refuses is named with its ``--sweep`` (not as a ``--set`` the user never typed)."""
+    from orbiter_ros.errors import DesignError
+    from orbiter_ros.model.design import load_design
+
+    try:
+        return load_design(args.config, [*args.overrides, *(f"{f}={v}" for f, v in values.items())])
+    except DesignError as e:
+        f = e.field if e.field in values else None
+        if e.field.startswith("<"):  # the file itself (read before any value)
+            raise
+        if f is None:  # a check across fields (or of another field) that these values fail
+            given = ", ".join(f"{k}={v}" for k, v in values.items())
+            raise OrbiterError(f"--sweep values {given}: {e.field}: {e.reason}") from None
+        raise OrbiterError(f"--sweep {f}={','.join(sweep[f])}: {f}={values[f]}: {e.reason}") from None
 
 
 def _connect(args: argparse.Namespace, out: Path) -> str | None:
