@@ -858,3 +858,21 @@ def test_startup_lift_off_and_first_contacts_from_the_results_bag(tmp_path: Path
     assert listed[0].endswith("revolutions.png orders.png startup.png"), listed
     assert not listed[1].endswith("startup.png"), listed
     assert json.loads((out / BAG.name / "summary.json").read_text())["lift_off"] is None
+
+
+def test_printed_summary_lines_state_their_units(run: Run) -> None:
+    """The replay's printed lines give each number in the unit they name, not beside an SI name (they said
+    ``z_o_m 0.504 um``), and the crank orders' count as windows of one crank turn (they said "revolutions", beside
+    the wobble's count of complete crank revolutions, a different count)."""
+    from orbiter_ros.cli.replay import result_lines
+
+    s = run.summary
+    lines = result_lines(s)
+    mvm = s["model_vs_measured"]
+    assert (f"  model - measured RMS: z_o {mvm['z_o_m']['rms'] * 1e6:.3f} um, theta_x "
+            f"{mvm['theta_x_rad']['rms'] * 1e3:.3f} mrad, theta_y {mvm['theta_y_rad']['rms'] * 1e3:.3f} mrad") in lines
+    od = s["orders"]
+    orders = [ln for ln in lines if "by crank order" in ln]
+    assert len(orders) == 1 and od["revolutions"] > 1, (orders, od["revolutions"])
+    assert orders[0].startswith(f"  z_o by crank order (model/measured, um, the average of {od['revolutions']} "
+                                "windows of one crank turn): 1 "), orders[0]

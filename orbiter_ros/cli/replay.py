@@ -391,16 +391,18 @@ def result_lines(s: dict[str, Any]) -> list[str]:
     mvm = s.get("model_vs_measured")
     if mvm:
         lines.append("  model - measured RMS: " + ", ".join(
-            f"{k} {mvm[k]['rms'] * (1e6 if k == 'z_o_m' else 1e3):.3f} {'um' if k == 'z_o_m' else 'mrad'}"
-            for k in ("z_o_m", "theta_x_rad", "theta_y_rad") if k in mvm))
+            f"{k.rsplit('_', 1)[0]} {mvm[k]['rms'] * (1e6 if k == 'z_o_m' else 1e3):.3f} "
+            f"{'um' if k == 'z_o_m' else 'mrad'}" for k in ("z_o_m", "theta_x_rad", "theta_y_rad") if k in mvm))
     od = s.get("orders")
     if od:
         meas = od["measured"]
         amp = od["model"]["z_o_m"]["amplitude"]
         cells = [f"{k} {amp[i] * 1e6:.2f}" + (f"/{meas['z_o_m']['amplitude'][i] * 1e6:.2f}" if meas else "")
                  for i, k in enumerate(od["orders"][:4])]
-        lines.append(f"  z_o by crank order ({'model/measured, ' if meas else ''}um, {od['revolutions']} "
-                     "revolutions): " + ", ".join(cells) + (", ..." if len(od["orders"]) > 4 else ""))
+        n = od["revolutions"]  # windows of one crank turn from a sample, not crank wraps (the wobble's revolutions)
+        windows = "the one window" if n == 1 else f"the average of {n} windows"
+        lines.append(f"  z_o by crank order ({'model/measured, ' if meas else ''}um, {windows} of one crank turn): "
+                     + ", ".join(cells) + (", ..." if len(od["orders"]) > 4 else ""))
     return lines
 
 
