@@ -69,6 +69,7 @@ def test_cli_modes_json() -> None:
     phi = np.array(out["mode_shapes"])
     M = np.array(out["mass_matrix"])
     np.testing.assert_allclose(phi.T @ M @ phi, np.eye(3), atol=1e-9)
+    assert out["mode_shape_units"] == ["kg^-1/2", "m^-1 kg^-1/2", "m^-1 kg^-1/2"]
     for key in ("m_kg", "e_cx_m", "e_cy_m", "e_cz_m", "I_xx_kgm2", "I_yy_kgm2", "I_xy_kgm2", "seals"):
         assert key in out["parameters"]
     assert {"r_m", "k_N_per_m2", "c_Ns_per_m2"} <= set(out["parameters"]["seals"][0])
@@ -79,3 +80,6 @@ def test_cli_modes_table() -> None:
     p = _orbiter("modes")
     assert p.returncode == 0, p.stderr
     assert "f [Hz]" in p.stdout and "mass-normalised" in p.stdout
+    # phi^T M phi = 1 with M_zz in kg and M_theta in kg m^2: the shapes are not in m and rad (they read as 245 mm)
+    head = next(ln for ln in p.stdout.splitlines() if ln.lstrip().startswith("mode "))
+    assert head.split()[4:] == ["z_o", "[kg^-1/2]", "theta_x", "[m^-1", "kg^-1/2]", "theta_y", "[m^-1", "kg^-1/2]"]

@@ -11,13 +11,18 @@ from orbiter_ros.cli._common import add_config_arg, design_of
 from orbiter_ros.model.design import Design
 from orbiter_ros.model.eom import COORDINATES, Modes, modes
 
+MODE_SHAPE_UNITS = ("kg^-1/2", "m^-1 kg^-1/2", "m^-1 kg^-1/2")
+"""The units of a mass-normalised mode shape's components (``z_o``, ``theta_x``, ``theta_y``): ``phi^T M phi = 1``
+with ``M`` in kg (``z_o``, m) and kg m^2 (the tilts, rad)."""
+
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "modes", help=command_help("modes"),
         description="Undamped natural frequencies of the orbiter on its backchamber seals, from "
-        "K phi = omega^2 M phi (paper eq. 7, corrected), with mass-normalised mode shapes in the "
-        "coordinates (z_o [m], theta_x [rad], theta_y [rad]) and modal damping ratios.",
+        "K phi = omega^2 M phi (paper eq. 7, corrected), with mass-normalised mode shapes (phi^T M phi = 1) in the "
+        "coordinates (z_o, theta_x, theta_y; SI: m, rad), hence in kg^-1/2 for z_o and m^-1 kg^-1/2 for the tilts, "
+        "and modal damping ratios.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  orbiter modes\n  orbiter modes --config my_design.yaml --json | jq .frequencies_hz",
     )
@@ -35,6 +40,7 @@ def modes_report(d: Design, md: Modes) -> dict[str, Any]:
         "coordinates": list(COORDINATES),
         "frequencies_hz": md.frequencies_hz.tolist(),
         "mode_shapes": md.mode_shapes.tolist(),
+        "mode_shape_units": list(MODE_SHAPE_UNITS),
         "damping_ratios": md.damping_ratios.tolist(),
         "mass_matrix": md.M.tolist(),
         "damping_matrix": md.C.tolist(),
@@ -60,12 +66,13 @@ def run(args: argparse.Namespace) -> int:
           f"{mp.e_cz_m * 1e3:.3f}) mm, I_xx = {mp.I_xx_kgm2:.4e}, I_yy = {mp.I_yy_kgm2:.4e}, "
           f"I_xy = {mp.I_xy_kgm2:.4e} kg m^2 (about O_o; {mp.source})")
     print()
-    print(f"{'mode':>4}  {'f [Hz]':>9}  {'zeta':>7}   {'z_o [m]':>11} {'theta_x [rad]':>14} {'theta_y [rad]':>14}")
+    heads = [f"{c} [{u}]" for c, u in zip(("z_o", "theta_x", "theta_y"), MODE_SHAPE_UNITS, strict=True)]
+    print(f"{'mode':>4}  {'f [Hz]':>9}  {'zeta':>7}   {heads[0]:>14} {heads[1]:>22} {heads[2]:>22}")
     for j in range(3):
         ph = md.mode_shapes[:, j]
         print(f"{j + 1:>4}  {md.frequencies_hz[j]:9.2f}  {md.damping_ratios[j]:7.4f}   "
-              f"{ph[0]:11.4e} {ph[1]:14.4e} {ph[2]:14.4e}")
+              f"{ph[0]:14.4e} {ph[1]:22.4e} {ph[2]:22.4e}")
     print()
-    print("mode shapes are mass-normalised (phi^T M phi = 1, SI units); "
+    print("mode shapes are mass-normalised (phi^T M phi = 1 with M in kg and kg m^2), hence their units; "
           "paper's case study: 192.02, 201.04, 265.68 Hz")
     return 0
