@@ -866,10 +866,10 @@ class ReportAccumulator:
             },
             "contacts": {
                 f: {"duty": float(self._contact_samples[k] / n), "events": int(self._event_count[k]),
-                    "event_time_s": float(self._event_time[k]),
+                    "events_duration_s": float(self._event_time[k]),
                     "peak_force_N": float(self._peak_force[k]),
                     "peak_force_t_s": None if math.isnan(self._peak_force_t[k]) else float(self._peak_force_t[k]),
-                    "event_peak_force_N": float(self._event_peak[k])}
+                    "events_peak_force_N": float(self._event_peak[k])}
                 for k, f in enumerate(FAMILIES)},
             "contact_changes": self.contact_changes(),
             "lift_off": self.lift_off(),

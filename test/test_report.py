@@ -70,7 +70,10 @@ def test_summary_against_inputs(run: tuple[ReportAccumulator, dict[str, np.ndarr
         assert c["peak_force_N"] == ref["force"][:, f].max()
     ev = tip_events_released_in(0.0, n / FS_HZ)
     assert s["contacts"]["tip"]["events"] == len(ev) > 10
-    assert s["contacts"]["tip"]["event_peak_force_N"] == PEAK_TIP_N
+    assert s["contacts"]["tip"]["events_peak_force_N"] == PEAK_TIP_N
+    # each tip episode is half a revolution (cos θ > 0): their total duration in closed form
+    assert s["contacts"]["tip"]["events_duration_s"] == pytest.approx(len(ev) * math.pi / OMEGA, rel=1e-9)
+    assert s["contacts"]["thrust"]["events_duration_s"] == 0.0
     assert s["contacts"]["thrust"]["events"] == 0
     # model vs measured, from the error arrays
     err = ref["q"] - ref["mq"]
