@@ -562,10 +562,11 @@ def test_nodes_on_different_designs_are_refused_before_sample_0(tmp_path: Path) 
     assert not any(read_topics(tmp_path / "run").values())  # refused before sample 0: no output recorded
 
 
-def _play_twice(bag: Path, tmp_path: Path, node_params: dict[str, Any] | None = None) -> None:
+def _play_twice(bag: Path, tmp_path: Path, node_params: dict[str, Any] | None = None,
+                after: Callable[[], None] | None = None) -> None:
     """Start the processing nodes (``node_params``), run bag_replay on ``bag`` twice into them (results bags
     ``tmp_path/run1``, ``run2``, summaries ``s1.json``, ``s2.json``, node logs in ``logs/``); both must end with
-    exit 0 and the nodes still running."""
+    exit 0 and the nodes still running (``after`` runs then, before they are stopped)."""
     suite = start_nodes(tmp_path / "logs", domain_id=_next_domain(), node_params=node_params)
     try:
         for k in (1, 2):
@@ -576,6 +577,8 @@ def _play_twice(bag: Path, tmp_path: Path, node_params: dict[str, Any] | None = 
                                capture_output=True, text=True, env=suite.env, timeout=300)
             assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         assert all(suite.alive().values()), suite.alive()
+        if after is not None:
+            after()
     finally:
         suite.stop()
 
@@ -625,7 +628,16 @@ def test_a_bag_played_twice_into_running_nodes_gives_the_same_results_twice(tmp_
     from rosutil import read_topics, stamp
 
     bag = bundled_bags_dir() / "startup"  # 3 s: the stamps go back by 3 s
-    _play_twice(bag, tmp_path)
+    logs_dir = tmp_path / "logs"
+
+    def publishers_left() -> None:  # the nodes' graph checks (every 2 s) see bag_replay gone
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end and not all(
+                f"{t}: its publisher has left" in (logs_dir / f"{n}.log").read_text()
+                for n, t in (("pressure_ingest", contract.CRANK_TOPIC), ("monitor", contract.PROBES_TOPIC))):
+            time.sleep(0.2)
+
+    _play_twice(bag, tmp_path, after=publishers_left)
     import json
 
     for k in (1, 2):
@@ -641,6 +653,15 @@ def test_a_bag_played_twice_into_running_nodes_gives_the_same_results_twice(tmp_
                        ("dynamics", "the solver restarts at rest"), ("monitor", "detection starts over")):
         lines = [ln for ln in logs[node].splitlines() if "the stamps went back by 3.000 s" in ln]
         assert len(lines) == 1 and note in lines[0], logs[node][-2000:]
+    # the replayer's end is not a problem: its topics' publisher leaving is said at INFO (it was "[WARN] ...: no
+    # publisher (missing topic)"), and so is a node's start
+    assert "[INFO]" in next(ln for ln in logs["pressure_ingest"].splitlines()
+                            if f"{contract.CRANK_TOPIC}: its publisher has left" in ln), logs["pressure_ingest"]
+    assert "[INFO]" in next(ln for ln in logs["monitor"].splitlines()
+                            if f"{contract.PROBES_TOPIC}: its publisher has left" in ln), logs["monitor"]
+    missing = [ln for text in logs.values() for ln in text.splitlines() if "missing topic" in ln]
+    assert not missing, missing
+    assert "[INFO]" in next(ln for ln in logs["dynamics"].splitlines() if "started: solver at rest" in ln)
 
 
 def test_a_damaged_bag_ends_the_replay_with_its_samples_recorded(tmp_path: Path) -> None:

@@ -199,6 +199,11 @@ def problem_kind(message: str) -> str:
     return _NUMBER.sub("#", message)
 
 
+MISSING_TOPIC_GRACE_S = 10.0
+"""How long after its start a node waits for a publisher of an input topic before it reports the topic missing: the
+suite's nodes and the replayer (or the rig's driver) start in any order, each in a few seconds."""
+
+
 class Health:
     """Counters a node publishes on ``/diagnostics`` about once a second, plus immediate problems.
 
@@ -207,9 +212,11 @@ class Health:
     ``/diagnostics``; the counters (e.g. ``samples_rejected``) count every one.
 
     :meth:`watch_inputs` also checks the ROS graph every few seconds: an input topic with no
-    publisher, or published with another message type, is reported by name, at once and then in every
+    publisher (from :data:`MISSING_TOPIC_GRACE_S` after the start), or published with another message type, is
+    reported by name, at once and then in every
     once-a-second status while it lasts (a consumer that subscribes late, or missed the one message, still
-    learns of it), followed by the last other problem.
+    learns of it), followed by the last other problem. A topic whose publisher leaves after it was seen (a replay's
+    end: ``bag_replay`` exits before the suite stops the nodes) is no problem: it is said once in the log, at INFO.
     """
 
     def __init__(self, node: Node, name: str) -> None:
@@ -219,9 +226,13 @@ class Health:
         self.counters: dict[str, int] = {}
         self.info: dict[str, str] = {}  # fixed facts published with the counters (e.g. the node's design)
         self.last_problem = ""
+        self.last_note = ""
         self.level = OK
         self._inputs: dict[str, str] = {}
         self._input_problems: dict[str, str] = {}  # input topic -> its problem now (watch_inputs)
+        self._t_start = time.monotonic()
+        self._had_publisher: set[str] = set()  # input topics seen on the graph with a publisher
+        self._publisher_left: set[str] = set()  # ... whose publisher has left (said once, at INFO)
         self._reported: dict[str, float] = {}  # problem kind -> when last logged and published (monotonic s)
         self._held: dict[str, tuple[int, str, int]] = {}  # problem kind -> (repeats not reported, the last, level)
         node.create_timer(1.0, self._tick)
@@ -250,7 +261,22 @@ class Health:
                        "publish it RELIABLE (e.g. rclpy QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE) "
                        "instead of qos_profile_sensor_data)")
             elif not types:
-                key, level = f"{topic}: no publisher (missing topic)", WARN
+                # seen published, or samples came in (each needs every input topic): the end of a replay
+                # (bag_replay exits), or the rig stopped
+                if topic in self._had_publisher or self.counters.get("samples_in", 0) > 0:
+                    self._input_problems.pop(topic, None)
+                    if topic not in self._publisher_left:
+                        self._publisher_left.add(topic)
+                        self.node.get_logger().info(f"{topic}: its publisher has left (the end of the stream?)")
+                    continue
+                since = time.monotonic() - self._t_start
+                if since < MISSING_TOPIC_GRACE_S:  # the suite's nodes and its replayer come up in any order
+                    continue
+                key, level = f"{topic}: no publisher (missing topic; none in the {since:.0f} s since this node " \
+                    "started)", WARN
+            else:
+                self._had_publisher.add(topic)
+                self._publisher_left.discard(topic)
             if key and self._input_problems.get(topic) != key:
                 self._input_problems[topic] = key
                 self.count("input_topic_problems")
@@ -260,6 +286,14 @@ class Health:
 
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
+
+    def note(self, message: str) -> None:
+        """Say something that is not a problem, e.g. a start (logged at INFO, published at level OK now and then in
+        the once-a-second statuses, as the last problem is, while no problem is: a consumer that matched late
+        still learns it, e.g. that a restarted node starts from rest)."""
+        self.last_note = message
+        self.node.get_logger().info(message)
+        self.publish(message, OK)
 
     def problem(self, message: str, level: int = WARN) -> None:
         """Report a problem now (logged and published), e.g. bad data on a topic; a repeat of its kind within
@@ -300,7 +334,7 @@ class Health:
             now = list(self._input_problems.values())
             if self.last_problem and self.last_problem not in now:
                 now.append(self.last_problem)
-            message = "; ".join(now) or "ok"
+            message = "; ".join(now) or self.last_note or "ok"
         st.message = message
         st.values = [KeyValue(key=k, value=str(v))
                      for k, v in sorted({**self.counters, **self.info, **self.endpoints()}.items())]

@@ -86,7 +86,7 @@ class Dynamics(SampleNode):
         self.pub_contact = self.create_publisher(JointState, outputs.CONTACT_TOPIC, self.qos)
         self.enable_blocks(DYNAMICS_BLOCK_TOPIC)  # the monitor's input: loads, state, contact per sample
         self.create_service(Trigger, "~/reset", self._reset)
-        self.health.problem("started: solver at rest, waiting for the first crank sample", WARN)
+        self.health.note("started: solver at rest, waiting for the first crank sample")
 
     def _reset(self, _req: Any, resp: Any) -> Any:
         self.reset_stream()
