@@ -231,3 +231,20 @@ def test_a_message_the_reader_skips_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(InputDataError) as e2:
         list(iter_samples(bag, TOPICS))
     assert "orbiter recover" in str(e2.value) or topic in str(e2.value), str(e2.value)
+
+
+def test_a_folder_that_is_no_bag_is_named_as_one(tmp_path: Path) -> None:
+    """A folder of other files, or an empty one, given as the bag: "not a bag", and why (it was rosbags' "Expected
+    metadata file 'DIR' does not exist", naming the folder as the missing file)."""
+    from orbiter_ros.adapters.bag import bag_summary
+    from orbiter_ros.errors import InputDataError
+
+    odd = tmp_path / "odd"
+    odd.mkdir()
+    (odd / "notes.txt").write_text("rig log\n")
+    for _ in ("with a text file", "empty"):
+        with pytest.raises(InputDataError) as e:
+            bag_summary(odd)
+        assert str(e.value) == (f"{odd}: not a bag: a folder with no metadata.yaml and no .mcap/.db3 file (a "
+                                "rosbag2 directory holds metadata.yaml and its .mcap or .db3 files)"), str(e.value)
+        (odd / "notes.txt").unlink(missing_ok=True)

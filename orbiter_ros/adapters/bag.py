@@ -463,6 +463,9 @@ def _open_reader(path: str | Path) -> Any:
         more = f", … ({len(inner)} in all)" if len(inner) > 5 else ""
         raise InputDataError(f"{p}: a folder of bags ({', '.join(inner[:5])}{more}), not a bag: give one of them, "
                              f"e.g. {p / inner[0]} (orbiter replay takes several: {p}/*/)")
+    if p.is_dir() and (why := not_a_bag(p)) is not None:  # rosbags: "Expected metadata file 'DIR' does not exist."
+        raise InputDataError(f"{p}: not a bag: {why} (a rosbag2 directory holds metadata.yaml and its .mcap or .db3 "
+                             "files)")
     try:
         r = Reader(p)
         r.open()

@@ -46,12 +46,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--pressures", metavar="CSV", help="pressure samples (see above)")
     p.add_argument("--synthetic", action="store_true",
                    help="use one revolution of a polytropic compression instead of --pressures")
-    p.add_argument("--p-suction", type=float, default=1.0e6, metavar="PA", help="synthetic suction pressure (Pa)")
-    p.add_argument("--p-discharge", type=float, default=3.0e6, metavar="PA", help="synthetic discharge pressure (Pa)")
+    p.add_argument("--p-suction", type=float, default=1.0e6, metavar="PA",
+                   help="synthetic suction pressure (Pa; default 1e6)")
+    p.add_argument("--p-discharge", type=float, default=3.0e6, metavar="PA",
+                   help="synthetic discharge pressure (Pa; default 3e6)")
     p.add_argument("--p-backchamber", type=float, default=None, metavar="PA",
                    help="synthetic backchamber pressure (Pa; default sqrt(p_suction p_discharge))")
-    p.add_argument("--n-polytropic", type=float, default=1.1, metavar="N", help="synthetic polytropic index")
-    p.add_argument("--step-deg", type=float, default=1.0, metavar="DEG", help="synthetic crank step (deg)")
+    p.add_argument("--n-polytropic", type=float, default=1.1, metavar="N",
+                   help="synthetic polytropic index (default 1.1)")
+    p.add_argument("--step-deg", type=float, default=1.0, metavar="DEG", help="synthetic crank step (deg; default 1)")
     p.add_argument("--write-pressures", metavar="CSV", help="write the synthetic pressure CSV here")
     p.add_argument("--out", metavar="CSV", help="write the loads here")
     p.add_argument("--plot", metavar="PNG", help="plot Fz, Mx, My, Fr, Ft over crank angle (paper Fig. 6 analogue)")
