@@ -366,6 +366,9 @@ def _replay(bag: Path, design: Design, opts: ReplayOptions, stop: _Stop) -> dict
     if acc is not None:
         summary.update(acc.summary(run_time_s=wall, realtime_factor=summary["realtime_factor"]))
         summary["samples"] = n_done
+        if summary["wobble"]["complete_revolutions"] == 0:
+            warnings.append(f"the run's {n_done} sample(s) do not make one complete crank revolution: no "
+                            "per-revolution statistics (revolutions.png), and the plots show only these samples")
     stream_s = t_loop - (tm["setup_s"] - setup0)  # the loop's wall-clock time, less the set-up at its first chunk
     summary["timings"] = {"stream_s": stream_s, **tm, "total_s": wall}
     summary["stream_realtime_factor"] = duration / stream_s if stream_s > 0 else None

@@ -526,6 +526,19 @@ def test_the_paper_scheme_is_said_to_be_unphysical(tmp_path: Path) -> None:
     assert f"orbiter replay: warning: {s['warnings'][0]}" in r.stderr, r.stderr
 
 
+def test_a_run_under_one_revolution_says_so(tmp_path: Path) -> None:
+    """10 samples of a bag with 18 per revolution: the replay writes its outputs, and warns (stderr and
+    ``summary.json``) that they hold no complete revolution (a 1-sample bag's wobble.png was axes only, unexplained)."""
+    out = tmp_path / "few"
+    r = orbiter("replay", str(BAG), "--out", str(out), "--max-samples", "10", "--no-rrd", "--quiet")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["wobble"]["complete_revolutions"] == 0 and (out / "wobble.png").exists()
+    assert s["warnings"] == ["the run's 10 sample(s) do not make one complete crank revolution: no per-revolution "
+                             "statistics (revolutions.png), and the plots show only these samples"], s["warnings"]
+    assert f"orbiter replay: warning: {s['warnings'][0]}" in r.stderr, r.stderr
+
+
 def test_force_replaces_every_earlier_output(tmp_path: Path) -> None:
     """--force removes the earlier run's outputs, so a file the new run does not write is not left behind (30
     samples: under two complete revolutions, no revolutions.png), and the CLI lists what it wrote."""
