@@ -248,3 +248,20 @@ def test_a_folder_that_is_no_bag_is_named_as_one(tmp_path: Path) -> None:
         assert str(e.value) == (f"{odd}: not a bag: a folder with no metadata.yaml and no .mcap/.db3 file (a "
                                 "rosbag2 directory holds metadata.yaml and its .mcap or .db3 files)"), str(e.value)
         (odd / "notes.txt").unlink(missing_ok=True)
+
+
+def test_the_mcap_file_of_a_bag_folder_reads_with_the_folder_s_metadata(tmp_path: Path) -> None:
+    """The ``.mcap`` file of a complete rosbag2 folder, given instead of the folder: its ``custom_data`` (the rig-sim's
+    ``synthetic`` tag among it, which ``bag-info`` shows) comes from the folder's metadata.yaml, as for the folder;
+    the same file copied elsewhere alone has none (the MCAP file does not hold it)."""
+    import shutil
+
+    from orbiter_ros.adapters.bag import bag_summary
+
+    src = ROOT / "bags" / "startup"
+    (mcap,) = src.glob("*.mcap")
+    folder, alone = bag_summary(src), bag_summary(mcap)
+    assert folder.custom_data.get("synthetic") == "true" and alone.custom_data == folder.custom_data
+    assert alone.message_count == folder.message_count
+    shutil.copy(mcap, tmp_path / mcap.name)
+    assert bag_summary(tmp_path / mcap.name).custom_data == {}

@@ -450,12 +450,31 @@ def not_a_bag(path: str | Path) -> str | None:
     return "a folder with no metadata.yaml and no .mcap/.db3 file"
 
 
+def _its_bag_folder(mcap: Path) -> Path | None:
+    """The rosbag2 folder an ``.mcap`` file given alone belongs to: its folder, when that folder's metadata.yaml
+    lists this file as the bag's only one (so that the bag's ``custom_data``, e.g. the rig-sim's ``synthetic``
+    tag, is read too; the MCAP file alone does not hold it); else None."""
+    import yaml
+
+    meta = mcap.parent / "metadata.yaml"
+    if mcap.suffix != ".mcap" or not meta.is_file():
+        return None
+    try:
+        info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        files = [str(f) for f in info.get("relative_file_paths") or []]
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError, AttributeError):  # the file alone
+        return None
+    return mcap.parent if files == [mcap.name] else None
+
+
 def _open_reader(path: str | Path) -> Any:
     from rosbags.rosbag2 import Reader
 
     p = Path(path)
     if not p.exists():
         raise InputDataError(f"{p}: no such bag")
+    if p.is_file() and (folder := _its_bag_folder(p)) is not None:
+        p = folder
     if p.is_dir() and not (p / "metadata.yaml").exists() and len(mcaps := sorted(p.glob("*.mcap"))) == 1:
         p = mcaps[0]  # a recording stopped before rosbag2 wrote its metadata.yaml: the MCAP file describes itself
     if p.is_dir() and not (p / "metadata.yaml").exists() and \
