@@ -183,9 +183,12 @@ def test_a_fault_at_every_sample_is_counted_not_flooded(ingest: tuple[Driver, An
     assert not drv.loads and proc.poll() is None
 
 
-def test_wrong_type_and_missing_topic_are_reported(ingest: tuple[Driver, Any]) -> None:
+def test_wrong_type_and_missing_topic_are_reported(ingest: tuple[Driver, Any], tmp_path: Path) -> None:
+    """An input published with another type, and one not published at all (from 10 s after the node's start): each
+    named in the statuses while it lasts; said once in the log, not at every graph check; and gone when it ends, the
+    status back to OK (it stayed at WARN, the missing topic named, for the node's life)."""
     drv, proc = ingest
-    drv.node.create_publisher(Float64MultiArray, contract.PRESSURES_TOPIC, DATA_QOS)
+    wrong = drv.node.create_publisher(Float64MultiArray, contract.PRESSURES_TOPIC, DATA_QOS)
     ok = drv.spin_until(lambda: bool(drv.messages("published with type")), 30)
     assert ok, drv.diags
     m = drv.messages("published with type")[0]
@@ -197,6 +200,20 @@ def test_wrong_type_and_missing_topic_are_reported(ingest: tuple[Driver, Any]) -
     assert both or drv.spin_until(lambda: any("published with type" in m for m in drv.messages(
         f"{contract.CRANK_TOPIC}: no publisher")), 10), drv.diags
     assert proc.poll() is None
+    drv.spin_until(lambda: False, 4.5)  # two more graph checks
+    log = (tmp_path / "ingest.log").read_text()
+    assert sum(f"{contract.CRANK_TOPIC}: no publisher" in ln for ln in log.splitlines()) == 1, log
+    drv.node.destroy_publisher(wrong)
+    rig = Driver(drv.ctx.get_domain_id())  # a participant of its own: this one has the topic with the other type
+    try:
+        for topic in (contract.CRANK_TOPIC, contract.PRESSURES_TOPIC):
+            rig.node.create_publisher(JointState, topic, DATA_QOS)
+        n0 = len(drv.diags)
+        assert drv.spin_until(lambda: any(name == "orbiter/pressure_ingest" and lv == 0 and m == "ok"
+                                          for name, lv, m in drv.diags[n0:]), 20), drv.diags[-5:]
+    finally:
+        rig.close()
+    assert f"{contract.CRANK_TOPIC}: now published as this node expects" in (tmp_path / "ingest.log").read_text()
 
 
 def test_a_best_effort_rig_publisher_is_named(ingest: tuple[Driver, Any]) -> None:

@@ -199,6 +199,8 @@ def problem_kind(message: str) -> str:
     return _NUMBER.sub("#", message)
 
 
+NOTE_S = 5.0
+"""How long a note (:meth:`Health.note`, e.g. a start) stays in a node's once-a-second statuses."""
 MISSING_TOPIC_GRACE_S = 10.0
 """How long after its start a node waits for a publisher of an input topic before it reports the topic missing: the
 suite's nodes and the replayer (or the rig's driver) start in any order, each in a few seconds."""
@@ -229,7 +231,8 @@ class Health:
         self.last_note = ""
         self.level = OK
         self._inputs: dict[str, str] = {}
-        self._input_problems: dict[str, str] = {}  # input topic -> its problem now (watch_inputs)
+        self._input_problems: dict[str, tuple[str, int]] = {}  # input topic -> its problem now, its level
+        self._note_until = 0.0  # the last note is in the statuses until then (monotonic s)
         self._t_start = time.monotonic()
         self._had_publisher: set[str] = set()  # input topics seen on the graph with a publisher
         self._publisher_left: set[str] = set()  # ... whose publisher has left (said once, at INFO)
@@ -272,26 +275,30 @@ class Health:
                 since = time.monotonic() - self._t_start
                 if since < MISSING_TOPIC_GRACE_S:  # the suite's nodes and its replayer come up in any order
                     continue
-                key, level = f"{topic}: no publisher (missing topic; none in the {since:.0f} s since this node " \
-                    "started)", WARN
+                key, level = f"{topic}: no publisher (missing topic; none in the {MISSING_TOPIC_GRACE_S:g} s " \
+                    "since this node started)", WARN
             else:
                 self._had_publisher.add(topic)
                 self._publisher_left.discard(topic)
-            if key and self._input_problems.get(topic) != key:
-                self._input_problems[topic] = key
+            if key and self._input_problems.get(topic, ("", OK))[0] != key:
+                # a condition, not an event: said when it starts, in the statuses while it lasts (at its level),
+                # and gone from them when it ends (it does not stay as the last problem, nor raise the node's level)
+                self._input_problems[topic] = (key, level)
                 self.count("input_topic_problems")
-                self.problem(key, level)
-            elif not key:
-                self._input_problems.pop(topic, None)
+                self.node.get_logger().warning(key) if level == WARN else self.node.get_logger().error(key)
+                self.publish(key, level)
+            elif not key and self._input_problems.pop(topic, None) is not None:
+                self.node.get_logger().info(f"{topic}: now published as this node expects")
 
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
     def note(self, message: str) -> None:
-        """Say something that is not a problem, e.g. a start (logged at INFO, published at level OK now and then in
-        the once-a-second statuses, as the last problem is, while no problem is: a consumer that matched late
-        still learns it, e.g. that a restarted node starts from rest)."""
+        """Say something that is not a problem, e.g. a start (logged at INFO, published at level OK now and then for
+        :data:`NOTE_S` in the once-a-second statuses while no problem is: a consumer that matched late still learns
+        it, e.g. that a restarted node starts from rest)."""
         self.last_note = message
+        self._note_until = time.monotonic() + NOTE_S
         self.node.get_logger().info(message)
         self.publish(message, OK)
 
@@ -329,12 +336,13 @@ class Health:
         st = DiagnosticStatus()
         st.name = f"orbiter/{self.name}"
         st.hardware_id = "orbiter_ros"
-        st.level = self.level if level is None else level
+        st.level = max([self.level, *(lv for _, lv in self._input_problems.values())]) if level is None else level
         if message is None:
-            now = list(self._input_problems.values())
+            now = [k for k, _ in self._input_problems.values()]
             if self.last_problem and self.last_problem not in now:
                 now.append(self.last_problem)
-            message = "; ".join(now) or self.last_note or "ok"
+            note = self.last_note if time.monotonic() < self._note_until else ""
+            message = "; ".join(now) or note or "ok"
         st.message = message
         st.values = [KeyValue(key=k, value=str(v))
                      for k, v in sorted({**self.counters, **self.info, **self.endpoints()}.items())]
