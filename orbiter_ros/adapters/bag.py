@@ -219,7 +219,8 @@ class BagWriter:
             raise InputDataError(f"unknown bag storage format {storage!r}; choose one of {', '.join(STORAGE_FORMATS)}")
         self.path = Path(path)
         if self.path.exists():
-            raise InputDataError(f"{self.path}: exists already; not overwriting (remove it or choose --out)")
+            raise InputDataError(f"{self.path}: exists already; not overwriting (remove it, or write elsewhere: "
+                                 "orbiter's --out, bag_replay's -p record:=)")
         plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
         self._w = Writer(self.path, version=9, storage_plugin=plugin)
         if compress and storage == "mcap":

@@ -98,7 +98,7 @@ def warm_up_cdr() -> None:
 
 
 def contact_events_cdr(stamp_ns: int, events: Sequence[ContactEvent]) -> bytes:
-    """The ``/orbiter/contact_events`` DiagnosticArray (one OK status per episode, :func:`outputs.event_strings`)."""
+    """The ``/orbiter/events`` DiagnosticArray (one OK status per episode, :func:`outputs.event_strings`; no frame)."""
     strings: list[str] = []
     add = strings.extend
     for ev in events:
