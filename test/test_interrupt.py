@@ -21,6 +21,7 @@ import re
 import signal
 import subprocess
 import sys
+import textwrap
 import threading
 import time
 from pathlib import Path
@@ -336,3 +337,38 @@ def test_orbiter_suite_interrupted_during_its_look_at_the_domain(tmp_path: Path)
     assert processes_on_domain(dom, b"orbiter_ros.nodes.") == []
     assert processes_on_domain(dom, b"orbiter_suite_probe") == []
     assert "the suite is up" not in log.read_text()
+
+
+def test_a_publish_after_the_context_is_shut_down_is_dropped() -> None:
+    """SIGINT or SIGTERM shuts rclpy's context down while a node's callback may still run: its publishes then raise
+    ``RCLError: Failed to publish: publisher's context is invalid``, which the executor logged as ``[FATAL]`` with
+    a traceback (a Ctrl-C to the monitor mid-replay, 2 of 7 tries). The nodes' publish drops the message then, and
+    raises as before while the context is up (a real fault). In a process of its own: rclpy's default context."""
+    code = textwrap.dedent("""
+        import rclpy
+        from std_msgs.msg import String
+        from orbiter_ros.nodes._ros import publish_unless_stopped
+        rclpy.init()
+        node = rclpy.create_node("publish_test")
+        pub = node.create_publisher(String, "/publish_test", 10)
+        publish_unless_stopped(pub, String(data="up"))
+        node.destroy_publisher(pub)
+        try:
+            publish_unless_stopped(pub, String(data="destroyed"))
+            print("destroyed: dropped")
+        except Exception as e:
+            print("destroyed: raised", type(e).__name__)
+        pub = node.create_publisher(String, "/publish_test", 10)
+        rclpy.shutdown()
+        publish_unless_stopped(pub, String(data="stopping"))
+        print("stopped: dropped")
+        try:
+            pub.publish(String(data="raw"))
+        except Exception as e:
+            print("raw: raised", type(e).__name__)
+    """)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       env={**os.environ, "ROS_DOMAIN_ID": str(isolated_domain(60))})
+    assert p.returncode == 0, p.stderr
+    said = ["destroyed: raised InvalidHandle", "stopped: dropped", "raw: raised RCLError"]
+    assert p.stdout.split("\n")[:3] == said, p.stdout

@@ -36,6 +36,7 @@ from orbiter_ros.nodes._ros import (
     Health,
     StampSync,
     declare_queue_depth,
+    publish_unless_stopped,
     spin,
 )
 
@@ -320,7 +321,7 @@ class SampleNode(Node):
     def emit(self, pub: Any, raw: bytes) -> None:
         """Publish serialised bytes on ``pub`` (counted for the CPU report)."""
         self.meter.publishes += 1
-        pub.publish(raw)
+        publish_unless_stopped(pub, raw)
 
     def close(self) -> None:
         """Release what the node holds (files, viewers) before it is destroyed."""

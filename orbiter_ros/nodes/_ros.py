@@ -349,7 +349,7 @@ class Health:
         arr = DiagnosticArray()
         arr.header.stamp = self.node.get_clock().now().to_msg()
         arr.status = [st]
-        self.pub.publish(arr)
+        publish_unless_stopped(self.pub, arr)
 
     def endpoints(self) -> dict[str, str]:
         """The node's data topics, for ``bag_replay``'s look before sample 0 at every link of the suite:
@@ -438,6 +438,20 @@ class CpuMeter:
 
 STATS_PREFIX = "orbiter-stats: "
 """Log-line prefix of a node's :class:`CpuMeter` report (one JSON object) when it stops."""
+
+
+def publish_unless_stopped(pub: Any, msg: Any) -> None:
+    """``pub.publish(msg)``, except that once the context is shut down (SIGINT or SIGTERM: rclpy's handler shuts it
+    down while a callback may still run) the message is dropped: the node is stopping. Before, a Ctrl-C mid-replay
+    sometimes ended the monitor with ``[FATAL] Exception in 'subscriptions' callback: Failed to publish: publisher's
+    context is invalid`` and a traceback (2 of 7 tries)."""
+    import rclpy
+
+    try:
+        pub.publish(msg)
+    except Exception:  # rclpy's RCLError ("publisher's context is invalid")
+        if rclpy.ok():  # the nodes' (default) context
+            raise
 
 
 def spin(node: Node, stop: Callable[[], bool] | None = None) -> None:
