@@ -432,9 +432,13 @@ def test_a_node_that_never_comes_up_is_named(tmp_path: Path) -> None:
 
     bag = CASES_BY_NAME["crank-angle-jump"].build(tmp_path / "short")
     dom = _next_domain()
-    line, _ = _refused(tmp_path, bag, {"wait_for_nodes_s": 6.0}, dom, nodes=("pressure_ingest", "dynamics"))
+    line, printed = _refused(tmp_path, bag, {"wait_for_nodes_s": 6.0}, dom, nodes=("pressure_ingest", "dynamics"))
     assert "did not come up within 6 s: " in line and "nothing publishes /orbiter/_record (monitor)" in line, line
     assert f"the nodes seen on ROS domain {dom}: " in line and "start pressure_ingest, dynamics, monitor" in line, line
+    # and it said what it waits for while it waited (it was silent until the error: 120 s by default)
+    waits = [ln for ln in printed.splitlines() if "waiting for the node suite" in ln]
+    assert len(waits) == 1 and f"on ROS domain {dom} (up to 6 s, wait_for_nodes_s)" in waits[0] \
+        and "nothing publishes /orbiter/_record (monitor)" in waits[0], printed[-3000:]
 
 
 def test_a_monitor_on_topics_inputs_is_named_with_the_replay_parameter(tmp_path: Path) -> None:

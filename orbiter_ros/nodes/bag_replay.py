@@ -719,8 +719,17 @@ class BagReplay(Node):
                                    "from the bag)")
 
     def _wait_for_suite(self, executor: Any, topics: list[str]) -> None:
-        t_end = time.monotonic() + self.wait_for_nodes_s
+        """Until the suite's nodes are on the graph (up to ``wait_for_nodes_s``), then the looks before sample 0. A
+        wait longer than :data:`WAIT_NOTE_S` is said once, naming what is missing (it was silent up to the error)."""
+        t0 = time.monotonic()
+        t_end = t0 + self.wait_for_nodes_s
+        said = False
         while time.monotonic() < t_end:
+            if not said and time.monotonic() - t0 > WAIT_NOTE_S and (missing := self._suite_missing(topics)):
+                said = True
+                self.get_logger().info(
+                    f"waiting for the node suite on ROS domain {os.environ.get('ROS_DOMAIN_ID') or '0'} (up to "
+                    f"{self.wait_for_nodes_s:g} s, wait_for_nodes_s): {'; '.join(missing)}")
             if not self._suite_missing(topics):
                 for _ in range(10):
                     executor.spin_once(timeout_sec=0.05)
@@ -739,6 +748,10 @@ class BagReplay(Node):
                            f"{'; '.join(self._suite_missing(topics))}; the nodes seen on ROS domain "
                            f"{os.environ.get('ROS_DOMAIN_ID') or '0'}: {', '.join(seen) or 'none'} (start "
                            f"{', '.join(NODES)} first, on the same ROS_DOMAIN_ID, or use 'orbiter suite')")
+
+
+WAIT_NOTE_S = 3.0
+"""After this long waiting for the node suite, ``bag_replay`` says what it waits for (once)."""
 
 
 def _counts(text: str) -> dict[str, int]:
