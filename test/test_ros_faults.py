@@ -234,6 +234,46 @@ def _suite_bag() -> Path:
     return bundled_bags_dir() / "steady-high-load-a"
 
 
+def test_a_node_stopped_for_good_ends_the_replay_with_its_summary_and_names_it(tmp_path: Path) -> None:
+    """The dynamics node stopped mid-replay and not restarted: after ``max_stalls`` stall timeouts the replay gives up
+    (exit 2) naming the node gone from the ROS graph, and writes its summary (the error in it) and its results bag,
+    as a rejected sample does (before: the error alone; no summary file)."""
+    import json
+
+    from rosutil import read_topics
+
+    dom = _next_domain()
+    suite = start_nodes(tmp_path / "logs", domain_id=dom)
+    drv = Driver(dom)
+    try:
+        assert drv.spin_until(lambda: drv.node.count_publishers(outputs.WOBBLE_TOPIC) > 0
+                              and drv.node.count_publishers(DYNAMICS_BLOCK_TOPIC) > 0
+                              and drv.node.count_subscribers(contract.CRANK_TOPIC) >= 1, 60)
+        rp = subprocess.Popen(node_cmd("bag_replay", {**OWN_DOMAIN, "bag": str(_suite_bag()), "rate": 1.0,
+                                                      "summary_file": str(tmp_path / "s.json"),
+                                                      "record": str(tmp_path / "results"), "stall_timeout_s": 1.0}),
+                              stdout=subprocess.DEVNULL, stderr=(tmp_path / "replay.err").open("wb"), env=suite.env)
+        dyn = next(p for p in suite.procs if p.name == "dynamics")
+        assert drv.spin_until(lambda: drv.wobble > 200, 60), (tmp_path / "replay.err").read_text()
+        dyn.proc.send_signal(signal.SIGINT)  # a clean stop: it leaves the graph (SIGKILL: only after DDS's lease)
+        dyn.proc.wait(20)
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end and rp.poll() is None:
+            drv.ex.spin_once(timeout_sec=0.1)
+        err = (tmp_path / "replay.err").read_text()
+        assert rp.returncode == 2, err[-3000:]
+        line = err.strip().splitlines()[-1]
+        assert "suite stalled: no /orbiter/wobble for 1 s, 4 times in a row" in line, line
+        assert "not on the ROS graph now: dynamics (stopped, or crashed: its log says why)" in line, line
+        s = json.loads((tmp_path / "s.json").read_text())
+        assert s["error"] in line and s["messages_lost"] > 0 and s["samples_acknowledged"] > 200, s
+        recorded = read_topics(tmp_path / "results")[outputs.WOBBLE_TOPIC]
+        assert len(recorded) == s["samples_acknowledged"], (len(recorded), s)
+    finally:
+        drv.close()
+        suite.stop()
+
+
 def test_dynamics_killed_and_restarted_mid_replay(tmp_path: Path) -> None:
     """The replay goes on, the loss is reported, the restarted dynamics node resumes from a clean state."""
     dom = _next_domain()

@@ -252,6 +252,7 @@ class BagReplay(Node):
         self._inflight: deque[int] = deque()  # stamps published, output not yet seen
         self.stalls = 0
         self.max_stalls = 3
+        self._stalled: OrbiterError | None = None  # the replay given up on (stalled too often): ends as an error
         self._done = 0
         self.n_published = 0  # samples published so far (for the message when interrupted)
         self.meter = CpuMeter()
@@ -401,6 +402,8 @@ class BagReplay(Node):
                         return False
                     if time.monotonic() - self.last_ack_wall > self.stall_timeout_s:
                         self._stall(n_pub, ns)
+                        if self._stalled is not None:
+                            return False
             if self._stop_for_rejected():
                 return False
             if self.rate > 0 and t0_bag is not None:
@@ -514,8 +517,9 @@ class BagReplay(Node):
             self.recorder.close()
             self.recorder = None
         self._progress(force=True)
-        error = read_error or (InputDataError(f"{self.rejected}; the replay stopped there (after sample {n_pub}; "
-                                              "stop_on_rejected)") if self._stop_for_rejected() else None)
+        error = read_error or self._stalled or (InputDataError(
+            f"{self.rejected}; the replay stopped there (after sample {n_pub}; stop_on_rejected)")
+            if self._stop_for_rejected() else None)
         if error is not None:
             if self.summary_file:  # what was replayed and recorded up to the error, for the record
                 Path(self.summary_file).write_text(json.dumps({**summary, "error": str(error)}) + "\n")
@@ -564,11 +568,18 @@ class BagReplay(Node):
             self.destroy_client(cli)
 
     def _stall(self, n_pub: int, ns: int) -> None:
-        """No output for ``stall_timeout_s``: declare the in-flight samples lost and go on (a node restart)."""
+        """No output for ``stall_timeout_s``: declare the in-flight samples lost and go on (a node restart); the
+        ``max_stalls + 1``-th time in a row the replay stops (:attr:`_stalled`: it ends as an error, with its summary
+        and its results bag, as a rejected sample does)."""
         self.stalls += 1
         if self.stalls > self.max_stalls:
-            raise OrbiterError(f"suite stalled: no {outputs.WOBBLE_TOPIC} for {self.stall_timeout_s:g} s, "
-                               f"{self.stalls} times in a row, after sample {n_pub} (stamp {ns})")
+            gone = [n for n in NODES if n not in set(self.get_node_names())]
+            self._stalled = OrbiterError(
+                f"suite stalled: no {outputs.WOBBLE_TOPIC} for {self.stall_timeout_s:g} s, {self.stalls} times in a "
+                f"row, after sample {n_pub} (stamp {ns})"
+                + (f"; not on the ROS graph now: {', '.join(gone)} (stopped, or crashed: its log says why)"
+                   if gone else ""))
+            return
         n = len(self._inflight)
         self._done += n
         self._inflight.clear()
@@ -810,8 +821,13 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
         if node.summary_file:
             Path(node.summary_file).write_text(line + "\n")
-        node.get_logger().info(f"replayed {summary['samples_published']} samples at "
-                               f"{summary['realtime_factor']:.2f}x real time, lost {summary['messages_lost']}")
+        done = (f"replayed {summary['samples_published']} samples at {summary['realtime_factor']:.2f}x real time, "
+                f"lost {summary['messages_lost']}" + (f", late {summary['late_samples']} (more than late_ms behind "
+                                                      "the schedule)" if node.rate > 0 else ""))
+        if summary["messages_lost"] or summary["late_samples"]:
+            node.get_logger().warning(done)
+        else:
+            node.get_logger().info(done)
     except OrbiterError as e:
         node.get_logger().error(str(e))
         print(f"{REPLAY_ERROR}{e}", file=sys.stderr)
