@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
@@ -445,8 +446,6 @@ def publish_unless_stopped(pub: Any, msg: Any) -> None:
     down while a callback may still run) the message is dropped: the node is stopping. Before, a Ctrl-C mid-replay
     sometimes ended the monitor with ``[FATAL] Exception in 'subscriptions' callback: Failed to publish: publisher's
     context is invalid`` and a traceback (2 of 7 tries)."""
-    import rclpy
-
     try:
         pub.publish(msg)
     except Exception:  # rclpy's RCLError ("publisher's context is invalid")
