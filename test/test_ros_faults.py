@@ -234,6 +234,26 @@ def _suite_bag() -> Path:
     return bundled_bags_dir() / "steady-high-load-a"
 
 
+def _suite_and_driver(tmp_path: Path) -> tuple[Any, Driver]:
+    """The processing nodes (logs in ``tmp_path/logs``) and a driver on a domain of their own."""
+    dom = _next_domain()
+    return start_nodes(tmp_path / "logs", domain_id=dom), Driver(dom)
+
+
+def _paced_replay_under_way(tmp_path: Path, suite: Any, drv: Driver, params: dict[str, Any]) -> tuple[Any, Any]:
+    """Once the suite is up (the monitor publishes, the dynamics node its block to the monitor: inputs first),
+    bag_replay at real time on the suite bag (``params`` added; summary ``tmp_path/s.json``, its output in
+    ``replay.log``) until 200 samples are answered: the replay's process and the dynamics node's."""
+    assert drv.spin_until(lambda: drv.node.count_publishers(outputs.WOBBLE_TOPIC) > 0
+                          and drv.node.count_publishers(DYNAMICS_BLOCK_TOPIC) > 0
+                          and drv.node.count_subscribers(contract.CRANK_TOPIC) >= 1, 60)
+    rp = subprocess.Popen(node_cmd("bag_replay", {**OWN_DOMAIN, "bag": str(_suite_bag()), "rate": 1.0,
+                                                  "summary_file": str(tmp_path / "s.json"), **params}),
+                          stdout=(tmp_path / "replay.log").open("wb"), stderr=subprocess.STDOUT, env=suite.env)
+    assert drv.spin_until(lambda: drv.wobble > 200, 60), (tmp_path / "replay.log").read_text()
+    return rp, next(p for p in suite.procs if p.name == "dynamics")
+
+
 def test_a_node_stopped_for_good_ends_the_replay_with_its_summary_and_names_it(tmp_path: Path) -> None:
     """The dynamics node stopped mid-replay and not restarted: after ``max_stalls`` stall timeouts the replay gives up
     (exit 2) naming the node gone from the ROS graph, and writes its summary (the error in it) and its results bag,
@@ -242,25 +262,16 @@ def test_a_node_stopped_for_good_ends_the_replay_with_its_summary_and_names_it(t
 
     from rosutil import read_topics
 
-    dom = _next_domain()
-    suite = start_nodes(tmp_path / "logs", domain_id=dom)
-    drv = Driver(dom)
+    suite, drv = _suite_and_driver(tmp_path)
     try:
-        assert drv.spin_until(lambda: drv.node.count_publishers(outputs.WOBBLE_TOPIC) > 0
-                              and drv.node.count_publishers(DYNAMICS_BLOCK_TOPIC) > 0
-                              and drv.node.count_subscribers(contract.CRANK_TOPIC) >= 1, 60)
-        rp = subprocess.Popen(node_cmd("bag_replay", {**OWN_DOMAIN, "bag": str(_suite_bag()), "rate": 1.0,
-                                                      "summary_file": str(tmp_path / "s.json"),
-                                                      "record": str(tmp_path / "results"), "stall_timeout_s": 1.0}),
-                              stdout=subprocess.DEVNULL, stderr=(tmp_path / "replay.err").open("wb"), env=suite.env)
-        dyn = next(p for p in suite.procs if p.name == "dynamics")
-        assert drv.spin_until(lambda: drv.wobble > 200, 60), (tmp_path / "replay.err").read_text()
+        rp, dyn = _paced_replay_under_way(tmp_path, suite, drv, {"record": str(tmp_path / "results"),
+                                                                 "stall_timeout_s": 1.0})
         dyn.proc.send_signal(signal.SIGINT)  # a clean stop: it leaves the graph (SIGKILL: only after DDS's lease)
         dyn.proc.wait(20)
         t_end = time.monotonic() + 120
         while time.monotonic() < t_end and rp.poll() is None:
             drv.ex.spin_once(timeout_sec=0.1)
-        err = (tmp_path / "replay.err").read_text()
+        err = (tmp_path / "replay.log").read_text()
         assert rp.returncode == 2, err[-3000:]
         line = err.strip().splitlines()[-1]
         assert "suite stalled: no /orbiter/wobble for 1 s, 4 times in a row" in line, line
@@ -276,20 +287,9 @@ def test_a_node_stopped_for_good_ends_the_replay_with_its_summary_and_names_it(t
 
 def test_dynamics_killed_and_restarted_mid_replay(tmp_path: Path) -> None:
     """The replay goes on, the loss is reported, the restarted dynamics node resumes from a clean state."""
-    dom = _next_domain()
-    suite = start_nodes(tmp_path / "logs", domain_id=dom)
-    drv = Driver(dom)
+    suite, drv = _suite_and_driver(tmp_path)
     try:
-        # up: the monitor publishes, the dynamics node publishes its block to the monitor (inputs first)
-        assert drv.spin_until(lambda: drv.node.count_publishers(outputs.WOBBLE_TOPIC) > 0
-                              and drv.node.count_publishers(DYNAMICS_BLOCK_TOPIC) > 0
-                              and drv.node.count_subscribers(contract.CRANK_TOPIC) >= 1, 60)
-        rp = subprocess.Popen(node_cmd("bag_replay", {**OWN_DOMAIN, "bag": str(_suite_bag()), "rate": 1.0,
-                                                      "summary_file": str(tmp_path / "s.json"),
-                                                      "stall_timeout_s": 8.0}),
-                              stdout=(tmp_path / "replay.log").open("wb"), stderr=subprocess.STDOUT, env=suite.env)
-        dyn = next(p for p in suite.procs if p.name == "dynamics")
-        assert drv.spin_until(lambda: drv.wobble > 200, 60), (tmp_path / "replay.log").read_text()
+        rp, dyn = _paced_replay_under_way(tmp_path, suite, drv, {"stall_timeout_s": 8.0})
         dyn.proc.send_signal(signal.SIGKILL)
         dyn.proc.wait(10)
         new = subprocess.Popen(node_cmd("dynamics", {"design_file": ""}),
