@@ -451,20 +451,25 @@ def not_a_bag(path: str | Path) -> str | None:
     return "a folder with no metadata.yaml and no .mcap/.db3 file"
 
 
+def bagfile_information(metadata_yaml: Path) -> dict[str, Any] | None:
+    """The ``rosbag2_bagfile_information`` mapping of a rosbag2 ``metadata.yaml``, or None if it is missing or
+    unreadable (for the rare reads outside rosbags' reader: a file given alone, a recovery)."""
+    import yaml
+
+    try:
+        info = yaml.safe_load(metadata_yaml.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError):
+        return None
+    return info if isinstance(info, dict) else None
+
+
 def _its_bag_folder(mcap: Path) -> Path | None:
     """The rosbag2 folder an ``.mcap`` file given alone belongs to: its folder, when that folder's metadata.yaml
     lists this file as the bag's only one (so that the bag's ``custom_data``, e.g. the rig-sim's ``synthetic``
     tag, is read too; the MCAP file alone does not hold it); else None."""
-    import yaml
-
-    meta = mcap.parent / "metadata.yaml"
-    if mcap.suffix != ".mcap" or not meta.is_file():
+    if mcap.suffix != ".mcap" or (info := bagfile_information(mcap.parent / "metadata.yaml")) is None:
         return None
-    try:
-        info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
-        files = [str(f) for f in info.get("relative_file_paths") or []]
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError, AttributeError):  # the file alone
-        return None
+    files = [str(f) for f in info.get("relative_file_paths") or []]
     return mcap.parent if files == [mcap.name] else None
 
 

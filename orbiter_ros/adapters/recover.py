@@ -237,15 +237,13 @@ def _whole_messages(f_in: Path, out: Recovered, progress: Callable[[int], None] 
 def _custom_data(src: Path, f_in: Path) -> dict[str, str]:
     """The new bag's metadata: the recording's own custom_data when its metadata.yaml is there and readable (a
     recording cut short seldom has one: rosbag2 writes it at the close), and where it was recovered from."""
-    import yaml
+    from orbiter_ros.adapters.bag import bagfile_information
 
     cd: dict[str, str] = {}
-    md = src / "metadata.yaml" if src.is_dir() else f_in.parent / "metadata.yaml"
-    try:
-        info = yaml.safe_load(md.read_text())["rosbag2_bagfile_information"]
-        cd = {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError, AttributeError):
-        pass
+    info = bagfile_information(src / "metadata.yaml" if src.is_dir() else f_in.parent / "metadata.yaml")
+    custom = info.get("custom_data") if info is not None else None
+    if isinstance(custom, dict):
+        cd = {str(k): str(v) for k, v in custom.items()}
     cd["recovered_from"] = f_in.name
     return cd
 
